@@ -1,0 +1,168 @@
+//! What the theory says of a law: the matrix-weighted Laplacian `Q`, its incidence factor `E`,
+//! its spectrum, the Euler stability limit and the closed-form limit of the flow.
+//!
+//! Agents never use `Q`; it is here for analysis and tests.
+//!
+//! The spectrum is computed from the tree's structure rather than from the dense `2n x 2n`
+//! matrix: on a tree with orthogonal link weights, `D^T Q D = L ⊗ I_2 (+ e_l e_l^T ⊗ 2 m m^T)`
+//! with `D = diag(S_i)` (the products of `tau` along the path), so after one global rotation the
+//! spectrum is that of the scalar path Laplacian `L` and of `L + 2 e_l e_l^T`. [`DenseSpectrum`]
+//! computes the same figures from `Q` itself, for cross-checks.
+
+use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
+
+use crate::law::{Formation, Law, ManeuverAnchor};
+
+/// Eigenvalues below `NULL_TOLERANCE * max(1, lambda_max)` count as zero.
+pub const NULL_TOLERANCE: f64 = 1e-9;
+
+/// The figures of a law's spectrum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spectrum {
+    /// Dimension of the null space of `Q`.
+    pub null_dim: usize,
+    /// Smallest nonzero eigenvalue: the exponential convergence rate.
+    pub lambda_min: f64,
+    /// Largest eigenvalue.
+    pub lambda_max: f64,
+}
+
+impl Spectrum {
+    fn from_eigenvalues(values: impl IntoIterator<Item = f64>) -> Self {
+        let mut values: Vec<f64> = values.into_iter().collect();
+        values.sort_by(f64::total_cmp);
+        let lambda_max = values.last().copied().unwrap_or(0.0);
+        let tol = NULL_TOLERANCE * lambda_max.max(1.0);
+        let null_dim = values.iter().filter(|v| v.abs() <= tol).count();
+        let lambda_min = values.iter().copied().find(|v| *v > tol).unwrap_or(0.0);
+        Self { null_dim, lambda_min, lambda_max }
+    }
+
+    /// Forward-Euler stability limit `2 / lambda_max`.
+    pub fn dt_max(&self) -> f64 {
+        2.0 / self.lambda_max
+    }
+
+    /// Time for the error to shrink by `1e6`: `ln(1e6) / lambda_min`.
+    pub fn time_to_1e6(&self) -> f64 {
+        (1e6f64).ln() / self.lambda_min
+    }
+}
+
+/// The spectrum of the law's `Q` from the tree structure (O(n^2) at most, no `2n x 2n` matrix).
+pub fn spectrum(formation: &Formation) -> Spectrum {
+    let n = formation.n();
+    let path_laplacian = |extra_at: Option<usize>| {
+        let mut l = DMatrix::<f64>::zeros(n, n);
+        for k in 0..n.saturating_sub(1) {
+            l[(k, k)] += 1.0;
+            l[(k + 1, k + 1)] += 1.0;
+            l[(k, k + 1)] = -1.0;
+            l[(k + 1, k)] = -1.0;
+        }
+        if let Some(m) = extra_at {
+            l[(m, m)] += 2.0;
+        }
+        l
+    };
+    // The path Laplacian's spectrum is known in closed form.
+    let plain = (0..n).map(|k| 2.0 - 2.0 * (std::f64::consts::PI * k as f64 / n as f64).cos());
+    let values: Vec<f64> = if formation.law().is_anchored() {
+        let m = formation.tree().path_index(formation.leader());
+        let anchored = path_laplacian(Some(m)).symmetric_eigenvalues();
+        plain.chain(anchored.iter().copied()).collect()
+    } else {
+        plain.clone().chain(plain).collect()
+    };
+    Spectrum::from_eigenvalues(values)
+}
+
+/// The block formula: `[Q]_ii = d(i) I (+ I - tau_l)`, `[Q]_ij = -tau(g_ji)`, `[Q]_ji = -tau(g_ji)^T`.
+pub fn q_matrix(formation: &Formation) -> DMatrix<f64> {
+    let n = formation.n();
+    let mut q = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    let block = |q: &mut DMatrix<f64>, r: usize, c: usize, m: &Matrix2<f64>| {
+        let mut view = q.fixed_view_mut::<2, 2>(2 * r, 2 * c);
+        view += m;
+    };
+    for (e, tau) in formation.tree().edges().iter().zip(formation.edge_taus()) {
+        block(&mut q, e.i, e.i, &Matrix2::identity());
+        block(&mut q, e.j, e.j, &Matrix2::identity());
+        block(&mut q, e.i, e.j, &(-tau));
+        block(&mut q, e.j, e.i, &(-tau.transpose()));
+    }
+    if let Some(a) = formation.anchor() {
+        block(&mut q, formation.leader(), formation.leader(), &a);
+    }
+    q
+}
+
+/// The matrix-weighted incidence `E` (`2n x 2(n-1)`): column block `k` of link `(i, j)` holds
+/// `I` at row block `i` and `-tau(g_ji)^T` at row block `j`, so that `E^T p` stacks the link
+/// residuals `p_i - tau(g_ji) p_j` and `Q = E E^T` (plus the anchor block).
+pub fn incidence_matrix(formation: &Formation) -> DMatrix<f64> {
+    let n = formation.n();
+    let edges = formation.tree().edges();
+    let mut e = DMatrix::<f64>::zeros(2 * n, 2 * edges.len());
+    for (k, (edge, tau)) in edges.iter().zip(formation.edge_taus()).enumerate() {
+        e.fixed_view_mut::<2, 2>(2 * edge.i, 2 * k).copy_from(&Matrix2::identity());
+        e.fixed_view_mut::<2, 2>(2 * edge.j, 2 * k).copy_from(&(-tau.transpose()));
+    }
+    e
+}
+
+/// The spectrum computed from the dense `Q` (O(n^3)); for cross-checks and small `n`.
+pub struct DenseSpectrum;
+
+impl DenseSpectrum {
+    pub fn of(q: &DMatrix<f64>) -> (Spectrum, DVector<f64>) {
+        let values = q.clone().symmetric_eigenvalues();
+        (Spectrum::from_eigenvalues(values.iter().copied()), values)
+    }
+}
+
+/// `S_i`: the product of link `tau`s along the tree path from the path's first agent, so that
+/// every configuration in the null space of the link constraints is `p_i = S_i q`.
+pub fn path_transports(formation: &Formation) -> Vec<Matrix2<f64>> {
+    let n = formation.n();
+    let mut s = vec![Matrix2::identity(); n];
+    for (e, tau) in formation.tree().edges().iter().zip(formation.edge_taus()) {
+        // p_i = tau p_j  =>  p_j = tau^T p_i.
+        s[e.j] = tau.transpose() * s[e.i];
+    }
+    s
+}
+
+/// The closed-form limit of the static laws' flow from `p0`, and the scale `alpha` of anchored
+/// laws (`p_i(inf) = alpha x_i`).
+///
+/// For the maneuver law this is the limit of the moving-frame coordinates `zeta` from `zeta(0)`
+/// (the rotated anchor makes `zeta' = -Q(R_s) zeta`); it is `None` for the other anchors, whose
+/// moving-frame flow is not that of a fixed `Q`.
+pub fn steady_state(formation: &Formation, p0: &[Vector2<f64>]) -> Option<(Vec<Vector2<f64>>, Option<f64>)> {
+    let n = formation.n();
+    match formation.law() {
+        Law::Augmented => Some(anchored_limit(formation, p0)),
+        Law::Maneuver => match formation.maneuver_anchor() {
+            ManeuverAnchor::Rotated => {
+                let chi = formation.reference().at(0.0);
+                let zeta0: Vec<_> = p0.iter().map(|p| chi.formation_from_world(*p)).collect();
+                Some(anchored_limit(formation, &zeta0))
+            }
+            ManeuverAnchor::Fixed | ManeuverAnchor::None => None,
+        },
+        Law::Rotational | Law::FreeReflection => {
+            let s = path_transports(formation);
+            let q: Vector2<f64> =
+                s.iter().zip(p0).map(|(s_k, p_k)| s_k.transpose() * p_k).sum::<Vector2<f64>>() / n as f64;
+            Some((s.iter().map(|s_i| s_i * q).collect(), None))
+        }
+    }
+}
+
+fn anchored_limit(formation: &Formation, p0: &[Vector2<f64>]) -> (Vec<Vector2<f64>>, Option<f64>) {
+    let polygon = formation.polygon();
+    let n = formation.n();
+    let alpha = (0..n).map(|k| polygon.vertex(k).dot(&p0[k])).sum::<f64>() / n as f64;
+    ((0..n).map(|i| alpha * polygon.vertex(i)).collect(), Some(alpha))
+}

@@ -1,0 +1,297 @@
+//! The control laws as per-agent local rules, and the whole-swarm velocity field built from them.
+//!
+//! Every law is a matrix-weighted Laplacian flow on the interaction tree. An agent needs only
+//! its own position, its tree neighbours' positions, the `tau` of each of its links and, if it
+//! leads, its anchor. [`AgentLaw::command`] is what an agent process evaluates every tick.
+
+use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{Polygon, j_matrix};
+use crate::group::DihedralElement;
+use crate::reference::Reference;
+use crate::tree::InteractionTree;
+
+/// Which symmetry-forcing law the agents run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Law {
+    /// `u_i = sum_j (R_ji p_j - p_i)`: converges to C_n symmetry (2-D null space).
+    Rotational,
+    /// Householder reflections swapping the ends of each link: leaves a 2-D flex.
+    FreeReflection,
+    /// Free reflections plus the leader anchored on its mirror: converges to C_nv.
+    #[default]
+    Augmented,
+    /// The augmented law in a frame that follows a reference trajectory.
+    Maneuver,
+}
+
+impl Law {
+    /// The name used in scenarios and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Law::Rotational => "rotational",
+            Law::FreeReflection => "free-reflection",
+            Law::Augmented => "augmented",
+            Law::Maneuver => "maneuver",
+        }
+    }
+
+    /// True for laws whose links carry reflections.
+    pub fn uses_reflections(self) -> bool {
+        !matches!(self, Law::Rotational)
+    }
+
+    /// True for laws with a leader anchored on its mirror line.
+    pub fn is_anchored(self) -> bool {
+        matches!(self, Law::Augmented | Law::Maneuver)
+    }
+}
+
+impl std::fmt::Display for Law {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How the leader's anchor enters the maneuvering law (see the README's erratum).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ManeuverAnchor {
+    /// `R(theta)(I - tau_l)R(theta)^T`: turns with the formation; converges to C_nv.
+    #[default]
+    Rotated,
+    /// `I - tau_l`, unrotated: right only while `theta = 0 (mod pi)`.
+    Fixed,
+    /// No anchor, the paper's block formula as printed: does not reach C_nv.
+    None,
+}
+
+/// The formation-level description of a law: polygon, tree, link `tau`s and anchor.
+#[derive(Debug, Clone)]
+pub struct Formation {
+    polygon: Polygon,
+    law: Law,
+    /// 0-based leader label.
+    leader: usize,
+    tree: InteractionTree,
+    /// `tau(g_ji)` of each tree link `(i, j)`, in the tree's edge order.
+    edge_taus: Vec<Matrix2<f64>>,
+    /// `I - tau_l` for anchored laws.
+    anchor: Option<Matrix2<f64>>,
+    maneuver_anchor: ManeuverAnchor,
+    reference: Reference,
+}
+
+impl Formation {
+    /// Builds the law on `tree` for `polygon`. `leader` is 0-based.
+    pub fn new(polygon: Polygon, law: Law, leader: usize, tree: InteractionTree) -> Self {
+        let n = polygon.n;
+        let edge_taus = tree
+            .edges()
+            .iter()
+            .map(|e| {
+                let g = if law.uses_reflections() {
+                    DihedralElement::reflection_swapping(e.i, e.j, n)
+                } else {
+                    DihedralElement::rotation_between(e.j, e.i, n)
+                };
+                g.tau(&polygon)
+            })
+            .collect();
+        let anchor = law
+            .is_anchored()
+            .then(|| Matrix2::identity() - polygon.self_reflection(leader));
+        Self {
+            polygon,
+            law,
+            leader,
+            tree,
+            edge_taus,
+            anchor,
+            maneuver_anchor: ManeuverAnchor::default(),
+            reference: Reference::default(),
+        }
+    }
+
+    /// Sets the maneuver reference and anchor treatment (used only by [`Law::Maneuver`]).
+    pub fn with_maneuver(mut self, reference: Reference, anchor: ManeuverAnchor) -> Self {
+        self.reference = reference;
+        self.maneuver_anchor = anchor;
+        self
+    }
+
+    pub fn n(&self) -> usize {
+        self.polygon.n
+    }
+    pub fn law(&self) -> Law {
+        self.law
+    }
+    pub fn polygon(&self) -> &Polygon {
+        &self.polygon
+    }
+    pub fn tree(&self) -> &InteractionTree {
+        &self.tree
+    }
+    /// 0-based leader label.
+    pub fn leader(&self) -> usize {
+        self.leader
+    }
+    /// `tau(g_ji)` per tree link, in the tree's edge order.
+    pub fn edge_taus(&self) -> &[Matrix2<f64>] {
+        &self.edge_taus
+    }
+    /// `I - tau_l` for anchored laws.
+    pub fn anchor(&self) -> Option<Matrix2<f64>> {
+        self.anchor
+    }
+    pub fn reference(&self) -> &Reference {
+        &self.reference
+    }
+    pub fn maneuver_anchor(&self) -> ManeuverAnchor {
+        self.maneuver_anchor
+    }
+
+    /// The local law of agent `i` (0-based).
+    pub fn agent_law(&self, i: usize) -> AgentLaw {
+        let mut links = Vec::with_capacity(2);
+        for (e, tau) in self.tree.edges().iter().zip(&self.edge_taus) {
+            if e.i == i {
+                links.push(Link { neighbor: e.j, tau_from_neighbor: *tau });
+            } else if e.j == i {
+                // g_ij is the inverse of g_ji; tau is orthogonal.
+                links.push(Link { neighbor: e.i, tau_from_neighbor: tau.transpose() });
+            }
+        }
+        let neighbors = links.iter().map(|l| l.neighbor).collect();
+        let anchor = if i == self.leader { self.anchor } else { None };
+        AgentLaw {
+            id: i,
+            law: self.law,
+            links,
+            neighbors,
+            anchor,
+            maneuver: (self.law == Law::Maneuver)
+                .then(|| (self.reference.clone(), self.maneuver_anchor)),
+        }
+    }
+
+    /// All agents' local laws, indexed by label.
+    pub fn agent_laws(&self) -> Vec<AgentLaw> {
+        (0..self.n()).map(|i| self.agent_law(i)).collect()
+    }
+
+    /// Forward Euler `p += dt * u(t_k, p)` for `steps` steps from `p0`, with `t_k = k dt`.
+    pub fn euler(&self, p0: &[Vector2<f64>], dt: f64, steps: u64) -> Vec<Vector2<f64>> {
+        let laws = self.agent_laws();
+        let mut p = p0.to_vec();
+        let mut u = vec![Vector2::zeros(); p.len()];
+        let mut nbr = [Vector2::zeros(); 2];
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            for (law, u_i) in laws.iter().zip(u.iter_mut()) {
+                for (slot, &j) in nbr.iter_mut().zip(law.neighbors()) {
+                    *slot = p[j];
+                }
+                *u_i = law.command(t, p[law.id()], &nbr[..law.neighbors().len()]);
+            }
+            for (p_i, u_i) in p.iter_mut().zip(&u) {
+                *p_i += dt * u_i;
+            }
+        }
+        p
+    }
+}
+
+/// One tree link seen from an agent: the neighbour and `tau(g_{neighbor -> self})`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Link {
+    neighbor: usize,
+    tau_from_neighbor: Matrix2<f64>,
+}
+
+/// What agent `i` needs to compute its command, and nothing more.
+///
+/// Built once at start-up; [`AgentLaw::command`] allocates nothing and reads only the agent's
+/// own and its neighbours' positions.
+#[derive(Debug, Clone)]
+pub struct AgentLaw {
+    id: usize,
+    law: Law,
+    links: Vec<Link>,
+    neighbors: Vec<usize>,
+    /// `I - tau_l` if this agent leads an anchored law.
+    anchor: Option<Matrix2<f64>>,
+    maneuver: Option<(Reference, ManeuverAnchor)>,
+}
+
+impl AgentLaw {
+    /// This agent's 0-based label.
+    pub fn id(&self) -> usize {
+        self.id
+    }
+
+    pub fn law(&self) -> Law {
+        self.law
+    }
+
+    /// The 0-based labels of this agent's tree neighbours (one or two), in the order
+    /// [`AgentLaw::command`] expects their positions.
+    pub fn neighbors(&self) -> &[usize] {
+        &self.neighbors
+    }
+
+    /// True if this agent carries the anchor term.
+    pub fn leads(&self) -> bool {
+        self.anchor.is_some()
+    }
+
+    /// The velocity command `u_i` at time `t` from the agent's own position and its neighbours'
+    /// positions (in the order of [`AgentLaw::neighbors`]).
+    ///
+    /// Static laws: `u_i = sum_j (tau(g_ji) p_j - p_i) - (I - tau_l) p_i [leader]`.
+    /// Maneuver: the same on `c = p - r(t)` with every `tau` turned by `R(theta(t))`, plus the
+    /// feed-forward `v(t) + (omega(t) J + alpha(t)) c_i`.
+    pub fn command(
+        &self,
+        t: f64,
+        p_self: Vector2<f64>,
+        p_neighbors: &[Vector2<f64>],
+    ) -> Vector2<f64> {
+        match &self.maneuver {
+            None => {
+                let mut u = Vector2::zeros();
+                for (link, p_j) in self.links.iter().zip(p_neighbors) {
+                    u += link.tau_from_neighbor * p_j - p_self;
+                }
+                if let Some(a) = self.anchor {
+                    u -= a * p_self;
+                }
+                u
+            }
+            Some((reference, anchor_kind)) => {
+                let chi = reference.at(t);
+                let world_from_formation = chi.world_from_formation_rotation();
+                let c_self = p_self - chi.r;
+                let mut u = Vector2::zeros();
+                for (link, p_j) in self.links.iter().zip(p_neighbors) {
+                    let tau_in_world =
+                        world_from_formation * link.tau_from_neighbor * world_from_formation.transpose();
+                    u += tau_in_world * (p_j - chi.r) - c_self;
+                }
+                if let Some(a) = self.anchor {
+                    let a_in_world = match anchor_kind {
+                        ManeuverAnchor::Rotated => {
+                            world_from_formation * a * world_from_formation.transpose()
+                        }
+                        ManeuverAnchor::Fixed => a,
+                        ManeuverAnchor::None => Matrix2::zeros(),
+                    };
+                    u -= a_in_world * c_self;
+                }
+                u + chi.v + (chi.omega * j_matrix() + chi.alpha * Matrix2::identity()) * c_self
+            }
+        }
+    }
+}

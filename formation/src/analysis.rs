@@ -35,7 +35,11 @@ impl Spectrum {
         let tol = NULL_TOLERANCE * lambda_max.max(1.0);
         let null_dim = values.iter().filter(|v| v.abs() <= tol).count();
         let lambda_min = values.iter().copied().find(|v| *v > tol).unwrap_or(0.0);
-        Self { null_dim, lambda_min, lambda_max }
+        Self {
+            null_dim,
+            lambda_min,
+            lambda_max,
+        }
     }
 
     /// Forward-Euler stability limit `2 / lambda_max`.
@@ -105,8 +109,10 @@ pub fn incidence_matrix(formation: &Formation) -> DMatrix<f64> {
     let edges = formation.tree().edges();
     let mut e = DMatrix::<f64>::zeros(2 * n, 2 * edges.len());
     for (k, (edge, tau)) in edges.iter().zip(formation.edge_taus()).enumerate() {
-        e.fixed_view_mut::<2, 2>(2 * edge.i, 2 * k).copy_from(&Matrix2::identity());
-        e.fixed_view_mut::<2, 2>(2 * edge.j, 2 * k).copy_from(&(-tau.transpose()));
+        e.fixed_view_mut::<2, 2>(2 * edge.i, 2 * k)
+            .copy_from(&Matrix2::identity());
+        e.fixed_view_mut::<2, 2>(2 * edge.j, 2 * k)
+            .copy_from(&(-tau.transpose()));
     }
     e
 }
@@ -139,7 +145,10 @@ pub fn path_transports(formation: &Formation) -> Vec<Matrix2<f64>> {
 /// For the maneuver law this is the limit of the moving-frame coordinates `zeta` from `zeta(0)`
 /// (the rotated anchor makes `zeta' = -Q(R_s) zeta`); it is `None` for the other anchors, whose
 /// moving-frame flow is not that of a fixed `Q`.
-pub fn steady_state(formation: &Formation, p0: &[Vector2<f64>]) -> Option<(Vec<Vector2<f64>>, Option<f64>)> {
+pub fn steady_state(
+    formation: &Formation,
+    p0: &[Vector2<f64>],
+) -> Option<(Vec<Vector2<f64>>, Option<f64>)> {
     let n = formation.n();
     match formation.law() {
         Law::Augmented => Some(anchored_limit(formation, p0)),
@@ -153,8 +162,12 @@ pub fn steady_state(formation: &Formation, p0: &[Vector2<f64>]) -> Option<(Vec<V
         },
         Law::Rotational | Law::FreeReflection => {
             let s = path_transports(formation);
-            let q: Vector2<f64> =
-                s.iter().zip(p0).map(|(s_k, p_k)| s_k.transpose() * p_k).sum::<Vector2<f64>>() / n as f64;
+            let q: Vector2<f64> = s
+                .iter()
+                .zip(p0)
+                .map(|(s_k, p_k)| s_k.transpose() * p_k)
+                .sum::<Vector2<f64>>()
+                / n as f64;
             Some((s.iter().map(|s_i| s_i * q).collect(), None))
         }
     }
@@ -164,5 +177,8 @@ fn anchored_limit(formation: &Formation, p0: &[Vector2<f64>]) -> (Vec<Vector2<f6
     let polygon = formation.polygon();
     let n = formation.n();
     let alpha = (0..n).map(|k| polygon.vertex(k).dot(&p0[k])).sum::<f64>() / n as f64;
-    ((0..n).map(|i| alpha * polygon.vertex(i)).collect(), Some(alpha))
+    (
+        (0..n).map(|i| alpha * polygon.vertex(i)).collect(),
+        Some(alpha),
+    )
 }

@@ -75,7 +75,11 @@ mod tests {
         let mut out = Vec::new();
         for n in [3, 4, 5, 6, 7, 12] {
             for orientation in [Orientation::Ccw, Orientation::Cw] {
-                out.push(Polygon { n, phi0: 0.3, orientation });
+                out.push(Polygon {
+                    n,
+                    phi0: 0.3,
+                    orientation,
+                });
             }
         }
         out

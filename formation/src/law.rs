@@ -158,10 +158,16 @@ impl Formation {
         let mut links = Vec::with_capacity(2);
         for (e, tau) in self.tree.edges().iter().zip(&self.edge_taus) {
             if e.i == i {
-                links.push(Link { neighbor: e.j, tau_from_neighbor: *tau });
+                links.push(Link {
+                    neighbor: e.j,
+                    tau_from_neighbor: *tau,
+                });
             } else if e.j == i {
                 // g_ij is the inverse of g_ji; tau is orthogonal.
-                links.push(Link { neighbor: e.i, tau_from_neighbor: tau.transpose() });
+                links.push(Link {
+                    neighbor: e.i,
+                    tau_from_neighbor: tau.transpose(),
+                });
             }
         }
         let neighbors = links.iter().map(|l| l.neighbor).collect();
@@ -276,8 +282,9 @@ impl AgentLaw {
                 let c_self = p_self - chi.r;
                 let mut u = Vector2::zeros();
                 for (link, p_j) in self.links.iter().zip(p_neighbors) {
-                    let tau_in_world =
-                        world_from_formation * link.tau_from_neighbor * world_from_formation.transpose();
+                    let tau_in_world = world_from_formation
+                        * link.tau_from_neighbor
+                        * world_from_formation.transpose();
                     u += tau_in_world * (p_j - chi.r) - c_self;
                 }
                 if let Some(a) = self.anchor {

@@ -40,7 +40,9 @@ impl SymmetryMeter {
                 .map(|(e, tau)| (e.i, e.j, *tau))
                 .collect(),
             self_reflections: (0..n).map(|i| polygon.self_reflection(i)).collect(),
-            group: DihedralElement::all(n).map(|g| (g, g.tau(polygon))).collect(),
+            group: DihedralElement::all(n)
+                .map(|g| (g, g.tau(polygon)))
+                .collect(),
         }
     }
 
@@ -63,6 +65,10 @@ impl SymmetryMeter {
                 cnv_full = cnv_full.max((tau * p_i - p[g.act(i, self.n)]).norm());
             }
         }
-        Symmetry { edge_max, self_max, cnv_full }
+        Symmetry {
+            edge_max,
+            self_max,
+            cnv_full,
+        }
     }
 }

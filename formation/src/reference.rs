@@ -196,7 +196,11 @@ mod tests {
 
     #[test]
     fn zero_frequency_is_the_linear_limit() {
-        let r = Reference { v1: [1.0, 0.0], nu: 0.0, ..Reference::default() };
+        let r = Reference {
+            v1: [1.0, 0.0],
+            nu: 0.0,
+            ..Reference::default()
+        };
         assert!((r.at(2.0).r - Vector2::new(2.0, 0.0)).norm() < 1e-15);
     }
 }

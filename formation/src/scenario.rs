@@ -162,7 +162,10 @@ impl Default for Scenario {
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     #[error("cannot read scenario file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("scenario file {path} is not a valid scenario: {message}")]
     Parse { path: String, message: String },
     #[error("{field}: {reason}")]
@@ -179,7 +182,10 @@ impl ScenarioError {
     }
 
     fn invalid(field: &'static str, reason: impl Into<String>) -> Self {
-        ScenarioError::Invalid { field, reason: reason.into() }
+        ScenarioError::Invalid {
+            field,
+            reason: reason.into(),
+        }
     }
 }
 
@@ -208,7 +214,10 @@ impl TickFault {
         if agent == 0 || agent > n {
             return Err(format!("agent {agent} in `{text}` is outside 1..={n}"));
         }
-        Ok(Self { agent: agent - 1, tick })
+        Ok(Self {
+            agent: agent - 1,
+            tick,
+        })
     }
 }
 
@@ -227,7 +236,10 @@ fn finite(field: &'static str, v: f64) -> Result<(), ScenarioError> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(ScenarioError::invalid(field, format!("must be a finite number, got {v}")))
+        Err(ScenarioError::invalid(
+            field,
+            format!("must be a finite number, got {v}"),
+        ))
     }
 }
 
@@ -236,7 +248,10 @@ fn positive(field: &'static str, v: f64) -> Result<(), ScenarioError> {
     if v > 0.0 {
         Ok(())
     } else {
-        Err(ScenarioError::invalid(field, format!("must be > 0, got {v}")))
+        Err(ScenarioError::invalid(
+            field,
+            format!("must be > 0, got {v}"),
+        ))
     }
 }
 
@@ -275,7 +290,11 @@ impl Scenario {
         if !N_RANGE.contains(&n) {
             return Err(ScenarioError::invalid(
                 "n",
-                format!("must be in {}..={}, got {n}", N_RANGE.start(), N_RANGE.end()),
+                format!(
+                    "must be in {}..={}, got {n}",
+                    N_RANGE.start(),
+                    N_RANGE.end()
+                ),
             ));
         }
         if self.leader == 0 || self.leader > n {
@@ -298,7 +317,10 @@ impl Scenario {
                 if points.len() != n {
                     return Err(ScenarioError::invalid(
                         "initial",
-                        format!("needs one [x, y] per agent: {n} positions, got {}", points.len()),
+                        format!(
+                            "needs one [x, y] per agent: {n} positions, got {}",
+                            points.len()
+                        ),
                     ));
                 }
                 if let Some((i, p)) = points
@@ -320,19 +342,31 @@ impl Scenario {
         positive("max_command_age_ms", self.max_command_age_ms)?;
         positive("max_speed", self.max_speed)?;
         if self.agent_timeout_ms == 0 {
-            return Err(ScenarioError::invalid("agent_timeout_ms", "must be at least 1"));
+            return Err(ScenarioError::invalid(
+                "agent_timeout_ms",
+                "must be at least 1",
+            ));
         }
         if self.startup_timeout_ms == 0 {
-            return Err(ScenarioError::invalid("startup_timeout_ms", "must be at least 1"));
+            return Err(ScenarioError::invalid(
+                "startup_timeout_ms",
+                "must be at least 1",
+            ));
         }
         if self.restart_backoff_max_ms < self.restart_backoff_ms {
             return Err(ScenarioError::invalid(
                 "restart_backoff_max_ms",
-                format!("must be >= restart_backoff_ms ({})", self.restart_backoff_ms),
+                format!(
+                    "must be >= restart_backoff_ms ({})",
+                    self.restart_backoff_ms
+                ),
             ));
         }
         if self.chaos_kill_every_ms == Some(0) {
-            return Err(ScenarioError::invalid("chaos_kill_every_ms", "must be at least 1"));
+            return Err(ScenarioError::invalid(
+                "chaos_kill_every_ms",
+                "must be at least 1",
+            ));
         }
         let parse_faults = |field: &'static str, list: &[String]| {
             list.iter()
@@ -342,7 +376,11 @@ impl Scenario {
         let kills = parse_faults("kill", &self.kill)?;
         let hangs = parse_faults("hang", &self.hang)?;
 
-        let polygon = Polygon { n, phi0: self.phi0, orientation: self.orientation };
+        let polygon = Polygon {
+            n,
+            phi0: self.phi0,
+            orientation: self.orientation,
+        };
         let formation = Formation::new(polygon, self.law, self.leader - 1, tree)
             .with_maneuver(self.reference.clone(), self.maneuver_anchor);
         let spectrum = spectrum(&formation);
@@ -358,7 +396,14 @@ impl Scenario {
                 ),
             ));
         }
-        Ok(Setup { scenario: self.clone(), formation, initial, spectrum, kills, hangs })
+        Ok(Setup {
+            scenario: self.clone(),
+            formation,
+            initial,
+            spectrum,
+            kills,
+            hangs,
+        })
     }
 
     fn validate_reference(&self) -> Result<(), ScenarioError> {
@@ -368,7 +413,10 @@ impl Scenario {
             r.alpha0, r.alpha1, r.nu,
         ];
         if numbers.iter().any(|v| !v.is_finite()) {
-            return Err(ScenarioError::invalid("reference", "every number must be finite"));
+            return Err(ScenarioError::invalid(
+                "reference",
+                "every number must be finite",
+            ));
         }
         positive("reference.s0", r.s0)?;
         if !r.segments.is_empty() && !r.harmonic_rates_are_zero() {
@@ -386,7 +434,10 @@ impl Scenario {
             if !ok {
                 return Err(ScenarioError::invalid(
                     "reference.segments",
-                    format!("segment {}: duration must be > 0 and every rate finite", k + 1),
+                    format!(
+                        "segment {}: duration must be > 0 and every rate finite",
+                        k + 1
+                    ),
                 ));
             }
         }
@@ -398,6 +449,11 @@ impl Scenario {
 pub fn random_positions(n: usize, seed: u64, spread: f64) -> Vec<Vector2<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
-        .map(|_| Vector2::new(rng.random_range(-spread..=spread), rng.random_range(-spread..=spread)))
+        .map(|_| {
+            Vector2::new(
+                rng.random_range(-spread..=spread),
+                rng.random_range(-spread..=spread),
+            )
+        })
         .collect()
 }

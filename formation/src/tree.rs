@@ -14,7 +14,9 @@ pub struct Edge {
 /// Why a removed edge does not define an interaction tree.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum TreeError {
-    #[error("[{0}, {1}] is not an edge of C_{2}: its ends must be neighbours on the cycle, in 1..={2}")]
+    #[error(
+        "[{0}, {1}] is not an edge of C_{2}: its ends must be neighbours on the cycle, in 1..={2}"
+    )]
     NotACycleEdge(usize, usize, usize),
 }
 
@@ -46,10 +48,7 @@ impl InteractionTree {
         };
         let start = (lo + 1) % n;
         let path: Vec<usize> = (0..n).map(|k| (start + k) % n).collect();
-        let edges = path
-            .windows(2)
-            .map(|w| Edge { i: w[0], j: w[1] })
-            .collect();
+        let edges = path.windows(2).map(|w| Edge { i: w[0], j: w[1] }).collect();
         Ok(Self { n, edges, path })
     }
 

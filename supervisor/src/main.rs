@@ -1,1 +1,44 @@
-fn main() {}
+//! `supervisor`: the one command a user runs.
+
+mod analyze;
+mod cli;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use formation::ScenarioError;
+
+/// Symmetry-based formation control of a robot swarm, run as real OS processes over shared memory.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print what the theory says of a scenario: spectrum, Euler limit, closed-form steady state.
+    Analyze(analyze::AnalyzeArgs),
+}
+
+/// Exit code for input the user can fix (bad scenario, bad flag).
+const EXIT_BAD_INPUT: u8 = 2;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Analyze(args) => analyze::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<ScenarioError>().is_some() {
+                ExitCode::from(EXIT_BAD_INPUT)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}

@@ -6,7 +6,8 @@
 //! The spectrum is computed from the tree's structure rather than from the dense `2n x 2n`
 //! matrix: on a tree with orthogonal link weights, `D^T Q D = L ⊗ I_2 (+ e_l e_l^T ⊗ 2 m m^T)`
 //! with `D = diag(S_i)` (the products of `tau` along the path), so after one global rotation the
-//! spectrum is that of the scalar path Laplacian `L` and of `L + 2 e_l e_l^T`. [`DenseSpectrum`]
+//! spectrum is that of the scalar path Laplacian `L` (closed form) and of the tridiagonal
+//! `L + 2 e_l e_l^T` (Sturm bisection). [`DenseSpectrum`]
 //! computes the same figures from `Q` itself, for cross-checks.
 
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
@@ -53,32 +54,110 @@ impl Spectrum {
     }
 }
 
-/// The spectrum of the law's `Q` from the tree structure (O(n^2) at most, no `2n x 2n` matrix).
+/// The spectrum of the law's `Q` from the tree structure, in O(n) per eigenvalue sought.
 pub fn spectrum(formation: &Formation) -> Spectrum {
     let n = formation.n();
-    let path_laplacian = |extra_at: Option<usize>| {
-        let mut l = DMatrix::<f64>::zeros(n, n);
-        for k in 0..n.saturating_sub(1) {
-            l[(k, k)] += 1.0;
-            l[(k + 1, k + 1)] += 1.0;
-            l[(k, k + 1)] = -1.0;
-            l[(k + 1, k)] = -1.0;
-        }
-        if let Some(m) = extra_at {
-            l[(m, m)] += 2.0;
-        }
-        l
+    // The path Laplacian's spectrum is known in closed form: 2 - 2 cos(k pi / n).
+    let plain: Vec<f64> = (0..n)
+        .map(|k| 2.0 - 2.0 * (std::f64::consts::PI * k as f64 / n as f64).cos())
+        .collect();
+    let plain_max = plain.iter().copied().fold(0.0, f64::max);
+    let plain_spectrum = Spectrum::from_eigenvalues(plain.iter().copied());
+    if !formation.law().is_anchored() {
+        // L ⊗ I_2: every eigenvalue twice.
+        return Spectrum {
+            null_dim: 2 * plain_spectrum.null_dim,
+            ..plain_spectrum
+        };
+    }
+    // L + 2 e_m e_m^T, tridiagonal: Sturm counts and bisection for what is needed.
+    let m = formation.tree().path_index(formation.leader());
+    let mut diag: Vec<f64> = (0..n)
+        .map(|k| if k == 0 || k == n - 1 { 1.0 } else { 2.0 })
+        .collect();
+    diag[m] += 2.0;
+    let anchored = Tridiagonal {
+        diag,
+        off: vec![-1.0; n - 1],
     };
-    // The path Laplacian's spectrum is known in closed form.
-    let plain = (0..n).map(|k| 2.0 - 2.0 * (std::f64::consts::PI * k as f64 / n as f64).cos());
-    let values: Vec<f64> = if formation.law().is_anchored() {
-        let m = formation.tree().path_index(formation.leader());
-        let anchored = path_laplacian(Some(m)).symmetric_eigenvalues();
-        plain.chain(anchored.iter().copied()).collect()
+    let anchored_max = anchored.kth_eigenvalue(n - 1);
+    let lambda_max = plain_max.max(anchored_max);
+    let tol = NULL_TOLERANCE * lambda_max.max(1.0);
+    let anchored_null = anchored.count_below(tol);
+    let anchored_min = if anchored_null < n {
+        anchored.kth_eigenvalue(anchored_null)
     } else {
-        plain.clone().chain(plain).collect()
+        0.0
     };
-    Spectrum::from_eigenvalues(values)
+    let plain_min = plain_spectrum.lambda_min;
+    let lambda_min = match (plain_min > tol, anchored_min > tol) {
+        (true, true) => plain_min.min(anchored_min),
+        (true, false) => plain_min,
+        (false, true) => anchored_min,
+        (false, false) => 0.0,
+    };
+    Spectrum {
+        null_dim: plain_spectrum.null_dim + anchored_null,
+        lambda_min,
+        lambda_max,
+    }
+}
+
+/// A symmetric tridiagonal matrix, for Sturm-sequence eigenvalue bisection.
+struct Tridiagonal {
+    diag: Vec<f64>,
+    off: Vec<f64>,
+}
+
+impl Tridiagonal {
+    /// Number of eigenvalues strictly below `x` (Sturm count of the LDL^T pivots).
+    fn count_below(&self, x: f64) -> usize {
+        let mut count = 0;
+        let mut pivot = 1.0;
+        for (k, a) in self.diag.iter().enumerate() {
+            let coupling = if k == 0 {
+                0.0
+            } else {
+                self.off[k - 1] * self.off[k - 1] / pivot
+            };
+            pivot = a - x - coupling;
+            if pivot == 0.0 {
+                pivot = -f64::EPSILON * (a.abs() + x.abs() + 1.0);
+            }
+            if pivot < 0.0 {
+                count += 1;
+            }
+        }
+        count
+    }
+
+    /// The `k`-th smallest eigenvalue (0-based), by bisection inside the Gershgorin bounds.
+    fn kth_eigenvalue(&self, k: usize) -> f64 {
+        let n = self.diag.len();
+        let radius = |i: usize| {
+            let left = if i > 0 { self.off[i - 1].abs() } else { 0.0 };
+            let right = if i + 1 < n { self.off[i].abs() } else { 0.0 };
+            left + right
+        };
+        let mut lo = (0..n)
+            .map(|i| self.diag[i] - radius(i))
+            .fold(f64::INFINITY, f64::min);
+        let mut hi = (0..n)
+            .map(|i| self.diag[i] + radius(i))
+            .fold(f64::NEG_INFINITY, f64::max);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            if self.count_below(mid) > k {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
 }
 
 /// The block formula: `[Q]_ii = d(i) I (+ I - tau_l)`, `[Q]_ij = -tau(g_ji)`, `[Q]_ji = -tau(g_ji)^T`.

@@ -19,6 +19,7 @@ pub enum Law {
     /// `u_i = sum_j (R_ji p_j - p_i)`: converges to C_n symmetry (2-D null space).
     Rotational,
     /// Householder reflections swapping the ends of each link: leaves a 2-D flex.
+    #[serde(alias = "free_reflection")]
     FreeReflection,
     /// Free reflections plus the leader anchored on its mirror: converges to C_nv.
     #[default]

@@ -1,0 +1,145 @@
+//! Scenario parsing and validation: every bad input is refused with the field named.
+
+use formation::{Law, Scenario, ScenarioError};
+
+fn field_of(toml: &str) -> Option<&'static str> {
+    match Scenario::from_toml(toml).and_then(|s| s.build()) {
+        Ok(_) => None,
+        Err(e) => Some(e.field().unwrap_or("<parse>")),
+    }
+}
+
+#[test]
+fn defaults_are_the_paper_c6v_example() {
+    let s = Scenario::from_toml("").unwrap();
+    assert_eq!(s, Scenario::default());
+    let setup = s.build().unwrap();
+    assert_eq!(setup.formation.n(), 6);
+    assert_eq!(setup.formation.law(), Law::Augmented);
+    assert_eq!(setup.formation.leader(), 0);
+    assert_eq!(s.removed_edge(), [6, 1]);
+    assert_eq!(setup.initial.len(), 6);
+    // Reproducible random initial positions within the spread.
+    let again = Scenario::default().build().unwrap();
+    assert_eq!(setup.initial, again.initial);
+    assert!(
+        setup
+            .initial
+            .iter()
+            .all(|p| p.x.abs() <= 5.0 && p.y.abs() <= 5.0)
+    );
+    let other_seed = Scenario {
+        seed: 2,
+        ..Scenario::default()
+    }
+    .build()
+    .unwrap();
+    assert_ne!(setup.initial, other_seed.initial);
+}
+
+#[test]
+fn the_documented_example_parses() {
+    let toml = r#"
+n = 6
+law = "augmented"
+leader = 1
+removed_edge = [6, 1]
+phi0 = 0.0
+orientation = "ccw"
+dt = 0.05
+steps = 3000
+allow_unstable = false
+initial = [[1.0, 2.0], [3.0, -1.0], [-2.0, 0.5], [0.0, 1.0], [2.5, 2.5], [-1.0, -3.0]]
+"#;
+    let setup = Scenario::from_toml(toml).unwrap().build().unwrap();
+    assert_eq!(setup.initial[1].x, 3.0);
+}
+
+#[test]
+fn bad_scenarios_name_their_field() {
+    let cases: &[(&str, &str)] = &[
+        ("n = 2", "n"),
+        ("n = 1025", "n"),
+        ("leader = 0", "leader"),
+        ("leader = 7", "leader"),
+        ("removed_edge = [1, 3]", "removed_edge"),
+        ("removed_edge = [6, 7]", "removed_edge"),
+        ("initial = [[0.0, 0.0]]", "initial"),
+        (
+            "n = 3\ninitial = [[0.0, 0.0], [1.0, 1.0], [1.0, nan]]",
+            "initial",
+        ),
+        (
+            "n = 3\ninitial = [[0.0, 0.0], [1.0, 1.0], [1.0, inf]]",
+            "initial",
+        ),
+        ("phi0 = nan", "phi0"),
+        ("dt = 0.0", "dt"),
+        ("dt = -0.1", "dt"),
+        ("dt = nan", "dt"),
+        ("steps = 0", "steps"),
+        ("dt = 0.6", "dt"),
+        ("spread = 0.0", "spread"),
+        ("rate_hz = 0.0", "rate_hz"),
+        ("agent_timeout_ms = 0", "agent_timeout_ms"),
+        ("max_speed = -1.0", "max_speed"),
+        ("kill = [\"9@10\"]", "kill"),
+        ("kill = [\"x@10\"]", "kill"),
+        ("hang = [\"2\"]", "hang"),
+        ("law = \"maneuver\"\n[reference]\ns0 = 0.0", "reference.s0"),
+        (
+            "law = \"maneuver\"\n[reference]\nv0 = [1.0, 0.0]\n[[reference.segments]]\nduration = 1.0",
+            "reference.segments",
+        ),
+        (
+            "[[reference.segments]]\nduration = -1.0",
+            "reference.segments",
+        ),
+    ];
+    for (toml, field) in cases {
+        assert_eq!(field_of(toml), Some(*field), "scenario `{toml}`");
+    }
+}
+
+#[test]
+fn unstable_dt_is_accepted_only_when_asked() {
+    assert_eq!(field_of("dt = 0.6"), Some("dt"));
+    assert_eq!(field_of("dt = 0.6\nallow_unstable = true"), None);
+    let e = Scenario::from_toml("dt = 0.6")
+        .unwrap()
+        .build()
+        .unwrap_err();
+    assert!(e.to_string().contains("dt_max"), "{e}");
+}
+
+#[test]
+fn unknown_keys_and_bad_types_are_refused() {
+    for toml in [
+        "speed = 3",
+        "n = \"six\"",
+        "law = \"spiral\"",
+        "orientation = \"up\"",
+        "[reference]\nfoo = 1",
+    ] {
+        match Scenario::from_toml(toml) {
+            Err(ScenarioError::Parse { message, .. }) => assert!(!message.is_empty()),
+            other => panic!("`{toml}` was accepted: {other:?}"),
+        }
+    }
+    let e = Scenario::from_toml("speed = 3").unwrap_err().to_string();
+    assert!(e.contains("speed"), "{e}");
+}
+
+#[test]
+fn odd_n_and_every_leader_build() {
+    for n in [3, 5, 7, 1023] {
+        for leader in [1, n / 2 + 1, n] {
+            let s = Scenario {
+                n,
+                leader,
+                ..Scenario::default()
+            };
+            assert!(s.build().is_ok(), "n={n} leader={leader}");
+        }
+    }
+}

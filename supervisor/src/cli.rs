@@ -105,6 +105,15 @@ pub struct ScenarioArgs {
     pub kill_plant: Option<u64>,
 }
 
+/// Parses `A,B` (two 1-based agents) for `--removed-edge`.
+fn parse_edge(text: &str) -> Result<[usize; 2], String> {
+    let parse = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("`{v}` is not an agent number"));
+    match text.split_once(',') {
+        Some((a, b)) => Ok([parse(a)?, parse(b)?]),
+        None => Err(format!("`{text}` is not A,B (two agents, e.g. 6,1)")),
+    }
+}
+
 macro_rules! value_enum_of {
     ($arg:ident => $target:ty { $($variant:ident),+ $(,)? }) => {
         #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -152,10 +161,8 @@ impl ScenarioArgs {
         );
         set!(restart_backoff_max_ms, startup_timeout_ms, chaos_seed);
         set!(law, orientation, mode, restart, maneuver_anchor);
-        if let Some(edge) = &self.removed_edge {
-            if let [a, b] = edge[..] {
-                s.removed_edge = Some([a, b]);
-            }
+        if self.removed_edge.is_some() {
+            s.removed_edge = self.removed_edge;
         }
         if self.allow_unstable {
             s.allow_unstable = true;

@@ -1,1 +1,37 @@
+//! The wire contract shared by `plant`, `agent` and `supervisor`.
+//!
+//! Everything two processes must agree on lives here and nowhere else:
+//!
+//! - [`namespace`]: the per-run iceoryx2 namespace (a config prefix), so parallel runs never see
+//!   each other, and the cleanup that removes every shared-memory file a run left;
+//! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
+//! - [`services`]: service names, limits sized from `n`, and typed constructors of every port;
+//! - [`wake`]: how a process waits for the next message and how it wakes the waiters
+//!   (poll cooperatively, then block on an iceoryx2 event) behind one small abstraction;
+//! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
+//! - [`clock`]: the system-wide monotonic clock used for timestamps across processes.
+//!
+//! The data flow of one tick: the plant publishes the state (`2n` positions with a
+//! [`payload::StateHeader`]) and rings the state doorbell; each agent reads its own and its
+//! neighbours' positions, publishes one [`payload::Command`] and rings the command doorbell; the
+//! plant integrates and publishes one telemetry record ([`payload::TelemetryHeader`] with one
+//! [`payload::AgentTelemetry`] per agent) for the supervisor.
 
+pub mod clock;
+pub mod namespace;
+pub mod payload;
+pub mod services;
+pub mod signals;
+pub mod wake;
+
+pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
+pub use payload::{AgentTelemetry, Command, CommandKind, StateHeader, TelemetryHeader};
+pub use services::{Bus, Limits, OpenError, ReceiveError, SendError};
+pub use wake::{Doorbell, RingError, Wait, WaitError, WaitPolicy, Waiter};
+
+/// Sets iceoryx2's log level to `Warn`, unless `IOX2_LOG_LEVEL` says otherwise.
+///
+/// iceoryx2 logs at `Info` by default, which is noise for a user of the runtime.
+pub fn init_logging() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+}

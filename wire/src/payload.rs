@@ -1,0 +1,202 @@
+//! The payload types on the wire. All are `#[repr(C)]`, plain old data, with a stable
+//! `#[type_name]` so that separately built binaries agree on them.
+//!
+//! Fields that another process writes are never trusted: enumerations travel as `u32` with
+//! accessor methods that return `None` for unknown values, and labels are checked against `n`
+//! by the reader.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The user header of a state sample. The payload is a `[f64]` slice of `2n` numbers:
+/// `x_1, y_1, x_2, y_2, ...` (agent `i`, 0-based, at `2i` and `2i + 1`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.StateHeader")]
+pub struct StateHeader {
+    /// The tick `k` of these positions.
+    pub tick: u64,
+    /// `t = k * dt`, computed by the plant; agents evaluate their law at this time.
+    pub t: f64,
+    /// [`crate::clock::monotonic_ns`] when the plant published the sample.
+    pub published_ns: u64,
+    /// The plant's incarnation; a restarted plant publishes with a higher one.
+    pub epoch: u32,
+    /// [`StateHeader::FINAL`], [`StateHeader::STOPPED`].
+    pub flags: u32,
+    /// Number of agents.
+    pub n: u32,
+    pub reserved: u32,
+}
+
+impl StateHeader {
+    /// The last state of the run: agents exit when they see it, without answering.
+    pub const FINAL: u32 = 1;
+    /// Set with [`StateHeader::FINAL`] when the run was stopped before its last tick.
+    pub const STOPPED: u32 = 2;
+
+    pub fn is_final(&self) -> bool {
+        self.flags & Self::FINAL != 0
+    }
+    pub fn is_stopped(&self) -> bool {
+        self.flags & Self::STOPPED != 0
+    }
+}
+
+/// What a [`Command`] carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandKind {
+    /// The velocity command answering state `tick`.
+    Velocity,
+    /// "I am connected and waiting for the state" (sent until the first state arrives).
+    Hello,
+}
+
+/// An agent's message to the plant.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.Command")]
+pub struct Command {
+    /// The tick of the state this command answers.
+    pub tick: u64,
+    /// The velocity `u_i`.
+    pub u: [f64; 2],
+    /// [`crate::clock::monotonic_ns`] when the agent sent it.
+    pub sent_ns: u64,
+    /// The sender, 0-based.
+    pub agent: u32,
+    /// [`Command::VELOCITY`] or [`Command::HELLO`].
+    pub kind: u32,
+    /// The plant epoch of the state this command answers.
+    pub epoch: u32,
+    /// The sender's process id.
+    pub pid: u32,
+}
+
+impl Command {
+    pub const VELOCITY: u32 = 0;
+    pub const HELLO: u32 = 1;
+
+    /// The kind, or `None` for a value this build does not know.
+    pub fn kind(&self) -> Option<CommandKind> {
+        match self.kind {
+            Self::VELOCITY => Some(CommandKind::Velocity),
+            Self::HELLO => Some(CommandKind::Hello),
+            _ => None,
+        }
+    }
+}
+
+/// The user header of one telemetry record, published by the plant once per tick.
+/// The payload is a `[AgentTelemetry]` slice of `n` entries.
+///
+/// Counters ending in `_total` are cumulative since the plant started, so a reader that misses
+/// records still gets them right from the latest one.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.TelemetryHeader")]
+pub struct TelemetryHeader {
+    /// The tick this record describes (the state of tick `tick` and the commands answering it).
+    pub tick: u64,
+    /// When the state of `tick` was published ([`crate::clock::monotonic_ns`]).
+    pub published_ns: u64,
+    /// State published -> last command of the tick in, or [`TelemetryHeader::NONE`] when some
+    /// command never came in time.
+    pub cycle_ns: u64,
+    /// Time since the previous tick's state was published, or [`TelemetryHeader::NONE`] for the
+    /// first tick.
+    pub period_ns: u64,
+    /// Realtime: how late the state was published against its schedule; lockstep: 0.
+    pub late_ns: u64,
+    /// Ticks in which at least one agent's command was missing, stale or rejected (its `u` = 0).
+    pub degraded_ticks_total: u64,
+    /// Realtime: ticks whose commands were not all in before the next tick.
+    pub deadline_misses_total: u64,
+    /// Commands refused (non-finite or faster than `max_speed`).
+    pub rejected_total: u64,
+    /// Realtime: per-agent uses of a command older than `max_command_age_ms`, or of none.
+    pub stale_total: u64,
+    /// The plant's incarnation.
+    pub epoch: u32,
+    /// [`TelemetryHeader::FINAL`].
+    pub flags: u32,
+    /// Agents whose command for this tick was used.
+    pub answered: u32,
+    /// Agents that said hello to this plant.
+    pub connected: u32,
+}
+
+impl TelemetryHeader {
+    /// No value (a duration that was not measured).
+    pub const NONE: u64 = u64::MAX;
+    /// The last record of the run.
+    pub const FINAL: u32 = 1;
+
+    pub fn is_final(&self) -> bool {
+        self.flags & Self::FINAL != 0
+    }
+}
+
+/// One agent's part of a telemetry record.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.AgentTelemetry")]
+pub struct AgentTelemetry {
+    /// State published -> this agent's command for the tick in, in ns (saturated), or
+    /// [`AgentTelemetry::NONE`] if it did not come in time.
+    pub latency_ns: u32,
+    /// Velocity commands of this agent the plant has used so far.
+    pub commands_total: u32,
+}
+
+impl AgentTelemetry {
+    pub const NONE: u32 = u32::MAX;
+
+    /// A latency in ns, saturated below [`AgentTelemetry::NONE`].
+    pub fn latency_from_ns(ns: u64) -> u32 {
+        u32::try_from(ns)
+            .unwrap_or(Self::NONE - 1)
+            .min(Self::NONE - 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_are_stable() {
+        // SAFETY: type_name only returns the string given in #[type_name].
+        unsafe {
+            assert_eq!(StateHeader::type_name(), "formation.StateHeader");
+            assert_eq!(Command::type_name(), "formation.Command");
+            assert_eq!(TelemetryHeader::type_name(), "formation.TelemetryHeader");
+            assert_eq!(AgentTelemetry::type_name(), "formation.AgentTelemetry");
+        }
+    }
+
+    #[test]
+    fn unknown_command_kind_is_none() {
+        let c = Command {
+            kind: 7,
+            ..Command::default()
+        };
+        assert_eq!(c.kind(), None);
+        assert_eq!(
+            Command {
+                kind: Command::HELLO,
+                ..c
+            }
+            .kind(),
+            Some(CommandKind::Hello)
+        );
+    }
+
+    #[test]
+    fn latency_saturates() {
+        assert_eq!(AgentTelemetry::latency_from_ns(5), 5);
+        assert_eq!(
+            AgentTelemetry::latency_from_ns(u64::MAX),
+            AgentTelemetry::NONE - 1
+        );
+    }
+}

@@ -1,0 +1,385 @@
+//! Service names, limits sized from `n`, and typed constructors of every port.
+//!
+//! | service | pattern | payload | writers -> readers |
+//! |---|---|---|---|
+//! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> agents, supervisor |
+//! | [`STATE_READY`] | event | - | plant -> agents |
+//! | [`COMMANDS`] | publish-subscribe | [`Command`] | agents -> plant |
+//! | [`COMMAND_READY`] | event | - | agents -> plant |
+//! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
+//!
+//! Every process opens the services with the same [`Limits::for_n`]; the supervisor creates
+//! them before it starts any child, so the limits are the run's from the first port on.
+
+use iceoryx2::node::NodeBuilder;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use thiserror::Error;
+
+use crate::namespace::Namespace;
+use crate::payload::{AgentTelemetry, Command, StateHeader, TelemetryHeader};
+use crate::wake::{Doorbell, WaitPolicy, Waiter};
+
+/// The plant's positions, every tick.
+pub const STATE: &str = "formation/state";
+/// Rung by the plant after each state sample.
+pub const STATE_READY: &str = "formation/state-ready";
+/// The agents' velocity commands (and hellos).
+pub const COMMANDS: &str = "formation/commands";
+/// Rung by an agent after each command.
+pub const COMMAND_READY: &str = "formation/command-ready";
+/// The plant's per-tick timing record.
+pub const TELEMETRY: &str = "formation/telemetry";
+
+pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
+pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
+pub type StateSubscriber = Subscriber<ipc::Service, [f64], StateHeader>;
+pub type CommandService = publish_subscribe::PortFactory<ipc::Service, Command, ()>;
+pub type CommandPublisher = Publisher<ipc::Service, Command, ()>;
+pub type CommandSubscriber = Subscriber<ipc::Service, Command, ()>;
+pub type TelemetryService =
+    publish_subscribe::PortFactory<ipc::Service, [AgentTelemetry], TelemetryHeader>;
+pub type TelemetryPublisher = Publisher<ipc::Service, [AgentTelemetry], TelemetryHeader>;
+pub type TelemetrySubscriber = Subscriber<ipc::Service, [AgentTelemetry], TelemetryHeader>;
+pub type EventService = event::PortFactory<ipc::Service>;
+
+/// Service limits of a run of `n` agents.
+///
+/// iceoryx2's defaults (2 publishers, 8 subscribers, 20 nodes) do not fit a swarm, a port of a
+/// killed process keeps its slot until its resources are cleaned, and opening a service with a
+/// larger requirement than its creator set fails. Hence everything is sized from `n` with
+/// headroom for restarted agents, a restarted plant and a few observers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    pub n: usize,
+    /// Agent processes that may hold ports at once (live plus dead-but-not-cleaned).
+    pub agent_slots: usize,
+    /// Plant processes that may hold ports at once.
+    pub plant_slots: usize,
+    /// Other readers (supervisor, benchmark, tools).
+    pub observer_slots: usize,
+    /// Nodes that may open one service.
+    pub max_nodes: usize,
+    /// Samples a state reader may hold queued (it reads the latest only).
+    pub state_buffer: usize,
+    /// Commands queued per agent at the plant.
+    pub command_buffer: usize,
+    /// Telemetry records queued at a reader (it drains every few milliseconds).
+    pub telemetry_buffer: usize,
+}
+
+impl Limits {
+    /// Limits for `n` agents.
+    pub fn for_n(n: usize) -> Self {
+        let agent_slots = n + n / 4 + 4;
+        let plant_slots = 3;
+        let observer_slots = 4;
+        Self {
+            n,
+            agent_slots,
+            plant_slots,
+            observer_slots,
+            max_nodes: agent_slots + plant_slots + observer_slots,
+            state_buffer: 2,
+            command_buffer: 4,
+            telemetry_buffer: 512,
+        }
+    }
+}
+
+/// A node or service of the run could not be created or opened.
+#[derive(Debug, Error)]
+#[error("cannot open {what}: {detail}")]
+pub struct OpenError {
+    pub what: String,
+    pub detail: String,
+}
+
+impl OpenError {
+    fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
+        Self {
+            what: what.into(),
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+/// A sample could not be loaned or sent.
+#[derive(Debug, Error)]
+#[error("cannot send on {service}: {detail}")]
+pub struct SendError {
+    pub service: &'static str,
+    pub detail: String,
+}
+
+impl SendError {
+    pub fn new(service: &'static str, detail: impl std::fmt::Debug) -> Self {
+        Self {
+            service,
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+/// A sample could not be received.
+#[derive(Debug, Error)]
+#[error("cannot receive on {service}: {detail}")]
+pub struct ReceiveError {
+    pub service: &'static str,
+    pub detail: String,
+}
+
+impl ReceiveError {
+    pub fn new(service: &'static str, detail: impl std::fmt::Debug) -> Self {
+        Self {
+            service,
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+/// One process's attachment to a run: its node in the run's namespace and the run's limits.
+/// Every port of the runtime is made here, with the contract's settings.
+#[derive(Debug)]
+pub struct Bus {
+    node: Node<ipc::Service>,
+    limits: Limits,
+    namespace: Namespace,
+}
+
+fn service_name(name: &str) -> Result<ServiceName, OpenError> {
+    ServiceName::new(name).map_err(|e| OpenError::new(name, e))
+}
+
+impl Bus {
+    /// Creates this process's node `node_name` in `namespace`. Signal handling of iceoryx2 is
+    /// disabled: see [`crate::signals`].
+    pub fn open(namespace: &Namespace, node_name: &str, limits: Limits) -> Result<Self, OpenError> {
+        let what = || format!("node {node_name} in namespace {namespace}");
+        let name = NodeName::new(node_name).map_err(|e| OpenError::new(what(), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&namespace.config())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| OpenError::new(what(), e))?;
+        Ok(Self {
+            node,
+            limits,
+            namespace: namespace.clone(),
+        })
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    pub fn namespace(&self) -> &Namespace {
+        &self.namespace
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// The state service: `2n` positions per sample, history 1 so a late reader gets the latest.
+    pub fn state_service(&self) -> Result<StateService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(STATE)?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<StateHeader>()
+            .max_publishers(l.plant_slots)
+            .max_subscribers(l.agent_slots + l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(l.state_buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(STATE, e))
+    }
+
+    /// The commands service: one small sample per agent and tick.
+    pub fn command_service(&self) -> Result<CommandService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(COMMANDS)?)
+            .publish_subscribe::<Command>()
+            .max_publishers(l.agent_slots + l.observer_slots)
+            .max_subscribers(l.plant_slots + l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(l.command_buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(COMMANDS, e))
+    }
+
+    /// The telemetry service: one record per tick for the supervisor.
+    pub fn telemetry_service(&self) -> Result<TelemetryService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(TELEMETRY)?)
+            .publish_subscribe::<[AgentTelemetry]>()
+            .user_header::<TelemetryHeader>()
+            .max_publishers(l.plant_slots)
+            .max_subscribers(l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(l.telemetry_buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(TELEMETRY, e))
+    }
+
+    /// The event rung after each state sample: many listeners (agents), few notifiers.
+    pub fn state_ready_service(&self) -> Result<EventService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(STATE_READY)?)
+            .event()
+            .max_notifiers(l.plant_slots + l.observer_slots)
+            .max_listeners(l.agent_slots + l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .open_or_create()
+            .map_err(|e| OpenError::new(STATE_READY, e))
+    }
+
+    /// The event rung after each command: many notifiers (agents), few listeners.
+    pub fn command_ready_service(&self) -> Result<EventService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(COMMAND_READY)?)
+            .event()
+            .max_notifiers(l.agent_slots + l.observer_slots)
+            .max_listeners(l.plant_slots + l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .open_or_create()
+            .map_err(|e| OpenError::new(COMMAND_READY, e))
+    }
+
+    /// Creates every service of the run (the supervisor does this before starting children).
+    pub fn create_all(&self) -> Result<Services, OpenError> {
+        Ok(Services {
+            state: self.state_service()?,
+            state_ready: self.state_ready_service()?,
+            commands: self.command_service()?,
+            command_ready: self.command_ready_service()?,
+            telemetry: self.telemetry_service()?,
+        })
+    }
+
+    /// The plant's state publisher, sized for `2n` positions.
+    pub fn state_publisher(&self, service: &StateService) -> Result<StatePublisher, OpenError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(2 * self.limits.n)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("the state publisher", e))
+    }
+
+    /// A state reader that also receives the latest sample published before it connected.
+    pub fn state_subscriber(&self, service: &StateService) -> Result<StateSubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(self.limits.state_buffer)
+            .history_request(1)
+            .create()
+            .map_err(|e| OpenError::new("a state subscriber", e))
+    }
+
+    pub fn command_publisher(
+        &self,
+        service: &CommandService,
+    ) -> Result<CommandPublisher, OpenError> {
+        service
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("a command publisher", e))
+    }
+
+    pub fn command_subscriber(
+        &self,
+        service: &CommandService,
+    ) -> Result<CommandSubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(self.limits.command_buffer)
+            .create()
+            .map_err(|e| OpenError::new("the command subscriber", e))
+    }
+
+    pub fn telemetry_publisher(
+        &self,
+        service: &TelemetryService,
+    ) -> Result<TelemetryPublisher, OpenError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(self.limits.n)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("the telemetry publisher", e))
+    }
+
+    pub fn telemetry_subscriber(
+        &self,
+        service: &TelemetryService,
+    ) -> Result<TelemetrySubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(self.limits.telemetry_buffer)
+            .create()
+            .map_err(|e| OpenError::new("a telemetry subscriber", e))
+    }
+
+    /// The ringing side of an event service.
+    pub fn doorbell(&self, service: &EventService) -> Result<Doorbell, OpenError> {
+        let notifier: Notifier<ipc::Service> = service
+            .notifier_builder()
+            .create()
+            .map_err(|e| OpenError::new("a notifier", e))?;
+        Ok(Doorbell::new(notifier))
+    }
+
+    /// The waiting side of an event service, with the given wait policy.
+    pub fn waiter(&self, service: &EventService, policy: WaitPolicy) -> Result<Waiter, OpenError> {
+        let listener: Listener<ipc::Service> = service
+            .listener_builder()
+            .create()
+            .map_err(|e| OpenError::new("a listener", e))?;
+        Ok(Waiter::new(listener, policy))
+    }
+}
+
+/// Every service of a run, held open (by the supervisor) for the run's lifetime.
+#[derive(Debug)]
+pub struct Services {
+    pub state: StateService,
+    pub state_ready: EventService,
+    pub commands: CommandService,
+    pub command_ready: EventService,
+    pub telemetry: TelemetryService,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_leave_headroom() {
+        for n in [3, 6, 64, 256, 1024] {
+            let l = Limits::for_n(n);
+            assert!(l.agent_slots >= n + 4);
+            assert!(l.max_nodes > l.agent_slots + l.plant_slots);
+        }
+    }
+}

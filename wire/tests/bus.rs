@@ -1,0 +1,129 @@
+//! The wire contract end to end inside one process, and the namespace cleanup after a clean
+//! exit and after a crash.
+
+use std::time::{Duration, Instant};
+
+use wire::{Bus, Command, Limits, Namespace, StateHeader, Wait, WaitPolicy};
+
+#[test]
+fn state_and_commands_round_trip_and_nothing_is_left() {
+    let ns = Namespace::unique();
+    let n = 4;
+    {
+        let bus = Bus::open(&ns, "test", Limits::for_n(n)).unwrap();
+        let services = bus.create_all().unwrap();
+        let publisher = bus.state_publisher(&services.state).unwrap();
+        let subscriber = bus.state_subscriber(&services.state).unwrap();
+        let bell = bus.doorbell(&services.state_ready).unwrap();
+        let waiter = bus
+            .waiter(&services.state_ready, WaitPolicy::with_poll_us(50))
+            .unwrap();
+
+        let mut sample = publisher.loan_slice_uninit(2 * n).unwrap();
+        *sample.user_header_mut() = StateHeader {
+            tick: 7,
+            t: 0.35,
+            n: n as u32,
+            ..StateHeader::default()
+        };
+        let sample = sample.write_from_fn(|i| i as f64 * 0.5);
+        sample.send().unwrap();
+        bell.ring().unwrap();
+
+        let got = waiter
+            .wait(Some(Instant::now() + Duration::from_secs(5)), || {
+                subscriber
+                    .receive()
+                    .map_err(|e| wire::ReceiveError::new("state", e))
+                    .map(|s| s.map(|s| (s.user_header().tick, s.payload().to_vec())))
+            })
+            .unwrap();
+        let Wait::Ready((tick, payload)) = got else {
+            panic!("no state: {got:?}")
+        };
+        assert_eq!(tick, 7);
+        assert_eq!(payload, vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5]);
+
+        // Nothing more: the wait times out after a last check.
+        let none = waiter
+            .wait(Some(Instant::now() + Duration::from_millis(20)), || {
+                subscriber
+                    .receive()
+                    .map_err(|e| wire::ReceiveError::new("state", e))
+                    .map(|s| s.map(|_| ()))
+            })
+            .unwrap();
+        assert_eq!(none, Wait::TimedOut);
+
+        let cmd_pub = bus.command_publisher(&services.commands).unwrap();
+        let cmd_sub = bus.command_subscriber(&services.commands).unwrap();
+        let c = Command {
+            tick: 7,
+            u: [1.0, -2.0],
+            agent: 3,
+            ..Command::default()
+        };
+        cmd_pub.send_copy(c).unwrap();
+        let back = cmd_sub.receive().unwrap().map(|s| *s.payload());
+        assert_eq!(back, Some(c));
+        assert!(!ns.leftovers().is_empty());
+    }
+    let report = ns.cleanup().unwrap();
+    assert!(report.files_removed >= 1, "{report:?}");
+    assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+
+const CRASH_ENV: &str = "WIRE_TEST_CRASH_NAMESPACE";
+
+/// Run as a child process by `cleanup_removes_what_a_crashed_run_left`: opens everything, then
+/// aborts without cleaning up.
+#[test]
+fn crashing_child() {
+    let Ok(name) = std::env::var(CRASH_ENV) else {
+        return;
+    };
+    let ns = Namespace::new(&name).unwrap();
+    let bus = Bus::open(&ns, "crasher", Limits::for_n(3)).unwrap();
+    let services = bus.create_all().unwrap();
+    let _p = bus.state_publisher(&services.state).unwrap();
+    let _s = bus.command_subscriber(&services.commands).unwrap();
+    let _w = bus
+        .waiter(&services.command_ready, WaitPolicy::default())
+        .unwrap();
+    std::process::abort();
+}
+
+#[test]
+fn cleanup_removes_what_a_crashed_run_left() {
+    let ns = Namespace::unique();
+    let status = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "crashing_child",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(CRASH_ENV, ns.name())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(!status.success(), "the child should have aborted");
+    assert!(!ns.leftovers().is_empty(), "the crash should leave files");
+    let report = ns.cleanup().unwrap();
+    assert!(report.dead_nodes >= 1, "{report:?}");
+    assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn cleanup_refuses_a_namespace_in_use() {
+    let ns = Namespace::unique();
+    let bus = Bus::open(&ns, "alive", Limits::for_n(3)).unwrap();
+    assert!(matches!(
+        ns.cleanup(),
+        Err(wire::CleanupError::StillInUse { alive: 1, .. })
+    ));
+    drop(bus);
+    ns.cleanup().unwrap();
+    assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
+}

@@ -1,1 +1,470 @@
-fn main() {}
+//! `bench`: lockstep cycle latency of the runtime beside the designs one would use instead and
+//! beside the machine's floor, all in one invocation.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use bench::protocol::{Mode, Spec, Transport};
+use bench::report::{self, Machine, Summary};
+use bench::suite::{self, Measurement, Status};
+use bench::transports::{self, NAMES};
+use bench::{plot, shm};
+use clap::{Args, Parser, Subcommand};
+use serde_json::json;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bench",
+    version,
+    about = "Lockstep cycle latency of the formation runtime beside UDP, threads and the futex floor",
+    long_about = "Every transport runs the same lockstep protocol: the plant sends the state of all n \
+agents, each agent reads its own and its neighbours' positions, computes its command with the \
+formation law and answers; when all n commands are in the plant integrates p += dt*u and starts \
+the next tick. The cycle time (state sent -> last command in) of every tick after a warm-up goes \
+into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
+Transports: iceoryx2 (the runtime's plant and agent binaries), udp (blocking loopback sockets, one \
+datagram each way, agents are processes), threads (agents are threads, crossbeam channels), floor \
+(no control law: n processes poll then block on one shared futex word, one wake for all, atomic \
+answers) and floor-block (the same without polling)."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Cycle latency of each transport for one n.
+    Latency(LatencyArgs),
+    /// Cycle latency over n = 2, 4, 8, ..., 128; plots p50 and p99 against n.
+    Scale(ScaleArgs),
+    /// Realtime mode (fixed tick rate): period jitter, command age, deadline misses.
+    Realtime(RealtimeArgs),
+    /// A floor agent process (started by the bench itself).
+    #[command(hide = true)]
+    AgentFloor {
+        #[arg(long)]
+        shm: PathBuf,
+        #[arg(long)]
+        id: usize,
+        #[arg(long)]
+        n: usize,
+        #[arg(long)]
+        poll_us: u64,
+        #[arg(long)]
+        parent: u32,
+    },
+    /// A UDP agent process (started by the bench itself).
+    #[command(hide = true)]
+    AgentUdp {
+        #[arg(long)]
+        port: u16,
+        #[arg(long)]
+        id: usize,
+        #[arg(long)]
+        n: usize,
+        #[arg(long)]
+        parent: u32,
+    },
+}
+
+#[derive(Debug, Clone, Args)]
+struct Common {
+    /// Transports to run, comma-separated (iceoryx2, udp, threads, floor, floor-block).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "iceoryx2,udp,threads,floor,floor-block"
+    )]
+    transports: Vec<String>,
+    /// Rounds: each transport runs this many times, interleaved with the others; the ticks are
+    /// split over the rounds.
+    #[arg(long)]
+    rounds: Option<u32>,
+    /// Ticks run and not recorded at the start of each round.
+    #[arg(long)]
+    warmup: Option<u64>,
+    /// Poll phase of the floor's poll-then-block waiting, microseconds.
+    #[arg(long, default_value_t = 50)]
+    poll_us: u64,
+    /// A tick slower than this fails the run (a dead or stuck agent), milliseconds.
+    #[arg(long, default_value_t = 5000)]
+    tick_timeout_ms: u64,
+    /// Print one JSON object on stdout instead of the markdown report.
+    #[arg(long)]
+    json: bool,
+    /// Directory for the SVG plots.
+    #[arg(long, default_value = "target/bench")]
+    out: PathBuf,
+    /// Directory of the runtime's plant, agent and supervisor binaries [default: the bench's own].
+    #[arg(long)]
+    runtime_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Args)]
+struct LatencyArgs {
+    /// Number of agents (2..=1024; the runtime needs 3 or more).
+    #[arg(long, default_value_t = 8)]
+    agents: usize,
+    /// Recorded ticks per transport (all rounds together).
+    #[arg(long, default_value_t = 20_000)]
+    ticks: u64,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, Clone, Args)]
+struct ScaleArgs {
+    /// Numbers of agents, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "2,4,8,16,32,64,128")]
+    agents: Vec<usize>,
+    /// Recorded ticks per transport and n (all rounds together).
+    #[arg(long, default_value_t = 5_000)]
+    ticks: u64,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, Clone, Args)]
+struct RealtimeArgs {
+    /// Tick rates, Hz, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+    rates: Vec<f64>,
+    /// Numbers of agents, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "8,64")]
+    agents: Vec<usize>,
+    /// Recorded seconds per transport, rate and n.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// Bad user input: exit code 2 with one line.
+#[derive(Debug)]
+struct Usage(String);
+
+impl std::fmt::Display for Usage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Usage {}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::AgentFloor {
+            shm,
+            id,
+            n,
+            poll_us,
+            parent,
+        } => transports::floor::agent(&transports::floor::AgentArgs {
+            shm: &shm,
+            id,
+            n,
+            poll_us,
+            parent,
+        }),
+        Cmd::AgentUdp {
+            port,
+            id,
+            n,
+            parent,
+        } => transports::udp::agent(port, id, n, parent),
+        Cmd::Latency(a) => latency(&a),
+        Cmd::Scale(a) => scale(&a),
+        Cmd::Realtime(a) => realtime(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<Usage>() => {
+            eprintln!("bench: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("bench: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn usage(msg: impl Into<String>) -> anyhow::Error {
+    Usage(msg.into()).into()
+}
+
+fn check_n(n: usize) -> anyhow::Result<()> {
+    if (2..=1024).contains(&n) {
+        Ok(())
+    } else {
+        Err(usage(format!("--agents: {n} is out of range 2..=1024")))
+    }
+}
+
+/// The transports named on the command line, checked.
+fn pick(common: &Common) -> anyhow::Result<Vec<Box<dyn Transport>>> {
+    let mut out: Vec<Box<dyn Transport>> = Vec::new();
+    for name in &common.transports {
+        let name = name.trim();
+        let t = transports::by_name(name).ok_or_else(|| {
+            usage(format!(
+                "--transports: unknown transport {name:?} (known: {})",
+                NAMES.join(", ")
+            ))
+        })?;
+        if out.iter().any(|x| x.name() == name) {
+            return Err(usage(format!("--transports: {name} named twice")));
+        }
+        out.push(t);
+    }
+    if out.is_empty() {
+        return Err(usage("--transports: name at least one transport"));
+    }
+    Ok(out)
+}
+
+fn base_spec(
+    common: &Common,
+    n: usize,
+    ticks: u64,
+    warmup: u64,
+    mode: Mode,
+) -> anyhow::Result<Spec> {
+    let exe = std::env::current_exe().context("cannot find the bench's own executable")?;
+    let runtime_dir = match &common.runtime_dir {
+        Some(d) => d.clone(),
+        None => exe
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(".")),
+    };
+    Ok(Spec {
+        n,
+        ticks,
+        warmup,
+        poll_us: common.poll_us,
+        agent_exe: exe,
+        runtime_dir,
+        tick_timeout: Duration::from_millis(common.tick_timeout_ms.max(1)),
+        mode,
+    })
+}
+
+fn check_common(common: &Common) -> anyhow::Result<()> {
+    if common.rounds == Some(0) {
+        return Err(usage("--rounds must be at least 1"));
+    }
+    if common.tick_timeout_ms == 0 {
+        return Err(usage("--tick-timeout-ms must be at least 1"));
+    }
+    Ok(())
+}
+
+fn progress(line: &str) {
+    eprintln!("{line}");
+}
+
+fn command_line() -> String {
+    let mut args = std::env::args();
+    args.next();
+    let rest: Vec<String> = args.collect();
+    format!("cargo run --release -p bench -- {}", rest.join(" "))
+}
+
+/// Failures (not unavailability) of any transport, as one error.
+fn failures(ms: &[Measurement]) -> anyhow::Result<()> {
+    let failed: Vec<String> = ms
+        .iter()
+        .filter_map(|m| match &m.status {
+            Status::Failed(e) => Some(format!("n={} {}: {e}", m.n, m.transport)),
+            _ => None,
+        })
+        .collect();
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!("{}", failed.join("; "))
+    }
+}
+
+fn prepare_out(common: &Common) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&common.out)
+        .with_context(|| format!("cannot create {}", common.out.display()))
+}
+
+fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
+    check_n(a.agents)?;
+    check_common(&a.common)?;
+    if a.ticks == 0 {
+        return Err(usage("--ticks must be at least 1"));
+    }
+    let ts = pick(&a.common)?;
+    let machine = Machine::probe();
+    shm::clean_stale();
+    prepare_out(&a.common)?;
+    let spec = base_spec(
+        &a.common,
+        a.agents,
+        a.ticks,
+        a.common.warmup.unwrap_or(500),
+        Mode::Lockstep,
+    )?;
+    let rounds = a.common.rounds.unwrap_or(5);
+    let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
+    let rows = report::summarize(&ms);
+    let svg = a.common.out.join(format!("latency-n{}.svg", a.agents));
+    let title = format!("Lockstep cycle time, n = {}", a.agents);
+    plot::latency_distribution(&svg, &title, &ms)?;
+    eprintln!("plot: {}", svg.display());
+    if a.common.json {
+        let v = json!({
+            "command": command_line(),
+            "kind": "latency",
+            "machine": machine,
+            "n": a.agents,
+            "ticks": a.ticks,
+            "rounds": rounds,
+            "warmup_per_round": spec.warmup,
+            "poll_us": spec.poll_us,
+            "plot": svg.display().to_string(),
+            "transports": rows,
+        });
+        println!("{v}");
+    } else {
+        println!("## Lockstep cycle time, n = {}\n", a.agents);
+        println!("`{}`\n", command_line());
+        println!("Machine: {}\n", machine.line());
+        println!(
+            "{} recorded ticks per transport in {rounds} interleaved rounds, {} warm-up ticks per round, floor poll {} us.\n",
+            a.ticks, spec.warmup, spec.poll_us
+        );
+        print!("{}", report::latency_table(&rows));
+        println!("\nPlot: {}", svg.display());
+    }
+    failures(&ms)
+}
+
+fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
+    for &n in &a.agents {
+        check_n(n)?;
+    }
+    if a.agents.is_empty() {
+        return Err(usage("--agents: name at least one n"));
+    }
+    check_common(&a.common)?;
+    if a.ticks == 0 {
+        return Err(usage("--ticks must be at least 1"));
+    }
+    let ts = pick(&a.common)?;
+    let machine = Machine::probe();
+    shm::clean_stale();
+    prepare_out(&a.common)?;
+    let rounds = a.common.rounds.unwrap_or(5);
+    let warmup = a.common.warmup.unwrap_or(300);
+    let mut points: Vec<(usize, Vec<Summary>)> = Vec::new();
+    let mut all = Vec::new();
+    for &n in &a.agents {
+        let spec = base_spec(&a.common, n, a.ticks, warmup, Mode::Lockstep)?;
+        let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
+        let svg = a.common.out.join(format!("latency-n{n}.svg"));
+        plot::latency_distribution(&svg, &format!("Lockstep cycle time, n = {n}"), &ms)?;
+        points.push((n, report::summarize(&ms)));
+        all.extend(ms);
+    }
+    let svg = a.common.out.join("scale.svg");
+    plot::scale(&svg, "Lockstep cycle time against n", &points)?;
+    eprintln!("plot: {}", svg.display());
+    if a.common.json {
+        let v = json!({
+            "command": command_line(),
+            "kind": "scale",
+            "machine": machine,
+            "ticks": a.ticks,
+            "rounds": rounds,
+            "warmup_per_round": warmup,
+            "poll_us": a.common.poll_us,
+            "plot": svg.display().to_string(),
+            "points": points.iter().map(|(n, rows)| json!({"n": n, "transports": rows})).collect::<Vec<_>>(),
+        });
+        println!("{v}");
+    } else {
+        println!("## Lockstep cycle time against n\n");
+        println!("`{}`\n", command_line());
+        println!("Machine: {}\n", machine.line());
+        println!(
+            "{} recorded ticks per transport and n in {rounds} interleaved rounds, {warmup} warm-up ticks per round, floor poll {} us.\n",
+            a.ticks, a.common.poll_us
+        );
+        print!("{}", report::scale_table(&points));
+        println!("\nPlot: {}", svg.display());
+    }
+    failures(&all)
+}
+
+fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
+    for &n in &a.agents {
+        check_n(n)?;
+    }
+    for &r in &a.rates {
+        if !(r.is_finite() && r > 0.0 && r <= 100_000.0) {
+            return Err(usage(format!("--rates: {r} is not in (0, 100000] Hz")));
+        }
+    }
+    if a.agents.is_empty() || a.rates.is_empty() {
+        return Err(usage("--agents and --rates need at least one value each"));
+    }
+    if !(a.seconds.is_finite() && a.seconds > 0.0) {
+        return Err(usage("--seconds must be a positive number"));
+    }
+    check_common(&a.common)?;
+    let ts = pick(&a.common)?;
+    let machine = Machine::probe();
+    shm::clean_stale();
+    let rounds = a.common.rounds.unwrap_or(1);
+    let mut points: Vec<(f64, usize, Vec<Summary>)> = Vec::new();
+    let mut all = Vec::new();
+    for &rate in &a.rates {
+        for &n in &a.agents {
+            let ticks = ((a.seconds * rate).round() as u64).max(1);
+            let warmup = a
+                .common
+                .warmup
+                .unwrap_or(((rate / 10.0).round() as u64).max(5));
+            let spec = base_spec(
+                &a.common,
+                n,
+                ticks,
+                warmup,
+                Mode::Realtime { rate_hz: rate },
+            )?;
+            let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
+            points.push((rate, n, report::summarize(&ms)));
+            all.extend(ms);
+        }
+    }
+    if a.common.json {
+        let v = json!({
+            "command": command_line(),
+            "kind": "realtime",
+            "machine": machine,
+            "seconds": a.seconds,
+            "rounds": rounds,
+            "points": points.iter().map(|(rate, n, rows)| json!({"rate_hz": rate, "n": n, "transports": rows})).collect::<Vec<_>>(),
+        });
+        println!("{v}");
+    } else {
+        println!("## Realtime mode\n");
+        println!("`{}`\n", command_line());
+        println!("Machine: {}\n", machine.line());
+        println!(
+            "{} s recorded per transport, rate and n; period jitter = tick start - scheduled start; command age = time of use - publication of the state it answers; a deadline miss = a tick whose commands were not all in when the next tick was due.\n",
+            a.seconds
+        );
+        print!("{}", report::realtime_table(&points));
+    }
+    failures(&all)
+}

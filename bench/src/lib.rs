@@ -1,0 +1,16 @@
+//! Lockstep cycle latency of the runtime, measured in the same invocation as the designs one
+//! would use instead and as the machine's floor.
+//!
+//! Layers: [`shm`] and [`children`] are the platform parts (futex words in shared memory,
+//! agent processes that are always reaped); [`protocol`] is the concept (one protocol, the
+//! [`protocol::Transport`] trait, the shared plant loop); [`transports`] are its
+//! implementations; [`suite`] runs them in interleaved rounds; [`report`] and [`plot`] turn the
+//! results into tables, JSON and SVG.
+
+pub mod children;
+pub mod plot;
+pub mod protocol;
+pub mod report;
+pub mod shm;
+pub mod suite;
+pub mod transports;

@@ -1,0 +1,278 @@
+//! Figures of a measurement, as serialisable summaries and markdown tables.
+
+use serde::Serialize;
+
+use crate::suite::{Measurement, Status, us};
+
+/// Ratio of a transport's percentiles to a reference transport's.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Ratio {
+    pub p50: f64,
+    pub p99: f64,
+}
+
+/// Realtime figures, microseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct RealtimeSummary {
+    pub period_jitter_p99_us: f64,
+    pub period_jitter_max_us: f64,
+    /// `None` for transports without commands (floor).
+    pub command_age_p99_us: Option<f64>,
+    pub deadline_misses: u64,
+}
+
+/// One transport's figures, microseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub transport: String,
+    pub n: usize,
+    /// `ok`, `unavailable` or `failed`.
+    pub status: &'static str,
+    /// Why it is unavailable or failed.
+    pub reason: Option<String>,
+    /// True if the agents evaluate the control law.
+    pub control_law: bool,
+    pub ticks: u64,
+    pub rounds: u32,
+    pub p50_us: Option<f64>,
+    pub p99_us: Option<f64>,
+    pub p999_us: Option<f64>,
+    pub max_us: Option<f64>,
+    pub mean_us: Option<f64>,
+    pub ticks_per_s: Option<f64>,
+    /// CPU time of all the run's processes over wall time, percent (2 cores = 200 %).
+    pub cpu_percent: Option<f64>,
+    pub ratio_to_iceoryx2: Option<Ratio>,
+    pub ratio_to_floor: Option<Ratio>,
+    pub realtime: Option<RealtimeSummary>,
+}
+
+/// The machine a benchmark ran on.
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    pub nproc: usize,
+    pub cpu: String,
+    pub kernel: String,
+    /// `/proc/loadavg` when the benchmark started.
+    pub loadavg: String,
+}
+
+impl Machine {
+    pub fn probe() -> Self {
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let cpu = cpuinfo
+            .lines()
+            .find_map(|l| {
+                l.strip_prefix("model name")
+                    .and_then(|r| r.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let read = |p: &str| {
+            std::fs::read_to_string(p)
+                .map(|s| s.trim().to_string())
+                .unwrap_or_else(|_| "unknown".into())
+        };
+        Self {
+            nproc: std::thread::available_parallelism().map_or(0, |n| n.get()),
+            cpu,
+            kernel: read("/proc/sys/kernel/osrelease"),
+            loadavg: read("/proc/loadavg"),
+        }
+    }
+
+    /// One markdown line.
+    pub fn line(&self) -> String {
+        format!(
+            "{} CPUs ({}), Linux {}, load average at start: {}",
+            self.nproc, self.cpu, self.kernel, self.loadavg
+        )
+    }
+}
+
+fn q(m: &Measurement, quantile: f64) -> Option<f64> {
+    m.has_data()
+        .then(|| us(m.cycle.value_at_quantile(quantile)))
+}
+
+fn ratio(m: &Measurement, reference: Option<&Measurement>) -> Option<Ratio> {
+    let r = reference?;
+    let (a50, a99, b50, b99) = (q(m, 0.5)?, q(m, 0.99)?, q(r, 0.5)?, q(r, 0.99)?);
+    (b50 > 0.0 && b99 > 0.0).then(|| Ratio {
+        p50: a50 / b50,
+        p99: a99 / b99,
+    })
+}
+
+/// Summaries of `ms` (one invocation, one `n`), with ratios to `iceoryx2` and `floor` if those
+/// are among them.
+pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
+    let find = |name: &str| ms.iter().find(|m| m.transport == name && m.has_data());
+    let iox = find("iceoryx2");
+    let floor = find("floor");
+    ms.iter()
+        .map(|m| {
+            let (status, reason) = match &m.status {
+                Status::Ok => ("ok", None),
+                Status::Unavailable(r) => ("unavailable", Some(r.clone())),
+                Status::Failed(r) => ("failed", Some(r.clone())),
+            };
+            let secs = m.wall.as_secs_f64();
+            Summary {
+                transport: m.transport.to_string(),
+                n: m.n,
+                status,
+                reason,
+                control_law: m.carries_law,
+                ticks: m.ticks,
+                rounds: m.rounds,
+                p50_us: q(m, 0.5),
+                p99_us: q(m, 0.99),
+                p999_us: q(m, 0.999),
+                max_us: m.has_data().then(|| us(m.cycle.max())),
+                mean_us: m.has_data().then(|| m.cycle.mean() / 1e3),
+                ticks_per_s: (m.has_data() && secs > 0.0).then(|| m.ticks as f64 / secs),
+                cpu_percent: m
+                    .cpu
+                    .filter(|_| m.has_data() && secs > 0.0)
+                    .map(|c| 100.0 * c.as_secs_f64() / secs),
+                ratio_to_iceoryx2: ratio(m, iox),
+                ratio_to_floor: ratio(m, floor),
+                realtime: m.realtime.as_ref().map(|rt| RealtimeSummary {
+                    period_jitter_p99_us: us(rt.period_jitter.value_at_quantile(0.99)),
+                    period_jitter_max_us: us(rt.period_jitter.max()),
+                    command_age_p99_us: (!rt.command_age.is_empty())
+                        .then(|| us(rt.command_age.value_at_quantile(0.99))),
+                    deadline_misses: rt.deadline_misses,
+                }),
+            }
+        })
+        .collect()
+}
+
+/// A microsecond figure for a table: one decimal below 100 us.
+pub fn fmt_us(v: Option<f64>) -> String {
+    match v {
+        None => "-".into(),
+        Some(v) if v < 100.0 => format!("{v:.1}"),
+        Some(v) => format!("{v:.0}"),
+    }
+}
+
+fn fmt_ratio(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{v:.2}"))
+}
+
+fn fmt_rate(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{v:.0}"))
+}
+
+/// The latency table of one `n`.
+pub fn latency_table(rows: &[Summary]) -> String {
+    let mut s = String::from(
+        "| transport | p50 us | p99 us | p99.9 us | max us | ticks/s | CPU % | p50 / iceoryx2 | p99 / iceoryx2 | p50 / floor | p99 / floor |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for r in rows {
+        if r.status != "ok" {
+            s.push_str(&format!(
+                "| {} | {}: {} | | | | | | | | | |\n",
+                r.transport,
+                r.status,
+                r.reason.as_deref().unwrap_or("")
+            ));
+            continue;
+        }
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.transport,
+            fmt_us(r.p50_us),
+            fmt_us(r.p99_us),
+            fmt_us(r.p999_us),
+            fmt_us(r.max_us),
+            fmt_rate(r.ticks_per_s),
+            fmt_rate(r.cpu_percent),
+            fmt_ratio(r.ratio_to_iceoryx2.map(|x| x.p50)),
+            fmt_ratio(r.ratio_to_iceoryx2.map(|x| x.p99)),
+            fmt_ratio(r.ratio_to_floor.map(|x| x.p50)),
+            fmt_ratio(r.ratio_to_floor.map(|x| x.p99)),
+        ));
+    }
+    s
+}
+
+/// The scale table: p50 / p99 of every transport for every `n` (rows: n).
+pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
+    let names: Vec<String> = points
+        .first()
+        .map(|(_, rows)| rows.iter().map(|r| r.transport.clone()).collect())
+        .unwrap_or_default();
+    let mut s = String::from("| n |");
+    for name in &names {
+        s.push_str(&format!(" {name} p50 / p99 us |"));
+    }
+    s.push_str(" iceoryx2 / floor p50, p99 | udp / iceoryx2 p50 |\n|---:|");
+    for _ in &names {
+        s.push_str("---:|");
+    }
+    s.push_str("---:|---:|\n");
+    for (n, rows) in points {
+        s.push_str(&format!("| {n} |"));
+        for name in &names {
+            match rows.iter().find(|r| &r.transport == name) {
+                Some(r) if r.status == "ok" => {
+                    s.push_str(&format!(" {} / {} |", fmt_us(r.p50_us), fmt_us(r.p99_us)))
+                }
+                Some(r) => s.push_str(&format!(" {} |", r.status)),
+                None => s.push_str(" - |"),
+            }
+        }
+        let iox = rows.iter().find(|r| r.transport == "iceoryx2");
+        let udp = rows.iter().find(|r| r.transport == "udp");
+        let to_floor = iox.and_then(|r| r.ratio_to_floor);
+        s.push_str(&format!(
+            " {} |",
+            to_floor.map_or_else(|| "-".into(), |r| format!("{:.2}, {:.2}", r.p50, r.p99))
+        ));
+        s.push_str(&format!(
+            " {} |\n",
+            fmt_ratio(udp.and_then(|r| r.ratio_to_iceoryx2).map(|r| r.p50))
+        ));
+    }
+    s
+}
+
+/// The realtime table: one row per (rate, n, transport).
+pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
+    let mut s = String::from(
+        "| rate Hz | n | transport | period jitter p99 us | jitter max us | command age p99 us | deadline misses | ticks | response p50 / p99 us | CPU % |\n\
+         |---:|---:|---|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for (rate, n, rows) in points {
+        for r in rows {
+            if r.status != "ok" {
+                s.push_str(&format!(
+                    "| {rate} | {n} | {} | {}: {} | | | | | | |\n",
+                    r.transport,
+                    r.status,
+                    r.reason.as_deref().unwrap_or("")
+                ));
+                continue;
+            }
+            let rt = r.realtime.as_ref();
+            s.push_str(&format!(
+                "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
+                r.transport,
+                fmt_us(rt.map(|x| x.period_jitter_p99_us)),
+                fmt_us(rt.map(|x| x.period_jitter_max_us)),
+                fmt_us(rt.and_then(|x| x.command_age_p99_us)),
+                rt.map_or_else(|| "-".into(), |x| x.deadline_misses.to_string()),
+                r.ticks,
+                fmt_us(r.p50_us),
+                fmt_us(r.p99_us),
+                fmt_rate(r.cpu_percent),
+            ));
+        }
+    }
+    s
+}

@@ -1,0 +1,332 @@
+//! `floor` and `floor-block`: the least that waking `n` processes and collecting `n` answers
+//! costs on this machine. No data and no control law.
+//!
+//! All parties map one small file with `MAP_SHARED`. Each tick the plant bumps the tick word
+//! `seq` and, if any agent sleeps on it, issues one `FUTEX_WAKE` for all of them. Each agent
+//! answers with one atomic increment of `done`, a counter that only grows: the plant's target
+//! for the tick with `seq = s` is `n * s`, so a late increment can never be mistaken for the
+//! next tick's. The agent whose increment reaches the target wakes the plant if it sleeps.
+//!
+//! Waiting (agents and plant) first polls the word for `poll_us`, yielding the core between
+//! polls, then announces itself as a sleeper, re-checks the word and blocks in `FUTEX_WAIT`
+//! with a timeout as a safety net (a timeout is known only from the call's own result).
+//! `floor-block` is the same with no polling phase.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::children::Children;
+use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
+use crate::shm::{self, SharedMap, Wake, futex_wait, futex_wake, yield_now};
+use formation::Vector2;
+
+/// Most agents one mapping has answer slots for.
+pub const MAX_AGENTS: usize = 1024;
+/// Longest single `FUTEX_WAIT`; after it the waiter re-checks the word and its peers.
+const SAFETY_WAIT: Duration = Duration::from_millis(100);
+
+/// One atomic word on its own cache line.
+#[repr(C, align(64))]
+#[derive(Default)]
+pub struct Padded(pub AtomicU32);
+
+impl std::ops::Deref for Padded {
+    type Target = AtomicU32;
+    fn deref(&self) -> &AtomicU32 {
+        &self.0
+    }
+}
+
+/// The shared mapping. All-zero is the initial state.
+#[repr(C)]
+pub struct FloorShm {
+    /// Tick word: the plant bumps it once per tick; agents wait on it.
+    seq: Padded,
+    /// Agents that announced they are about to block on `seq`.
+    agent_sleepers: Padded,
+    /// Answers, all ticks together; only grows.
+    done: Padded,
+    /// 1 while the plant blocks (or is about to) on `done`.
+    plant_sleeping: Padded,
+    /// Set to make agents exit.
+    quit: Padded,
+    /// Agents that have mapped the file and are waiting for ticks.
+    attached: Padded,
+    /// 1 in realtime mode: every answer wakes a sleeping plant.
+    realtime: Padded,
+    /// `answered[i]`: the `seq` agent `i` last answered.
+    answered: [Padded; MAX_AGENTS],
+}
+
+/// The `floor` (poll, then block) or `floor-block` (block only) transport.
+#[derive(Debug, Clone, Copy)]
+pub struct Floor {
+    pub poll: bool,
+}
+
+impl Transport for Floor {
+    fn name(&self) -> &'static str {
+        if self.poll { "floor" } else { "floor-block" }
+    }
+
+    fn carries_law(&self) -> bool {
+        false
+    }
+
+    fn unavailable(&self, spec: &Spec) -> Option<String> {
+        (spec.n > MAX_AGENTS).then(|| format!("at most {MAX_AGENTS} agents"))
+    }
+
+    fn run(&self, spec: &Spec) -> Result<Run, RunError> {
+        let name = self.name();
+        let poll = if self.poll {
+            Duration::from_micros(spec.poll_us)
+        } else {
+            Duration::ZERO
+        };
+        let map = SharedMap::<FloorShm>::create(shm::unique_path("floor"))
+            .map_err(|e| RunError::failed(name, e))?;
+        let realtime = matches!(spec.mode, protocol::Mode::Realtime { .. });
+        map.realtime.store(u32::from(realtime), Ordering::SeqCst);
+        let mut kids = Children::new();
+        let parent = std::process::id().to_string();
+        let poll_us = if self.poll { spec.poll_us } else { 0 };
+        for i in 0..spec.n {
+            kids.spawn(
+                &spec.agent_exe,
+                [
+                    "agent-floor".to_string(),
+                    "--shm".into(),
+                    map.path().display().to_string(),
+                    "--id".into(),
+                    i.to_string(),
+                    "--n".into(),
+                    spec.n.to_string(),
+                    "--poll-us".into(),
+                    poll_us.to_string(),
+                    "--parent".into(),
+                    parent.clone(),
+                ],
+            )
+            .map_err(|e| RunError::failed(name, e))?;
+        }
+        let deadline = Instant::now() + Duration::from_secs(10) + spec.tick_timeout;
+        while map.attached.load(Ordering::SeqCst) < spec.n as u32 {
+            if kids.any_exited() {
+                return Err(RunError::failed(
+                    name,
+                    anyhow::anyhow!("an agent process exited during start-up"),
+                ));
+            }
+            if Instant::now() > deadline {
+                return Err(RunError::failed(
+                    name,
+                    anyhow::anyhow!("agents did not attach within {:?}", deadline.elapsed()),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let link = FloorLink {
+            map,
+            kids: Some(kids),
+            n: spec.n as u32,
+            poll,
+            realtime,
+            s: 0,
+            answers: 0,
+            name,
+        };
+        protocol::drive(name, Box::new(link), spec, false)
+    }
+}
+
+struct FloorLink {
+    map: SharedMap<FloorShm>,
+    kids: Option<Children>,
+    n: u32,
+    poll: Duration,
+    realtime: bool,
+    /// `seq` of the current tick.
+    s: u32,
+    answers: u64,
+    name: &'static str,
+}
+
+impl FloorLink {
+    /// Answers to the current tick so far.
+    fn answered(&self) -> u32 {
+        if self.realtime {
+            let n = self.n as usize;
+            self.map.answered[..n]
+                .iter()
+                .filter(|a| a.load(Ordering::Acquire) == self.s)
+                .count() as u32
+        } else {
+            let base = self.n.wrapping_mul(self.s.wrapping_sub(1));
+            self.map
+                .done
+                .load(Ordering::Acquire)
+                .wrapping_sub(base)
+                .min(self.n)
+        }
+    }
+}
+
+impl Link for FloorLink {
+    fn publish(&mut self, _k: u64, _t: f64, _p: &[Vector2<f64>]) -> Result<(), RunError> {
+        self.s = self.map.seq.fetch_add(1, Ordering::SeqCst).wrapping_add(1);
+        if self.map.agent_sleepers.load(Ordering::SeqCst) > 0 {
+            futex_wake(&self.map.seq, i32::MAX);
+        }
+        Ok(())
+    }
+
+    fn collect(
+        &mut self,
+        _k: u64,
+        _commands: &mut [Command],
+        deadline: Instant,
+    ) -> Result<usize, RunError> {
+        let m = &*self.map;
+        let target = self.n.wrapping_mul(self.s);
+        let complete = |link: &Self| {
+            if link.realtime {
+                link.answered() == link.n
+            } else {
+                m.done.load(Ordering::Acquire) == target
+            }
+        };
+        let poll_until = Instant::now() + self.poll;
+        let mut complete_now = complete(self);
+        while !complete_now && Instant::now() < poll_until {
+            yield_now();
+            complete_now = complete(self);
+        }
+        while !complete_now {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            m.plant_sleeping.store(1, Ordering::SeqCst);
+            let d = m.done.load(Ordering::SeqCst);
+            complete_now = complete(self);
+            if !complete_now {
+                futex_wait(&m.done, d, (deadline - now).min(SAFETY_WAIT));
+                complete_now = complete(self);
+            }
+            m.plant_sleeping.store(0, Ordering::SeqCst);
+        }
+        let got = self.answered();
+        self.answers += u64::from(got);
+        Ok(got as usize)
+    }
+
+    fn pids(&self) -> Vec<u32> {
+        self.kids.as_ref().map(Children::pids).unwrap_or_default()
+    }
+
+    fn answers(&self) -> u64 {
+        self.answers
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<(), RunError> {
+        self.map.quit.store(1, Ordering::SeqCst);
+        self.map.seq.fetch_add(1, Ordering::SeqCst);
+        futex_wake(&self.map.seq, i32::MAX);
+        match self.kids.take() {
+            Some(kids) => kids
+                .wait_all(Duration::from_secs(5))
+                .map_err(|e| RunError::failed(self.name, e)),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Options of one floor agent process (the hidden `agent-floor` subcommand).
+#[derive(Debug, Clone)]
+pub struct AgentArgs<'a> {
+    pub shm: &'a Path,
+    pub id: usize,
+    pub n: usize,
+    pub poll_us: u64,
+    pub parent: u32,
+}
+
+/// The agent's loop: wait for the tick word to move, answer, until told to quit.
+pub fn agent(args: &AgentArgs<'_>) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.id < args.n && args.n <= MAX_AGENTS,
+        "agent id {} out of range for n = {}",
+        args.id,
+        args.n
+    );
+    anyhow::ensure!(shm::die_with_parent(args.parent), "the plant is gone");
+    let m = SharedMap::<FloorShm>::open(args.shm)?;
+    let n = args.n as u32;
+    let poll = Duration::from_micros(args.poll_us);
+    let mut seen = m.seq.load(Ordering::SeqCst);
+    m.attached.fetch_add(1, Ordering::SeqCst);
+    let slot = &m.answered[args.id];
+    loop {
+        let v = wait_for_change(&m.seq, seen, poll, &m.agent_sleepers, args.parent)?;
+        if m.quit.load(Ordering::SeqCst) != 0 {
+            return Ok(());
+        }
+        seen = v;
+        slot.store(v, Ordering::Release);
+        let prev = m.done.fetch_add(1, Ordering::SeqCst);
+        let last = prev.wrapping_add(1) == n.wrapping_mul(v);
+        if (last || m.realtime.load(Ordering::Relaxed) != 0)
+            && m.plant_sleeping.load(Ordering::SeqCst) != 0
+        {
+            futex_wake(&m.done, 1);
+        }
+    }
+}
+
+/// Waits until `word != seen` and returns the new value: polls for `poll` (yielding), then
+/// blocks, counted in `sleepers` so that the waker can skip the syscall when nobody sleeps.
+fn wait_for_change(
+    word: &AtomicU32,
+    seen: u32,
+    poll: Duration,
+    sleepers: &AtomicU32,
+    parent: u32,
+) -> anyhow::Result<u32> {
+    let v = word.load(Ordering::Acquire);
+    if v != seen {
+        return Ok(v);
+    }
+    if !poll.is_zero() {
+        let until = Instant::now() + poll;
+        loop {
+            yield_now();
+            let v = word.load(Ordering::Acquire);
+            if v != seen {
+                return Ok(v);
+            }
+            if Instant::now() >= until {
+                break;
+            }
+        }
+    }
+    loop {
+        sleepers.fetch_add(1, Ordering::SeqCst);
+        let v = word.load(Ordering::SeqCst);
+        if v != seen {
+            sleepers.fetch_sub(1, Ordering::SeqCst);
+            return Ok(v);
+        }
+        let woke = futex_wait(word, seen, SAFETY_WAIT);
+        sleepers.fetch_sub(1, Ordering::SeqCst);
+        let v = word.load(Ordering::Acquire);
+        if v != seen {
+            return Ok(v);
+        }
+        // SAFETY: getppid has no preconditions.
+        if woke == Wake::TimedOut && unsafe { libc::getppid() } as u32 != parent {
+            anyhow::bail!("the plant is gone");
+        }
+    }
+}

@@ -1,0 +1,170 @@
+//! One conformance suite, instantiated for every transport: each must run the same lockstep
+//! protocol, collect exactly one answer per agent and tick, equal forward Euler of the law
+//! (if it carries the law), run in realtime mode, and leave no process or mapping file behind.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use bench::protocol::{self, Mode, Spec, Transport};
+use bench::transports;
+
+fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_bench"));
+    let runtime_dir = exe
+        .parent()
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or_default();
+    Spec {
+        n,
+        ticks,
+        warmup,
+        poll_us: 20,
+        agent_exe: exe,
+        runtime_dir,
+        tick_timeout: Duration::from_secs(20),
+        mode,
+    }
+}
+
+/// Our own mapping files (this process's prefix) in /dev/shm.
+fn own_mappings() -> Vec<String> {
+    let mine = format!("{}{}_", bench::shm::PREFIX, std::process::id());
+    std::fs::read_dir(bench::shm::SHM_DIR)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.file_name().to_str().map(str::to_string))
+                .filter(|name| name.starts_with(&mine))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Live (not yet reaped) children of this process.
+fn children() -> Vec<u32> {
+    let me = std::process::id();
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for entry in dir.flatten() {
+        let Some(pid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+        // Fields after the command name (which is in parentheses): state, ppid, ...
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(me) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
+    let s = spec(n, 60, 15, Mode::Lockstep);
+    if let Some(reason) = t.unavailable(&s) {
+        panic!("{} unavailable: {reason}", t.name());
+    }
+    let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(run.ticks, 60);
+    assert_eq!(run.cycle.len(), 60, "one cycle time per recorded tick");
+    assert_eq!(
+        run.answers,
+        (n as u64) * s.total_ticks(),
+        "one answer per agent and tick"
+    );
+    assert!(run.cycle.min() > 0);
+    match run.final_positions {
+        Some(p) => {
+            assert!(t.carries_law());
+            let (formation, initial) = protocol::workload(n).unwrap();
+            let expected = formation.euler(&initial, protocol::DT, s.total_ticks());
+            assert_eq!(p.len(), n);
+            for (got, want) in p.iter().zip(&expected) {
+                let err = (got - want).norm();
+                assert!(
+                    err <= 1e-9 * want.norm().max(1.0),
+                    "{}: {got:?} != {want:?}",
+                    t.name()
+                );
+            }
+            // The run did move the agents (the law was really applied).
+            let moved = initial
+                .iter()
+                .zip(&p)
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max);
+            assert!(moved > 1e-3);
+        }
+        None => assert!(!t.carries_law()),
+    }
+}
+
+fn realtime_runs(t: &dyn Transport, n: usize) {
+    let s = spec(n, 40, 5, Mode::Realtime { rate_hz: 500.0 });
+    let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
+    let rt = run.realtime.expect("realtime figures");
+    assert_eq!(
+        rt.period_jitter.len(),
+        40,
+        "one jitter sample per recorded tick"
+    );
+    assert_eq!(
+        run.cycle.len() + rt.deadline_misses,
+        40,
+        "each recorded tick is either complete or a miss"
+    );
+    if t.carries_law() {
+        assert!(!rt.command_age.is_empty());
+        assert!(run.final_positions.is_some());
+    }
+}
+
+fn leaves_nothing_behind() {
+    assert_eq!(own_mappings(), Vec::<String>::new(), "mapping files left");
+    assert_eq!(children(), Vec::<u32>::new(), "child processes left");
+}
+
+/// Runs serially: the checks for leftover children and files look at the whole process.
+fn conformance(t: &dyn Transport) {
+    for n in [2, 5] {
+        lockstep_matches_euler(t, n);
+        leaves_nothing_behind();
+    }
+    realtime_runs(t, 4);
+    leaves_nothing_behind();
+}
+
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+macro_rules! conformance_for {
+    ($test:ident, $name:literal) => {
+        #[test]
+        fn $test() {
+            let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+            let t = transports::by_name($name).expect("known transport");
+            assert_eq!(t.name(), $name);
+            conformance(t.as_ref());
+        }
+    };
+}
+
+conformance_for!(floor, "floor");
+conformance_for!(floor_block, "floor-block");
+conformance_for!(udp, "udp");
+conformance_for!(threads, "threads");
+
+#[test]
+fn every_name_is_a_transport() {
+    for name in transports::NAMES {
+        assert_eq!(transports::by_name(name).map(|t| t.name()), Some(name));
+    }
+    assert!(transports::by_name("tcp").is_none());
+}

@@ -4,6 +4,7 @@
 //! error anywhere in a run leaves no process behind.
 
 use std::ffi::OsString;
+use std::os::unix::process::CommandExt as _;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -23,14 +24,31 @@ pub enum ChildError {
 }
 
 /// The processes of one run.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Children {
     kids: Vec<Child>,
+    death_signal: libc::c_int,
+}
+
+impl Default for Children {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl Children {
+    /// Children that get SIGKILL if the bench dies.
     pub fn new() -> Self {
-        Self::default()
+        Self::with_death_signal(libc::SIGKILL)
+    }
+
+    /// Children that get `signal` if the bench dies (SIGTERM for processes that clean up
+    /// after themselves).
+    pub fn with_death_signal(signal: libc::c_int) -> Self {
+        Self {
+            kids: Vec::new(),
+            death_signal: signal,
+        }
     }
 
     /// Starts `exe args...` with stdin and stdout closed and stderr inherited.
@@ -40,7 +58,18 @@ impl Children {
         S: Into<OsString>,
     {
         let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-        let child = Command::new(exe)
+        let signal = self.death_signal as libc::c_ulong;
+        let mut command = Command::new(exe);
+        // SAFETY: the closure runs in the forked child before exec and calls only prctl, which
+        // is async-signal-safe. The death signal survives exec and fires when the spawning
+        // thread (the bench's main thread) exits.
+        unsafe {
+            command.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, signal, 0, 0, 0);
+                Ok(())
+            });
+        }
+        let child = command
             .args(&args)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -67,6 +96,25 @@ impl Children {
     /// Pids of the children.
     pub fn pids(&self) -> Vec<u32> {
         self.kids.iter().map(Child::id).collect()
+    }
+
+    /// The exit status of child `index` (in spawn order) if it has exited; it is reaped then.
+    pub fn exited(&mut self, index: usize) -> Option<ExitStatus> {
+        self.kids
+            .get_mut(index)
+            .and_then(|c| c.try_wait().ok().flatten())
+    }
+
+    /// Asks every child still running to stop (SIGTERM, by pid).
+    pub fn terminate(&mut self) {
+        for child in &mut self.kids {
+            if matches!(child.try_wait(), Ok(None)) {
+                // SAFETY: kill with a pid of our own unreaped child and a valid signal.
+                unsafe {
+                    libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+                }
+            }
+        }
     }
 
     /// True if any child has exited already (it is reaped then; see [`Children::wait_all`]).

@@ -89,6 +89,9 @@ struct Common {
     /// Poll phase of the floor's poll-then-block waiting, microseconds.
     #[arg(long, default_value_t = 50)]
     poll_us: u64,
+    /// Poll phase passed to the runtime's plant and agents (--poll-us) [default: theirs].
+    #[arg(long)]
+    runtime_poll_us: Option<u64>,
     /// A tick slower than this fails the run (a dead or stuck agent), milliseconds.
     #[arg(long, default_value_t = 5000)]
     tick_timeout_ms: u64,
@@ -247,6 +250,7 @@ fn base_spec(
         ticks,
         warmup,
         poll_us: common.poll_us,
+        runtime_poll_us: common.runtime_poll_us,
         agent_exe: exe,
         runtime_dir,
         tick_timeout: Duration::from_millis(common.tick_timeout_ms.max(1)),
@@ -262,6 +266,14 @@ fn check_common(common: &Common) -> anyhow::Result<()> {
         return Err(usage("--tick-timeout-ms must be at least 1"));
     }
     Ok(())
+}
+
+/// Removes what crashed bench runs left (mapping files, temporary files, namespaces).
+fn clean_stale() {
+    let removed = shm::clean_stale() + transports::iceoryx2::clean_stale_namespaces();
+    if removed > 0 {
+        eprintln!("removed {removed} leftovers of earlier bench runs");
+    }
 }
 
 fn progress(line: &str) {
@@ -304,7 +316,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
     }
     let ts = pick(&a.common)?;
     let machine = Machine::probe();
-    shm::clean_stale();
+    clean_stale();
     prepare_out(&a.common)?;
     let spec = base_spec(
         &a.common,
@@ -361,7 +373,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     }
     let ts = pick(&a.common)?;
     let machine = Machine::probe();
-    shm::clean_stale();
+    clean_stale();
     prepare_out(&a.common)?;
     let rounds = a.common.rounds.unwrap_or(5);
     let warmup = a.common.warmup.unwrap_or(300);
@@ -423,7 +435,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
     check_common(&a.common)?;
     let ts = pick(&a.common)?;
     let machine = Machine::probe();
-    shm::clean_stale();
+    clean_stale();
     let rounds = a.common.rounds.unwrap_or(1);
     let mut points: Vec<(f64, usize, Vec<Summary>)> = Vec::new();
     let mut all = Vec::new();

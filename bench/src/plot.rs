@@ -88,6 +88,7 @@ pub fn latency_distribution(path: &Path, title: &str, ms: &[Measurement]) -> Res
     chart
         .configure_mesh()
         .x_desc("cycle time, us (state sent -> last command in)")
+        .x_label_formatter(&|x| fmt_axis(*x))
         .y_desc("fraction of ticks slower")
         .y_label_formatter(&|y| format!("{y:.0e}"))
         .draw()
@@ -127,8 +128,10 @@ pub fn scale(path: &Path, title: &str, points: &[(usize, Vec<Summary>)]) -> Resu
     } else {
         (1.0, 1e4)
     };
-    let n_max = points.iter().map(|p| p.0).max().unwrap_or(2).max(2) as f64;
-    let n_min = points.iter().map(|p| p.0).min().unwrap_or(1).max(1) as f64;
+    // x is log2(n), labelled with n itself.
+    let log2 = |n: usize| (n.max(1) as f64).log2();
+    let x_max = points.iter().map(|p| log2(p.0)).fold(1.0, f64::max);
+    let x_min = points.iter().map(|p| log2(p.0)).fold(x_max, f64::min);
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
     let mut chart = ChartBuilder::on(&root)
@@ -136,13 +139,21 @@ pub fn scale(path: &Path, title: &str, points: &[(usize, Vec<Summary>)]) -> Resu
         .margin(12)
         .x_label_area_size(44)
         .y_label_area_size(64)
-        .build_cartesian_2d((n_min / 1.2..n_max * 1.2).log_scale(), (lo..hi).log_scale())
+        .build_cartesian_2d(x_min - 0.3..x_max + 0.3, (lo..hi).log_scale())
         .map_err(|x| e(x.to_string()))?;
     chart
         .configure_mesh()
         .x_desc("agents n")
         .y_desc("cycle time, us (solid p50, dashed p99)")
-        .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_labels(((x_max - x_min) * 2.0 + 3.0) as usize)
+        .x_label_formatter(&|x| {
+            if (x - x.round()).abs() < 1e-6 {
+                format!("{}", 2f64.powf(x.round()))
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|y| fmt_axis(*y))
         .draw()
         .map_err(|x| e(x.to_string()))?;
     for name in &names {
@@ -152,7 +163,7 @@ pub fn scale(path: &Path, title: &str, points: &[(usize, Vec<Summary>)]) -> Resu
                 .iter()
                 .filter_map(|(n, rows)| {
                     let r = rows.iter().find(|r| &r.transport == name)?;
-                    Some((*n as f64, f(r)?))
+                    Some((log2(*n), f(r)?))
                 })
                 .collect()
         };
@@ -192,4 +203,12 @@ fn pow10_below(v: f64) -> f64 {
 fn pow10_above(v: f64) -> f64 {
     let p = 10f64.powf(v.max(1e-12).log10().ceil());
     if p <= v { p * 10.0 } else { p }
+}
+
+fn fmt_axis(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
 }

@@ -35,6 +35,8 @@ pub struct Spec {
     pub warmup: u64,
     /// Poll phase of poll-then-block waiting (the `floor` transport), microseconds.
     pub poll_us: u64,
+    /// Poll phase passed to the runtime's processes (`--poll-us`); `None` keeps their default.
+    pub runtime_poll_us: Option<u64>,
     /// Executable with the bench's hidden agent subcommands (normally the bench itself).
     pub agent_exe: PathBuf,
     /// Directory of the runtime's `plant`, `agent` and `supervisor` binaries.
@@ -144,6 +146,11 @@ pub trait Transport {
     fn name(&self) -> &'static str;
     /// True if the agents evaluate the control law (then [`Run::final_positions`] is set).
     fn carries_law(&self) -> bool;
+    /// True if a run reports the final positions (the runtime checks its own in its end-to-end
+    /// tests and does not report them here).
+    fn reports_positions(&self) -> bool {
+        self.carries_law()
+    }
     /// True if the transport implements [`Mode::Realtime`].
     fn supports_realtime(&self) -> bool {
         true

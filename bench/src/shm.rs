@@ -46,9 +46,14 @@ pub fn unique_path(tag: &str) -> PathBuf {
     Path::new(SHM_DIR).join(format!("{PREFIX}{}_{seq}_{tag}", std::process::id()))
 }
 
-/// Removes mapping files of the bench whose creating process is gone; returns how many.
+/// Removes mapping files (in `/dev/shm`) and temporary files (in the temporary directory) of
+/// the bench whose creating process is gone; returns how many.
 pub fn clean_stale() -> usize {
-    let Ok(entries) = fs::read_dir(SHM_DIR) else {
+    clean_stale_in(Path::new(SHM_DIR)) + clean_stale_in(&std::env::temp_dir())
+}
+
+fn clean_stale_in(dir: &Path) -> usize {
+    let Ok(entries) = fs::read_dir(dir) else {
         return 0;
     };
     let mut removed = 0;
@@ -67,7 +72,8 @@ pub fn clean_stale() -> usize {
     removed
 }
 
-fn process_exists(pid: i32) -> bool {
+/// True if a process `pid` exists.
+pub fn process_exists(pid: i32) -> bool {
     // SAFETY: kill with signal 0 only checks for existence and permission.
     let r = unsafe { libc::kill(pid, 0) };
     r == 0 || io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)

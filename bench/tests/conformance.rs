@@ -19,6 +19,7 @@ fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
         ticks,
         warmup,
         poll_us: 20,
+        runtime_poll_us: None,
         agent_exe: exe,
         runtime_dir,
         tick_timeout: Duration::from_secs(20),
@@ -26,17 +27,20 @@ fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
     }
 }
 
-/// Our own mapping files (this process's prefix) in /dev/shm.
-fn own_mappings() -> Vec<String> {
-    let mine = format!("{}{}_", bench::shm::PREFIX, std::process::id());
-    std::fs::read_dir(bench::shm::SHM_DIR)
-        .map(|d| {
-            d.flatten()
-                .filter_map(|e| e.file_name().to_str().map(str::to_string))
-                .filter(|name| name.starts_with(&mine))
-                .collect()
-        })
-        .unwrap_or_default()
+/// Our own files (this process's prefixes: floor mappings, temporary files, iceoryx2
+/// namespaces) in /dev/shm and the temporary directory.
+fn own_files() -> Vec<String> {
+    let pid = std::process::id();
+    let mine = [
+        format!("{}{pid}_", bench::shm::PREFIX),
+        format!("fm_bench{pid:x}n"),
+    ];
+    [PathBuf::from(bench::shm::SHM_DIR), std::env::temp_dir()]
+        .iter()
+        .flat_map(|dir| std::fs::read_dir(dir).into_iter().flatten().flatten())
+        .filter_map(|e| e.file_name().to_str().map(str::to_string))
+        .filter(|name| mine.iter().any(|m| name.starts_with(m)))
+        .collect()
 }
 
 /// Live (not yet reaped) children of this process.
@@ -70,7 +74,11 @@ fn children() -> Vec<u32> {
 fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
     let s = spec(n, 60, 15, Mode::Lockstep);
     if let Some(reason) = t.unavailable(&s) {
-        panic!("{} unavailable: {reason}", t.name());
+        // Only the runtime's binaries can be missing (`cargo test -p bench` does not build
+        // them; `cargo build --release -p plant -p agent` does).
+        assert_eq!(t.name(), "iceoryx2", "{reason}");
+        eprintln!("skipped: {reason}");
+        return;
     }
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run.ticks, 60);
@@ -103,7 +111,7 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
                 .fold(0.0, f64::max);
             assert!(moved > 1e-3);
         }
-        None => assert!(!t.carries_law()),
+        None => assert!(!t.reports_positions()),
     }
 }
 
@@ -123,23 +131,28 @@ fn realtime_runs(t: &dyn Transport, n: usize) {
     );
     if t.carries_law() {
         assert!(!rt.command_age.is_empty());
-        assert!(run.final_positions.is_some());
     }
+    assert_eq!(run.final_positions.is_some(), t.reports_positions());
 }
 
 fn leaves_nothing_behind() {
-    assert_eq!(own_mappings(), Vec::<String>::new(), "mapping files left");
+    assert_eq!(own_files(), Vec::<String>::new(), "files left");
     assert_eq!(children(), Vec::<u32>::new(), "child processes left");
 }
 
 /// Runs serially: the checks for leftover children and files look at the whole process.
 fn conformance(t: &dyn Transport) {
     for n in [2, 5] {
+        if n < 3 && t.name() == "iceoryx2" {
+            continue; // the runtime starts at n = 3
+        }
         lockstep_matches_euler(t, n);
         leaves_nothing_behind();
     }
-    realtime_runs(t, 4);
-    leaves_nothing_behind();
+    if t.supports_realtime() {
+        realtime_runs(t, 4);
+        leaves_nothing_behind();
+    }
 }
 
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -157,6 +170,7 @@ macro_rules! conformance_for {
 }
 
 conformance_for!(floor, "floor");
+conformance_for!(iceoryx2, "iceoryx2");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
 conformance_for!(threads, "threads");

@@ -1,1 +1,84 @@
-fn main() {}
+//! `agent --id I`: one agent of the swarm, as its own OS process.
+//!
+//! It waits for the plant's state (polling cooperatively, then blocking on the state event),
+//! reads only its own and its tree neighbours' positions, evaluates its local law from the
+//! formation core and publishes its velocity command stamped with the tick it answers. Until the
+//! first state arrives it says hello, so the plant knows it is connected before tick 0. It exits
+//! on the plant's final state, or on SIGINT/SIGTERM.
+//!
+//! Normally started by `supervisor run`, which picks the namespace and passes the scenario on
+//! stdin.
+
+mod step;
+
+use std::io::Read as _;
+use std::path::Path;
+use std::process::ExitCode;
+
+use clap::Parser;
+use formation::{Scenario, ScenarioError, Setup};
+use wire::{Namespace, WaitPolicy};
+
+/// One agent process of a formation run.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// This agent's label, 1-based (1..=n).
+    #[arg(long)]
+    id: usize,
+    /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
+    #[arg(long)]
+    namespace: Namespace,
+    /// Scenario TOML file, or `-` to read it from stdin.
+    #[arg(long, value_name = "FILE", default_value = "-")]
+    scenario: String,
+    /// Microseconds of cooperative polling (check, yield) before blocking on an event.
+    #[arg(long, default_value_t = 200)]
+    poll_us: u64,
+}
+
+/// Exit code for input the user can fix (bad scenario, bad flag).
+const EXIT_BAD_INPUT: u8 = 2;
+
+/// Reads a scenario from a file or, for `-`, from stdin, and validates it.
+fn load(arg: &str) -> Result<Setup, ScenarioError> {
+    let scenario = if arg == "-" {
+        let mut text = String::new();
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|source| ScenarioError::Read {
+                path: "<stdin>".into(),
+                source,
+            })?;
+        Scenario::from_toml(&text)?
+    } else {
+        Scenario::from_file(Path::new(arg))?
+    };
+    scenario.build()
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    wire::init_logging();
+    let setup = match load(&args.scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("agent {}: error: {e}", args.id);
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let n = setup.formation.n();
+    if args.id == 0 || args.id > n {
+        eprintln!("agent: error: --id must be in 1..={n}, got {}", args.id);
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
+    let law = setup.formation.agent_law(args.id - 1);
+    let wait = WaitPolicy::with_poll_us(args.poll_us);
+    match step::run(&args.namespace, n, law, wait) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("agent {}: error: {e:#}", args.id);
+            ExitCode::FAILURE
+        }
+    }
+}

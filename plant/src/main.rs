@@ -1,1 +1,87 @@
-fn main() {}
+//! `plant`: owns the positions of the swarm and advances time.
+//!
+//! Every tick it publishes the state (the `2n` positions, zero-copy, with the tick, `t = k dt`
+//! and its epoch in the header) and rings the state doorbell; it collects the agents' velocity
+//! commands and integrates `p_i += dt * u_i` (forward Euler, the same f64 operations as
+//! `Formation::euler`). After each tick it publishes one telemetry record for the supervisor.
+//!
+//! Normally started by `supervisor run`, which picks the namespace and passes the scenario on
+//! stdin. SIGINT/SIGTERM end the run early: the plant still publishes a final state.
+
+mod plant;
+
+use std::io::Read as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::Parser;
+use formation::{Scenario, ScenarioError, Setup};
+use wire::{Namespace, WaitPolicy};
+
+/// The plant process of a formation run: owns the state, publishes it every tick and integrates
+/// the agents' commands (lockstep or realtime, as the scenario says).
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
+    #[arg(long)]
+    namespace: Namespace,
+    /// Scenario TOML file, or `-` to read it from stdin.
+    #[arg(long, value_name = "FILE", default_value = "-")]
+    scenario: String,
+    /// Incarnation of this plant; a restarted plant gets a higher one.
+    #[arg(long, default_value_t = 0)]
+    epoch: u32,
+    /// Microseconds of cooperative polling (check, yield) before blocking on an event.
+    #[arg(long, default_value_t = 200)]
+    poll_us: u64,
+    /// Write every tick's cycle time (state published -> last command in) to FILE: one line per
+    /// tick in tick order, the time in integer nanoseconds, or `-` for a tick whose commands
+    /// were not all in (lockstep timeout, realtime deadline).
+    #[arg(long, value_name = "FILE")]
+    cycle_log: Option<PathBuf>,
+}
+
+/// Exit code for input the user can fix (bad scenario, bad flag).
+const EXIT_BAD_INPUT: u8 = 2;
+
+/// Reads a scenario from a file or, for `-`, from stdin, and validates it.
+fn load(arg: &str) -> Result<Setup, ScenarioError> {
+    let scenario = if arg == "-" {
+        let mut text = String::new();
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|source| ScenarioError::Read {
+                path: "<stdin>".into(),
+                source,
+            })?;
+        Scenario::from_toml(&text)?
+    } else {
+        Scenario::from_file(Path::new(arg))?
+    };
+    scenario.build()
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    wire::init_logging();
+    let setup = match load(&args.scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("plant: error: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let options = plant::Options {
+        epoch: args.epoch,
+        wait: WaitPolicy::with_poll_us(args.poll_us),
+        cycle_log: args.cycle_log,
+    };
+    match plant::run(&args.namespace, &setup, &options) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -2,6 +2,9 @@
 
 mod analyze;
 mod cli;
+mod run;
+mod run_children;
+mod run_report;
 
 use std::process::ExitCode;
 
@@ -18,6 +21,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run a scenario: start the plant and one process per agent over shared memory, watch the
+    /// symmetry error and the timing, and report (flags override the scenario file's fields).
+    Run(Box<run::RunArgs>),
     /// Print what the theory says of a scenario: spectrum, Euler limit, closed-form steady state.
     Analyze(analyze::AnalyzeArgs),
 }
@@ -28,6 +34,7 @@ const EXIT_BAD_INPUT: u8 = 2;
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Run(args) => run::run(args),
         Command::Analyze(args) => analyze::run(args),
     };
     match result {

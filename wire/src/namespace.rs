@@ -118,13 +118,20 @@ impl Namespace {
         format!("fm_{}_", self.name)
     }
 
-    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix.
+    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix, and
+    /// no scan for dead nodes when a node is dropped.
+    ///
+    /// All agents exit at the same moment at the end of a run; a node that scans while others
+    /// are being torn down sees them half-removed and "cleans" them with the wrong config.
+    /// Dead nodes are still cleaned when a node is created or a service opened (a restarted
+    /// process cleans after the one it replaces), and by [`Namespace::cleanup`] at the end.
     pub fn config(&self) -> Config {
         let mut config = Config::default();
         // The name is validated to [a-z0-9]{1,40}, which is always a valid file name.
         if let Ok(prefix) = FileName::new(self.prefix().as_bytes()) {
             config.global.prefix = prefix;
         }
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
         config
     }
 

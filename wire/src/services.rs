@@ -38,6 +38,7 @@ pub const TELEMETRY: &str = "formation/telemetry";
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
 pub type StateSubscriber = Subscriber<ipc::Service, [f64], StateHeader>;
+pub type StateSample = iceoryx2::sample::Sample<ipc::Service, [f64], StateHeader>;
 pub type CommandService = publish_subscribe::PortFactory<ipc::Service, Command, ()>;
 pub type CommandPublisher = Publisher<ipc::Service, Command, ()>;
 pub type CommandSubscriber = Subscriber<ipc::Service, Command, ()>;
@@ -45,6 +46,8 @@ pub type TelemetryService =
     publish_subscribe::PortFactory<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type TelemetryPublisher = Publisher<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type TelemetrySubscriber = Subscriber<ipc::Service, [AgentTelemetry], TelemetryHeader>;
+pub type TelemetrySample =
+    iceoryx2::sample::Sample<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type EventService = event::PortFactory<ipc::Service>;
 
 /// Service limits of a run of `n` agents.

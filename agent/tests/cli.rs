@@ -1,0 +1,49 @@
+//! The agent's command line. (Also makes `cargo test` build the `agent` binary before the
+//! end-to-end tests run.)
+
+use std::io::Write as _;
+use std::process::{Command, Stdio};
+
+fn agent() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_agent"))
+}
+
+#[test]
+fn help_explains_the_flags() {
+    let out = agent().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    for flag in ["--id", "--namespace", "--scenario", "--poll-us"] {
+        assert!(text.contains(flag), "--help lacks {flag}:\n{text}");
+    }
+}
+
+#[test]
+fn bad_flags_exit_2() {
+    let out = agent().arg("--no-such-flag").output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let out = agent().args(["--namespace", "x"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "--id is required");
+}
+
+#[test]
+fn an_id_outside_the_swarm_exits_2() {
+    let mut child = agent()
+        .args([
+            "--namespace",
+            "agentclitest",
+            "--id",
+            "7",
+            "--scenario",
+            "-",
+        ])
+        .stdin(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(b"n = 6\n").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("1..=6"), "{err}");
+}

@@ -1,0 +1,212 @@
+//! The child processes of a run: spawned next to the supervisor's executable, each in its own
+//! process group (a terminal's Ctrl-C reaches only the supervisor, which stops them in order)
+//! and with `PR_SET_PDEATHSIG` so that none outlives a supervisor that dies. Every child is
+//! reaped.
+
+use std::io::Write as _;
+use std::os::fd::AsFd as _;
+use std::os::unix::process::CommandExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, bail};
+
+/// The plant and agent executables, found next to the supervisor's own.
+#[derive(Debug, Clone)]
+pub struct Binaries {
+    pub plant: PathBuf,
+    pub agent: PathBuf,
+}
+
+impl Binaries {
+    pub fn locate() -> Result<Self> {
+        let exe = std::env::current_exe().context("cannot locate the supervisor's executable")?;
+        let dir = exe
+            .parent()
+            .context("the supervisor's executable has no directory")?;
+        let find = |name: &str| -> Result<PathBuf> {
+            let path = dir.join(name);
+            if path.is_file() {
+                Ok(path)
+            } else {
+                bail!(
+                    "the `{name}` executable is missing next to the supervisor ({}); build the \
+                     workspace: cargo build --release --workspace",
+                    path.display()
+                )
+            }
+        };
+        Ok(Self {
+            plant: find("plant")?,
+            agent: find("agent")?,
+        })
+    }
+}
+
+/// What a child is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Plant,
+    /// 0-based agent label.
+    Agent(usize),
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Role::Plant => f.write_str("plant"),
+            Role::Agent(i) => write!(f, "agent {}", i + 1),
+        }
+    }
+}
+
+#[derive(Debug)]
+pub struct Running {
+    pub role: Role,
+    pub pid: u32,
+    child: Child,
+    pub exit: Option<ExitStatus>,
+}
+
+/// Every child of the run.
+#[derive(Debug, Default)]
+pub struct Children {
+    pub list: Vec<Running>,
+}
+
+/// Starts `program` with `args`, writes `stdin_text` to its stdin and closes it.
+fn spawn(program: &Path, args: &[String], stdin_text: &str) -> Result<Child> {
+    let parent = std::process::id();
+    let stdout_to_stderr = std::io::stderr()
+        .as_fd()
+        .try_clone_to_owned()
+        .context("cannot duplicate stderr for a child")?;
+    let mut command = Command::new(program);
+    command
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::from(stdout_to_stderr))
+        .stderr(Stdio::inherit())
+        .process_group(0);
+    // SAFETY: the closure runs between fork and exec and calls only async-signal-safe
+    // functions (prctl, getppid).
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The supervisor died before prctl took effect: do not start at all.
+            if libc::getppid() as u32 != parent {
+                return Err(std::io::Error::other("the supervisor is gone"));
+            }
+            Ok(())
+        });
+    }
+    let mut child = command
+        .spawn()
+        .with_context(|| format!("cannot start {}", program.display()))?;
+    if let Some(mut stdin) = child.stdin.take() {
+        // A child that exits at once (bad flag) closes its end: that shows in its exit status.
+        stdin.write_all(stdin_text.as_bytes()).ok();
+    }
+    Ok(child)
+}
+
+fn signal(pid: u32, signal: libc::c_int) {
+    // SAFETY: kill has no memory effects; the pid is our own unreaped child, so it cannot have
+    // been reused.
+    unsafe {
+        libc::kill(pid as libc::pid_t, signal);
+    }
+}
+
+impl Children {
+    pub fn start(
+        &mut self,
+        role: Role,
+        program: &Path,
+        args: &[String],
+        stdin_text: &str,
+    ) -> Result<u32> {
+        let child = spawn(program, args, stdin_text).with_context(|| format!("starting {role}"))?;
+        let pid = child.id();
+        self.list.push(Running {
+            role,
+            pid,
+            child,
+            exit: None,
+        });
+        Ok(pid)
+    }
+
+    /// Reaps the children that exited since the last call; returns them.
+    pub fn poll(&mut self) -> Vec<(Role, ExitStatus)> {
+        let mut exited = Vec::new();
+        for c in self.list.iter_mut().filter(|c| c.exit.is_none()) {
+            if let Ok(Some(status)) = c.child.try_wait() {
+                c.exit = Some(status);
+                exited.push((c.role, status));
+            }
+        }
+        exited
+    }
+
+    pub fn get(&self, role: Role) -> Option<&Running> {
+        self.list.iter().rev().find(|c| c.role == role)
+    }
+
+    pub fn agents_alive(&self) -> usize {
+        self.list
+            .iter()
+            .filter(|c| matches!(c.role, Role::Agent(_)) && c.exit.is_none())
+            .count()
+    }
+
+    pub fn signal(&self, role: Role, sig: libc::c_int) {
+        if let Some(c) = self.get(role).filter(|c| c.exit.is_none()) {
+            signal(c.pid, sig);
+        }
+    }
+
+    fn all_exited(&self) -> bool {
+        self.list.iter().all(|c| c.exit.is_some())
+    }
+
+    /// Waits up to `grace` for every child to exit on its own, then sends SIGTERM and waits
+    /// up to `grace` again, then SIGKILLs and reaps what is left.
+    pub fn shutdown(&mut self, grace: Duration) {
+        for sig in [None, Some(libc::SIGTERM), Some(libc::SIGKILL)] {
+            if let Some(sig) = sig {
+                for c in self.list.iter().filter(|c| c.exit.is_none()) {
+                    signal(c.pid, sig);
+                }
+            }
+            let deadline = Instant::now() + grace;
+            loop {
+                self.poll();
+                if self.all_exited() || Instant::now() >= deadline {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if self.all_exited() {
+                return;
+            }
+        }
+        for c in self.list.iter_mut().filter(|c| c.exit.is_none()) {
+            if let Ok(status) = c.child.wait() {
+                c.exit = Some(status);
+            }
+        }
+    }
+}
+
+impl Drop for Children {
+    /// No child outlives the supervisor's run, whatever path it leaves by.
+    fn drop(&mut self) {
+        if !self.all_exited() {
+            self.shutdown(Duration::from_millis(500));
+        }
+    }
+}

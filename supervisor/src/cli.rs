@@ -23,14 +23,8 @@ pub struct ScenarioArgs {
     #[arg(long, help_heading = "Formation")]
     pub leader: Option<usize>,
     /// Cycle edge left out of the interaction tree, as `A,B` (1-based; default `n,1`).
-    #[arg(
-        long,
-        value_name = "A,B",
-        value_delimiter = ',',
-        num_args = 2,
-        help_heading = "Formation"
-    )]
-    pub removed_edge: Option<Vec<usize>>,
+    #[arg(long, value_name = "A,B", value_parser = parse_edge, help_heading = "Formation")]
+    pub removed_edge: Option<[usize; 2]>,
     /// Angle of vertex 1 of the reference polygon, radians.
     #[arg(long, allow_negative_numbers = true, help_heading = "Formation")]
     pub phi0: Option<f64>,

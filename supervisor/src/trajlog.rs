@@ -1,0 +1,558 @@
+//! The trajectory log: one JSON object per line, a header then one line per logged tick.
+//!
+//! Written by `supervisor run --log FILE --log-every K`, read by `supervisor plot`.
+//!
+//! ```text
+//! {"kind":"header","version":1,"n":6,"law":"augmented","leader":1,"phi0":0.0,"orientation":"ccw",
+//!  "tree":[[1,2],[2,3],...],"dt":0.05,"steps":3000,"log_every":10,"lambda_min":0.07,
+//!  "mode":"lockstep","maneuver_anchor":null,"reference":null}
+//! {"kind":"tick","tick":0,"t":0.0,"positions":[[x,y],...],"commands":[[ux,uy],...],
+//!  "symmetry":{"edge_max":..,"self_max":..,"cnv_full":..},"reference":null,"timing":null}
+//! ```
+//!
+//! Conventions (the writer of a log keeps them, the reader relies on them):
+//! - agent labels in the header (`leader`, `tree`) are 1-based, as in scenarios and reports;
+//! - a tick line holds the state at `t = tick * dt` *before* that tick's step: `positions` are
+//!   `p(t_k)` and `commands` the `u(t_k)` computed from them (null when not known, e.g. for the
+//!   final state `tick = steps`, which has no step after it);
+//! - ticks `0, K, 2K, ...` are logged, and the final state `tick = steps` too
+//!   ([`TrajectoryLog::wants`] says which);
+//! - for the maneuver law the symmetry metrics are measured in the moving frame
+//!   `zeta = R(theta)^T (p - r) / s` and `reference` holds `r, theta, s` at `t`
+//!   ([`LogMeter`] does both);
+//! - a number that is not finite (a diverging run) is written as `null` and read back as NaN.
+
+use std::fs::File;
+use std::io::{BufRead as _, BufReader, BufWriter, Write as _};
+use std::path::{Path, PathBuf};
+
+use formation::{
+    Formation, Law, ManeuverAnchor, Mode, Orientation, Reference, ReferenceState, Setup, Symmetry,
+    SymmetryMeter, Vector2,
+};
+use serde::{Deserialize, Deserializer, Serialize};
+use thiserror::Error;
+
+/// The version of the line format written in every header.
+pub const LOG_VERSION: u32 = 1;
+
+/// The first line of a log: what was run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogHeader {
+    /// Line format version ([`LOG_VERSION`]).
+    pub version: u32,
+    /// Number of agents.
+    pub n: usize,
+    pub law: Law,
+    /// 1-based leader of an anchored law, else null.
+    pub leader: Option<usize>,
+    /// Angle of vertex 1 of the reference polygon, radians.
+    pub phi0: f64,
+    pub orientation: Orientation,
+    /// The interaction tree's links, 1-based.
+    pub tree: Vec<[usize; 2]>,
+    /// Time step, seconds.
+    pub dt: f64,
+    /// Number of ticks of the run.
+    pub steps: u64,
+    /// Every how many ticks a line is written.
+    pub log_every: u64,
+    /// The predicted convergence rate of the symmetry error, 1/s.
+    pub lambda_min: f64,
+    pub mode: Mode,
+    /// Maneuver law: how the leader's anchor turns; null for static laws.
+    pub maneuver_anchor: Option<ManeuverAnchor>,
+    /// Maneuver law: the reference trajectory; null for static laws.
+    pub reference: Option<Reference>,
+}
+
+impl LogHeader {
+    /// The header of a run of `setup` that logs every `log_every` ticks.
+    pub fn new(setup: &Setup, log_every: u64) -> Self {
+        let f = &setup.formation;
+        let s = &setup.scenario;
+        let maneuver = f.law() == Law::Maneuver;
+        Self {
+            version: LOG_VERSION,
+            n: f.n(),
+            law: f.law(),
+            leader: f.law().is_anchored().then_some(f.leader() + 1),
+            phi0: s.phi0,
+            orientation: s.orientation,
+            tree: f
+                .tree()
+                .edges()
+                .iter()
+                .map(|e| [e.i + 1, e.j + 1])
+                .collect(),
+            dt: s.dt,
+            steps: s.steps,
+            log_every,
+            lambda_min: setup.spectrum.lambda_min,
+            mode: s.mode,
+            maneuver_anchor: maneuver.then_some(f.maneuver_anchor()),
+            reference: maneuver.then(|| f.reference().clone()),
+        }
+    }
+
+    /// Checks what a reader relies on; `Err` holds the reason.
+    fn check(&self) -> Result<(), String> {
+        if self.version != LOG_VERSION {
+            return Err(format!(
+                "log format version {} is not supported (this build reads version {LOG_VERSION})",
+                self.version
+            ));
+        }
+        if self.n == 0 {
+            return Err("n must be at least 1".into());
+        }
+        if let Some([a, b]) = self
+            .tree
+            .iter()
+            .find(|[a, b]| *a == 0 || *b == 0 || *a > self.n || *b > self.n)
+        {
+            return Err(format!("tree link [{a}, {b}] is outside 1..={}", self.n));
+        }
+        if self.leader.is_some_and(|l| l == 0 || l > self.n) {
+            return Err(format!("leader is outside 1..={}", self.n));
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(format!("dt must be > 0, got {}", self.dt));
+        }
+        if self.log_every == 0 {
+            return Err("log_every must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// The symmetry residuals of one logged tick (see [`formation::Symmetry`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SymmetryRecord {
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub edge_max: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub self_max: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub cnv_full: f64,
+}
+
+impl From<Symmetry> for SymmetryRecord {
+    fn from(s: Symmetry) -> Self {
+        Self {
+            edge_max: s.edge_max,
+            self_max: s.self_max,
+            cnv_full: s.cnv_full,
+        }
+    }
+}
+
+/// The maneuver reference at one logged tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceRecord {
+    /// Translation `r(t)`, world frame.
+    #[serde(deserialize_with = "point_or_nan")]
+    pub r: [f64; 2],
+    /// Rotation `theta(t)`, radians.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub theta: f64,
+    /// Scale `s(t)`.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub s: f64,
+}
+
+impl From<ReferenceState> for ReferenceRecord {
+    fn from(chi: ReferenceState) -> Self {
+        Self {
+            r: [chi.r.x, chi.r.y],
+            theta: chi.theta,
+            s: chi.s,
+        }
+    }
+}
+
+/// How long one tick took, microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingRecord {
+    /// From the tick's start to the last command it used.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub cycle_us: f64,
+    /// From the previous tick's start to this one's.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub period_us: f64,
+}
+
+/// One logged tick.
+///
+/// Keep one record and refill it (see [`TickRecord::set_positions`]) so that logging allocates
+/// nothing after the first tick.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TickRecord {
+    pub tick: u64,
+    /// `tick * dt`, seconds.
+    pub t: f64,
+    /// `p_i(t)`, one `[x, y]` per agent, world frame.
+    #[serde(deserialize_with = "points_or_nan")]
+    pub positions: Vec<[f64; 2]>,
+    /// `u_i(t)`, one `[ux, uy]` per agent, or `None` when not known.
+    #[serde(deserialize_with = "opt_points_or_nan")]
+    pub commands: Option<Vec<[f64; 2]>>,
+    pub symmetry: SymmetryRecord,
+    /// The maneuver reference at `t`, `None` for static laws.
+    pub reference: Option<ReferenceRecord>,
+    pub timing: Option<TimingRecord>,
+}
+
+impl TickRecord {
+    /// Replaces the positions, reusing the record's buffer.
+    pub fn set_positions(&mut self, p: &[Vector2<f64>]) {
+        self.positions.clear();
+        self.positions.extend(p.iter().map(|v| [v.x, v.y]));
+    }
+
+    /// Replaces the commands (`None`: not known), reusing the record's buffer.
+    pub fn set_commands(&mut self, u: Option<&[Vector2<f64>]>) {
+        match u {
+            None => self.commands = None,
+            Some(u) => {
+                let c = self.commands.get_or_insert_with(Vec::new);
+                c.clear();
+                c.extend(u.iter().map(|v| [v.x, v.y]));
+            }
+        }
+    }
+
+    /// The positions as vectors.
+    pub fn points(&self) -> impl Iterator<Item = Vector2<f64>> + '_ {
+        self.positions.iter().map(|p| Vector2::new(p[0], p[1]))
+    }
+}
+
+/// Measures the symmetry residuals a log records: in the world frame for static laws, in the
+/// moving frame `zeta = R(theta)^T (p - r) / s` for the maneuver law.
+#[derive(Debug, Clone)]
+pub struct LogMeter {
+    meter: SymmetryMeter,
+    reference: Option<Reference>,
+    zeta: Vec<Vector2<f64>>,
+    points: Vec<Vector2<f64>>,
+}
+
+impl LogMeter {
+    pub fn new(formation: &Formation) -> Self {
+        Self {
+            meter: SymmetryMeter::new(formation),
+            reference: (formation.law() == Law::Maneuver).then(|| formation.reference().clone()),
+            zeta: Vec::with_capacity(formation.n()),
+            points: Vec::with_capacity(formation.n()),
+        }
+    }
+
+    /// The residuals of `p` at time `t`, and the reference there (maneuver only).
+    /// Allocates nothing once the first call has sized the scratch buffer. Costs `O(n^2)`.
+    pub fn measure(
+        &mut self,
+        t: f64,
+        p: &[Vector2<f64>],
+    ) -> (SymmetryRecord, Option<ReferenceRecord>) {
+        match &self.reference {
+            None => (self.meter.measure(p).into(), None),
+            Some(reference) => {
+                let chi = reference.at(t);
+                self.zeta.clear();
+                self.zeta.extend(
+                    p.iter()
+                        .map(|p_in_world| chi.formation_from_world(*p_in_world)),
+                );
+                (self.meter.measure(&self.zeta).into(), Some(chi.into()))
+            }
+        }
+    }
+
+    /// Fills `record`'s `symmetry` and `reference` from its `t` and `positions`.
+    pub fn fill(&mut self, record: &mut TickRecord) {
+        let mut p = std::mem::take(&mut self.points);
+        p.clear();
+        p.extend(record.points());
+        let (symmetry, reference) = self.measure(record.t, &p);
+        record.symmetry = symmetry;
+        record.reference = reference;
+        self.points = p;
+    }
+}
+
+/// Why a log could not be written or read. Every variant names the file; the I/O variants
+/// carry their cause as the error's `source()` (print the chain, e.g. anyhow's `{:#}`).
+#[derive(Debug, Error)]
+pub enum LogError {
+    #[error("cannot create trajectory log {}", path.display())]
+    Create {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot write trajectory log {}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: tick {tick}: {message}", path.display())]
+    Record {
+        path: PathBuf,
+        tick: u64,
+        message: String,
+    },
+    #[error("cannot read trajectory log {}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: the file is empty, not a trajectory log", path.display())]
+    Empty { path: PathBuf },
+    #[error("{}:{line}: {message}", path.display())]
+    Bad {
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        message: String,
+    },
+}
+
+/// The line types of a log, tagged by `"kind"`.
+#[derive(Serialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+enum LineOut<'a> {
+    Header(&'a LogHeader),
+    Tick(&'a TickRecord),
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+enum LineIn {
+    Header(LogHeader),
+    Tick(TickRecord),
+}
+
+/// A buffered trajectory log being written.
+///
+/// ```ignore
+/// let header = LogHeader::new(&setup, log_every);
+/// let mut meter = LogMeter::new(&setup.formation);
+/// let mut log = TrajectoryLog::create("run.jsonl", &header)?;
+/// let mut record = TickRecord::default();
+/// for tick in 0..=steps {
+///     if log.wants(tick) {
+///         record.tick = tick;
+///         record.t = tick as f64 * dt;
+///         record.set_positions(&p);
+///         meter.fill(&mut record);
+///         log.write_tick(&record)?;
+///     }
+/// }
+/// log.finish()?;
+/// ```
+#[derive(Debug)]
+pub struct TrajectoryLog {
+    out: BufWriter<File>,
+    path: PathBuf,
+    n: usize,
+    log_every: u64,
+    steps: u64,
+}
+
+impl TrajectoryLog {
+    /// Creates (or truncates) `path` and writes the header line.
+    pub fn create(path: impl AsRef<Path>, header: &LogHeader) -> Result<Self, LogError> {
+        let path = path.as_ref().to_path_buf();
+        let file = File::create(&path).map_err(|source| LogError::Create {
+            path: path.clone(),
+            source,
+        })?;
+        let mut log = Self {
+            out: BufWriter::with_capacity(1 << 16, file),
+            path,
+            n: header.n,
+            log_every: header.log_every.max(1),
+            steps: header.steps,
+        };
+        log.write_line(&LineOut::Header(header))?;
+        Ok(log)
+    }
+
+    /// True for the ticks a log holds: every `log_every`-th and the final state `tick = steps`.
+    pub fn wants(&self, tick: u64) -> bool {
+        tick.is_multiple_of(self.log_every) || tick == self.steps
+    }
+
+    /// Appends one tick line (buffered; no allocation).
+    ///
+    /// The record must hold one position (and, if any, one command) per agent.
+    pub fn write_tick(&mut self, record: &TickRecord) -> Result<(), LogError> {
+        let counts_match = record.positions.len() == self.n
+            && record.commands.as_ref().is_none_or(|c| c.len() == self.n);
+        if !counts_match {
+            return Err(LogError::Record {
+                path: self.path.clone(),
+                tick: record.tick,
+                message: format!(
+                    "{} positions and {} commands for {} agents",
+                    record.positions.len(),
+                    record.commands.as_ref().map_or(0, Vec::len),
+                    self.n
+                ),
+            });
+        }
+        self.write_line(&LineOut::Tick(record))
+    }
+
+    /// Flushes the buffer and syncs the file to disk. Dropping a log without `finish` flushes
+    /// too but cannot report an error.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        let path = self.path.clone();
+        let write_error = |source| LogError::Write {
+            path: path.clone(),
+            source,
+        };
+        self.out.flush().map_err(write_error)?;
+        self.out.get_ref().sync_all().map_err(write_error)
+    }
+
+    fn write_line(&mut self, line: &LineOut<'_>) -> Result<(), LogError> {
+        let write_error = |source| LogError::Write {
+            path: self.path.clone(),
+            source,
+        };
+        serde_json::to_writer(&mut self.out, line).map_err(|e| write_error(e.into()))?;
+        self.out.write_all(b"\n").map_err(write_error)
+    }
+}
+
+/// A whole log, read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    pub header: LogHeader,
+    pub ticks: Vec<TickRecord>,
+}
+
+/// Reads a log written by [`TrajectoryLog`]. Errors name the file and the 1-based line.
+pub fn read_log(path: impl AsRef<Path>) -> Result<Trajectory, LogError> {
+    let path = path.as_ref();
+    let file = File::open(path).map_err(|source| LogError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let bad = |line: usize, message: String| LogError::Bad {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut header: Option<LogHeader> = None;
+    let mut ticks = Vec::new();
+    for (index, text) in BufReader::new(file).lines().enumerate() {
+        let line = index + 1;
+        let text = text.map_err(|source| match source.kind() {
+            std::io::ErrorKind::InvalidData => bad(line, "not UTF-8 text".into()),
+            _ => LogError::Read {
+                path: path.to_path_buf(),
+                source,
+            },
+        })?;
+        if text.trim().is_empty() {
+            continue;
+        }
+        let parsed: LineIn =
+            serde_json::from_str(&text).map_err(|e| bad(line, json_message(&e)))?;
+        match (parsed, &header) {
+            (LineIn::Header(h), None) => {
+                h.check()
+                    .map_err(|m| bad(line, format!("bad header: {m}")))?;
+                header = Some(h);
+            }
+            (LineIn::Header(_), Some(_)) => {
+                return Err(bad(line, "a second header line".into()));
+            }
+            (LineIn::Tick(_), None) => {
+                return Err(bad(
+                    line,
+                    "a tick line before the header: the first line must have \"kind\":\"header\""
+                        .into(),
+                ));
+            }
+            (LineIn::Tick(t), Some(h)) => {
+                check_tick(&t, h, ticks.last()).map_err(|m| bad(line, m))?;
+                ticks.push(t);
+            }
+        }
+    }
+    let header = header.ok_or_else(|| LogError::Empty {
+        path: path.to_path_buf(),
+    })?;
+    Ok(Trajectory { header, ticks })
+}
+
+fn check_tick(t: &TickRecord, h: &LogHeader, previous: Option<&TickRecord>) -> Result<(), String> {
+    if t.positions.len() != h.n {
+        return Err(format!(
+            "tick {}: {} positions, the header says n = {}",
+            t.tick,
+            t.positions.len(),
+            h.n
+        ));
+    }
+    if let Some(c) = &t.commands
+        && c.len() != h.n
+    {
+        return Err(format!(
+            "tick {}: {} commands, the header says n = {}",
+            t.tick,
+            c.len(),
+            h.n
+        ));
+    }
+    if let Some(p) = previous
+        && t.tick <= p.tick
+    {
+        return Err(format!(
+            "tick {} does not follow tick {} (ticks must increase)",
+            t.tick, p.tick
+        ));
+    }
+    Ok(())
+}
+
+/// serde_json's message without its "at line 1 column N" (each line is parsed alone).
+fn json_message(e: &serde_json::Error) -> String {
+    let text = e.to_string();
+    let suffix = format!(" at line {} column {}", e.line(), e.column());
+    match text.strip_suffix(&suffix) {
+        Some(message) if e.column() > 0 => format!("{message} (column {})", e.column()),
+        Some(message) => message.to_string(),
+        None => text,
+    }
+}
+
+fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn nan_point(p: [Option<f64>; 2]) -> [f64; 2] {
+    p.map(|v| v.unwrap_or(f64::NAN))
+}
+
+fn point_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    Ok(nan_point(<[Option<f64>; 2]>::deserialize(d)?))
+}
+
+fn points_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
+    let points = Vec::<[Option<f64>; 2]>::deserialize(d)?;
+    Ok(points.into_iter().map(nan_point).collect())
+}
+
+fn opt_points_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Vec<[f64; 2]>>, D::Error> {
+    let points = Option::<Vec<[Option<f64>; 2]>>::deserialize(d)?;
+    Ok(points.map(|p| p.into_iter().map(nan_point).collect()))
+}

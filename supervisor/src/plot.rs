@@ -169,6 +169,9 @@ struct Scene {
     edge_max: Vec<P>,
     lambda_min: f64,
     maneuver: bool,
+    /// The law converges to full C_nv (anchored laws); otherwise only the links' residual
+    /// decays at `lambda_min`, and the prediction is drawn against it.
+    reaches_cnv: bool,
 }
 
 /// The formation is drawn at this many evenly spaced times of a maneuver (the last included).
@@ -254,6 +257,7 @@ impl Scene {
             edge_max: series(|s| s.edge_max),
             lambda_min: h.lambda_min,
             maneuver,
+            reaches_cnv: h.law.is_anchored(),
         })
     }
 
@@ -907,8 +911,14 @@ fn draw_symmetry<DB: DrawingBackend>(
             PathElement::new(vec![(x - 10, y), (x + 10, y)], blue.stroke_width(3))
         });
 
-    // The predicted decay e0 exp(-lambda_min (t - t_first)), down to the axis floor.
-    if let Some(&(ts, e0)) = scene.cnv_full.iter().find(|p| p.1 > 0.0)
+    // The predicted decay e0 exp(-lambda_min (t - t_first)), down to the axis floor, from the
+    // first point of the residual the law drives to zero.
+    let decaying = if scene.reaches_cnv {
+        &scene.cnv_full
+    } else {
+        &scene.edge_max
+    };
+    if let Some(&(ts, e0)) = decaying.iter().find(|p| p.1 > 0.0)
         && scene.lambda_min > 0.0
     {
         let t_floor = ts + (e0 / bottom).ln() / scene.lambda_min;

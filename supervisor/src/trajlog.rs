@@ -235,6 +235,10 @@ impl TickRecord {
 
 /// Measures the symmetry residuals a log records: in the world frame for static laws, in the
 /// moving frame `zeta = R(theta)^T (p - r) / s` for the maneuver law.
+///
+/// `cnv_full` costs `O(n^2)`: measured in release builds here, about 0.3 us a tick at n = 6,
+/// 27 us at n = 64 and 7 ms at n = 1024, so measure off the tick's critical path or log sparsely
+/// for large swarms. Writing a line costs about 2 us (n = 6), 7 us (n = 64), 110 us (n = 1024).
 #[derive(Debug, Clone)]
 pub struct LogMeter {
     meter: SymmetryMeter,

@@ -1,1 +1,247 @@
+//! Helpers of the end-to-end tests: find the real binaries, run the supervisor, look at
+//! processes in `/proc` and at the run's files in shared memory.
+//!
+//! The binaries are the ones cargo built for this test run: the test executable lives in
+//! `target/<profile>/deps/`, the binaries in `target/<profile>/`. `cargo test --workspace`
+//! builds them (the `plant`, `agent` and `supervisor` packages each have an integration test,
+//! which makes cargo build their binaries before any test runs).
+//!
+//! Every run gets its own namespace ([`wire::Namespace::unique`]), so tests run in parallel.
 
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub use wire::Namespace;
+
+/// The directory holding the workspace's binaries for this test build.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test knows its own executable");
+    let deps = exe.parent().expect("the test executable has a directory");
+    let dir = deps.parent().expect("deps/ has a parent").to_path_buf();
+    for name in ["supervisor", "plant", "agent"] {
+        assert!(
+            dir.join(name).is_file(),
+            "{} is missing: run the tests with `cargo test --workspace`",
+            dir.join(name).display()
+        );
+    }
+    dir
+}
+
+/// A `supervisor` command.
+pub fn supervisor() -> Command {
+    Command::new(bin_dir().join("supervisor"))
+}
+
+/// `supervisor run --json --namespace NS` plus `args`: generous timeouts so that a slow machine
+/// never degrades a lockstep tick.
+pub fn run_command(namespace: &Namespace, args: &[&str]) -> Command {
+    let mut c = supervisor();
+    c.args([
+        "run",
+        "--json",
+        "--live",
+        "never",
+        "--namespace",
+        namespace.name(),
+    ])
+    .args([
+        "--agent-timeout-ms",
+        "60000",
+        "--startup-timeout-ms",
+        "60000",
+    ])
+    .args(args);
+    c
+}
+
+/// The report of a finished run.
+#[derive(Debug)]
+pub struct Finished {
+    pub output: Output,
+    pub report: serde_json::Value,
+}
+
+impl Finished {
+    pub fn stderr(&self) -> String {
+        String::from_utf8_lossy(&self.output.stderr).into_owned()
+    }
+}
+
+/// Parses the single JSON object a `--json` run prints on stdout.
+pub fn parse_report(output: Output) -> Finished {
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "the run failed ({}):\nstdout: {stdout}\nstderr: {stderr}",
+        output.status
+    );
+    assert_eq!(
+        stdout.lines().count(),
+        1,
+        "--json must print exactly one line:\n{stdout}"
+    );
+    let report: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("stdout is not JSON ({e}):\n{stdout}"));
+    assert!(report.is_object(), "{report}");
+    Finished { output, report }
+}
+
+/// Runs to the end and returns the report.
+pub fn run(namespace: &Namespace, args: &[&str]) -> Finished {
+    let output = run_command(namespace, args)
+        .output()
+        .expect("the supervisor starts");
+    parse_report(output)
+}
+
+/// Files of `namespace` still in shared memory or in iceoryx2's directories.
+pub fn leftovers(namespace: &Namespace) -> Vec<PathBuf> {
+    namespace.leftovers()
+}
+
+/// One entry of `/proc/PID/stat`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Proc {
+    pub pid: u32,
+    pub ppid: u32,
+    pub comm: String,
+    pub state: char,
+}
+
+fn read_stat(path: &Path) -> Option<Proc> {
+    let text = std::fs::read_to_string(path).ok()?;
+    // pid (comm) state ppid ...; comm may contain spaces and parentheses.
+    let open = text.find('(')?;
+    let close = text.rfind(')')?;
+    let pid = text[..open].trim().parse().ok()?;
+    let comm = text[open + 1..close].to_string();
+    let mut rest = text[close + 1..].split_whitespace();
+    let state = rest.next()?.chars().next()?;
+    let ppid = rest.next()?.parse().ok()?;
+    Some(Proc {
+        pid,
+        ppid,
+        comm,
+        state,
+    })
+}
+
+/// The live (non-zombie) children of `pid`.
+pub fn children_of(pid: u32) -> Vec<Proc> {
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .bytes()
+                .all(|b| b.is_ascii_digit())
+        })
+        .filter_map(|e| read_stat(&e.path().join("stat")))
+        .filter(|p| p.ppid == pid && p.state != 'Z')
+        .collect()
+}
+
+/// True while process `pid` exists and is not a zombie.
+pub fn alive(pid: u32) -> bool {
+    read_stat(&PathBuf::from(format!("/proc/{pid}/stat"))).is_some_and(|p| p.state != 'Z')
+}
+
+/// A scratch directory removed on drop.
+#[derive(Debug)]
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!(
+            "e2e-{tag}-{}-{}",
+            std::process::id(),
+            Namespace::unique().name()
+        ));
+        std::fs::create_dir_all(&dir).expect("a scratch directory");
+        Self(dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        std::fs::remove_dir_all(&self.0).ok();
+    }
+}
+
+/// A paper test vector from `tests/data/`.
+pub fn case(file: &str) -> serde_json::Value {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(file);
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
+}
+
+/// The scenario TOML of a test vector (its conventions mapped to the scenario's fields).
+pub fn case_scenario(case: &serde_json::Value) -> String {
+    let num = |key: &str| {
+        case[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("case lacks {key}"))
+    };
+    let law = case["law"]
+        .as_str()
+        .expect("case has a law")
+        .replace('_', "-");
+    let orientation = match case["convention"]["orientation"].as_i64() {
+        Some(-1) => "cw",
+        _ => "ccw",
+    };
+    let mut toml = format!(
+        "n = {}\nlaw = \"{law}\"\nphi0 = {:?}\norientation = \"{orientation}\"\ndt = {:?}\nsteps = {}\n",
+        case["n"].as_u64().expect("case has n"),
+        case["convention"]["phi0"].as_f64().expect("case has phi0"),
+        num("dt"),
+        case["steps"].as_u64().expect("case has steps"),
+    );
+    if let Some(l) = case["leader"].as_u64() {
+        toml.push_str(&format!("leader = {l}\n"));
+    }
+    if let Some(e) = case["removed_edge"].as_array() {
+        let e: Vec<u64> = e.iter().filter_map(|v| v.as_u64()).collect();
+        toml.push_str(&format!("removed_edge = [{}, {}]\n", e[0], e[1]));
+    }
+    let points: Vec<String> = case["p0"]
+        .as_array()
+        .expect("case has p0")
+        .iter()
+        .map(|p| {
+            format!(
+                "[{:?}, {:?}]",
+                p[0].as_f64().unwrap(),
+                p[1].as_f64().unwrap()
+            )
+        })
+        .collect();
+    toml.push_str(&format!("initial = [{}]\n", points.join(", ")));
+    toml
+}
+
+/// `[[x, y], ...]` from JSON.
+pub fn points(v: &serde_json::Value) -> Vec<[f64; 2]> {
+    v.as_array()
+        .expect("an array of points")
+        .iter()
+        .map(|p| {
+            [
+                p[0].as_f64().expect("x is a number"),
+                p[1].as_f64().expect("y is a number"),
+            ]
+        })
+        .collect()
+}

@@ -1,0 +1,68 @@
+//! A wrong scenario exits 2 with one line naming the problem, before any process starts.
+
+use e2e::{Namespace, TempDir, bin_dir, leftovers, supervisor};
+
+fn assert_refused(args: &[&str], needle: &str) {
+    let ns = Namespace::unique();
+    let out = supervisor()
+        .args(["run", "--json", "--namespace", ns.name()])
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+    assert_eq!(
+        stderr.lines().count(),
+        1,
+        "{args:?}: one line, got:\n{stderr}"
+    );
+    assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    assert!(out.stdout.is_empty(), "nothing on stdout");
+    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn invalid_fields_exit_2() {
+    assert_refused(&["--n", "2"], "n:");
+    assert_refused(&["--leader", "9"], "leader:");
+    assert_refused(&["--dt", "0.6"], "dt:");
+    assert_refused(&["--mode", "realtime", "--rate-hz", "0"], "rate_hz:");
+}
+
+#[test]
+fn a_bad_scenario_file_exits_2() {
+    let dir = TempDir::new("bad");
+    let file = dir.path().join("typo.toml");
+    std::fs::write(&file, "n = 6\nstepz = 10\n").unwrap();
+    assert_refused(&["--scenario", file.to_str().unwrap()], "stepz");
+    assert_refused(&["--scenario", "/no/such/file.toml"], "/no/such/file.toml");
+}
+
+/// With only the supervisor's executable in a directory, a valid scenario fails at the
+/// missing plant while an invalid one is refused first: validation comes before any process.
+#[test]
+fn validation_comes_before_starting_processes() {
+    let dir = TempDir::new("alone");
+    let alone = dir.path().join("supervisor");
+    std::fs::copy(bin_dir().join("supervisor"), &alone).unwrap();
+    let bad = std::process::Command::new(&alone)
+        .args(["run", "--n", "2"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    let good = std::process::Command::new(&alone)
+        .args(["run", "--n", "3", "--steps", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(good.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&good.stderr).contains("plant"));
+}
+
+#[test]
+fn a_bad_namespace_exits_2() {
+    let out = supervisor()
+        .args(["run", "--namespace", "Not_Valid"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -40,6 +40,10 @@ struct Args {
     /// were not all in (lockstep timeout, realtime deadline).
     #[arg(long, value_name = "FILE")]
     cycle_log: Option<PathBuf>,
+    /// Publish every K-th tick's positions and commands, and the final state, on the trajectory
+    /// record service (the supervisor writes them to its `--log`).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    record_every: Option<u64>,
 }
 
 /// Exit code for input the user can fix (bad scenario, bad flag).
@@ -76,6 +80,7 @@ fn main() -> ExitCode {
         epoch: args.epoch,
         wait: WaitPolicy::with_poll_us(args.poll_us),
         cycle_log: args.cycle_log,
+        record_every: args.record_every,
     };
     match plant::run(&args.namespace, &setup, &options) {
         Ok(()) => ExitCode::SUCCESS,

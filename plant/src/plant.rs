@@ -8,11 +8,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result};
 use formation::{Mode, Setup};
 use wire::services::{
-    COMMANDS, CommandSubscriber, STATE, StatePublisher, TELEMETRY, TelemetryPublisher,
+    COMMANDS, CommandSubscriber, RECORD, RecordPublisher, STATE, StatePublisher, TELEMETRY,
+    TelemetryPublisher,
 };
 use wire::{
     AgentTelemetry, Bus, Command, CommandKind, Doorbell, Limits, Namespace, ReceiveError,
-    SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter, clock, signals,
+    RecordHeader, SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter, clock,
+    signals,
 };
 
 /// How the plant runs, beyond the scenario.
@@ -21,6 +23,8 @@ pub struct Options {
     pub epoch: u32,
     pub wait: WaitPolicy,
     pub cycle_log: Option<PathBuf>,
+    /// Publish a trajectory record every this many ticks (and of the final state).
+    pub record_every: Option<u64>,
 }
 
 /// Realtime: publish instants of this many recent ticks are kept to age commands.
@@ -37,6 +41,7 @@ struct Ports {
     commands: CommandSubscriber,
     command_waiter: Waiter,
     telemetry: TelemetryPublisher,
+    record: Option<RecordPublisher>,
     // Last: the node outlives its ports.
     _bus: Bus,
 }
@@ -72,6 +77,8 @@ struct Swarm {
     commands_total: Vec<u32>,
     /// Realtime: each agent's newest accepted command `(tick, u)`.
     latest: Vec<Option<(u64, [f64; 2])>>,
+    /// This tick: the `u` of the step, 0 for an agent without a command.
+    u_used: Vec<[f64; 2]>,
     totals: Totals,
 }
 
@@ -93,6 +100,7 @@ impl Swarm {
             latency: vec![AgentTelemetry::NONE; n],
             commands_total: vec![0; n],
             latest: vec![None; n],
+            u_used: vec![[0.0; 2]; n],
             totals: Totals::default(),
         }
     }
@@ -175,19 +183,25 @@ impl Swarm {
         Ok(self.remaining == 0)
     }
 
-    /// `p_i += dt * u_i` for every agent with a command; true if one had none (degraded).
-    fn integrate(&mut self, u: impl Fn(&Self, usize) -> Option<[f64; 2]>) -> bool {
+    /// Picks each agent's `u` for the step (0 where `u` gives none); true if one had none
+    /// (the tick is degraded).
+    fn choose(&mut self, u: impl Fn(&Self, usize) -> Option<[f64; 2]>) -> bool {
         let mut degraded = false;
         for i in 0..self.n {
-            match u(self, i) {
-                Some([ux, uy]) => {
-                    self.p[2 * i] += self.dt * ux;
-                    self.p[2 * i + 1] += self.dt * uy;
-                }
-                None => degraded = true,
-            }
+            let chosen = u(self, i);
+            degraded |= chosen.is_none();
+            self.u_used[i] = chosen.unwrap_or([0.0; 2]);
         }
         degraded
+    }
+
+    /// Forward Euler, `p_i += dt * u_i`, with the same f64 operations as `Formation::euler`
+    /// (an agent without a command has `u_i = 0`, which leaves `p_i` as it is).
+    fn integrate(&mut self) {
+        for (p, u) in self.p.chunks_exact_mut(2).zip(&self.u_used) {
+            p[0] += self.dt * u[0];
+            p[1] += self.dt * u[1];
+        }
     }
 
     fn cycle_ns(&self, published: Instant) -> u64 {
@@ -210,6 +224,7 @@ struct Plant {
     max_command_age: Duration,
     last_published: Option<Instant>,
     cycle_log: Option<BufWriter<File>>,
+    record_every: Option<u64>,
 }
 
 pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()> {
@@ -225,6 +240,10 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         commands: bus.command_subscriber(&command_service)?,
         command_waiter: bus.waiter(&bus.command_ready_service()?, options.wait)?,
         telemetry: bus.telemetry_publisher(&telemetry_service)?,
+        record: match options.record_every {
+            Some(_) => Some(bus.record_publisher(&bus.record_service()?)?),
+            None => None,
+        },
         _bus: bus,
     };
     let cycle_log = match &options.cycle_log {
@@ -245,6 +264,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         max_command_age: Duration::from_secs_f64(s.max_command_age_ms / 1000.0),
         last_published: None,
         cycle_log,
+        record_every: options.record_every.filter(|&k| k > 0),
     };
     let last = if plant.await_agents()? {
         match plant.mode {
@@ -304,11 +324,10 @@ impl Plant {
                 return Ok(k);
             }
             let cycle = swarm.cycle_ns(published);
-            let degraded = swarm.integrate(|s, i| s.u_tick[i]);
-            if degraded {
+            if swarm.choose(|s, i| s.u_tick[i]) {
                 swarm.totals.degraded_ticks += 1;
             }
-            self.finish_tick(k, published, cycle, 0)?;
+            self.step(k, published, cycle, 0)?;
         }
         Ok(self.steps)
     }
@@ -356,10 +375,10 @@ impl Plant {
             };
             let stale = (0..swarm.n).filter(|&i| fresh(swarm, i).is_none()).count();
             swarm.totals.stale += stale as u64;
-            if swarm.integrate(fresh) {
+            if swarm.choose(fresh) {
                 swarm.totals.degraded_ticks += 1;
             }
-            self.finish_tick(k, published, cycle, late.as_nanos() as u64)?;
+            self.step(k, published, cycle, late.as_nanos() as u64)?;
         }
         Ok(self.steps)
     }
@@ -388,18 +407,20 @@ impl Plant {
         Ok(published)
     }
 
-    /// The telemetry record and cycle-log line of tick `k`.
-    fn finish_tick(
-        &mut self,
-        k: u64,
-        published: Instant,
-        cycle_ns: u64,
-        late_ns: u64,
-    ) -> Result<()> {
+    /// The end of tick `k`, its commands chosen: the trajectory record (if one is due), the
+    /// step, the telemetry record and the cycle-log line.
+    fn step(&mut self, k: u64, published: Instant, cycle_ns: u64, late_ns: u64) -> Result<()> {
         let period_ns = self.last_published.map_or(TelemetryHeader::NONE, |prev| {
             published.duration_since(prev).as_nanos() as u64
         });
         self.last_published = Some(published);
+        if self
+            .record_every
+            .is_some_and(|every| k.is_multiple_of(every))
+        {
+            self.publish_record(k, cycle_ns, period_ns, 0)?;
+        }
+        self.swarm.integrate();
         self.publish_telemetry(k, published, cycle_ns, period_ns, late_ns, 0)?;
         if let Some(log) = &mut self.cycle_log {
             let written = if cycle_ns == TelemetryHeader::NONE {
@@ -455,10 +476,51 @@ impl Plant {
         Ok(())
     }
 
-    /// The last state (agents exit on it) and the last telemetry record.
+    /// Positions `p(t_k)` and the commands of the step from them, for the trajectory log.
+    fn publish_record(&mut self, k: u64, cycle_ns: u64, period_ns: u64, flags: u32) -> Result<()> {
+        let Some(publisher) = &self.ports.record else {
+            return Ok(());
+        };
+        let swarm = &self.swarm;
+        let mut sample = publisher
+            .loan_slice_uninit(4 * swarm.n)
+            .map_err(|e| SendError::new(RECORD, e))?;
+        *sample.user_header_mut() = RecordHeader {
+            tick: k,
+            t: k as f64 * swarm.dt,
+            cycle_ns,
+            period_ns,
+            flags,
+            n: swarm.n as u32,
+        };
+        let final_state = flags & RecordHeader::FINAL != 0;
+        let two_n = 2 * swarm.n;
+        let sample = sample.write_from_fn(|j| {
+            if j < two_n {
+                swarm.p[j]
+            } else if final_state {
+                f64::NAN
+            } else {
+                let i = j - two_n;
+                swarm.u_used[i / 2][i % 2]
+            }
+        });
+        sample.send().map_err(|e| SendError::new(RECORD, e))?;
+        Ok(())
+    }
+
+    /// The last state (agents exit on it), the last trajectory and telemetry records.
     fn publish_final(&mut self, ticks: u64, stopped: bool) -> Result<()> {
         let flags = StateHeader::FINAL | if stopped { StateHeader::STOPPED } else { 0 };
         self.swarm.begin_tick();
+        if self.record_every.is_some() {
+            self.publish_record(
+                ticks,
+                TelemetryHeader::NONE,
+                TelemetryHeader::NONE,
+                RecordHeader::FINAL,
+            )?;
+        }
         let published = self.publish_state(ticks, flags)?;
         self.publish_telemetry(
             ticks,

@@ -4,6 +4,7 @@ mod analyze;
 mod cli;
 mod run;
 mod run_children;
+mod run_log;
 mod run_report;
 
 use std::process::ExitCode;
@@ -47,6 +48,7 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             if e.downcast_ref::<ScenarioError>().is_some()
+                || e.downcast_ref::<run::BadInput>().is_some()
                 || e.downcast_ref::<plot::PlotError>()
                     .is_some_and(plot::PlotError::is_bad_input)
             {

@@ -13,12 +13,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, ValueEnum};
-use formation::{Formation, Law, Mode, Setup, Symmetry, SymmetryMeter, Vector2, analysis};
+use formation::{Mode, Setup, Vector2, analysis};
+use supervisor::trajlog::LogMeter;
 use wire::services::{StateSubscriber, TelemetrySubscriber};
 use wire::{Bus, Limits, Namespace, ReceiveError, signals};
 
 use crate::cli::ScenarioArgs;
 use crate::run_children::{Binaries, Children, Role};
+use crate::run_log::Recorder;
 use crate::run_report::{
     AgentReport, FaultReport, Percentiles, Report, SymmetryReport, TheoryReport, TimingReport,
     TimingStats,
@@ -41,6 +43,18 @@ pub struct RunArgs {
     /// tick whose commands were not all in).
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub cycle_log: Option<PathBuf>,
+    /// Write a trajectory log to FILE (JSON lines; `supervisor plot FILE` draws it).
+    #[arg(long, value_name = "FILE", help_heading = "Run")]
+    pub log: Option<PathBuf>,
+    /// Log every K-th tick (and the final state).
+    #[arg(
+        long,
+        value_name = "K",
+        default_value_t = 10,
+        value_parser = clap::value_parser!(u64).range(1..),
+        help_heading = "Run"
+    )]
+    pub log_every: u64,
     /// The live status line on stderr: `auto` shows it when stderr is a terminal.
     #[arg(long, value_enum, default_value_t = Live::Auto, help_heading = "Run")]
     pub live: Live,
@@ -52,6 +66,11 @@ pub enum Live {
     Always,
     Never,
 }
+
+/// Input the user can fix that is not a scenario field (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
 
 /// How long a stopped plant may take to publish its final state before it is killed.
 const PLANT_STOP_GRACE: Duration = Duration::from_secs(5);
@@ -106,38 +125,6 @@ impl Watch {
     }
 }
 
-/// The symmetry residuals of a configuration: in the world frame for static laws, in the moving
-/// frame `zeta = R(theta)^T (p - r) / s` for the maneuver law (as the trajectory log does).
-struct Meter {
-    meter: SymmetryMeter,
-    formation: Formation,
-    zeta: Vec<Vector2<f64>>,
-}
-
-impl Meter {
-    fn new(formation: &Formation) -> Self {
-        Self {
-            meter: SymmetryMeter::new(formation),
-            formation: formation.clone(),
-            zeta: Vec::with_capacity(formation.n()),
-        }
-    }
-
-    /// Costs `O(n^2)`.
-    fn measure(&mut self, t: f64, p: &[Vector2<f64>]) -> Symmetry {
-        if self.formation.law() != Law::Maneuver {
-            return self.meter.measure(p);
-        }
-        let chi = self.formation.reference().at(t);
-        self.zeta.clear();
-        self.zeta.extend(
-            p.iter()
-                .map(|p_in_world| chi.formation_from_world(*p_in_world)),
-        );
-        self.meter.measure(&self.zeta)
-    }
-}
-
 fn drain_telemetry(sub: &TelemetrySubscriber, stats: &mut TimingStats) -> Result<(), ReceiveError> {
     while let Some(sample) = sub
         .receive()
@@ -150,6 +137,12 @@ fn drain_telemetry(sub: &TelemetrySubscriber, stats: &mut TimingStats) -> Result
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
+    let recorder = match &args.log {
+        Some(path) => Some(
+            Recorder::create(path, &setup, args.log_every).map_err(|e| BadInput(e.to_string()))?,
+        ),
+        None => None,
+    };
     let binaries = Binaries::locate()?;
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     wire::init_logging();
@@ -157,7 +150,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let scenario_text = toml::to_string(&setup.scenario)
         .context("cannot serialize the scenario for the children")?;
 
-    let outcome = supervise(args, &setup, &binaries, &namespace, &scenario_text);
+    let outcome = supervise(
+        args,
+        &setup,
+        &binaries,
+        &namespace,
+        &scenario_text,
+        recorder,
+    );
     // Every port of the supervisor is gone by now; remove what the run left in shared memory.
     if let Err(e) = namespace.cleanup() {
         eprintln!("supervisor: warning: {e}");
@@ -178,6 +178,7 @@ fn supervise(
     binaries: &Binaries,
     namespace: &Namespace,
     scenario_text: &str,
+    mut recorder: Option<Recorder>,
 ) -> Result<Report> {
     let n = setup.formation.n();
     let s = &setup.scenario;
@@ -185,6 +186,10 @@ fn supervise(
     let services = bus.create_all()?;
     let state_sub = bus.state_subscriber(&services.state)?;
     let telemetry_sub = bus.telemetry_subscriber(&services.telemetry)?;
+    let record_sub = match &recorder {
+        Some(_) => Some(bus.record_subscriber(&bus.record_service()?)?),
+        None => None,
+    };
     let mut stats = TimingStats::new(n)?;
     let mut watch = Watch {
         p: setup.initial.iter().flat_map(|p| [p.x, p.y]).collect(),
@@ -213,6 +218,10 @@ fn supervise(
         plant_args.push("--cycle-log".to_string());
         plant_args.push(path.display().to_string());
     }
+    if let Some(r) = &recorder {
+        plant_args.push("--record-every".to_string());
+        plant_args.push(r.every().to_string());
+    }
     children.start(
         Role::Plant,
         &binaries.plant,
@@ -233,7 +242,7 @@ fn supervise(
         Live::Never => false,
         Live::Auto => std::io::stderr().is_terminal(),
     };
-    let mut meter = Meter::new(&setup.formation);
+    let mut meter = LogMeter::new(&setup.formation);
     let mut last_child_poll = Instant::now();
     let mut last_live: Option<Instant> = None;
     let mut stop_sent: Option<Instant> = None;
@@ -242,6 +251,9 @@ fn supervise(
     while plant_exit.is_none() {
         drain_telemetry(&telemetry_sub, &mut stats)?;
         watch.drain(&state_sub)?;
+        if let (Some(r), Some(sub)) = (&mut recorder, &record_sub) {
+            r.drain(sub)?;
+        }
         if last_child_poll.elapsed() >= CHILD_POLL {
             last_child_poll = Instant::now();
             for (role, status) in children.poll() {
@@ -264,7 +276,7 @@ fn supervise(
         }
         if live && last_live.is_none_or(|t| t.elapsed() >= LIVE_PERIOD) {
             last_live = Some(Instant::now());
-            let cnv = meter.measure(watch.t, &watch.points()).cnv_full;
+            let cnv = meter.measure(watch.t, &watch.points()).0.cnv_full;
             let cycle = stats
                 .cycle_p99_us()
                 .map_or("-".to_string(), |us| format!("{us:.0} us"));
@@ -290,6 +302,9 @@ fn supervise(
     // The plant is gone: take what it left in the buffers, then let the agents finish.
     drain_telemetry(&telemetry_sub, &mut stats)?;
     watch.drain(&state_sub)?;
+    if let (Some(r), Some(sub)) = (&mut recorder, &record_sub) {
+        r.drain(sub)?;
+    }
     children.shutdown(EXIT_GRACE);
     let plant_status = plant_exit.context("the plant's exit status is unknown")?;
     if !plant_status.success() || !watch.final_seen {
@@ -301,10 +316,19 @@ fn supervise(
     if early_exits > 0 {
         eprintln!("supervisor: {early_exits} agent(s) exited before the end of the run");
     }
+    if let Some(r) = recorder {
+        if r.lost > 0 {
+            eprintln!(
+                "supervisor: warning: {} trajectory records were lost (the log has gaps)",
+                r.lost
+            );
+        }
+        r.finish()?;
+    }
 
     let report = build_report(setup, namespace, &watch, &stats, &children, &mut meter)?;
     drop(children);
-    drop((state_sub, telemetry_sub, services, bus));
+    drop((state_sub, telemetry_sub, record_sub, services, bus));
     Ok(report)
 }
 
@@ -314,14 +338,14 @@ fn build_report(
     watch: &Watch,
     stats: &TimingStats,
     children: &Children,
-    meter: &mut Meter,
+    meter: &mut LogMeter,
 ) -> Result<Report> {
     let f = &setup.formation;
     let s = &setup.scenario;
     let n = f.n();
     let final_points = watch.points();
-    let sym_final = meter.measure(watch.t, &final_points);
-    let sym_initial = meter.measure(0.0, &setup.initial);
+    let (sym_final, _) = meter.measure(watch.t, &final_points);
+    let (sym_initial, _) = meter.measure(0.0, &setup.initial);
     let cnv_reduction = if sym_initial.cnv_full > 0.0 {
         sym_final.cnv_full / sym_initial.cnv_full
     } else {

@@ -164,3 +164,46 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     }
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
 }
+
+/// Children die with a supervisor that is killed, and the namespace cleanup removes what the
+/// crashed run left in shared memory.
+#[test]
+fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
+    let ns = Namespace::unique();
+    let mut child = run_command(
+        &ns,
+        &[
+            "--n",
+            "4",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "100",
+            "--steps",
+            "100000",
+        ],
+    )
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let (agents, plant) = wait_for_children(child.id(), 4);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    for pid in agents.iter().chain(plant.iter()) {
+        while alive(*pid) {
+            assert!(
+                Instant::now() < deadline,
+                "child {pid} outlived its supervisor"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    assert!(
+        !leftovers(&ns).is_empty(),
+        "a killed supervisor leaves its node"
+    );
+    ns.cleanup().unwrap();
+    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+}

@@ -15,7 +15,9 @@
 //! [`payload::StateHeader`]) and rings the state doorbell; each agent reads its own and its
 //! neighbours' positions, publishes one [`payload::Command`] and rings the command doorbell; the
 //! plant integrates and publishes one telemetry record ([`payload::TelemetryHeader`] with one
-//! [`payload::AgentTelemetry`] per agent) for the supervisor.
+//! [`payload::AgentTelemetry`] per agent) for the supervisor. When the supervisor writes a
+//! trajectory log, the plant also publishes every K-th tick's positions and commands
+//! ([`payload::RecordHeader`]).
 
 pub mod clock;
 pub mod namespace;
@@ -25,7 +27,9 @@ pub mod signals;
 pub mod wake;
 
 pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
-pub use payload::{AgentTelemetry, Command, CommandKind, StateHeader, TelemetryHeader};
+pub use payload::{
+    AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
+};
 pub use services::{Bus, Limits, OpenError, ReceiveError, SendError};
 pub use wake::{Doorbell, RingError, Wait, WaitError, WaitPolicy, Waiter};
 

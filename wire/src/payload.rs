@@ -136,6 +136,34 @@ impl TelemetryHeader {
     }
 }
 
+/// The user header of a trajectory record: every K-th tick (and the final state) for the
+/// supervisor's trajectory log. The payload is a `[f64]` slice of `4n` numbers: the positions
+/// `p(t_k)` as in the state (`2n`), then the commands `u(t_k)` the plant used for the step
+/// from them (`2n`, 0 for an agent without one; NaN in the final record, which has no step).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.RecordHeader")]
+pub struct RecordHeader {
+    pub tick: u64,
+    pub t: f64,
+    /// As in [`TelemetryHeader::cycle_ns`].
+    pub cycle_ns: u64,
+    /// As in [`TelemetryHeader::period_ns`].
+    pub period_ns: u64,
+    /// [`RecordHeader::FINAL`].
+    pub flags: u32,
+    pub n: u32,
+}
+
+impl RecordHeader {
+    /// The final state: no commands follow the positions.
+    pub const FINAL: u32 = 1;
+
+    pub fn is_final(&self) -> bool {
+        self.flags & Self::FINAL != 0
+    }
+}
+
 /// One agent's part of a telemetry record.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -171,6 +199,7 @@ mod tests {
             assert_eq!(Command::type_name(), "formation.Command");
             assert_eq!(TelemetryHeader::type_name(), "formation.TelemetryHeader");
             assert_eq!(AgentTelemetry::type_name(), "formation.AgentTelemetry");
+            assert_eq!(RecordHeader::type_name(), "formation.RecordHeader");
         }
     }
 

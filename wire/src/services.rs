@@ -7,6 +7,7 @@
 //! | [`COMMANDS`] | publish-subscribe | [`Command`] | agents -> plant |
 //! | [`COMMAND_READY`] | event | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
+//! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
 //!
 //! Every process opens the services with the same [`Limits::for_n`]; the supervisor creates
 //! them before it starts any child, so the limits are the run's from the first port on.
@@ -21,7 +22,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
 use crate::namespace::Namespace;
-use crate::payload::{AgentTelemetry, Command, StateHeader, TelemetryHeader};
+use crate::payload::{AgentTelemetry, Command, RecordHeader, StateHeader, TelemetryHeader};
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
 /// The plant's positions, every tick.
@@ -34,6 +35,8 @@ pub const COMMANDS: &str = "formation/commands";
 pub const COMMAND_READY: &str = "formation/command-ready";
 /// The plant's per-tick timing record.
 pub const TELEMETRY: &str = "formation/telemetry";
+/// Every K-th tick's positions and commands, for the trajectory log.
+pub const RECORD: &str = "formation/record";
 
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
@@ -48,6 +51,9 @@ pub type TelemetryPublisher = Publisher<ipc::Service, [AgentTelemetry], Telemetr
 pub type TelemetrySubscriber = Subscriber<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type TelemetrySample =
     iceoryx2::sample::Sample<ipc::Service, [AgentTelemetry], TelemetryHeader>;
+pub type RecordService = publish_subscribe::PortFactory<ipc::Service, [f64], RecordHeader>;
+pub type RecordPublisher = Publisher<ipc::Service, [f64], RecordHeader>;
+pub type RecordSubscriber = Subscriber<ipc::Service, [f64], RecordHeader>;
 pub type EventService = event::PortFactory<ipc::Service>;
 
 /// Service limits of a run of `n` agents.
@@ -73,6 +79,8 @@ pub struct Limits {
     pub command_buffer: usize,
     /// Telemetry records queued at a reader (it drains every few milliseconds).
     pub telemetry_buffer: usize,
+    /// Trajectory records queued at a reader (it drains every few milliseconds).
+    pub record_buffer: usize,
 }
 
 impl Limits {
@@ -90,6 +98,7 @@ impl Limits {
             state_buffer: 2,
             command_buffer: 4,
             telemetry_buffer: 512,
+            record_buffer: 256,
         }
     }
 }
@@ -240,6 +249,45 @@ impl Bus {
             .enable_safe_overflow(true)
             .open_or_create()
             .map_err(|e| OpenError::new(TELEMETRY, e))
+    }
+
+    /// The trajectory record service: every K-th tick's positions and commands.
+    pub fn record_service(&self) -> Result<RecordService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(RECORD)?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<RecordHeader>()
+            .max_publishers(l.plant_slots)
+            .max_subscribers(2)
+            .max_nodes(l.max_nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(l.record_buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(RECORD, e))
+    }
+
+    /// The plant's trajectory record publisher, sized for `4n` numbers.
+    pub fn record_publisher(&self, service: &RecordService) -> Result<RecordPublisher, OpenError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(4 * self.limits.n)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("the record publisher", e))
+    }
+
+    pub fn record_subscriber(
+        &self,
+        service: &RecordService,
+    ) -> Result<RecordSubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(self.limits.record_buffer)
+            .create()
+            .map_err(|e| OpenError::new("the record subscriber", e))
     }
 
     /// The event rung after each state sample: many listeners (agents), few notifiers.

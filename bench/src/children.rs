@@ -57,6 +57,20 @@ impl Children {
         I: IntoIterator<Item = S>,
         S: Into<OsString>,
     {
+        self.spawn_to(exe, args, Stdio::null())
+    }
+
+    /// Starts `exe args...` with stdin closed, stdout to `stdout` and stderr inherited.
+    pub fn spawn_to<I, S>(
+        &mut self,
+        exe: &Path,
+        args: I,
+        stdout: impl Into<Stdio>,
+    ) -> Result<u32, ChildError>
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<OsString>,
+    {
         let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
         let signal = self.death_signal as libc::c_ulong;
         let mut command = Command::new(exe);
@@ -72,7 +86,7 @@ impl Children {
         let child = command
             .args(&args)
             .stdin(Stdio::null())
-            .stdout(Stdio::null())
+            .stdout(stdout)
             .stderr(Stdio::inherit())
             .spawn()
             .map_err(|source| ChildError::Spawn {

@@ -473,7 +473,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} s recorded per transport, rate and n; period jitter = tick start - scheduled start; command age = time of use - publication of the state it answers; a deadline miss = a tick whose commands were not all in when the next tick was due.\n",
+            "{} s recorded per transport, rate and n. Period jitter = |tick period - nominal period|; command latency = state published -> one agent's command in; command age = time of use - publication of the state the command answers (not reported by the runtime); a deadline miss = a tick whose commands were not all in when the next tick was due; CPU = all processes of the run (for iceoryx2 the supervisor too) over the recorded time, 2 cores = 200 %.\n",
             a.seconds
         );
         print!("{}", report::realtime_table(&points));

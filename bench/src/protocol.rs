@@ -63,14 +63,69 @@ pub enum Mode {
     Realtime { rate_hz: f64 },
 }
 
+/// Percentiles of a distribution, nanoseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+/// A distribution: samples recorded here, or percentiles reported by the program measured.
+#[derive(Debug, Clone)]
+pub enum Figures {
+    Samples(Histogram<u64>),
+    Reported(Percentiles),
+}
+
+impl Figures {
+    pub fn empty() -> Self {
+        Self::Samples(ns_histogram())
+    }
+
+    /// The percentiles, nanoseconds; `None` without samples.
+    pub fn percentiles(&self) -> Option<Percentiles> {
+        match self {
+            Self::Samples(h) if h.is_empty() => None,
+            Self::Samples(h) => Some(Percentiles {
+                p50: h.value_at_quantile(0.5) as f64,
+                p99: h.value_at_quantile(0.99) as f64,
+                p999: h.value_at_quantile(0.999) as f64,
+                max: h.max() as f64,
+            }),
+            Self::Reported(p) => Some(*p),
+        }
+    }
+
+    /// Adds another round: samples are merged; reported percentiles keep the worst round.
+    pub fn merge(&mut self, other: &Figures) {
+        match (&mut *self, other) {
+            (Self::Samples(a), Self::Samples(b)) => {
+                a.add(b).ok();
+            }
+            (Self::Reported(a), Self::Reported(b)) => {
+                a.p50 = a.p50.max(b.p50);
+                a.p99 = a.p99.max(b.p99);
+                a.p999 = a.p999.max(b.p999);
+                a.max = a.max.max(b.max);
+            }
+            (Self::Samples(h), Self::Reported(_)) if h.is_empty() => *self = other.clone(),
+            _ => {}
+        }
+    }
+}
+
 /// Realtime figures of one run.
 #[derive(Debug, Clone)]
 pub struct RealtimeStats {
-    /// `|actual tick start - scheduled tick start|`, ns.
-    pub period_jitter: Histogram<u64>,
-    /// Age of each applied command: time of use minus the publication time of the state it
-    /// was computed from, ns.
-    pub command_age: Histogram<u64>,
+    /// `|tick period - nominal period|` between consecutive tick starts, ns.
+    pub period_jitter: Figures,
+    /// State published -> one agent's command in, over all agents and ticks, ns.
+    pub command_latency: Figures,
+    /// Age of each applied command: time of use minus the publication of the state it answers,
+    /// ns; `None` if not measured.
+    pub command_age: Option<Figures>,
     /// Ticks whose commands were not all in before the next tick was due.
     pub deadline_misses: u64,
 }
@@ -197,6 +252,8 @@ pub struct Command {
     /// The tick it answers; `None` before the agent's first answer.
     pub tick: Option<u64>,
     pub u: Vector2<f64>,
+    /// When it came in (realtime mode only; lockstep does not read the clock per command).
+    pub arrived: Option<Instant>,
 }
 
 impl Default for Command {
@@ -204,16 +261,19 @@ impl Default for Command {
         Self {
             tick: None,
             u: Vector2::zeros(),
+            arrived: None,
         }
     }
 }
 
 impl Command {
-    /// Stores `u` answering tick `k` unless a newer answer is already there.
-    pub fn offer(&mut self, k: u64, u: Vector2<f64>) {
+    /// Stores `u` answering tick `k` unless a newer answer is already there; `stamp` records
+    /// the arrival time.
+    pub fn offer(&mut self, k: u64, u: Vector2<f64>, stamp: bool) {
         if self.tick.is_none_or(|held| held <= k) {
             self.tick = Some(k);
             self.u = u;
+            self.arrived = stamp.then(Instant::now);
         }
     }
 }
@@ -419,6 +479,7 @@ fn realtime(
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut cycle = ns_histogram();
     let mut jitter = ns_histogram();
+    let mut latency = ns_histogram();
     let mut age = ns_histogram();
     let mut misses = 0;
     // Publication time of each tick, indexed by tick; the run is short enough to keep them all.
@@ -426,15 +487,16 @@ fn realtime(
     let start = Instant::now() + period;
     let mut watch = Stopwatch::start(link);
     for k in 0..spec.total_ticks() {
-        let due = start + period * (k as u32);
+        let due = start + period.mul_f64(k as f64);
         sleep_until(due);
         let now = Instant::now();
         if k == spec.warmup {
             watch = Stopwatch::start(link);
         }
         let recording = k >= spec.warmup;
-        if recording {
-            record(&mut jitter, now.saturating_duration_since(due));
+        if let (true, Some(prev)) = (recording, published.last()) {
+            let actual = now.saturating_duration_since(*prev);
+            record(&mut jitter, actual.abs_diff(period));
         }
         // Apply each agent's latest command (the answers to tick k - 1, or older ones).
         if k > 0 && carries_law {
@@ -455,12 +517,17 @@ fn realtime(
         link.publish(k, t, p)?;
         let next_due = due + period;
         let got = link.collect(k, commands, next_due)?;
-        if got < spec.n {
-            if recording {
+        if recording {
+            if got < spec.n {
                 misses += 1;
+            } else {
+                record(&mut cycle, now.elapsed());
             }
-        } else if recording {
-            record(&mut cycle, now.elapsed());
+            for c in commands.iter().filter(|c| c.tick == Some(k)) {
+                if let Some(at) = c.arrived {
+                    record(&mut latency, at.saturating_duration_since(now));
+                }
+            }
         }
     }
     let (wall, cpu) = watch.stop();
@@ -469,17 +536,26 @@ fn realtime(
         wall,
         cpu,
         realtime: Some(RealtimeStats {
-            period_jitter: jitter,
-            command_age: age,
+            period_jitter: Figures::Samples(jitter),
+            command_latency: Figures::Samples(latency),
+            command_age: carries_law.then_some(Figures::Samples(age)),
             deadline_misses: misses,
         }),
     })
 }
 
-/// Sleeps until `due` (absolute, so that the schedule does not drift).
+/// How long before a tick is due the realtime plant stops sleeping and starts yielding (the
+/// runtime's plant does the same).
+pub const SCHEDULE_SPIN: Duration = Duration::from_micros(100);
+
+/// Waits until `due` (absolute, so that the schedule does not drift): sleeps until
+/// [`SCHEDULE_SPIN`] before it, then yields the core until it is due.
 pub fn sleep_until(due: Instant) {
     let now = Instant::now();
-    if due > now {
-        std::thread::sleep(due - now);
+    if due > now + SCHEDULE_SPIN {
+        std::thread::sleep(due - now - SCHEDULE_SPIN);
+    }
+    while Instant::now() < due {
+        crate::shm::yield_now();
     }
 }

@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 
+use crate::protocol::Figures;
 use crate::suite::{Measurement, Status, us};
 
 /// Ratio of a transport's percentiles to a reference transport's.
@@ -11,12 +12,15 @@ pub struct Ratio {
     pub p99: f64,
 }
 
-/// Realtime figures, microseconds.
+/// Realtime figures, microseconds; `None` where not measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct RealtimeSummary {
-    pub period_jitter_p99_us: f64,
-    pub period_jitter_max_us: f64,
-    /// `None` for transports without commands (floor).
+    /// `|tick period - nominal period|`.
+    pub period_jitter_p99_us: Option<f64>,
+    pub period_jitter_max_us: Option<f64>,
+    /// State published -> one agent's command in.
+    pub command_latency_p99_us: Option<f64>,
+    /// Time of use - publication of the state the command answers.
     pub command_age_p99_us: Option<f64>,
     pub deadline_misses: u64,
 }
@@ -138,12 +142,22 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                     .map(|c| 100.0 * c.as_secs_f64() / secs),
                 ratio_to_iceoryx2: ratio(m, iox),
                 ratio_to_floor: ratio(m, floor),
-                realtime: m.realtime.as_ref().map(|rt| RealtimeSummary {
-                    period_jitter_p99_us: us(rt.period_jitter.value_at_quantile(0.99)),
-                    period_jitter_max_us: us(rt.period_jitter.max()),
-                    command_age_p99_us: (!rt.command_age.is_empty())
-                        .then(|| us(rt.command_age.value_at_quantile(0.99))),
-                    deadline_misses: rt.deadline_misses,
+                realtime: m.realtime.as_ref().map(|rt| {
+                    let jitter = rt.period_jitter.percentiles();
+                    RealtimeSummary {
+                        period_jitter_p99_us: jitter.map(|p| p.p99 / 1e3),
+                        period_jitter_max_us: jitter.map(|p| p.max / 1e3),
+                        command_latency_p99_us: rt
+                            .command_latency
+                            .percentiles()
+                            .map(|p| p.p99 / 1e3),
+                        command_age_p99_us: rt
+                            .command_age
+                            .as_ref()
+                            .and_then(Figures::percentiles)
+                            .map(|p| p.p99 / 1e3),
+                        deadline_misses: rt.deadline_misses,
+                    }
                 }),
             }
         })
@@ -245,14 +259,14 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
 /// The realtime table: one row per (rate, n, transport).
 pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
     let mut s = String::from(
-        "| rate Hz | n | transport | period jitter p99 us | jitter max us | command age p99 us | deadline misses | ticks | response p50 / p99 us | CPU % |\n\
-         |---:|---:|---|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| rate Hz | n | transport | period jitter p99 us | jitter max us | command latency p99 us | command age p99 us | deadline misses | ticks | cycle p50 / p99 us | CPU % |\n\
+         |---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (rate, n, rows) in points {
         for r in rows {
             if r.status != "ok" {
                 s.push_str(&format!(
-                    "| {rate} | {n} | {} | {}: {} | | | | | | |\n",
+                    "| {rate} | {n} | {} | {}: {} | | | | | | | |\n",
                     r.transport,
                     r.status,
                     r.reason.as_deref().unwrap_or("")
@@ -261,10 +275,11 @@ pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
             }
             let rt = r.realtime.as_ref();
             s.push_str(&format!(
-                "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
+                "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
                 r.transport,
-                fmt_us(rt.map(|x| x.period_jitter_p99_us)),
-                fmt_us(rt.map(|x| x.period_jitter_max_us)),
+                fmt_us(rt.and_then(|x| x.period_jitter_p99_us)),
+                fmt_us(rt.and_then(|x| x.period_jitter_max_us)),
+                fmt_us(rt.and_then(|x| x.command_latency_p99_us)),
                 fmt_us(rt.and_then(|x| x.command_age_p99_us)),
                 rt.map_or_else(|| "-".into(), |x| x.deadline_misses.to_string()),
                 r.ticks,

@@ -139,8 +139,13 @@ fn merge_realtime(into: &mut Option<RealtimeStats>, rt: RealtimeStats) {
     match into {
         None => *into = Some(rt),
         Some(acc) => {
-            acc.period_jitter.add(&rt.period_jitter).ok();
-            acc.command_age.add(&rt.command_age).ok();
+            acc.period_jitter.merge(&rt.period_jitter);
+            acc.command_latency.merge(&rt.command_latency);
+            match (&mut acc.command_age, &rt.command_age) {
+                (Some(a), Some(b)) => a.merge(b),
+                (None, Some(b)) => acc.command_age = Some(b.clone()),
+                _ => {}
+            }
             acc.deadline_misses += rt.deadline_misses;
         }
     }

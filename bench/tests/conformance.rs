@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use bench::protocol::{self, Mode, Spec, Transport};
+use bench::protocol::{self, Figures, Mode, Spec, Transport};
 use bench::transports;
 
 fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
@@ -117,20 +117,30 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
 
 fn realtime_runs(t: &dyn Transport, n: usize) {
     let s = spec(n, 40, 5, Mode::Realtime { rate_hz: 500.0 });
+    if let Some(reason) = t.unavailable(&s) {
+        assert_eq!(t.name(), "iceoryx2", "{reason}");
+        eprintln!("skipped: {reason}");
+        return;
+    }
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     let rt = run.realtime.expect("realtime figures");
-    assert_eq!(
-        rt.period_jitter.len(),
-        40,
-        "one jitter sample per recorded tick"
-    );
+    match &rt.period_jitter {
+        Figures::Samples(jitter) => {
+            assert_eq!(jitter.len(), 40, "one jitter sample per recorded tick")
+        }
+        // The runtime reports percentiles of its own.
+        Figures::Reported(p) => assert!(p.max >= p.p50),
+    }
     assert_eq!(
         run.cycle.len() + rt.deadline_misses,
         40,
         "each recorded tick is either complete or a miss"
     );
     if t.carries_law() {
-        assert!(!rt.command_age.is_empty());
+        assert!(rt.command_latency.percentiles().is_some());
+        if let Figures::Samples(_) = rt.period_jitter {
+            assert!(rt.command_age.and_then(|a| a.percentiles()).is_some());
+        }
     }
     assert_eq!(run.final_positions.is_some(), t.reports_positions());
 }

@@ -10,8 +10,11 @@
 //! between the first and the last time the log grew (the plant writes it through a buffer);
 //! runs too short for two writes have neither.
 //!
-//! Realtime mode is not measured through this transport yet: the cycle log has no period
-//! jitter or command age.
+//! Realtime: `supervisor run --json --cycle-log FILE` (in a namespace of the bench): the cycle
+//! times and deadline misses come from the plant's cycle log, the period jitter and command
+//! latency from the supervisor's report (percentiles; it computes them from the plant's
+//! telemetry), CPU from the rusage of the supervisor and everything it reaped, over the whole
+//! run. The runtime does not report command ages.
 
 use std::fs::File;
 use std::io::Read as _;
@@ -24,7 +27,9 @@ use formation::{Mode as RunMode, Scenario};
 use hdrhistogram::Histogram;
 
 use crate::children::Children;
-use crate::protocol::{self, Mode, Run, RunError, Spec, Transport};
+use crate::protocol::{
+    self, Figures, Mode, Percentiles, RealtimeStats, Run, RunError, Spec, Transport,
+};
 
 const NAME: &str = "iceoryx2";
 
@@ -113,18 +118,15 @@ impl Transport for Iceoryx2 {
         false
     }
 
-    fn supports_realtime(&self) -> bool {
-        false
-    }
-
     fn unavailable(&self, spec: &Spec) -> Option<String> {
         if spec.n < 3 {
             return Some("the runtime needs n >= 3".into());
         }
-        if spec.mode != Mode::Lockstep {
-            return Some("pending: realtime figures of the runtime".into());
-        }
-        for (bin, flag) in [("plant", "--cycle-log"), ("agent", "--namespace")] {
+        let needed: &[(&str, &str)] = match spec.mode {
+            Mode::Lockstep => &[("plant", "--cycle-log"), ("agent", "--namespace")],
+            Mode::Realtime { .. } => &[("plant", "--cycle-log"), ("supervisor", "run")],
+        };
+        for (bin, flag) in needed {
             let exe = binary(spec, bin);
             if !exe.is_file() {
                 return Some(format!(
@@ -146,16 +148,24 @@ impl Transport for Iceoryx2 {
                 reason,
             });
         }
-        lockstep(spec)
+        match spec.mode {
+            Mode::Lockstep => lockstep(spec),
+            Mode::Realtime { .. } => realtime(spec),
+        }
     }
 }
 
 fn scenario(spec: &Spec) -> Scenario {
     let defaults = Scenario::default();
+    let (mode, rate_hz) = match spec.mode {
+        Mode::Lockstep => (RunMode::Lockstep, defaults.rate_hz),
+        Mode::Realtime { rate_hz } => (RunMode::Realtime, rate_hz),
+    };
     Scenario {
         n: spec.n,
         steps: spec.total_ticks(),
-        mode: RunMode::Lockstep,
+        mode,
+        rate_hz,
         agent_timeout_ms: u64::try_from(spec.tick_timeout.as_millis()).unwrap_or(u64::MAX),
         startup_timeout_ms: 20_000,
         ..defaults
@@ -336,6 +346,180 @@ fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u64) {
         }
     }
     (h, degraded, count)
+}
+
+/// Realtime through `supervisor run --json --cycle-log`.
+fn realtime(spec: &Spec) -> Result<Run, RunError> {
+    let fail = |e: anyhow::Error| RunError::failed(NAME, e);
+    let ns = namespace().map_err(|e| fail(e.into()))?;
+    let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
+    let scenario_file = TempFile::new("scenario.toml");
+    std::fs::write(&scenario_file.0, toml)
+        .map_err(|e| RunError::io(NAME, "write the scenario", e))?;
+    let log = TempFile::new("cycle.log");
+    let mut args = vec![
+        "run".to_string(),
+        "--scenario".into(),
+        scenario_file.0.display().to_string(),
+        "--namespace".into(),
+        ns.name().to_string(),
+        "--cycle-log".into(),
+        log.0.display().to_string(),
+        "--live".into(),
+        "never".into(),
+        "--json".into(),
+    ];
+    if let Some(p) = spec.runtime_poll_us {
+        args.extend(["--poll-us".to_string(), p.to_string()]);
+    }
+    let report = TempFile::new("report.json");
+    let stdout = File::create(&report.0).map_err(|e| RunError::io(NAME, "create the report", e))?;
+    let cpu0 = rusage_children();
+    let started = Instant::now();
+    let mut kids = Children::with_death_signal(libc::SIGTERM);
+    kids.spawn_to(&binary(spec, "supervisor"), args, stdout)
+        .map_err(|e| fail(e.into()))?;
+    let limit = Duration::from_secs(60) + spec.tick_timeout * 2 + {
+        let run = match spec.mode {
+            Mode::Realtime { rate_hz } => spec.total_ticks() as f64 / rate_hz,
+            Mode::Lockstep => 0.0,
+        };
+        Duration::from_secs_f64(2.0 * run)
+    };
+    let supervisor = kids.pids();
+    let mut family: Vec<u32> = Vec::new();
+    // (when, CPU of the supervisor and its children) while every process of the run is alive.
+    let mut samples: Vec<(Instant, Duration)> = Vec::new();
+    let status = loop {
+        if let Some(status) = kids.exited(0) {
+            break Some(status);
+        }
+        if started.elapsed() > limit {
+            kids.terminate();
+            break None;
+        }
+        if family.len() < spec.n + 2 {
+            family = supervisor.clone();
+            family.extend(supervisor.iter().flat_map(|&p| children_of(p)));
+        } else if family.iter().all(|&p| alive(p)) {
+            samples.push((Instant::now(), protocol::cpu_time(&family)));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let reaped = kids.wait_all(Duration::from_secs(15));
+    let wall = started.elapsed();
+    let cpu_whole_run = rusage_children().saturating_sub(cpu0);
+    // The supervisor cleans its namespace; this only catches what a crash left.
+    ns.cleanup().ok();
+    let Some(status) = status else {
+        return Err(fail(anyhow::anyhow!(
+            "the supervisor did not finish within {limit:?}"
+        )));
+    };
+    if !status.success() {
+        return Err(fail(anyhow::anyhow!("supervisor run failed: {status}")));
+    }
+    reaped.map_err(|e| fail(e.into()))?;
+    let out = std::fs::read(&report.0).map_err(|e| RunError::io(NAME, "read the report", e))?;
+    let v: serde_json::Value = serde_json::from_slice(&out).map_err(|e| fail(e.into()))?;
+    let timing = &v["timing"];
+    let reported = |key: &str| -> Figures {
+        let p = &timing[key];
+        let ns = |q: &str| p[q].as_f64().map_or(0.0, |us| us * 1e3);
+        match p["count"].as_u64() {
+            Some(c) if c > 0 => Figures::Reported(Percentiles {
+                p50: ns("p50"),
+                p99: ns("p99"),
+                p999: ns("p999"),
+                max: ns("max"),
+            }),
+            _ => Figures::empty(),
+        }
+    };
+    let text =
+        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(NAME, "read the cycle log", e))?;
+    let (cycle, missed, lines) = parse_log(&text, spec.warmup);
+    if lines != spec.total_ticks() {
+        return Err(fail(anyhow::anyhow!(
+            "the cycle log has {lines} ticks, expected {}",
+            spec.total_ticks()
+        )));
+    }
+    let misses = missed.iter().filter(|&&k| k >= spec.warmup).count() as u64;
+    // CPU use over the last `ticks / rate` seconds in which every process was alive (the
+    // recorded ticks end there); the whole run's, start-up included, if the run was too short.
+    let recorded = match spec.mode {
+        Mode::Realtime { rate_hz } => Duration::from_secs_f64(spec.ticks as f64 / rate_hz),
+        Mode::Lockstep => wall,
+    };
+    let window = samples.last().and_then(|&(end, cpu_end)| {
+        let &(start, cpu_start) = samples.iter().find(|(at, _)| end - *at <= recorded)?;
+        let span = end - start;
+        (span >= recorded / 2 && span > Duration::ZERO).then(|| {
+            let per_s = cpu_end.saturating_sub(cpu_start).as_secs_f64() / span.as_secs_f64();
+            Duration::from_secs_f64(per_s * recorded.as_secs_f64())
+        })
+    });
+    let share = spec.ticks as f64 / spec.total_ticks().max(1) as f64;
+    let cpu = window.unwrap_or_else(|| cpu_whole_run.mul_f64(share));
+    Ok(Run {
+        cycle,
+        ticks: spec.ticks,
+        wall: if window.is_some() {
+            recorded
+        } else {
+            wall.mul_f64(share)
+        },
+        answers: spec.n as u64 * (spec.total_ticks() - missed.len() as u64),
+        final_positions: None,
+        cpu: Some(cpu),
+        realtime: Some(RealtimeStats {
+            period_jitter: reported("period_jitter_us"),
+            command_latency: reported("command_latency_us"),
+            command_age: None,
+            deadline_misses: misses,
+        }),
+    })
+}
+
+/// Live children of `pid` (from `/proc/*/stat`).
+fn children_of(pid: u32) -> Vec<u32> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.flatten()
+        .filter_map(|e| {
+            let child = e.file_name().to_str()?.parse::<u32>().ok()?;
+            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+            // After the command name (in parentheses): state, then the parent's pid.
+            let ppid = stat.rsplit_once(')')?.1.split_whitespace().nth(1)?;
+            (ppid.parse::<u32>().ok()? == pid).then_some(child)
+        })
+        .collect()
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            s.rsplit_once(')')
+                .and_then(|(_, rest)| rest.split_whitespace().next())
+                .is_some_and(|state| state != "Z")
+        })
+        .unwrap_or(false)
+}
+
+/// CPU time (user + system) of the reaped children of this process, and theirs.
+fn rusage_children() -> Duration {
+    // SAFETY: getrusage writes into a zeroed rusage we own.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above; RUSAGE_CHILDREN is a valid `who`.
+    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } != 0 {
+        return Duration::ZERO;
+    }
+    let tv = |t: libc::timeval| {
+        Duration::from_secs(t.tv_sec.max(0) as u64) + Duration::from_micros(t.tv_usec.max(0) as u64)
+    };
+    tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
 #[cfg(test)]

@@ -62,6 +62,7 @@ impl Transport for Threads {
             threads.push(handle);
         }
         let link = ThreadsLink {
+            stamp: matches!(spec.mode, protocol::Mode::Realtime { .. }),
             agents,
             threads,
             answers,
@@ -95,6 +96,8 @@ fn agent(law: formation::AgentLaw, rx: Receiver<ToAgent>, tx: Sender<Answer>) {
 }
 
 struct ThreadsLink {
+    /// Realtime mode: stamp each command's arrival.
+    stamp: bool,
     agents: Vec<Sender<ToAgent>>,
     threads: Vec<JoinHandle<()>>,
     answers: Receiver<Answer>,
@@ -140,7 +143,7 @@ impl Link for ThreadsLink {
                     self.received += 1;
                     if let Some(c) = commands.get_mut(a.id) {
                         let new = c.tick != Some(k) && a.k == k;
-                        c.offer(a.k, a.u);
+                        c.offer(a.k, a.u, self.stamp);
                         got += usize::from(new);
                     }
                 }

@@ -95,6 +95,7 @@ impl Transport for Udp {
             }
         }
         let link = UdpLink {
+            stamp: matches!(spec.mode, protocol::Mode::Realtime { .. }),
             socket,
             agents: addrs.into_iter().flatten().collect(),
             kids: Some(kids),
@@ -129,6 +130,8 @@ fn u64_at(b: &[u8], at: usize) -> Option<u64> {
 }
 
 struct UdpLink {
+    /// Realtime mode: stamp each command's arrival.
+    stamp: bool,
     socket: UdpSocket,
     agents: Vec<SocketAddr>,
     kids: Option<Children>,
@@ -194,7 +197,7 @@ impl Link for UdpLink {
                     };
                     self.answers += 1;
                     let new = c.tick != Some(k) && tick == k;
-                    c.offer(tick, Vector2::new(ux, uy));
+                    c.offer(tick, Vector2::new(ux, uy), self.stamp);
                     if new {
                         got += 1;
                     }

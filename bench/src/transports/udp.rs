@@ -54,6 +54,9 @@ impl Transport for Udp {
         socket
             .set_read_timeout(Some(Duration::from_millis(100)))
             .map_err(io("read timeout"))?;
+        // All n answers of a tick must fit the receive buffer (about 1 KiB of kernel memory
+        // each, whatever their size); the default holds about 200.
+        receive_buffer(&socket, (spec.n * 2048).max(1 << 18)).map_err(io("receive buffer"))?;
         let mut kids = Children::new();
         let parent = std::process::id().to_string();
         for i in 0..spec.n {
@@ -105,6 +108,26 @@ impl Transport for Udp {
             timeout: Some(Duration::from_millis(100)),
         };
         protocol::drive(NAME, Box::new(link), spec, true)
+    }
+}
+
+fn receive_buffer(socket: &UdpSocket, bytes: usize) -> std::io::Result<()> {
+    use std::os::fd::AsRawFd as _;
+    let value = libc::c_int::try_from(bytes).unwrap_or(libc::c_int::MAX);
+    // SAFETY: setsockopt on an open socket with a pointer to a c_int and its size.
+    let rc = unsafe {
+        libc::setsockopt(
+            socket.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&value as *const libc::c_int).cast(),
+            size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
     }
 }
 

@@ -118,21 +118,48 @@ impl Namespace {
         format!("fm_{}_", self.name)
     }
 
-    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix, and
-    /// no scan for dead nodes when a node is dropped.
+    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix and
+    /// without iceoryx2's automatic scans for dead nodes.
     ///
-    /// All agents exit at the same moment at the end of a run; a node that scans while others
-    /// are being torn down sees them half-removed and "cleans" them with the wrong config.
-    /// Dead nodes are still cleaned when a node is created or a service opened (a restarted
-    /// process cleans after the one it replaces), and by [`Namespace::cleanup`] at the end.
+    /// By default every node creation, service open and node drop lists all nodes and checks
+    /// each: with `n` agents starting at once that is `O(n^2)` work (n = 256 took 9 s to start
+    /// instead of 2), and a node that scans while others are being torn down at the end of a
+    /// run sees them half-removed. The supervisor cleans instead, when it knows a process died
+    /// ([`Namespace::clean_dead_nodes`]) and at the end ([`Namespace::cleanup`]).
     pub fn config(&self) -> Config {
         let mut config = Config::default();
         // The name is validated to [a-z0-9]{1,40}, which is always a valid file name.
         if let Ok(prefix) = FileName::new(self.prefix().as_bytes()) {
             config.global.prefix = prefix;
         }
+        config.global.node.cleanup_dead_nodes_on_creation = false;
         config.global.node.cleanup_dead_nodes_on_destruction = false;
+        config.global.service.cleanup_dead_nodes_on_open = false;
         config
+    }
+
+    /// Removes the resources of this namespace's dead nodes (processes that died without
+    /// cleaning up), leaving live ones alone. Returns `(alive, removed)`.
+    pub fn clean_dead_nodes(&self) -> Result<(usize, usize), CleanupError> {
+        let mut alive = 0;
+        let mut dead = Vec::new();
+        Node::<ipc::Service>::list(&self.config(), |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(view) => dead.push(view),
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| CleanupError::List {
+            name: self.name.clone(),
+            detail: format!("{e:?}"),
+        })?;
+        let removed = dead
+            .into_iter()
+            .filter_map(|view| view.try_remove_stale_resources().ok())
+            .count();
+        Ok((alive, removed))
     }
 
     /// Directories in which iceoryx2 creates this namespace's files (node directories, one per
@@ -166,12 +193,9 @@ impl Namespace {
     pub fn cleanup(&self) -> Result<CleanupReport, CleanupError> {
         let config = self.config();
         let mut alive = 0;
-        let mut dead = Vec::new();
         Node::<ipc::Service>::list(&config, |state| {
-            match state {
-                NodeState::Alive(_) => alive += 1,
-                NodeState::Dead(view) => dead.push(view),
-                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+            if matches!(state, NodeState::Alive(_)) {
+                alive += 1;
             }
             CallbackProgression::Continue
         })
@@ -185,12 +209,11 @@ impl Namespace {
                 alive,
             });
         }
-        let mut report = CleanupReport::default();
-        for view in dead {
-            if view.try_remove_stale_resources().is_ok() {
-                report.dead_nodes += 1;
-            }
-        }
+        let (_, dead_nodes) = self.clean_dead_nodes()?;
+        let mut report = CleanupReport {
+            dead_nodes,
+            ..CleanupReport::default()
+        };
 
         let prefix = self.prefix();
         let (flat, nodes) = Self::directories(&config);

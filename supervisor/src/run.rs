@@ -43,7 +43,7 @@ pub struct RunArgs {
     /// tick whose commands were not all in).
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub cycle_log: Option<PathBuf>,
-    /// Write a trajectory log to FILE (JSON lines; `supervisor plot FILE` draws it).
+    /// Write a trajectory log to FILE (JSON lines; `supervisor plot --out OUT.svg FILE` draws it).
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub log: Option<PathBuf>,
     /// Log every K-th tick (and the final state).
@@ -307,6 +307,9 @@ fn supervise(
     }
     children.shutdown(EXIT_GRACE);
     let plant_status = plant_exit.context("the plant's exit status is unknown")?;
+    if !watch.final_seen && stop_sent.is_some() && !watch.seen {
+        bail!("stopped before the first tick");
+    }
     if !plant_status.success() || !watch.final_seen {
         bail!(
             "the plant ended without its final state ({plant_status}); last tick seen: {}",

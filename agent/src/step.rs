@@ -11,7 +11,7 @@ use formation::{AgentLaw, Vector2};
 use wire::services::{COMMANDS, CommandPublisher, STATE, StateSample, StateSubscriber};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, SendError, Wait, WaitPolicy, Waiter,
-    clock, signals,
+    clock,
 };
 
 /// Until the first state arrives, a hello goes out this often.
@@ -31,7 +31,6 @@ struct Agent {
 }
 
 pub fn run(namespace: &Namespace, n: usize, law: AgentLaw, wait: WaitPolicy) -> Result<()> {
-    signals::install_stop_handler()?;
     let bus = Bus::open(
         namespace,
         &format!("agent-{}", law.id() + 1),

@@ -68,6 +68,11 @@ fn load(arg: &str) -> Result<Setup, ScenarioError> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    // First, so that a stop request that comes early is a clean stop, not a kill.
+    if let Err(e) = wire::signals::install_stop_handler() {
+        eprintln!("plant: error: {e}");
+        return ExitCode::FAILURE;
+    }
     wire::init_logging();
     let setup = match load(&args.scenario) {
         Ok(s) => s,

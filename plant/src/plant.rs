@@ -14,7 +14,6 @@ use wire::services::{
 use wire::{
     AgentTelemetry, Bus, Command, CommandKind, Doorbell, Limits, Namespace, ReceiveError,
     RecordHeader, SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter, clock,
-    signals,
 };
 
 /// How the plant runs, beyond the scenario.
@@ -228,7 +227,6 @@ struct Plant {
 }
 
 pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()> {
-    signals::install_stop_handler()?;
     let n = setup.formation.n();
     let bus = Bus::open(namespace, "plant", Limits::for_n(n))?;
     let state_service = bus.state_service()?;

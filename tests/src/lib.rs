@@ -146,6 +146,21 @@ pub fn children_of(pid: u32) -> Vec<Proc> {
         .collect()
 }
 
+/// True once process `pid` catches SIGINT and SIGTERM (its stop handler is installed), from the
+/// `SigCgt` mask in `/proc/PID/status`.
+pub fn catches_stop_signals(pid: u32) -> bool {
+    let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
+        return false;
+    };
+    let mask = status
+        .lines()
+        .find_map(|l| l.strip_prefix("SigCgt:"))
+        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
+        .unwrap_or(0);
+    let bit = |sig: i32| 1u64 << (sig - 1);
+    mask & bit(libc::SIGINT) != 0 && mask & bit(libc::SIGTERM) != 0
+}
+
 /// True while process `pid` exists and is not a zombie.
 pub fn alive(pid: u32) -> bool {
     read_stat(&PathBuf::from(format!("/proc/{pid}/stat"))).is_some_and(|p| p.state != 'Z')

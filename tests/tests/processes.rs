@@ -6,7 +6,9 @@ use std::collections::BTreeSet;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use e2e::{Namespace, alive, children_of, leftovers, parse_report, run, run_command};
+use e2e::{
+    Namespace, alive, catches_stop_signals, children_of, leftovers, parse_report, run, run_command,
+};
 
 /// Watches the supervisor's children until the plant and `n` agents are all there.
 fn wait_for_children(supervisor: u32, n: usize) -> (BTreeSet<u32>, Option<u32>) {
@@ -144,7 +146,18 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     .unwrap();
     let supervisor_pid = child.id();
     let (agents, plant) = wait_for_children(supervisor_pid, 4);
-    std::thread::sleep(Duration::from_millis(300));
+    // Stop once every child handles a stop request (and the run has ticked a little).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for pid in agents.iter().chain(plant.iter()) {
+        while !catches_stop_signals(*pid) {
+            assert!(
+                Instant::now() < deadline,
+                "child {pid} never installed its handler"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    std::thread::sleep(Duration::from_millis(100));
     // SAFETY: kill has no memory effects; the pid is our unreaped child.
     assert_eq!(
         unsafe { libc::kill(supervisor_pid as libc::pid_t, libc::SIGINT) },

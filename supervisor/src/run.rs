@@ -144,6 +144,17 @@ pub fn run(args: &RunArgs) -> Result<()> {
         None => None,
     };
     let binaries = Binaries::locate()?;
+    let sc = &setup.scenario;
+    if !setup.kills.is_empty()
+        || !setup.hangs.is_empty()
+        || sc.chaos_kill_every_ms.is_some()
+        || sc.kill_plant.is_some()
+    {
+        eprintln!(
+            "supervisor: warning: fault injection (kill, hang, chaos_kill_every_ms, kill_plant) \
+             is not carried out by this runtime yet; running without it"
+        );
+    }
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     wire::init_logging();
     signals::install_stop_handler()?;

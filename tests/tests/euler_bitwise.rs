@@ -1,0 +1,53 @@
+//! A fault-free lockstep run is forward Euler of the law, bit for bit: the run's final
+//! positions equal `Formation::euler` computed in this process from the same scenario.
+
+use e2e::{Namespace, TempDir, leftovers, points, run};
+use formation::Scenario;
+
+fn check(scenario_toml: &str) {
+    let scenario = Scenario::from_toml(scenario_toml).unwrap();
+    let setup = scenario.build().unwrap();
+    let expected = setup
+        .formation
+        .euler(&setup.initial, scenario.dt, scenario.steps);
+
+    let dir = TempDir::new("euler");
+    let file = dir.path().join("scenario.toml");
+    std::fs::write(&file, scenario_toml).unwrap();
+    let ns = Namespace::unique();
+    let done = run(&ns, &["--scenario", file.to_str().unwrap()]);
+    let r = &done.report;
+    assert_eq!(r["ticks"].as_u64(), Some(scenario.steps));
+    assert_eq!(r["timing"]["degraded_ticks"].as_u64(), Some(0), "{r}");
+    let got = points(&r["final_positions"]);
+    assert_eq!(got.len(), expected.len());
+    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
+        assert_eq!(
+            (g[0].to_bits(), g[1].to_bits()),
+            (e.x.to_bits(), e.y.to_bits()),
+            "agent {}: run {g:?} vs Euler [{}, {}]",
+            i + 1,
+            e.x,
+            e.y
+        );
+    }
+    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn augmented_n8() {
+    check("n = 8\nsteps = 400\nseed = 7\n");
+}
+
+#[test]
+fn rotational_n5_with_a_removed_middle_edge() {
+    check("n = 5\nlaw = \"rotational\"\nremoved_edge = [3, 4]\nsteps = 300\nseed = 3\n");
+}
+
+#[test]
+fn maneuver_n6_moving_reference() {
+    check(
+        "n = 6\nlaw = \"maneuver\"\ndt = 0.02\nsteps = 500\n\
+         [reference]\nv0 = [0.3, -0.1]\nomega0 = 0.2\nalpha0 = 0.05\nnu = 0.5\n",
+    );
+}

@@ -98,7 +98,7 @@ struct Common {
     /// Print one JSON object on stdout instead of the markdown report.
     #[arg(long)]
     json: bool,
-    /// Directory for the SVG plots.
+    /// Directory for the SVG plots and the JSON reports.
     #[arg(long, default_value = "target/bench")]
     out: PathBuf,
     /// Directory of the runtime's plant, agent and supervisor binaries [default: the bench's own].
@@ -303,6 +303,15 @@ fn failures(ms: &[Measurement]) -> anyhow::Result<()> {
     }
 }
 
+/// Writes the report object to `<out>/<name>.json` too.
+fn save_json(common: &Common, name: &str, v: &serde_json::Value) -> anyhow::Result<()> {
+    let path = common.out.join(format!("{name}.json"));
+    std::fs::write(&path, format!("{v:#}\n"))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("report: {}", path.display());
+    Ok(())
+}
+
 fn prepare_out(common: &Common) -> anyhow::Result<()> {
     std::fs::create_dir_all(&common.out)
         .with_context(|| format!("cannot create {}", common.out.display()))
@@ -332,19 +341,21 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
     let title = format!("Lockstep cycle time, n = {}", a.agents);
     plot::latency_distribution(&svg, &title, &ms)?;
     eprintln!("plot: {}", svg.display());
+    let v = json!({
+        "command": command_line(),
+        "kind": "latency",
+        "machine": machine,
+        "n": a.agents,
+        "ticks": a.ticks,
+        "rounds": rounds,
+        "warmup_per_round": spec.warmup,
+        "poll_us": spec.poll_us,
+        "runtime_poll_us": spec.runtime_poll_us,
+        "plot": svg.display().to_string(),
+        "transports": rows,
+    });
+    save_json(&a.common, &format!("latency-n{}", a.agents), &v)?;
     if a.common.json {
-        let v = json!({
-            "command": command_line(),
-            "kind": "latency",
-            "machine": machine,
-            "n": a.agents,
-            "ticks": a.ticks,
-            "rounds": rounds,
-            "warmup_per_round": spec.warmup,
-            "poll_us": spec.poll_us,
-            "plot": svg.display().to_string(),
-            "transports": rows,
-        });
         println!("{v}");
     } else {
         println!("## Lockstep cycle time, n = {}\n", a.agents);
@@ -390,18 +401,20 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     let svg = a.common.out.join("scale.svg");
     plot::scale(&svg, "Lockstep cycle time against n", &points)?;
     eprintln!("plot: {}", svg.display());
+    let v = json!({
+        "command": command_line(),
+        "kind": "scale",
+        "machine": machine,
+        "ticks": a.ticks,
+        "rounds": rounds,
+        "warmup_per_round": warmup,
+        "poll_us": a.common.poll_us,
+        "runtime_poll_us": a.common.runtime_poll_us,
+        "plot": svg.display().to_string(),
+        "points": points.iter().map(|(n, rows)| json!({"n": n, "transports": rows})).collect::<Vec<_>>(),
+    });
+    save_json(&a.common, "scale", &v)?;
     if a.common.json {
-        let v = json!({
-            "command": command_line(),
-            "kind": "scale",
-            "machine": machine,
-            "ticks": a.ticks,
-            "rounds": rounds,
-            "warmup_per_round": warmup,
-            "poll_us": a.common.poll_us,
-            "plot": svg.display().to_string(),
-            "points": points.iter().map(|(n, rows)| json!({"n": n, "transports": rows})).collect::<Vec<_>>(),
-        });
         println!("{v}");
     } else {
         println!("## Lockstep cycle time against n\n");
@@ -436,6 +449,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
     let ts = pick(&a.common)?;
     let machine = Machine::probe();
     clean_stale();
+    prepare_out(&a.common)?;
     let rounds = a.common.rounds.unwrap_or(1);
     let mut points: Vec<(f64, usize, Vec<Summary>)> = Vec::new();
     let mut all = Vec::new();
@@ -458,15 +472,18 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
             all.extend(ms);
         }
     }
+    let v = json!({
+        "command": command_line(),
+        "kind": "realtime",
+        "machine": machine,
+        "seconds": a.seconds,
+        "poll_us": a.common.poll_us,
+        "runtime_poll_us": a.common.runtime_poll_us,
+        "rounds": rounds,
+        "points": points.iter().map(|(rate, n, rows)| json!({"rate_hz": rate, "n": n, "transports": rows})).collect::<Vec<_>>(),
+    });
+    save_json(&a.common, "realtime", &v)?;
     if a.common.json {
-        let v = json!({
-            "command": command_line(),
-            "kind": "realtime",
-            "machine": machine,
-            "seconds": a.seconds,
-            "rounds": rounds,
-            "points": points.iter().map(|(rate, n, rows)| json!({"rate_hz": rate, "n": n, "transports": rows})).collect::<Vec<_>>(),
-        });
         println!("{v}");
     } else {
         println!("## Realtime mode\n");

@@ -11,6 +11,11 @@
 //!
 //! Every process opens the services with the same [`Limits::for_n`]; the supervisor creates
 //! them before it starts any child, so the limits are the run's from the first port on.
+//!
+//! Samples a publisher sent stay receivable after its process exits, but only for a subscriber
+//! that connected to it while it lived: a subscriber connects in `receive()`, so a reader that
+//! wants the plant's last samples keeps calling `receive()` during the run (the supervisor
+//! drains every few milliseconds).
 
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::listener::Listener;

@@ -238,6 +238,9 @@ fn base_spec(
     mode: Mode,
 ) -> anyhow::Result<Spec> {
     let exe = std::env::current_exe().context("cannot find the bench's own executable")?;
+    // Agents are started from /proc/self/exe: the running image, even if a rebuild has
+    // replaced the file meanwhile.
+    let agent_exe = PathBuf::from("/proc/self/exe");
     let runtime_dir = match &common.runtime_dir {
         Some(d) => d.clone(),
         None => exe
@@ -251,7 +254,7 @@ fn base_spec(
         warmup,
         poll_us: common.poll_us,
         runtime_poll_us: common.runtime_poll_us,
-        agent_exe: exe,
+        agent_exe,
         runtime_dir,
         tick_timeout: Duration::from_millis(common.tick_timeout_ms.max(1)),
         mode,
@@ -324,7 +327,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         return Err(usage("--ticks must be at least 1"));
     }
     let ts = pick(&a.common)?;
-    let machine = Machine::probe();
+    let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
     let spec = base_spec(
@@ -341,6 +344,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
     let title = format!("Lockstep cycle time, n = {}", a.agents);
     plot::latency_distribution(&svg, &title, &ms)?;
     eprintln!("plot: {}", svg.display());
+    machine.finish();
     let v = json!({
         "command": command_line(),
         "kind": "latency",
@@ -383,7 +387,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         return Err(usage("--ticks must be at least 1"));
     }
     let ts = pick(&a.common)?;
-    let machine = Machine::probe();
+    let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
     let rounds = a.common.rounds.unwrap_or(5);
@@ -401,6 +405,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     let svg = a.common.out.join("scale.svg");
     plot::scale(&svg, "Lockstep cycle time against n", &points)?;
     eprintln!("plot: {}", svg.display());
+    machine.finish();
     let v = json!({
         "command": command_line(),
         "kind": "scale",
@@ -447,7 +452,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
     }
     check_common(&a.common)?;
     let ts = pick(&a.common)?;
-    let machine = Machine::probe();
+    let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
     let rounds = a.common.rounds.unwrap_or(1);
@@ -472,6 +477,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
             all.extend(ms);
         }
     }
+    machine.finish();
     let v = json!({
         "command": command_line(),
         "kind": "realtime",

@@ -167,7 +167,7 @@ pub enum RunError {
         n: usize,
         timeout: Duration,
     },
-    #[error("{transport}: {cause:#}")]
+    #[error("{transport}: {cause}")]
     Failed {
         transport: &'static str,
         cause: anyhow::Error,

@@ -59,6 +59,8 @@ pub struct Machine {
     pub kernel: String,
     /// `/proc/loadavg` when the benchmark started.
     pub loadavg: String,
+    /// `/proc/loadavg` when it ended.
+    pub loadavg_end: String,
 }
 
 impl Machine {
@@ -82,14 +84,22 @@ impl Machine {
             cpu,
             kernel: read("/proc/sys/kernel/osrelease"),
             loadavg: read("/proc/loadavg"),
+            loadavg_end: String::new(),
         }
+    }
+
+    /// Notes the load average at the end.
+    pub fn finish(&mut self) {
+        self.loadavg_end = std::fs::read_to_string("/proc/loadavg")
+            .map(|s| s.trim().to_string())
+            .unwrap_or_default();
     }
 
     /// One markdown line.
     pub fn line(&self) -> String {
         format!(
-            "{} CPUs ({}), Linux {}, load average at start: {}",
-            self.nproc, self.cpu, self.kernel, self.loadavg
+            "{} CPUs ({}), Linux {}, load average at start: {}, at end: {}",
+            self.nproc, self.cpu, self.kernel, self.loadavg, self.loadavg_end
         )
     }
 }

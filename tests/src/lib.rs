@@ -101,6 +101,78 @@ pub fn leftovers(namespace: &Namespace) -> Vec<PathBuf> {
     namespace.leftovers()
 }
 
+/// Cleans a namespace the test itself attached to, also when the test fails half-way
+/// (create it before the test's own ports so that it drops after them).
+#[derive(Debug)]
+pub struct CleanOnDrop(pub Namespace);
+
+impl Drop for CleanOnDrop {
+    fn drop(&mut self) {
+        self.0.cleanup().ok();
+    }
+}
+
+/// Child processes a test started itself: killed (if still running) and reaped on drop, also
+/// when the test fails half-way.
+#[derive(Debug, Default)]
+pub struct Reaper(pub Vec<std::process::Child>);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            if matches!(child.try_wait(), Ok(None)) {
+                child.kill().ok();
+            }
+            child.wait().ok();
+        }
+    }
+}
+
+/// A supervisor a test started with `spawn()`: if the test fails before it ends, the guard
+/// kills it (its children die with it), reaps it and cleans its namespace. Call
+/// [`KillOnPanic::disarm`] once the supervisor has been waited for.
+#[derive(Debug)]
+pub struct KillOnPanic {
+    pub pid: u32,
+    pub namespace: Namespace,
+    armed: bool,
+}
+
+impl KillOnPanic {
+    pub fn new(pid: u32, namespace: &Namespace) -> Self {
+        Self {
+            pid,
+            namespace: namespace.clone(),
+            armed: true,
+        }
+    }
+
+    pub fn disarm(&mut self) {
+        self.armed = false;
+    }
+}
+
+impl Drop for KillOnPanic {
+    fn drop(&mut self) {
+        if !self.armed {
+            return;
+        }
+        let pid = self.pid as libc::pid_t;
+        // SAFETY: kill and waitpid have no memory effects; the pid is this test's unreaped child.
+        unsafe {
+            libc::kill(pid, libc::SIGKILL);
+            libc::waitpid(pid, std::ptr::null_mut(), 0);
+        }
+        // Its children get SIGTERM from the kernel; give them a moment, then clean.
+        for _ in 0..200 {
+            if self.namespace.cleanup().is_ok() {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+}
+
 /// One entry of `/proc/PID/stat`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Proc {

@@ -5,7 +5,7 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e::{Namespace, TempDir, bin_dir, leftovers};
+use e2e::{CleanOnDrop, Namespace, Reaper, TempDir, bin_dir, leftovers};
 use wire::{Bus, Limits, TelemetryHeader};
 
 fn spawn(program: &str, args: &[&str]) -> Child {
@@ -32,28 +32,31 @@ fn a_missing_agent_degrades_every_tick_and_stays_put() {
     .unwrap();
     let scenario = file.to_str().unwrap();
     let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
     let (last, agents, final_p) = {
         let bus = Bus::open(&ns, "observer", Limits::for_n(3)).unwrap();
         let services = bus.create_all().unwrap();
         let telemetry = bus.telemetry_subscriber(&services.telemetry).unwrap();
         let state = bus.state_subscriber(&services.state).unwrap();
 
-        let mut plant = spawn("plant", &["--namespace", ns.name(), "--scenario", scenario]);
-        let mut present: Vec<Child> = (1..=2)
-            .map(|i| {
-                spawn(
-                    "agent",
-                    &[
-                        "--namespace",
-                        ns.name(),
-                        "--id",
-                        &i.to_string(),
-                        "--scenario",
-                        scenario,
-                    ],
-                )
-            })
-            .collect();
+        let mut children = Reaper::default();
+        children.0.push(spawn(
+            "plant",
+            &["--namespace", ns.name(), "--scenario", scenario],
+        ));
+        for i in 1..=2 {
+            children.0.push(spawn(
+                "agent",
+                &[
+                    "--namespace",
+                    ns.name(),
+                    "--id",
+                    &i.to_string(),
+                    "--scenario",
+                    scenario,
+                ],
+            ));
+        }
         let deadline = Instant::now() + Duration::from_secs(60);
         let mut last = None;
         let mut final_p = None;
@@ -67,7 +70,7 @@ fn a_missing_agent_degrades_every_tick_and_stays_put() {
         };
         let status = loop {
             drain();
-            if let Some(s) = plant.try_wait().unwrap() {
+            if let Some(s) = children.0[0].try_wait().unwrap() {
                 break s;
             }
             assert!(Instant::now() < deadline, "the plant never finished");
@@ -76,8 +79,11 @@ fn a_missing_agent_degrades_every_tick_and_stays_put() {
         // What the plant sent just before it exited is still there.
         drain();
         assert!(status.success(), "{status}");
-        for a in &mut present {
-            a.wait().unwrap();
+        for agent in &mut children.0[1..] {
+            assert!(
+                agent.wait().unwrap().success(),
+                "agents exit on the final state"
+            );
         }
         let (h, agents) = last.expect("telemetry came");
         (h, agents, final_p.expect("the final state came"))

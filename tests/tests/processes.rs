@@ -7,7 +7,8 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use e2e::{
-    Namespace, alive, catches_stop_signals, children_of, leftovers, parse_report, run, run_command,
+    KillOnPanic, Namespace, alive, catches_stop_signals, children_of, leftovers, parse_report, run,
+    run_command,
 };
 
 /// Watches the supervisor's children until the plant and `n` agents are all there.
@@ -64,8 +65,11 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
     .spawn()
     .unwrap();
     let supervisor_pid = child.id();
+    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
     let (agents, plant) = wait_for_children(supervisor_pid, n);
-    let done = parse_report(child.wait_with_output().unwrap());
+    let output = child.wait_with_output().unwrap();
+    guard.disarm();
+    let done = parse_report(output);
     let r = &done.report;
 
     // The processes the report names are the ones that ran as children.
@@ -145,6 +149,7 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     .spawn()
     .unwrap();
     let supervisor_pid = child.id();
+    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
     let (agents, plant) = wait_for_children(supervisor_pid, 4);
     // Stop once every child handles a stop request (and the run has ticked a little).
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -163,11 +168,13 @@ fn ctrl_c_stops_the_run_and_still_reports() {
         unsafe { libc::kill(supervisor_pid as libc::pid_t, libc::SIGINT) },
         0
     );
-    let done = parse_report(child.wait_with_output().unwrap());
+    let output = child.wait_with_output().unwrap();
+    guard.disarm();
+    let done = parse_report(output);
     let r = &done.report;
     assert_eq!(r["stopped"], true, "{r}");
     let ticks = r["ticks"].as_u64().unwrap();
-    assert!(ticks < 100000, "{ticks}");
+    assert!(ticks < 3000, "{ticks}");
     assert!(
         (r["t"].as_f64().unwrap() - ticks as f64 * 0.05).abs() < 1e-9,
         "{r}"
@@ -200,9 +207,11 @@ fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
     .stderr(Stdio::null())
     .spawn()
     .unwrap();
+    let mut guard = KillOnPanic::new(child.id(), &ns);
     let (agents, plant) = wait_for_children(child.id(), 4);
     child.kill().unwrap();
     child.wait().unwrap();
+    guard.disarm();
     let deadline = Instant::now() + Duration::from_secs(20);
     for pid in agents.iter().chain(plant.iter()) {
         while alive(*pid) {

@@ -5,9 +5,19 @@ use std::time::{Duration, Instant};
 
 use wire::{Bus, Command, Limits, Namespace, StateHeader, Wait, WaitPolicy};
 
+/// Cleans the namespace also when a test fails half-way (declare it before the ports).
+struct CleanOnDrop(Namespace);
+
+impl Drop for CleanOnDrop {
+    fn drop(&mut self) {
+        self.0.cleanup().ok();
+    }
+}
+
 #[test]
 fn state_and_commands_round_trip_and_nothing_is_left() {
     let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
     let n = 4;
     {
         let bus = Bus::open(&ns, "test", Limits::for_n(n)).unwrap();
@@ -96,6 +106,7 @@ fn crashing_child() {
 #[test]
 fn cleanup_removes_what_a_crashed_run_left() {
     let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
     let status = std::process::Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
@@ -118,6 +129,7 @@ fn cleanup_removes_what_a_crashed_run_left() {
 #[test]
 fn cleanup_refuses_a_namespace_in_use() {
     let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
     let bus = Bus::open(&ns, "alive", Limits::for_n(3)).unwrap();
     assert!(matches!(
         ns.cleanup(),

@@ -55,6 +55,10 @@ pub struct RunArgs {
         help_heading = "Run"
     )]
     pub log_every: u64,
+    /// After the run, draw the trajectory to FILE (.svg or .png; like `supervisor plot`). Without
+    /// `--log`, the trajectory is logged to a temporary file that is removed afterwards.
+    #[arg(long, value_name = "FILE", help_heading = "Run")]
+    pub plot: Option<PathBuf>,
     /// The live status line on stderr: `auto` shows it when stderr is a terminal.
     #[arg(long, value_enum, default_value_t = Live::Auto, help_heading = "Run")]
     pub live: Live,
@@ -137,7 +141,15 @@ fn drain_telemetry(sub: &TelemetrySubscriber, stats: &mut TimingStats) -> Result
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
-    let recorder = match &args.log {
+    if let Some(out) = &args.plot {
+        supervisor::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.to_string()))?;
+    }
+    // `--plot` without `--log` logs to a temporary file.
+    let temporary_log = (args.plot.is_some() && args.log.is_none()).then(|| {
+        std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id()))
+    });
+    let log_path = args.log.as_ref().or(temporary_log.as_ref());
+    let recorder = match log_path {
         Some(path) => Some(
             Recorder::create(path, &setup, args.log_every).map_err(|e| BadInput(e.to_string()))?,
         ),
@@ -173,11 +185,28 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Err(e) = namespace.cleanup() {
         eprintln!("supervisor: warning: {e}");
     }
-    let report = outcome?;
+    let report = outcome;
+    let plotted = match (&report, &args.plot, log_path) {
+        (Ok(_), Some(out), Some(log)) => Some(
+            supervisor::plot::plot_log(log, out)
+                .with_context(|| format!("cannot draw the plot {}", out.display())),
+        ),
+        _ => None,
+    };
+    if let Some(path) = &temporary_log {
+        std::fs::remove_file(path).ok();
+    }
+    let report = report?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         report.print_summary();
+    }
+    if let Some(plotted) = plotted {
+        plotted?;
+        if let Some(out) = &args.plot {
+            eprintln!("supervisor: plot written to {}", out.display());
+        }
     }
     Ok(())
 }

@@ -6,8 +6,11 @@
 //! first state arrives it says hello, so the plant knows it is connected before tick 0. It exits
 //! on the plant's final state, or on SIGINT/SIGTERM.
 //!
-//! Normally started by `supervisor run`, which picks the namespace and passes the scenario on
-//! stdin.
+//! Normally started by `supervisor run`, which picks the namespace, passes the scenario on
+//! stdin and gives the agent the token of its incarnation in the environment variable
+//! `FORMATION_TOKEN`. The agent stamps every message with it; a plant run by the supervisor
+//! refuses messages without the current token, so an agent started by hand cannot steer.
+//! When the plant restarts (a new epoch) the agent answers the new plant's states by itself.
 
 mod step;
 
@@ -20,6 +23,9 @@ use formation::{Scenario, ScenarioError, Setup};
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
+///
+/// The environment variable FORMATION_TOKEN (a u64, set by the supervisor) is the secret of
+/// this agent's incarnation; a plant run by the supervisor ignores an agent without it.
 #[derive(Debug, Parser)]
 #[command(version, about, long_about = None)]
 struct Args {
@@ -39,6 +45,21 @@ struct Args {
 
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
+
+/// The environment variable that carries the incarnation's token.
+const TOKEN_VAR: &str = "FORMATION_TOKEN";
+
+/// The token from the environment: 0 when unset, an error when it is not a u64.
+fn token() -> Result<u64, String> {
+    match std::env::var(TOKEN_VAR) {
+        Err(std::env::VarError::NotPresent) => Ok(0),
+        Err(std::env::VarError::NotUnicode(_)) => Err(format!("{TOKEN_VAR} is not a number")),
+        Ok(text) => text
+            .trim()
+            .parse()
+            .map_err(|_| format!("{TOKEN_VAR} must be an unsigned 64-bit number, got `{text}`")),
+    }
+}
 
 /// Reads a scenario from a file or, for `-`, from stdin, and validates it.
 fn load(arg: &str) -> Result<Setup, ScenarioError> {
@@ -77,9 +98,16 @@ fn main() -> ExitCode {
         eprintln!("agent: error: --id must be in 1..={n}, got {}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
+    let token = match token() {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("agent {}: error: {e}", args.id);
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
     let law = setup.formation.agent_law(args.id - 1);
     let wait = WaitPolicy::with_poll_us(args.poll_us);
-    match step::run(&args.namespace, n, law, wait) {
+    match step::run(&args.namespace, n, law, wait, token) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("agent {}: error: {e:#}", args.id);

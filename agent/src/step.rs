@@ -20,17 +20,26 @@ const HELLO_EVERY: Duration = Duration::from_millis(20);
 struct Agent {
     law: AgentLaw,
     pid: u32,
+    token: u64,
     state: StateSubscriber,
     state_waiter: Waiter,
     commands: CommandPublisher,
     command_bell: Doorbell,
     /// `(epoch, tick)` of the last state answered.
     last: Option<(u32, u64)>,
+    /// The newest plant epoch seen: states of older (dead) plants are not answered.
+    epoch: u32,
     // Last: the node outlives its ports.
     _bus: Bus,
 }
 
-pub fn run(namespace: &Namespace, n: usize, law: AgentLaw, wait: WaitPolicy) -> Result<()> {
+pub fn run(
+    namespace: &Namespace,
+    n: usize,
+    law: AgentLaw,
+    wait: WaitPolicy,
+    token: u64,
+) -> Result<()> {
     let bus = Bus::open(
         namespace,
         &format!("agent-{}", law.id() + 1),
@@ -41,11 +50,13 @@ pub fn run(namespace: &Namespace, n: usize, law: AgentLaw, wait: WaitPolicy) -> 
     let mut agent = Agent {
         law,
         pid: std::process::id(),
+        token,
         state: bus.state_subscriber(&state_service)?,
         state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
         commands: bus.command_publisher(&command_service)?,
         command_bell: bus.doorbell(&bus.command_ready_service()?)?,
         last: None,
+        epoch: 0,
         _bus: bus,
     };
     agent.run()
@@ -72,9 +83,10 @@ impl Agent {
             };
             let state = &self.state;
             let last = self.last;
+            let epoch = self.epoch;
             let outcome = self
                 .state_waiter
-                .wait(deadline, || newest_unanswered(state, last))?;
+                .wait(deadline, || newest_unanswered(state, last, epoch))?;
             match outcome {
                 Wait::TimedOut => {}
                 Wait::Stopped => return Ok(()),
@@ -85,6 +97,7 @@ impl Agent {
                         return Ok(());
                     }
                     self.last = Some((header.epoch, header.tick));
+                    self.epoch = header.epoch;
                     self.answer(&sample)?;
                 }
             }
@@ -129,6 +142,7 @@ impl Agent {
         Command {
             agent: self.law.id() as u32,
             pid: self.pid,
+            token: self.token,
             kind: Command::VELOCITY,
             ..Command::default()
         }
@@ -149,14 +163,18 @@ impl Agent {
     }
 }
 
-/// The newest queued state, if it is not the one answered last.
+/// The newest queued state, if it is not the one answered last and not from a plant older
+/// than `epoch` (a dead plant's last sample can still be queued after its successor's).
 fn newest_unanswered(
     state: &StateSubscriber,
     last: Option<(u32, u64)>,
+    epoch: u32,
 ) -> Result<Option<StateSample>, ReceiveError> {
-    let mut newest = None;
+    let mut newest: Option<StateSample> = None;
     while let Some(sample) = state.receive().map_err(|e| ReceiveError::new(STATE, e))? {
-        newest = Some(sample);
+        if sample.user_header().epoch >= newest.as_ref().map_or(epoch, |s| s.user_header().epoch) {
+            newest = Some(sample);
+        }
     }
     Ok(newest.filter(|s| {
         let h = s.user_header();

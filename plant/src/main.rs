@@ -5,8 +5,13 @@
 //! commands and integrates `p_i += dt * u_i` (forward Euler, the same f64 operations as
 //! `Formation::euler`). After each tick it publishes one telemetry record for the supervisor.
 //!
-//! Normally started by `supervisor run`, which picks the namespace and passes the scenario on
-//! stdin. SIGINT/SIGTERM end the run early: the plant still publishes a final state.
+//! Normally started by `supervisor run`, which picks the namespace, passes the scenario on stdin
+//! and gives `--roster`: the plant then obeys the supervisor's roster (who is up, with which
+//! token) and refuses every message that does not carry its agent's current token, or that
+//! comes from another publisher than the one that first used it. A plant the supervisor
+//! restarts gets `--epoch E --start-tick K` and the scenario with `initial` set to the last
+//! published positions, and resumes at tick K. SIGINT/SIGTERM end the run early: the plant
+//! still publishes a final state.
 
 mod plant;
 
@@ -44,6 +49,13 @@ struct Args {
     /// record service (the supervisor writes them to its `--log`).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     record_every: Option<u64>,
+    /// Obey the supervisor's roster: wait for it at the start, wait only for agents it says are
+    /// up, accept an agent's messages only with its incarnation's token.
+    #[arg(long)]
+    roster: bool,
+    /// Resume at tick K: the scenario's `initial` positions are those of tick K.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    start_tick: u64,
 }
 
 /// Exit code for input the user can fix (bad scenario, bad flag).
@@ -86,6 +98,8 @@ fn main() -> ExitCode {
         wait: WaitPolicy::with_poll_us(args.poll_us),
         cycle_log: args.cycle_log,
         record_every: args.record_every,
+        roster: args.roster,
+        start_tick: args.start_tick,
     };
     match plant::run(&args.namespace, &setup, &options) {
         Ok(()) => ExitCode::SUCCESS,

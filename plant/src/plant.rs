@@ -1,4 +1,10 @@
-//! The plant's tick loop, lockstep and realtime.
+//! The plant's tick loop, lockstep and realtime, and its checks of the agents' messages.
+//!
+//! Started by the supervisor (`--roster`), the plant obeys the supervisor's roster: it waits
+//! only for agents that are up, holds the others still (u = 0) without waiting for them, and
+//! accepts an agent's messages only with its current incarnation's token and only from the
+//! publisher that first sent that token. Started by hand (no roster), every agent is expected
+//! and every publisher is believed.
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
@@ -7,9 +13,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use formation::{Mode, Setup};
+use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    COMMANDS, CommandSubscriber, RECORD, RecordPublisher, STATE, StatePublisher, TELEMETRY,
-    TelemetryPublisher,
+    COMMANDS, CommandSubscriber, RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE,
+    StatePublisher, TELEMETRY, TelemetryPublisher,
 };
 use wire::{
     AgentTelemetry, Bus, Command, CommandKind, Doorbell, Limits, Namespace, ReceiveError,
@@ -24,6 +31,10 @@ pub struct Options {
     pub cycle_log: Option<PathBuf>,
     /// Publish a trajectory record every this many ticks (and of the final state).
     pub record_every: Option<u64>,
+    /// Obey the supervisor's roster (wait for it at the start).
+    pub roster: bool,
+    /// The first tick: a restarted plant resumes here, from the setup's initial positions.
+    pub start_tick: u64,
 }
 
 /// Realtime: publish instants of this many recent ticks are kept to age commands.
@@ -31,6 +42,9 @@ const PUBLISH_RING: usize = 4096;
 
 /// Realtime: the plant sleeps until this long before a tick, then yields until it is due.
 const SCHEDULE_SPIN: Duration = Duration::from_micros(100);
+
+/// While it waits for its agents before the first tick, the plant says so this often.
+const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);
 
 /// The plant's ports. Kept apart from [`Swarm`] so that a wait can borrow the ports while its
 /// check mutates the swarm.
@@ -41,6 +55,7 @@ struct Ports {
     command_waiter: Waiter,
     telemetry: TelemetryPublisher,
     record: Option<RecordPublisher>,
+    roster: Option<RosterSubscriber>,
     // Last: the node outlives its ports.
     _bus: Bus,
 }
@@ -50,8 +65,27 @@ struct Ports {
 struct Totals {
     degraded_ticks: u64,
     deadline_misses: u64,
-    rejected: u64,
+    rejected: [u64; RejectCause::COUNT],
     stale: u64,
+}
+
+/// The publisher that first used an incarnation's token: the only one believed for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Registration {
+    token: u64,
+    publisher: u128,
+    incarnation: u32,
+}
+
+/// The newest roster of the supervisor.
+#[derive(Debug)]
+struct Roster {
+    /// A roster is obeyed (the plant was started with `--roster`).
+    enforced: bool,
+    /// Version of the newest roster, `None` before the first.
+    version: Option<u64>,
+    pause_at: u64,
+    entries: Vec<RosterEntry>,
 }
 
 /// The positions and everything the plant knows about the agents.
@@ -60,14 +94,20 @@ struct Swarm {
     dt: f64,
     epoch: u32,
     max_speed: f64,
+    mode: Mode,
     /// `x_1, y_1, x_2, y_2, ...`
     p: Vec<f64>,
+    roster: Roster,
+    registered: Vec<Option<Registration>>,
     connected: Vec<bool>,
     connected_count: usize,
+    /// Whether the plant waits for the agent's command (lockstep) / counts it missing.
+    expected: Vec<bool>,
     /// This tick: the accepted command of each agent.
     u_tick: Vec<Option<[f64; 2]>>,
     /// This tick: whether the agent answered (accepted or rejected).
     done: Vec<bool>,
+    /// Expected agents that have not answered this tick.
     remaining: usize,
     /// This tick: when the last command came in.
     last_in: Option<Instant>,
@@ -78,20 +118,34 @@ struct Swarm {
     latest: Vec<Option<(u64, [f64; 2])>>,
     /// This tick: the `u` of the step, 0 for an agent without a command.
     u_used: Vec<[f64; 2]>,
+    /// This tick: what was done with each agent ([`AgentTelemetry::USED`], `HELD_*`).
+    status: Vec<u32>,
+    /// This tick: some agent's `u` was 0.
+    degraded: bool,
     totals: Totals,
 }
 
 impl Swarm {
-    fn new(setup: &Setup, epoch: u32) -> Self {
+    fn new(setup: &Setup, epoch: u32, roster: bool) -> Self {
         let n = setup.formation.n();
         Self {
             n,
             dt: setup.scenario.dt,
             epoch,
             max_speed: setup.scenario.max_speed,
+            mode: setup.scenario.mode,
             p: setup.initial.iter().flat_map(|p| [p.x, p.y]).collect(),
+            roster: Roster {
+                enforced: roster,
+                version: None,
+                pause_at: RosterHeader::NO_PAUSE,
+                entries: vec![RosterEntry::default(); n],
+            },
+            registered: vec![None; n],
             connected: vec![false; n],
             connected_count: 0,
+            // Without a roster every agent is expected; with one, the roster says.
+            expected: vec![!roster; n],
             u_tick: vec![None; n],
             done: vec![false; n],
             remaining: n,
@@ -100,6 +154,8 @@ impl Swarm {
             commands_total: vec![0; n],
             latest: vec![None; n],
             u_used: vec![[0.0; 2]; n],
+            status: vec![AgentTelemetry::HELD_MISSING; n],
+            degraded: false,
             totals: Totals::default(),
         }
     }
@@ -108,89 +164,230 @@ impl Swarm {
         self.u_tick.fill(None);
         self.done.fill(false);
         self.latency.fill(AgentTelemetry::NONE);
-        self.remaining = self.n;
+        self.remaining = self.expected.iter().filter(|&&e| e).count();
         self.last_in = None;
     }
 
-    fn connect(&mut self, i: usize) {
-        if let Some(c) = self.connected.get_mut(i)
-            && !*c
-        {
-            *c = true;
-            self.connected_count += 1;
+    fn set_connected(&mut self, i: usize, connected: bool) {
+        if self.connected[i] != connected {
+            self.connected[i] = connected;
+            if connected {
+                self.connected_count += 1;
+            } else {
+                self.connected_count -= 1;
+            }
         }
     }
 
-    /// Takes one message of an agent, during tick `k` whose state was published at `published`.
-    fn handle(&mut self, cmd: &Command, k: u64, published: Instant) {
-        let i = cmd.agent as usize;
-        if i >= self.n {
-            return;
+    /// Whether the plant should wait for agent `i`, as the roster and its registration say.
+    fn should_expect(&self, i: usize) -> bool {
+        if !self.roster.enforced {
+            return true;
         }
-        match cmd.kind() {
-            Some(CommandKind::Hello) => self.connect(i),
-            Some(CommandKind::Velocity) => {
-                // Answers to another plant incarnation, or from the future, are not ours.
-                if cmd.epoch != self.epoch || cmd.tick > k {
-                    return;
-                }
-                self.connect(i);
-                let now = Instant::now();
-                let speed = (cmd.u[0] * cmd.u[0] + cmd.u[1] * cmd.u[1]).sqrt();
-                let valid = cmd.u.iter().all(|v| v.is_finite()) && speed <= self.max_speed;
-                let current = cmd.tick == k && !self.done[i];
-                if !valid {
-                    self.totals.rejected += 1;
-                    if current {
-                        self.done[i] = true;
-                        self.remaining -= 1;
-                        self.last_in = Some(now);
-                    }
-                    return;
-                }
-                self.commands_total[i] = self.commands_total[i].saturating_add(1);
-                if current {
-                    self.done[i] = true;
+        let entry = &self.roster.entries[i];
+        match entry.status {
+            RosterEntry::UP => true,
+            RosterEntry::STARTING => self.registered[i].is_some_and(|r| r.token == entry.token),
+            _ => false,
+        }
+    }
+
+    /// Brings `expected[i]` (and the tick's `remaining`) up to date.
+    fn refresh_expected(&mut self, i: usize) {
+        let expected = self.should_expect(i);
+        if expected != self.expected[i] {
+            self.expected[i] = expected;
+            if !self.done[i] {
+                if expected {
+                    self.remaining += 1;
+                } else {
                     self.remaining -= 1;
-                    self.u_tick[i] = Some(cmd.u);
-                    self.latency[i] = AgentTelemetry::latency_from_ns(
-                        now.duration_since(published).as_nanos() as u64,
-                    );
-                    self.last_in = Some(now);
-                }
-                if self.latest[i].is_none_or(|(t, _)| cmd.tick >= t) {
-                    self.latest[i] = Some((cmd.tick, cmd.u));
                 }
             }
-            None => {}
         }
     }
 
-    /// Drains every queued message; true once every agent has answered tick `k`.
-    fn drain(
+    /// Takes a roster of the supervisor. An agent whose token changed (a new incarnation) or
+    /// that is down loses its registration and its last command.
+    fn apply_roster(&mut self, header: &RosterHeader, entries: &[RosterEntry]) {
+        if entries.len() != self.n || self.roster.version.is_some_and(|v| header.version <= v) {
+            return;
+        }
+        self.roster.version = Some(header.version);
+        self.roster.pause_at = header.pause_at;
+        for (i, new) in entries.iter().enumerate() {
+            let old = self.roster.entries[i];
+            self.roster.entries[i] = *new;
+            if new.token != old.token || new.status == RosterEntry::DOWN {
+                self.registered[i] = None;
+                self.latest[i] = None;
+                self.set_connected(i, false);
+            }
+            self.refresh_expected(i);
+        }
+    }
+
+    fn reject(&mut self, cause: RejectCause) {
+        self.totals.rejected[cause as usize] += 1;
+    }
+
+    /// Agent `i` answered the tick (with a command that was accepted or refused).
+    fn answered(&mut self, i: usize, now: Instant) {
+        if !self.done[i] {
+            self.done[i] = true;
+            if self.expected[i] {
+                self.remaining -= 1;
+            }
+            self.last_in = Some(now);
+        }
+    }
+
+    /// Checks who sent a message: with a roster, its token must be the current incarnation's
+    /// and its publisher the one registered for it (the first to use that token).
+    fn check_sender(
         &mut self,
-        commands: &CommandSubscriber,
+        i: usize,
+        cmd: &Command,
+        publisher: u128,
+    ) -> Result<(), RejectCause> {
+        if !self.roster.enforced {
+            self.set_connected(i, true);
+            return Ok(());
+        }
+        let entry = self.roster.entries[i];
+        if entry.status == RosterEntry::DOWN || cmd.token != entry.token {
+            return Err(RejectCause::WrongToken);
+        }
+        match self.registered[i] {
+            Some(r) if r.token == cmd.token => {
+                if r.publisher != publisher {
+                    return Err(RejectCause::WrongPublisher);
+                }
+            }
+            _ => {
+                self.registered[i] = Some(Registration {
+                    token: cmd.token,
+                    publisher,
+                    incarnation: entry.incarnation,
+                });
+                self.set_connected(i, true);
+                self.refresh_expected(i);
+            }
+        }
+        Ok(())
+    }
+
+    /// Takes one message from `publisher`, during tick `k` whose state was published at
+    /// `published`. A refused message is counted under its cause and never moves an agent.
+    fn handle(&mut self, cmd: &Command, publisher: u128, k: u64, published: Instant) {
+        if let Err(cause) = self.take(cmd, publisher, k, published) {
+            self.reject(cause);
+        }
+    }
+
+    fn take(
+        &mut self,
+        cmd: &Command,
+        publisher: u128,
         k: u64,
         published: Instant,
-    ) -> Result<bool, ReceiveError> {
-        while let Some(sample) = commands
+    ) -> Result<(), RejectCause> {
+        let i = cmd.agent as usize;
+        let kind = cmd.kind().ok_or(RejectCause::UnknownAgent)?;
+        if i >= self.n {
+            return Err(RejectCause::UnknownAgent);
+        }
+        self.check_sender(i, cmd, publisher)?;
+        if kind == CommandKind::Hello {
+            return Ok(());
+        }
+        if cmd.epoch != self.epoch {
+            return Err(RejectCause::WrongEpoch);
+        }
+        let current = cmd.tick == k;
+        match self.mode {
+            Mode::Lockstep if !current => return Err(RejectCause::WrongTick),
+            Mode::Realtime if cmd.tick > k => return Err(RejectCause::WrongTick),
+            Mode::Realtime => match self.latest[i] {
+                Some((t, _)) if cmd.tick == t => return Err(RejectCause::Duplicate),
+                Some((t, _)) if cmd.tick < t => return Err(RejectCause::WrongTick),
+                _ => {}
+            },
+            Mode::Lockstep => {}
+        }
+        if current && self.done[i] {
+            return Err(RejectCause::Duplicate);
+        }
+        let now = Instant::now();
+        let invalid = if !cmd.u.iter().all(|v| v.is_finite()) {
+            Some(RejectCause::NonFinite)
+        } else if (cmd.u[0] * cmd.u[0] + cmd.u[1] * cmd.u[1]).sqrt() > self.max_speed {
+            Some(RejectCause::TooFast)
+        } else {
+            None
+        };
+        if let Some(cause) = invalid {
+            // The agent did answer: the plant does not wait for it any longer this tick.
+            if current {
+                self.answered(i, now);
+            }
+            return Err(cause);
+        }
+        self.commands_total[i] = self.commands_total[i].saturating_add(1);
+        if current {
+            self.answered(i, now);
+            self.u_tick[i] = Some(cmd.u);
+            self.latency[i] =
+                AgentTelemetry::latency_from_ns(now.duration_since(published).as_nanos() as u64);
+        }
+        self.latest[i] = Some((cmd.tick, cmd.u));
+        Ok(())
+    }
+
+    /// Takes every queued roster.
+    fn drain_roster(&mut self, roster: Option<&RosterSubscriber>) -> Result<(), ReceiveError> {
+        let Some(roster) = roster else {
+            return Ok(());
+        };
+        while let Some(sample) = roster.receive().map_err(|e| ReceiveError::new(ROSTER, e))? {
+            self.apply_roster(sample.user_header(), sample.payload());
+        }
+        Ok(())
+    }
+
+    /// Drains the roster, then every queued message; true once every expected agent has
+    /// answered tick `k`.
+    fn drain(&mut self, ports: &Ports, k: u64, published: Instant) -> Result<bool, ReceiveError> {
+        self.drain_roster(ports.roster.as_ref())?;
+        while let Some(sample) = ports
+            .commands
             .receive()
             .map_err(|e| ReceiveError::new(COMMANDS, e))?
         {
-            self.handle(sample.payload(), k, published);
+            self.handle(sample.payload(), sample.origin().value(), k, published);
         }
         Ok(self.remaining == 0)
     }
 
-    /// Picks each agent's `u` for the step (0 where `u` gives none); true if one had none
-    /// (the tick is degraded).
+    /// Picks each agent's `u` for the step (0 where `u` gives none) and says why in `status`;
+    /// true if one had none (the tick is degraded).
     fn choose(&mut self, u: impl Fn(&Self, usize) -> Option<[f64; 2]>) -> bool {
         let mut degraded = false;
         for i in 0..self.n {
             let chosen = u(self, i);
             degraded |= chosen.is_none();
             self.u_used[i] = chosen.unwrap_or([0.0; 2]);
+            self.status[i] = if chosen.is_some() {
+                AgentTelemetry::USED
+            } else if !self.expected[i] {
+                AgentTelemetry::HELD_DOWN
+            } else if self.done[i] && self.u_tick[i].is_none() {
+                AgentTelemetry::HELD_REJECTED
+            } else {
+                AgentTelemetry::HELD_MISSING
+            };
         }
+        self.degraded = degraded;
         degraded
     }
 
@@ -217,6 +414,7 @@ struct Plant {
     swarm: Swarm,
     mode: Mode,
     steps: u64,
+    start_tick: u64,
     agent_timeout: Duration,
     startup_timeout: Duration,
     period: Duration,
@@ -242,6 +440,11 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             Some(_) => Some(bus.record_publisher(&bus.record_service()?)?),
             None => None,
         },
+        roster: if options.roster {
+            Some(bus.roster_subscriber(&bus.roster_service()?)?)
+        } else {
+            None
+        },
         _bus: bus,
     };
     let cycle_log = match &options.cycle_log {
@@ -253,9 +456,10 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     let s = &setup.scenario;
     let mut plant = Plant {
         ports,
-        swarm: Swarm::new(setup, options.epoch),
+        swarm: Swarm::new(setup, options.epoch, options.roster),
         mode: s.mode,
         steps: s.steps,
+        start_tick: options.start_tick.min(s.steps),
         agent_timeout: Duration::from_millis(s.agent_timeout_ms),
         startup_timeout: Duration::from_millis(s.startup_timeout_ms),
         period: Duration::from_secs_f64(1.0 / s.rate_hz),
@@ -264,13 +468,16 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         cycle_log,
         record_every: options.record_every.filter(|&k| k > 0),
     };
-    let last = if plant.await_agents()? {
+    // A restarted plant does not wait for hellos: its agents are running and answer the state.
+    let resumed = options.start_tick > 0 || options.epoch > 0;
+    let ready = plant.await_roster()? && (resumed || plant.await_agents()?);
+    let last = if ready {
         match plant.mode {
             Mode::Lockstep => plant.run_lockstep()?,
             Mode::Realtime => plant.run_realtime()?,
         }
     } else {
-        0
+        plant.start_tick
     };
     let stopped = last < plant.steps;
     plant.publish_final(last, stopped)?;
@@ -281,42 +488,109 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
 }
 
 impl Plant {
-    /// Waits until every agent has said hello (or the startup deadline); false on a stop.
-    fn await_agents(&mut self) -> Result<bool> {
+    /// With a roster: waits for the supervisor's first roster; false on a stop.
+    fn await_roster(&mut self) -> Result<bool> {
+        let Some(roster) = &self.ports.roster else {
+            return Ok(true);
+        };
         let deadline = Instant::now() + self.startup_timeout;
-        let ports = &self.ports;
         let swarm = &mut self.swarm;
-        let start = Instant::now();
-        let outcome = ports.command_waiter.wait(Some(deadline), || {
-            swarm.drain(&ports.commands, 0, start)?;
-            Ok((swarm.connected_count == swarm.n).then_some(()))
+        let outcome = self.ports.command_waiter.wait(Some(deadline), || {
+            swarm.drain_roster(Some(roster))?;
+            Ok(swarm.roster.version.map(|_| ()))
         })?;
         match outcome {
             Wait::Ready(()) => Ok(true),
             Wait::Stopped => Ok(false),
-            Wait::TimedOut => {
-                eprintln!(
-                    "plant: only {} of {} agents connected within {} ms; starting without the others",
-                    swarm.connected_count,
-                    swarm.n,
-                    self.startup_timeout.as_millis()
-                );
-                Ok(true)
+            Wait::TimedOut => anyhow::bail!(
+                "no roster from the supervisor within {} ms",
+                self.startup_timeout.as_millis()
+            ),
+        }
+    }
+
+    /// True once every agent that should be there has said hello: all of them without a
+    /// roster, the ones the roster says are up with one.
+    fn all_connected(swarm: &Swarm) -> bool {
+        if swarm.roster.enforced {
+            (0..swarm.n)
+                .all(|i| swarm.roster.entries[i].status != RosterEntry::UP || swarm.connected[i])
+        } else {
+            swarm.connected_count == swarm.n
+        }
+    }
+
+    /// Waits until every agent has said hello (or the startup deadline); false on a stop.
+    /// Meanwhile a startup record goes out every few milliseconds, so that the supervisor
+    /// sees who is connected.
+    fn await_agents(&mut self) -> Result<bool> {
+        let start = Instant::now();
+        let deadline = start + self.startup_timeout;
+        loop {
+            let ports = &self.ports;
+            let swarm = &mut self.swarm;
+            let slice = (Instant::now() + STARTUP_HEARTBEAT).min(deadline);
+            let outcome = ports.command_waiter.wait(Some(slice), || {
+                swarm.drain(ports, self.start_tick, start)?;
+                Ok(Self::all_connected(swarm).then_some(()))
+            })?;
+            match outcome {
+                Wait::Ready(()) => return Ok(true),
+                Wait::Stopped => return Ok(false),
+                Wait::TimedOut if Instant::now() < deadline => {
+                    let k = self.start_tick;
+                    self.publish_telemetry(
+                        k,
+                        start,
+                        TelemetryHeader::NONE,
+                        TelemetryHeader::NONE,
+                        0,
+                        TelemetryHeader::STARTUP,
+                    )?;
+                }
+                Wait::TimedOut => {
+                    eprintln!(
+                        "plant: only {} of {} agents connected within {} ms; starting without the others",
+                        swarm.connected_count,
+                        swarm.n,
+                        self.startup_timeout.as_millis()
+                    );
+                    return Ok(true);
+                }
             }
         }
     }
 
-    /// Lockstep: tick `k + 1` starts when every agent answered tick `k`, or at the timeout.
-    /// Returns the number of ticks done.
+    /// Lockstep, if the roster asks: after publishing the state of tick `k`, waits until the
+    /// roster no longer pauses at `k` (the supervisor injects the faults of tick `k`
+    /// meanwhile). False on a stop.
+    fn pause_if_asked(&mut self, k: u64) -> Result<bool> {
+        if self.swarm.roster.pause_at != k {
+            return Ok(true);
+        }
+        let ports = &self.ports;
+        let swarm = &mut self.swarm;
+        let outcome = ports.command_waiter.wait(None, || {
+            swarm.drain_roster(ports.roster.as_ref())?;
+            Ok((swarm.roster.pause_at != k).then_some(()))
+        })?;
+        Ok(outcome != Wait::Stopped)
+    }
+
+    /// Lockstep: tick `k + 1` starts when every expected agent answered tick `k`, or at the
+    /// timeout. Returns the number of ticks done.
     fn run_lockstep(&mut self) -> Result<u64> {
-        for k in 0..self.steps {
+        for k in self.start_tick..self.steps {
             self.swarm.begin_tick();
             let published = self.publish_state(k, 0)?;
+            if !self.pause_if_asked(k)? {
+                return Ok(k);
+            }
             let deadline = published + self.agent_timeout;
             let ports = &self.ports;
             let swarm = &mut self.swarm;
             let outcome = ports.command_waiter.wait(Some(deadline), || {
-                Ok(swarm.drain(&ports.commands, k, published)?.then_some(()))
+                Ok(swarm.drain(ports, k, published)?.then_some(()))
             })?;
             if outcome == Wait::Stopped {
                 return Ok(k);
@@ -335,19 +609,23 @@ impl Plant {
     /// Returns the number of ticks done.
     fn run_realtime(&mut self) -> Result<u64> {
         let start = Instant::now();
+        let first = self.start_tick;
         let mut published_at: Vec<(u64, Instant)> = vec![(u64::MAX, start); PUBLISH_RING];
-        for k in 0..self.steps {
-            let scheduled = start + self.period.mul_f64(k as f64);
-            let next = start + self.period.mul_f64((k + 1) as f64);
+        for k in first..self.steps {
+            let scheduled = start + self.period.mul_f64((k - first) as f64);
+            let next = start + self.period.mul_f64((k - first + 1) as f64);
             self.swarm.begin_tick();
             let published = self.publish_state(k, 0)?;
+            if !self.pause_if_asked(k)? {
+                return Ok(k);
+            }
             let late = published.saturating_duration_since(scheduled);
             published_at[(k as usize) % PUBLISH_RING] = (k, published);
 
             let ports = &self.ports;
             let swarm = &mut self.swarm;
             let outcome = ports.command_waiter.wait(Some(next), || {
-                Ok(swarm.drain(&ports.commands, k, published)?.then_some(()))
+                Ok(swarm.drain(ports, k, published)?.then_some(()))
             })?;
             match outcome {
                 Wait::Stopped => return Ok(k),
@@ -359,7 +637,7 @@ impl Plant {
                 Wait::TimedOut => {}
             }
             // The tick is due: the last commands, then the step with each agent's newest one.
-            swarm.drain(&ports.commands, k, published)?;
+            swarm.drain(ports, k, published)?;
             let cycle = swarm.cycle_ns(published);
             if swarm.remaining > 0 {
                 swarm.totals.deadline_misses += 1;
@@ -447,18 +725,26 @@ impl Plant {
             .loan_slice_uninit(swarm.n)
             .map_err(|e| SendError::new(TELEMETRY, e))?;
         let age_ns = published.elapsed().as_nanos() as u64;
+        let now_ns = clock::monotonic_ns();
         *sample.user_header_mut() = TelemetryHeader {
             tick: k,
-            published_ns: clock::monotonic_ns().saturating_sub(age_ns),
+            published_ns: now_ns.saturating_sub(age_ns),
+            sent_ns: now_ns,
             cycle_ns,
             period_ns,
             late_ns,
             degraded_ticks_total: swarm.totals.degraded_ticks,
             deadline_misses_total: swarm.totals.deadline_misses,
-            rejected_total: swarm.totals.rejected,
+            rejected_total: swarm.totals.rejected.iter().sum(),
+            rejected_by_cause: swarm.totals.rejected,
             stale_total: swarm.totals.stale,
             epoch: swarm.epoch,
-            flags,
+            flags: flags
+                | if swarm.degraded && flags == 0 {
+                    TelemetryHeader::DEGRADED
+                } else {
+                    0
+                },
             answered: swarm.u_tick.iter().filter(|u| u.is_some()).count() as u32,
             connected: swarm.connected_count as u32,
         };
@@ -469,6 +755,16 @@ impl Plant {
                 .copied()
                 .unwrap_or(AgentTelemetry::NONE),
             commands_total: swarm.commands_total.get(i).copied().unwrap_or(0),
+            status: swarm
+                .status
+                .get(i)
+                .copied()
+                .unwrap_or(AgentTelemetry::HELD_MISSING),
+            incarnation: match (swarm.registered.get(i), swarm.connected.get(i)) {
+                (Some(Some(r)), _) => r.incarnation,
+                (_, Some(true)) => 0,
+                _ => AgentTelemetry::NONE,
+            },
         });
         sample.send().map_err(|e| SendError::new(TELEMETRY, e))?;
         Ok(())

@@ -70,6 +70,9 @@ pub struct Command {
     pub epoch: u32,
     /// The sender's process id.
     pub pid: u32,
+    /// The secret of the sender's incarnation, given to it by the supervisor (see
+    /// [`RosterEntry::token`]); 0 when it was started without one.
+    pub token: u64,
 }
 
 impl Command {
@@ -99,6 +102,8 @@ pub struct TelemetryHeader {
     pub tick: u64,
     /// When the state of `tick` was published ([`crate::clock::monotonic_ns`]).
     pub published_ns: u64,
+    /// When this record was sent: the end of the tick ([`crate::clock::monotonic_ns`]).
+    pub sent_ns: u64,
     /// State published -> last command of the tick in, or [`TelemetryHeader::NONE`] when some
     /// command never came in time.
     pub cycle_ns: u64,
@@ -111,13 +116,15 @@ pub struct TelemetryHeader {
     pub degraded_ticks_total: u64,
     /// Realtime: ticks whose commands were not all in before the next tick.
     pub deadline_misses_total: u64,
-    /// Commands refused (non-finite or faster than `max_speed`).
+    /// Messages refused, all causes (the sum of [`TelemetryHeader::rejected_by_cause`]).
     pub rejected_total: u64,
+    /// Messages refused, per [`RejectCause`] (indexed by `cause as usize`).
+    pub rejected_by_cause: [u64; RejectCause::COUNT],
     /// Realtime: per-agent uses of a command older than `max_command_age_ms`, or of none.
     pub stale_total: u64,
     /// The plant's incarnation.
     pub epoch: u32,
-    /// [`TelemetryHeader::FINAL`].
+    /// [`TelemetryHeader::FINAL`], [`TelemetryHeader::DEGRADED`], [`TelemetryHeader::STARTUP`].
     pub flags: u32,
     /// Agents whose command for this tick was used.
     pub answered: u32,
@@ -130,9 +137,73 @@ impl TelemetryHeader {
     pub const NONE: u64 = u64::MAX;
     /// The last record of the run.
     pub const FINAL: u32 = 1;
+    /// Some agent's `u` was 0 in this tick (no command, a rejected one, or the agent was down).
+    pub const DEGRADED: u32 = 2;
+    /// Not a tick: the plant is waiting for its agents before tick `tick`; the per-agent
+    /// entries say which are connected. Sent every few milliseconds until the first tick.
+    pub const STARTUP: u32 = 4;
 
     pub fn is_final(&self) -> bool {
         self.flags & Self::FINAL != 0
+    }
+    pub fn is_degraded(&self) -> bool {
+        self.flags & Self::DEGRADED != 0
+    }
+    pub fn is_startup(&self) -> bool {
+        self.flags & Self::STARTUP != 0
+    }
+}
+
+/// Why the plant refused a message. Every refused message counts once, under the first cause
+/// that applies, in this order of checks.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RejectCause {
+    /// The agent label is outside `0..n`, or the kind is unknown.
+    UnknownAgent = 0,
+    /// The token is not the one the roster gives the agent's current incarnation, or the roster
+    /// says the agent is down (a process the supervisor did not start, or a dead incarnation).
+    WrongToken = 1,
+    /// The right token from another publisher than the one registered for this incarnation.
+    WrongPublisher = 2,
+    /// An answer to another plant incarnation.
+    WrongEpoch = 3,
+    /// Lockstep: not the tick being collected; realtime: a tick not yet published, or older
+    /// than the agent's newest command.
+    WrongTick = 4,
+    /// A second command of the same agent for the same tick.
+    Duplicate = 5,
+    /// A velocity that is NaN or infinite.
+    NonFinite = 6,
+    /// `|u| > max_speed`.
+    TooFast = 7,
+}
+
+impl RejectCause {
+    pub const COUNT: usize = 8;
+    pub const ALL: [RejectCause; Self::COUNT] = [
+        RejectCause::UnknownAgent,
+        RejectCause::WrongToken,
+        RejectCause::WrongPublisher,
+        RejectCause::WrongEpoch,
+        RejectCause::WrongTick,
+        RejectCause::Duplicate,
+        RejectCause::NonFinite,
+        RejectCause::TooFast,
+    ];
+
+    /// The cause's name in reports (`snake_case`).
+    pub fn name(self) -> &'static str {
+        match self {
+            RejectCause::UnknownAgent => "unknown_agent",
+            RejectCause::WrongToken => "wrong_token",
+            RejectCause::WrongPublisher => "wrong_publisher",
+            RejectCause::WrongEpoch => "wrong_epoch",
+            RejectCause::WrongTick => "wrong_tick",
+            RejectCause::Duplicate => "duplicate",
+            RejectCause::NonFinite => "non_finite",
+            RejectCause::TooFast => "too_fast",
+        }
     }
 }
 
@@ -172,12 +243,32 @@ pub struct AgentTelemetry {
     /// State published -> this agent's command for the tick in, in ns (saturated), or
     /// [`AgentTelemetry::NONE`] if it did not come in time.
     pub latency_ns: u32,
-    /// Velocity commands of this agent the plant has used so far.
+    /// Velocity commands of this agent the plant has accepted so far.
     pub commands_total: u32,
+    /// What the plant did with this agent in this tick: [`AgentTelemetry::USED`] or one of the
+    /// `HELD_*` values (its `u` was 0).
+    pub status: u32,
+    /// The roster incarnation the plant has registered for this agent (its hello or first
+    /// command came in with that incarnation's token), or [`AgentTelemetry::NONE`].
+    pub incarnation: u32,
 }
 
 impl AgentTelemetry {
     pub const NONE: u32 = u32::MAX;
+    /// The agent's command for this tick was used.
+    pub const USED: u32 = 0;
+    /// Held still: the roster says the agent is down, or its new incarnation has not connected.
+    pub const HELD_DOWN: u32 = 1;
+    /// Held still: lockstep, no command came within `agent_timeout_ms`; realtime, no command
+    /// younger than `max_command_age_ms`.
+    pub const HELD_MISSING: u32 = 2;
+    /// Held still: its command for this tick was rejected (non-finite, too fast).
+    pub const HELD_REJECTED: u32 = 3;
+
+    /// True if the agent's `u` was 0 in this tick because it had no usable command.
+    pub fn held(&self) -> bool {
+        self.status != Self::USED
+    }
 
     /// A latency in ns, saturated below [`AgentTelemetry::NONE`].
     pub fn latency_from_ns(ns: u64) -> u32 {
@@ -185,6 +276,51 @@ impl AgentTelemetry {
             .unwrap_or(Self::NONE - 1)
             .min(Self::NONE - 1)
     }
+}
+
+/// The user header of a roster sample, published by the supervisor whenever something changes.
+/// The payload is a `[RosterEntry]` slice of `n` entries. The plant obeys the newest one.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.RosterHeader")]
+pub struct RosterHeader {
+    /// Grows by one with every roster the supervisor publishes.
+    pub version: u64,
+    /// Lockstep: the plant stops after publishing the state of this tick and waits until a
+    /// roster with another `pause_at` comes (the supervisor injects the faults of that tick
+    /// meanwhile). [`RosterHeader::NO_PAUSE`] for none.
+    pub pause_at: u64,
+    pub n: u32,
+    pub reserved: u32,
+}
+
+impl RosterHeader {
+    pub const NO_PAUSE: u64 = u64::MAX;
+}
+
+/// What the supervisor says of one agent.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("formation.RosterEntry")]
+pub struct RosterEntry {
+    /// The secret of the current incarnation; the plant accepts only messages that carry it.
+    pub token: u64,
+    /// Process id of the current incarnation (0 while none runs).
+    pub pid: u32,
+    /// 0 for the first process of the agent, +1 per restart.
+    pub incarnation: u32,
+    /// [`RosterEntry::DOWN`], [`RosterEntry::STARTING`] or [`RosterEntry::UP`].
+    pub status: u32,
+    pub reserved: u32,
+}
+
+impl RosterEntry {
+    /// No process: the plant holds the agent still and does not wait for it.
+    pub const DOWN: u32 = 0;
+    /// A new incarnation was started: the plant waits for it once it has said hello.
+    pub const STARTING: u32 = 1;
+    /// Running: the plant waits for its command every lockstep tick.
+    pub const UP: u32 = 2;
 }
 
 #[cfg(test)]
@@ -200,6 +336,8 @@ mod tests {
             assert_eq!(TelemetryHeader::type_name(), "formation.TelemetryHeader");
             assert_eq!(AgentTelemetry::type_name(), "formation.AgentTelemetry");
             assert_eq!(RecordHeader::type_name(), "formation.RecordHeader");
+            assert_eq!(RosterHeader::type_name(), "formation.RosterHeader");
+            assert_eq!(RosterEntry::type_name(), "formation.RosterEntry");
         }
     }
 
@@ -218,6 +356,14 @@ mod tests {
             .kind(),
             Some(CommandKind::Hello)
         );
+    }
+
+    #[test]
+    fn reject_causes_are_indexed_in_order() {
+        for (i, c) in RejectCause::ALL.iter().enumerate() {
+            assert_eq!(*c as usize, i);
+        }
+        assert_eq!(RejectCause::ALL.len(), RejectCause::COUNT);
     }
 
     #[test]

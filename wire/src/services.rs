@@ -8,6 +8,12 @@
 //! | [`COMMAND_READY`] | event | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
+//! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
+//!
+//! The roster says, per agent, whether a process runs for it and the token of its current
+//! incarnation; the supervisor rings [`COMMAND_READY`] after each roster so that a waiting plant
+//! sees it at once. A plant started with a roster accepts an agent's messages only with that
+//! token and only from the publisher that first used it.
 //!
 //! Every process opens the services with the same [`Limits::for_n`]; the supervisor creates
 //! them before it starts any child, so the limits are the run's from the first port on.
@@ -27,7 +33,9 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
 use crate::namespace::Namespace;
-use crate::payload::{AgentTelemetry, Command, RecordHeader, StateHeader, TelemetryHeader};
+use crate::payload::{
+    AgentTelemetry, Command, RecordHeader, RosterEntry, RosterHeader, StateHeader, TelemetryHeader,
+};
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
 /// The plant's positions, every tick.
@@ -42,6 +50,8 @@ pub const COMMAND_READY: &str = "formation/command-ready";
 pub const TELEMETRY: &str = "formation/telemetry";
 /// Every K-th tick's positions and commands, for the trajectory log.
 pub const RECORD: &str = "formation/record";
+/// The supervisor's roster: who is alive, with which token.
+pub const ROSTER: &str = "formation/roster";
 
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
@@ -59,6 +69,9 @@ pub type TelemetrySample =
 pub type RecordService = publish_subscribe::PortFactory<ipc::Service, [f64], RecordHeader>;
 pub type RecordPublisher = Publisher<ipc::Service, [f64], RecordHeader>;
 pub type RecordSubscriber = Subscriber<ipc::Service, [f64], RecordHeader>;
+pub type RosterService = publish_subscribe::PortFactory<ipc::Service, [RosterEntry], RosterHeader>;
+pub type RosterPublisher = Publisher<ipc::Service, [RosterEntry], RosterHeader>;
+pub type RosterSubscriber = Subscriber<ipc::Service, [RosterEntry], RosterHeader>;
 pub type EventService = event::PortFactory<ipc::Service>;
 
 /// Service limits of a run of `n` agents.
@@ -82,7 +95,9 @@ pub struct Limits {
     pub state_buffer: usize,
     /// Commands queued per agent at the plant.
     pub command_buffer: usize,
-    /// Telemetry records queued at a reader (it drains every few milliseconds).
+    /// Telemetry records queued at a reader (it drains every few milliseconds). The supervisor
+    /// derives which ticks each agent was held still from every record, so this is sized for
+    /// tens of milliseconds of a fast lockstep run: about 2 MiB per reader, 512..=8192 records.
     pub telemetry_buffer: usize,
     /// Trajectory records queued at a reader (it drains every few milliseconds).
     pub record_buffer: usize,
@@ -102,9 +117,19 @@ impl Limits {
             max_nodes: agent_slots + plant_slots + observer_slots,
             state_buffer: 2,
             command_buffer: 4,
-            telemetry_buffer: 512,
+            telemetry_buffer: Self::telemetry_buffer_for(n),
             record_buffer: 256,
         }
+    }
+}
+
+impl Limits {
+    /// Bytes one reader's telemetry queue may take.
+    const TELEMETRY_BYTES: usize = 2 << 20;
+
+    fn telemetry_buffer_for(n: usize) -> usize {
+        let record = size_of::<TelemetryHeader>() + 64 + n * size_of::<AgentTelemetry>();
+        (Self::TELEMETRY_BYTES / record).clamp(512, 8192)
     }
 }
 
@@ -295,6 +320,48 @@ impl Bus {
             .map_err(|e| OpenError::new("the record subscriber", e))
     }
 
+    /// The roster service: one writer (the supervisor), read by the plant; history 1 so that a
+    /// (re)started plant gets the current roster at once.
+    pub fn roster_service(&self) -> Result<RosterService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(ROSTER)?)
+            .publish_subscribe::<[RosterEntry]>()
+            .user_header::<RosterHeader>()
+            .max_publishers(2)
+            .max_subscribers(l.plant_slots + l.observer_slots)
+            .max_nodes(l.max_nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(ROSTER, e))
+    }
+
+    /// The supervisor's roster publisher, sized for `n` entries.
+    pub fn roster_publisher(&self, service: &RosterService) -> Result<RosterPublisher, OpenError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(self.limits.n)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("the roster publisher", e))
+    }
+
+    /// A roster reader that also receives the roster published before it connected.
+    pub fn roster_subscriber(
+        &self,
+        service: &RosterService,
+    ) -> Result<RosterSubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(4)
+            .history_request(1)
+            .create()
+            .map_err(|e| OpenError::new("a roster subscriber", e))
+    }
+
     /// The event rung after each state sample: many listeners (agents), few notifiers.
     pub fn state_ready_service(&self) -> Result<EventService, OpenError> {
         let l = &self.limits;
@@ -329,6 +396,7 @@ impl Bus {
             commands: self.command_service()?,
             command_ready: self.command_ready_service()?,
             telemetry: self.telemetry_service()?,
+            roster: self.roster_service()?,
         })
     }
 
@@ -416,6 +484,16 @@ impl Bus {
     }
 }
 
+/// Delivers the roster's history (the current roster) to readers that connected since the
+/// last send. iceoryx2 hands a new subscriber its history only when the publisher sends or
+/// updates its connections, so a publisher that sends rarely calls this often.
+pub fn offer_roster(publisher: &RosterPublisher) -> Result<(), SendError> {
+    use iceoryx2::port::update_connections::UpdateConnections as _;
+    publisher
+        .update_connections()
+        .map_err(|e| SendError::new(ROSTER, e))
+}
+
 /// Every service of a run, held open (by the supervisor) for the run's lifetime.
 #[derive(Debug)]
 pub struct Services {
@@ -424,6 +502,7 @@ pub struct Services {
     pub commands: CommandService,
     pub command_ready: EventService,
     pub telemetry: TelemetryService,
+    pub roster: RosterService,
 }
 
 #[cfg(test)]
@@ -436,6 +515,9 @@ mod tests {
             let l = Limits::for_n(n);
             assert!(l.agent_slots >= n + 4);
             assert!(l.max_nodes > l.agent_slots + l.plant_slots);
+            assert!((512..=8192).contains(&l.telemetry_buffer));
         }
+        assert!(Limits::for_n(6).telemetry_buffer > 4096);
+        assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
     }
 }

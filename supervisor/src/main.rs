@@ -2,10 +2,13 @@
 
 mod analyze;
 mod cli;
+mod faults;
 mod run;
 mod run_children;
 mod run_log;
 mod run_report;
+mod supervise;
+mod sweep;
 
 use std::process::ExitCode;
 

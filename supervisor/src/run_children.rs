@@ -1,7 +1,9 @@
 //! The child processes of a run: spawned next to the supervisor's executable, each in its own
 //! process group (a terminal's Ctrl-C reaches only the supervisor, which stops them in order)
-//! and with `PR_SET_PDEATHSIG` so that none outlives a supervisor that dies. Every child is
-//! reaped.
+//! and with `PR_SET_PDEATHSIG` = SIGKILL so that none outlives a supervisor that dies, not even
+//! one that is stopped (SIGSTOP) or stuck (what they leave in shared memory is removed by the
+//! next run, see `sweep`). Every child is reaped; a restarted agent is a new child with the
+//! same role, and the newest one of a role is its current process.
 
 use std::io::Write as _;
 use std::os::fd::AsFd as _;
@@ -75,8 +77,13 @@ pub struct Children {
     pub list: Vec<Running>,
 }
 
-/// Starts `program` with `args`, writes `stdin_text` to its stdin and closes it.
-fn spawn(program: &Path, args: &[String], stdin_text: &str) -> Result<Child> {
+/// Starts `program` with `args` and `env`, writes `stdin_text` to its stdin and closes it.
+fn spawn(
+    program: &Path,
+    args: &[String],
+    env: &[(&str, String)],
+    stdin_text: &str,
+) -> Result<Child> {
     let parent = std::process::id();
     let stdout_to_stderr = std::io::stderr()
         .as_fd()
@@ -85,6 +92,7 @@ fn spawn(program: &Path, args: &[String], stdin_text: &str) -> Result<Child> {
     let mut command = Command::new(program);
     command
         .args(args)
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .stdin(Stdio::piped())
         .stdout(Stdio::from(stdout_to_stderr))
         .stderr(Stdio::inherit())
@@ -93,7 +101,7 @@ fn spawn(program: &Path, args: &[String], stdin_text: &str) -> Result<Child> {
     // functions (prctl, getppid).
     unsafe {
         command.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             // The supervisor died before prctl took effect: do not start at all.
@@ -127,9 +135,11 @@ impl Children {
         role: Role,
         program: &Path,
         args: &[String],
+        env: &[(&str, String)],
         stdin_text: &str,
     ) -> Result<u32> {
-        let child = spawn(program, args, stdin_text).with_context(|| format!("starting {role}"))?;
+        let child =
+            spawn(program, args, env, stdin_text).with_context(|| format!("starting {role}"))?;
         let pid = child.id();
         self.list.push(Running {
             role,
@@ -140,16 +150,31 @@ impl Children {
         Ok(pid)
     }
 
-    /// Reaps the children that exited since the last call; returns them.
-    pub fn poll(&mut self) -> Vec<(Role, ExitStatus)> {
+    /// Reaps the children that exited since the last call; returns them with their pids.
+    pub fn poll(&mut self) -> Vec<(Role, u32, ExitStatus)> {
         let mut exited = Vec::new();
         for c in self.list.iter_mut().filter(|c| c.exit.is_none()) {
             if let Ok(Some(status)) = c.child.try_wait() {
                 c.exit = Some(status);
-                exited.push((c.role, status));
+                exited.push((c.role, c.pid, status));
             }
         }
         exited
+    }
+
+    /// Sends `sig` to `pid` if it is one of the children and not yet reaped (so the pid cannot
+    /// have been reused); false otherwise.
+    pub fn signal_pid(&self, pid: u32, sig: libc::c_int) -> bool {
+        let ours = self.is_running(pid);
+        if ours {
+            signal(pid, sig);
+        }
+        ours
+    }
+
+    /// True while the child `pid` has not been reaped.
+    pub fn is_running(&self, pid: u32) -> bool {
+        self.list.iter().any(|c| c.pid == pid && c.exit.is_none())
     }
 
     pub fn get(&self, role: Role) -> Option<&Running> {
@@ -180,6 +205,8 @@ impl Children {
             if let Some(sig) = sig {
                 for c in self.list.iter().filter(|c| c.exit.is_none()) {
                     signal(c.pid, sig);
+                    // A stopped (hung) child handles SIGTERM only once it runs again.
+                    signal(c.pid, libc::SIGCONT);
                 }
             }
             let deadline = Instant::now() + grace;

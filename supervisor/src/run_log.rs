@@ -1,5 +1,9 @@
 //! `run --log FILE --log-every K`: the plant's trajectory records written to a trajectory log
 //! (see `supervisor::trajlog` for the format).
+//!
+//! The newest record is held back until a later one comes: if the plant dies, the record of the
+//! tick its successor resumes at may already be in, and the new plant does that tick again
+//! ([`Recorder::rewind`] drops it), so the log has every tick once.
 
 use std::path::Path;
 
@@ -14,6 +18,8 @@ pub struct Recorder {
     log: TrajectoryLog,
     meter: LogMeter,
     record: TickRecord,
+    /// The newest record, not yet written.
+    pending: Option<TickRecord>,
     n: usize,
     every: u64,
     /// The next tick a record is expected for.
@@ -39,6 +45,7 @@ impl Recorder {
             log: TrajectoryLog::create(path, &header)?,
             meter: LogMeter::new(&setup.formation),
             record: TickRecord::default(),
+            pending: None,
             n: setup.formation.n(),
             every,
             next: 0,
@@ -83,14 +90,52 @@ impl Recorder {
                 });
             }
             self.meter.fill(r);
-            self.log.write_tick(r)?;
-            self.written += 1;
+            let record = std::mem::take(&mut self.record);
+            self.hold_back(record)?;
+            if h.is_final() {
+                self.write_pending()?;
+            }
         }
         Ok(())
     }
 
-    /// Flushes and syncs the file.
-    pub fn finish(self) -> Result<(), LogError> {
+    /// Writes the pending record if `record` comes after it, and keeps `record` pending.
+    fn hold_back(&mut self, record: TickRecord) -> Result<(), LogError> {
+        match self.pending.take() {
+            Some(prev) if prev.tick < record.tick => {
+                self.log.write_tick(&prev)?;
+                self.written += 1;
+                self.record = prev;
+            }
+            Some(prev) => self.record = prev,
+            None => {}
+        }
+        self.pending = Some(record);
+        Ok(())
+    }
+
+    fn write_pending(&mut self) -> Result<(), LogError> {
+        if let Some(prev) = self.pending.take() {
+            self.log.write_tick(&prev)?;
+            self.written += 1;
+            self.record = prev;
+        }
+        Ok(())
+    }
+
+    /// A new plant resumes at tick `k`: a pending record of tick `k` or later is dropped.
+    pub fn rewind(&mut self, k: u64) -> Result<(), LogError> {
+        if self.pending.as_ref().is_some_and(|p| p.tick >= k) {
+            self.pending = None;
+        }
+        self.write_pending()?;
+        self.next = k.div_ceil(self.every) * self.every;
+        Ok(())
+    }
+
+    /// Writes what is pending, flushes and syncs the file.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.write_pending()?;
         self.log.finish()
     }
 }

@@ -43,6 +43,10 @@ pub struct Summary {
     pub p999_us: Option<f64>,
     pub max_us: Option<f64>,
     pub mean_us: Option<f64>,
+    /// p50 of each round, us.
+    pub round_p50_us: Vec<f64>,
+    /// p99 of each round, us.
+    pub round_p99_us: Vec<f64>,
     pub ticks_per_s: Option<f64>,
     /// CPU time of all the run's processes over wall time, percent (2 cores = 200 %).
     pub cpu_percent: Option<f64>,
@@ -145,6 +149,8 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                 p999_us: q(m, 0.999),
                 max_us: m.has_data().then(|| us(m.cycle.max())),
                 mean_us: m.has_data().then(|| m.cycle.mean() / 1e3),
+                round_p50_us: m.round_quantiles.iter().map(|q| q.0).collect(),
+                round_p99_us: m.round_quantiles.iter().map(|q| q.1).collect(),
                 ticks_per_s: (m.has_data() && secs > 0.0).then(|| m.ticks as f64 / secs),
                 cpu_percent: m
                     .cpu
@@ -183,6 +189,17 @@ pub fn fmt_us(v: Option<f64>) -> String {
     }
 }
 
+/// `min-max` of per-round figures.
+fn fmt_range(v: &[f64]) -> String {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if v.is_empty() {
+        "-".into()
+    } else {
+        format!("{}-{}", fmt_us(Some(lo)), fmt_us(Some(hi)))
+    }
+}
+
 fn fmt_ratio(v: Option<f64>) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.2}"))
 }
@@ -194,13 +211,13 @@ fn fmt_rate(v: Option<f64>) -> String {
 /// The latency table of one `n`.
 pub fn latency_table(rows: &[Summary]) -> String {
     let mut s = String::from(
-        "| transport | p50 us | p99 us | p99.9 us | max us | ticks/s | CPU % | p50 / iceoryx2 | p99 / iceoryx2 | p50 / floor | p99 / floor |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| transport | p50 us | p99 us | p99.9 us | max us | p50 of rounds | p99 of rounds | ticks/s | CPU % | p50 / iceoryx2 | p99 / iceoryx2 | p50 / floor | p99 / floor |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
         if r.status != "ok" {
             s.push_str(&format!(
-                "| {} | {}: {} | | | | | | | | | |\n",
+                "| {} | {}: {} | | | | | | | | | | | |\n",
                 r.transport,
                 r.status,
                 r.reason.as_deref().unwrap_or("")
@@ -208,12 +225,14 @@ pub fn latency_table(rows: &[Summary]) -> String {
             continue;
         }
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.transport,
             fmt_us(r.p50_us),
             fmt_us(r.p99_us),
             fmt_us(r.p999_us),
             fmt_us(r.max_us),
+            fmt_range(&r.round_p50_us),
+            fmt_range(&r.round_p99_us),
             fmt_rate(r.ticks_per_s),
             fmt_rate(r.cpu_percent),
             fmt_ratio(r.ratio_to_iceoryx2.map(|x| x.p50)),

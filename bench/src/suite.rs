@@ -31,6 +31,8 @@ pub struct Measurement {
     /// CPU time of the recorded ticks, summed over rounds; `None` if some round did not know it.
     pub cpu: Option<Duration>,
     pub rounds: u32,
+    /// p50 and p99 of each round, us (how much the machine drifted between rounds).
+    pub round_quantiles: Vec<(f64, f64)>,
     pub realtime: Option<RealtimeStats>,
 }
 
@@ -46,6 +48,7 @@ impl Measurement {
             wall: Duration::ZERO,
             cpu: Some(Duration::ZERO),
             rounds: 0,
+            round_quantiles: Vec::new(),
             realtime: None,
         }
     }
@@ -110,6 +113,12 @@ pub fn run_rounds(
                     m.wall += run.wall;
                     m.cpu = m.cpu.zip(run.cpu).map(|(a, b)| a + b);
                     m.rounds += 1;
+                    if !run.cycle.is_empty() {
+                        m.round_quantiles.push((
+                            us(run.cycle.value_at_quantile(0.5)),
+                            us(run.cycle.value_at_quantile(0.99)),
+                        ));
+                    }
                     if let Some(rt) = run.realtime {
                         merge_realtime(&mut m.realtime, rt);
                     }

@@ -826,3 +826,208 @@ impl Plant {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use formation::Scenario;
+
+    fn swarm(mode: &str, roster: bool) -> Swarm {
+        let setup = Scenario::from_toml(&format!("n = 3\nmode = \"{mode}\"\nmax_speed = 10.0\n"))
+            .unwrap()
+            .build()
+            .unwrap();
+        Swarm::new(&setup, 4, roster)
+    }
+
+    fn roster(version: u64, entries: [(u64, u32, u32); 3]) -> (RosterHeader, Vec<RosterEntry>) {
+        let header = RosterHeader {
+            version,
+            pause_at: RosterHeader::NO_PAUSE,
+            n: 3,
+            reserved: 0,
+        };
+        let entries = entries
+            .iter()
+            .map(|&(token, incarnation, status)| RosterEntry {
+                token,
+                pid: 1,
+                incarnation,
+                status,
+                reserved: 0,
+            })
+            .collect();
+        (header, entries)
+    }
+
+    fn velocity(agent: u32, tick: u64, u: [f64; 2], token: u64) -> Command {
+        Command {
+            tick,
+            u,
+            agent,
+            kind: Command::VELOCITY,
+            epoch: 4,
+            token,
+            ..Command::default()
+        }
+    }
+
+    fn rejected(s: &Swarm, cause: RejectCause) -> u64 {
+        s.totals.rejected[cause as usize]
+    }
+
+    const UP: u32 = RosterEntry::UP;
+
+    #[test]
+    fn only_the_current_token_from_its_first_publisher_moves_an_agent() {
+        let mut s = swarm("lockstep", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        assert_eq!(s.remaining, 3);
+        let t0 = Instant::now();
+        // A hand-started agent 3 (no token) and one that stole the token from another publisher.
+        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 7, 0, t0);
+        assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
+        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 8, 0, t0);
+        assert_eq!(
+            s.u_tick[2],
+            Some([0.5, 0.0]),
+            "the first publisher is registered"
+        );
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 9, 0, t0);
+        assert_eq!(rejected(&s, RejectCause::WrongPublisher), 1);
+        // The registered publisher again, same tick: a duplicate.
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 8, 0, t0);
+        assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
+        assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
+        assert_eq!(s.remaining, 2);
+    }
+
+    #[test]
+    fn bad_values_wrong_ticks_and_epochs_are_refused_and_counted() {
+        let mut s = swarm("lockstep", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        let t0 = Instant::now();
+        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 2, 5, t0);
+        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 3, 5, t0);
+        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 3, 5, t0);
+        s.handle(
+            &Command {
+                epoch: 3,
+                ..velocity(2, 5, [0.1, 0.0], 33)
+            },
+            3,
+            5,
+            t0,
+        );
+        s.handle(&velocity(9, 5, [0.1, 0.0], 33), 3, 5, t0);
+        s.handle(
+            &Command {
+                kind: 9,
+                ..velocity(2, 5, [0.1, 0.0], 33)
+            },
+            3,
+            5,
+            t0,
+        );
+        assert_eq!(rejected(&s, RejectCause::NonFinite), 1);
+        assert_eq!(rejected(&s, RejectCause::TooFast), 1);
+        assert_eq!(rejected(&s, RejectCause::WrongTick), 2);
+        assert_eq!(rejected(&s, RejectCause::WrongEpoch), 1);
+        assert_eq!(rejected(&s, RejectCause::UnknownAgent), 2);
+        // Agents 1 and 2 answered (refused values): held still, not waited for.
+        assert_eq!(s.remaining, 1);
+        assert!(s.u_tick.iter().all(Option::is_none));
+        s.choose(|s, i| s.u_tick[i]);
+        assert_eq!(
+            s.status,
+            vec![
+                AgentTelemetry::HELD_REJECTED,
+                AgentTelemetry::HELD_REJECTED,
+                AgentTelemetry::HELD_MISSING
+            ]
+        );
+        assert_eq!(s.u_used, vec![[0.0; 2]; 3]);
+        assert!(s.degraded);
+    }
+
+    #[test]
+    fn a_down_agent_is_not_waited_for_and_a_restarted_one_once_it_says_hello() {
+        let mut s = swarm("lockstep", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, RosterEntry::DOWN), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        assert_eq!(s.remaining, 2);
+        let t0 = Instant::now();
+        // The dead incarnation's last command is refused.
+        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 2, 0, t0);
+        assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
+        // Restarted: a new token, starting; not waited for until it says hello.
+        let (h, e) = roster(
+            2,
+            [(11, 0, UP), (44, 1, RosterEntry::STARTING), (33, 0, UP)],
+        );
+        s.apply_roster(&h, &e);
+        assert_eq!(s.remaining, 2);
+        s.handle(
+            &Command {
+                kind: Command::HELLO,
+                ..velocity(1, 0, [0.0; 2], 44)
+            },
+            5,
+            0,
+            t0,
+        );
+        assert_eq!(s.remaining, 3);
+        assert_eq!(s.registered[1].map(|r| r.incarnation), Some(1));
+        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 5, 0, t0);
+        assert_eq!(s.remaining, 2);
+        assert_eq!(s.u_tick[1], Some([0.1, 0.0]));
+        // An older roster is ignored.
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, RosterEntry::DOWN), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        assert_eq!(s.roster.entries[1].token, 44);
+        // Agent 1 dies mid-tick: the plant stops waiting for it.
+        let (h, e) = roster(3, [(11, 0, RosterEntry::DOWN), (44, 1, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        assert_eq!(s.remaining, 1);
+        s.choose(|s, i| s.u_tick[i]);
+        assert_eq!(s.status[0], AgentTelemetry::HELD_DOWN);
+    }
+
+    #[test]
+    fn without_a_roster_every_agent_is_expected_and_believed() {
+        let mut s = swarm("lockstep", false);
+        s.begin_tick();
+        assert_eq!(s.remaining, 3);
+        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 1, 0, Instant::now());
+        assert_eq!(s.u_tick[0], Some([0.1, 0.0]));
+        assert_eq!(s.connected_count, 1);
+    }
+
+    #[test]
+    fn realtime_takes_late_commands_but_not_older_ones_or_repeats() {
+        let mut s = swarm("realtime", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        let t0 = Instant::now();
+        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 1, 5, t0);
+        assert_eq!(s.latest[0], Some((4, [0.1, 0.0])));
+        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 1, 5, t0);
+        assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
+        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 1, 5, t0);
+        assert_eq!(rejected(&s, RejectCause::WrongTick), 2);
+        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 1, 5, t0);
+        assert_eq!(s.u_tick[0], Some([0.3, 0.0]));
+        // Down: its last command is forgotten.
+        let (h, e) = roster(2, [(11, 0, RosterEntry::DOWN), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        assert_eq!(s.latest[0], None);
+    }
+}

@@ -331,11 +331,11 @@ pub struct FaultEvent {
     /// A new process was started for it.
     pub restarted: bool,
     pub new_pid: Option<u32>,
-    /// Agents: the tick of the new process's first accepted command; the plant: the tick it
-    /// resumed at.
+    /// The tick of the new agent's first accepted command, or the new plant's first tick (the
+    /// tick it resumed at).
     pub recovered_tick: Option<u64>,
     /// Fault (the kill, or the exit seen) -> the new agent's first accepted command, or the
-    /// new plant's first state; milliseconds. `null` when it never recovered.
+    /// new plant's first state published; milliseconds. `null` when it never recovered.
     pub recovery_ms: Option<f64>,
     #[serde(skip)]
     pub fault_ns: u64,
@@ -422,6 +422,10 @@ fn fmt_us(v: Option<f64>) -> String {
     }
 }
 
+fn fmt_ms(v: Option<f64>) -> String {
+    v.map_or("-".into(), |ms| format!("{ms:.1} ms"))
+}
+
 fn line(p: &Percentiles) -> String {
     format!(
         "p50 {}  p99 {}  p99.9 {}  max {}",
@@ -475,6 +479,50 @@ impl Report {
             if r.agents.is_empty() { 0 } else { lo },
             hi
         );
+        let f = &r.faults;
+        if !f.events.is_empty() || f.rejected_commands > 0 {
+            let rejected: Vec<String> = f
+                .rejected_by_cause
+                .iter()
+                .filter(|(_, v)| **v > 0)
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect();
+            println!(
+                "faults      {} events, {} killed, {} restarted ({} plant), recovery p50 {} p99 {}{}",
+                f.events.len(),
+                f.killed,
+                f.restarted,
+                f.plant_restarts,
+                fmt_ms(f.recovery_ms.p50),
+                fmt_ms(f.recovery_ms.p99),
+                if rejected.is_empty() {
+                    String::new()
+                } else {
+                    format!("; rejected: {}", rejected.join(", "))
+                }
+            );
+            for e in f.events.iter().take(20) {
+                let who = e
+                    .agent
+                    .map_or("plant".to_string(), |a| format!("agent {a}"));
+                println!(
+                    "  {:>9.3} s  tick {:>8}  {:<9} {:<16} pid {:>7} -> {:<7}  recovered {}",
+                    e.time_s,
+                    e.tick,
+                    who,
+                    e.cause,
+                    e.pid,
+                    e.new_pid.map_or("-".to_string(), |p| p.to_string()),
+                    match (e.recovered_tick, e.recovery_ms) {
+                        (Some(k), Some(ms)) => format!("at tick {k} after {ms:.1} ms"),
+                        _ => "no".to_string(),
+                    }
+                );
+            }
+            if f.events.len() > 20 {
+                println!("  ... {} more in --json", f.events.len() - 20);
+            }
+        }
         if t.telemetry_lost > 0 {
             println!(
                 "note        {} telemetry records were missed; timing is a sample",

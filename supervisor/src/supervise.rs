@@ -129,8 +129,6 @@ struct PlantSlot {
     restart_at: Option<Instant>,
     open_event: Option<usize>,
     kill: Option<KillCause>,
-    /// The current plant has published a state.
-    published: bool,
     exit: Option<ExitStatus>,
 }
 
@@ -450,7 +448,6 @@ impl Supervisor<'_> {
             .children
             .start(Role::Plant, &self.binaries.plant, &args, &[], &text)?;
         self.plant.pid = Some(pid);
-        self.plant.published = false;
         // Silence while no plant ran is not an agent's fault.
         let now = Self::now_ns();
         for a in &mut self.agents {
@@ -498,6 +495,15 @@ impl Supervisor<'_> {
             agents.extend_from_slice(sample.payload());
             drop(sample);
             if header.epoch == self.plant.epoch && agents.len() == self.n {
+                if !header.is_startup()
+                    && let Some(e) = self.plant.open_event.take()
+                    && let Some(ev) = self.events.get_mut(e)
+                {
+                    // The new plant's first tick: its state was published at published_ns.
+                    ev.recovered_tick = Some(header.tick);
+                    ev.recovery_ms =
+                        Some(header.published_ns.saturating_sub(ev.fault_ns) as f64 / 1e6);
+                }
                 self.observe(&header, &agents);
                 self.stats.record(&header, &agents);
             }
@@ -533,15 +539,6 @@ impl Supervisor<'_> {
                 w.final_seen = true;
                 w.stopped = h.is_stopped();
                 self.ending = true;
-            }
-            if !self.plant.published {
-                self.plant.published = true;
-                if let Some(e) = self.plant.open_event.take()
-                    && let Some(ev) = self.events.get_mut(e)
-                {
-                    ev.recovered_tick = Some(h.tick);
-                    ev.recovery_ms = Some(h.published_ns.saturating_sub(ev.fault_ns) as f64 / 1e6);
-                }
             }
         }
         Ok(())

@@ -1,0 +1,513 @@
+//! Supervision and fault injection with real processes and real signals: killed agents are
+//! restarted and the run still equals forward Euler once their held ticks are accounted for; a
+//! killed plant resumes at the same tick with the same state; a hung agent is replaced; a rogue
+//! agent cannot steer; a SIGKILLed supervisor leaves no process, and the next run removes its
+//! files. Fixed seeds, no wall-clock assertions: timeouts are generous and every deadline only
+//! bounds how long a test waits for something that must happen.
+
+use std::path::PathBuf;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use e2e::{
+    Finished, KillOnPanic, Namespace, Reaper, TempDir, alive, bin_dir, children_of, leftovers,
+    parse_report, points, supervisor,
+};
+use formation::{Scenario, Setup, Vector2};
+use serde_json::Value;
+use wire::payload::{RejectCause, RosterEntry};
+use wire::{Bus, Limits};
+
+/// `supervisor run --json` in `namespace` with exactly `args` (no default timeouts).
+fn run_command(namespace: Option<&Namespace>, args: &[&str]) -> Command {
+    let mut c = supervisor();
+    c.args(["run", "--json", "--live", "never"]);
+    if let Some(ns) = namespace {
+        c.args(["--namespace", ns.name()]);
+    }
+    c.args(args);
+    c
+}
+
+fn run(namespace: &Namespace, args: &[&str]) -> Finished {
+    parse_report(
+        run_command(Some(namespace), args)
+            .output()
+            .expect("the supervisor starts"),
+    )
+}
+
+/// Timeouts no loaded machine reaches: no healthy agent is ever held or replaced.
+const PATIENT: [&str; 4] = [
+    "--agent-timeout-ms",
+    "60000",
+    "--startup-timeout-ms",
+    "60000",
+];
+
+fn setup_of(args: &[&str]) -> Setup {
+    // The tests' scenarios are the defaults plus a few fields given as flags.
+    let mut s = Scenario::default();
+    for pair in args.chunks(2) {
+        if let [flag, value] = pair {
+            match *flag {
+                "--steps" => s.steps = value.parse().unwrap(),
+                "--n" => s.n = value.parse().unwrap(),
+                "--seed" => s.seed = value.parse().unwrap(),
+                _ => {}
+            }
+        }
+    }
+    s.build().unwrap()
+}
+
+/// Per agent, the ticks the report says it was held still (inclusive ranges).
+fn held(report: &Value) -> Vec<Vec<[u64; 2]>> {
+    report["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            a["held"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| [r[0].as_u64().unwrap(), r[1].as_u64().unwrap()])
+                .collect()
+        })
+        .collect()
+}
+
+/// Forward Euler of the law, as the plant computes it, with agent `i` held still (u = 0) on
+/// the ticks of `held[i]`.
+fn euler_with_holds(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
+    let f = &setup.formation;
+    let dt = setup.scenario.dt;
+    let laws: Vec<_> = (0..f.n()).map(|i| f.agent_law(i)).collect();
+    let is_held = |i: usize, k: u64| held[i].iter().any(|r| r[0] <= k && k <= r[1]);
+    let mut p = setup.initial.clone();
+    let mut u = vec![Vector2::zeros(); p.len()];
+    let mut nbr = [Vector2::zeros(); 2];
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        for (i, law) in laws.iter().enumerate() {
+            for (slot, &j) in nbr.iter_mut().zip(law.neighbors()) {
+                *slot = p[j];
+            }
+            u[i] = if is_held(i, k) {
+                Vector2::zeros()
+            } else {
+                law.command(t, p[i], &nbr[..law.neighbors().len()])
+            };
+        }
+        for (p_i, u_i) in p.iter_mut().zip(&u) {
+            *p_i += dt * u_i;
+        }
+    }
+    p
+}
+
+/// The run's positions equal the recomputed ones bit for bit (the plant and this loop do the
+/// same f64 operations; far inside the 1e-9 relative the contract asks).
+fn assert_close(got: &[[f64; 2]], expected: &[Vector2<f64>]) {
+    assert_eq!(got.len(), expected.len());
+    for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+        assert_eq!(
+            (g[0].to_bits(), g[1].to_bits()),
+            (e.x.to_bits(), e.y.to_bits()),
+            "agent {}: run {g:?} vs Euler [{}, {}]",
+            i + 1,
+            e.x,
+            e.y
+        );
+    }
+}
+
+fn events(report: &Value) -> Vec<Value> {
+    report["faults"]["events"].as_array().unwrap().clone()
+}
+
+fn no_leftovers(ns: &Namespace) {
+    assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
+}
+
+#[test]
+fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
+    let ns = Namespace::unique();
+    // The fault-free run reaches cnv_reduction 1e-6 after ~4000 ticks; a killed agent is held
+    // for as many ticks as its restart takes, so leave plenty after the faults.
+    let args = ["--steps", "100000", "--kill", "2@1000", "--kill", "5@2000"];
+    let done = run(&ns, &[&args[..], &PATIENT[..]].concat());
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert_eq!(r["ticks"].as_u64(), Some(100_000));
+    assert_eq!(r["timing"]["telemetry_lost"].as_u64(), Some(0), "{r}");
+
+    let evs = events(r);
+    assert_eq!(evs.len(), 2, "{r}");
+    for (ev, (agent, tick)) in evs.iter().zip([(2, 1000), (5, 2000)]) {
+        assert_eq!(ev["agent"].as_u64(), Some(agent), "{ev}");
+        assert_eq!(ev["cause"], "killed");
+        assert_eq!(ev["injected"], true);
+        assert_eq!(
+            ev["tick"].as_u64(),
+            Some(tick),
+            "lockstep faults happen at their tick"
+        );
+        assert_eq!(ev["restarted"], true);
+        let old = ev["pid"].as_u64().unwrap();
+        let new = ev["new_pid"].as_u64().unwrap();
+        assert_ne!(old, new);
+        assert!(!alive(old as u32));
+        assert!(
+            ev["recovery_ms"].as_f64().is_some_and(|ms| ms > 0.0),
+            "{ev}"
+        );
+        let a = &r["agents"][agent as usize - 1];
+        assert_eq!(a["restarts"].as_u64(), Some(1), "{a}");
+        assert_eq!(a["pid"].as_u64(), Some(new));
+        assert!(!alive(new as u32));
+        // Held from the fault's tick until the new process's first accepted command.
+        let recovered = ev["recovered_tick"].as_u64().unwrap();
+        assert_eq!(held(r)[agent as usize - 1], vec![[tick, recovered - 1]]);
+    }
+    assert_eq!(r["faults"]["killed"].as_u64(), Some(2));
+    assert_eq!(r["faults"]["restarted"].as_u64(), Some(2));
+    for (i, h) in held(r).iter().enumerate() {
+        if i != 1 && i != 4 {
+            assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
+            assert_eq!(r["agents"][i]["restarts"].as_u64(), Some(0));
+        }
+    }
+    assert!(
+        r["symmetry"]["cnv_reduction"].as_f64().unwrap() < 1e-6,
+        "the run still converges: {}",
+        r["symmetry"]
+    );
+
+    let setup = setup_of(&args);
+    let expected = euler_with_holds(&setup, &held(r), 100_000);
+    assert_close(&points(&r["final_positions"]), &expected);
+}
+
+#[test]
+fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
+    let ns = Namespace::unique();
+    let dir = TempDir::new("plantkill");
+    let log = dir.path().join("run.jsonl");
+    let log_arg = log.to_str().unwrap();
+    let args = [
+        "--steps",
+        "3000",
+        "--kill-plant",
+        "1500",
+        "--log",
+        log_arg,
+        "--log-every",
+        "1",
+    ];
+    let done = run(&ns, &[&args[..], &PATIENT[..]].concat());
+    let r = &done.report;
+    no_leftovers(&ns);
+
+    let evs = events(r);
+    assert_eq!(evs.len(), 1, "{r}");
+    let ev = &evs[0];
+    assert!(ev["agent"].is_null());
+    assert_eq!(ev["cause"], "plant-killed");
+    assert_eq!(ev["tick"].as_u64(), Some(1500));
+    assert_eq!(
+        ev["recovered_tick"].as_u64(),
+        Some(1500),
+        "resumed where it died"
+    );
+    assert_ne!(ev["pid"], ev["new_pid"]);
+    assert_eq!(r["faults"]["plant_restarts"].as_u64(), Some(1));
+    assert_eq!(r["timing"]["degraded_ticks"].as_u64(), Some(0), "{r}");
+    assert_eq!(r["timing"]["telemetry_lost"].as_u64(), Some(0), "{r}");
+    for a in r["agents"].as_array().unwrap() {
+        assert_eq!(
+            a["restarts"].as_u64(),
+            Some(0),
+            "agents reconnect by themselves"
+        );
+        assert_eq!(a["held_ticks"].as_u64(), Some(0));
+    }
+
+    // The final state is the fault-free Euler result, bit for bit.
+    let setup = setup_of(&args);
+    let expected = setup
+        .formation
+        .euler(&setup.initial, setup.scenario.dt, 3000);
+    assert_close(&points(&r["final_positions"]), &expected);
+
+    // The log has every tick once, and every step is one Euler step of the logged commands.
+    let lines: Vec<Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let ticks: Vec<&Value> = lines[1..].iter().collect();
+    let numbers: Vec<u64> = ticks.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
+    assert_eq!(numbers, (0..=3000).collect::<Vec<u64>>());
+    let dt = setup.scenario.dt;
+    for pair in ticks.windows(2) {
+        let p = points(&pair[0]["positions"]);
+        let u = points(&pair[0]["commands"]);
+        let next = points(&pair[1]["positions"]);
+        for i in 0..p.len() {
+            for c in 0..2 {
+                assert_eq!(next[i][c], p[i][c] + dt * u[i][c], "{}", pair[0]["tick"]);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_hung_agent_is_found_and_replaced() {
+    let ns = Namespace::unique();
+    // Lockstep waits agent_timeout_ms for the stopped agent, then holds it; the supervisor
+    // sees it silent for that long and replaces it.
+    let args = [
+        "--steps",
+        "20000",
+        "--hang",
+        "3@300",
+        "--agent-timeout-ms",
+        "2000",
+        "--startup-timeout-ms",
+        "60000",
+    ];
+    let done = run(&ns, &args);
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert_eq!(r["faults"]["hung_injected"].as_u64(), Some(1));
+    let evs = events(r);
+    let hung: Vec<&Value> = evs
+        .iter()
+        .filter(|e| e["agent"].as_u64() == Some(3) && e["cause"] == "hung")
+        .collect();
+    assert_eq!(hung.len(), 1, "{r}");
+    let ev = hung[0];
+    assert_eq!(ev["injected"], true);
+    assert_eq!(ev["restarted"], true);
+    assert!(
+        ev["exit"].as_str().unwrap().contains("9"),
+        "SIGKILLed: {ev}"
+    );
+    let old = ev["pid"].as_u64().unwrap() as u32;
+    assert!(!alive(old), "the stopped agent was killed and reaped");
+    let a = &r["agents"][2];
+    assert!(a["restarts"].as_u64().unwrap() >= 1, "{a}");
+    assert_ne!(a["pid"].as_u64(), Some(u64::from(old)));
+    assert!(a["held_ticks"].as_u64().unwrap() > 0);
+    assert_eq!(r["ticks"].as_u64(), Some(20_000));
+
+    let setup = setup_of(&args);
+    let expected = euler_with_holds(&setup, &held(r), 20_000);
+    assert_close(&points(&r["final_positions"]), &expected);
+}
+
+/// Waits until `supervisor` has the plant and `n` agents as children; returns the agents' pids.
+fn wait_for_children(supervisor: u32, n: usize) -> Vec<u32> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let kids = children_of(supervisor);
+        let agents: Vec<u32> = kids
+            .iter()
+            .filter(|p| p.comm == "agent")
+            .map(|p| p.pid)
+            .collect();
+        let plant: Vec<u32> = kids
+            .iter()
+            .filter(|p| p.comm == "plant")
+            .map(|p| p.pid)
+            .collect();
+        if agents.len() == n && plant.len() == 1 {
+            return agents.into_iter().chain(plant).collect();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "never saw the run's processes: {kids:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn sigint_and_wait(child: std::process::Child) -> Output {
+    // SAFETY: kill has no memory effects; the pid is this test's unreaped child.
+    assert_eq!(
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) },
+        0
+    );
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn a_rogue_agent_cannot_move_agent_3() {
+    let ns = Namespace::unique();
+    let dir = TempDir::new("rogue");
+    let scenario = dir.path().join("scenario.toml");
+    std::fs::write(&scenario, "n = 6\n").unwrap();
+    let args = [&["--steps", "1000000000"][..], &PATIENT[..]].concat();
+    let child = run_command(Some(&ns), &args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut guard = KillOnPanic::new(child.id(), &ns);
+    wait_for_children(child.id(), 6);
+
+    let mut rogues = Reaper::default();
+    {
+        // A second `agent --id 3`, started by hand in the run's namespace (it has no token).
+        rogues.0.push(
+            Command::new(bin_dir().join("agent"))
+                .args(["--namespace", ns.name(), "--id", "3", "--scenario"])
+                .arg(&scenario)
+                .env_remove("FORMATION_TOKEN")
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        // And a process that reads agent 3's token from the roster and sends huge commands
+        // for the tick being collected, from its own publisher.
+        let bus = Bus::open(&ns, "rogue", Limits::for_n(6)).unwrap();
+        let roster = bus
+            .roster_subscriber(&bus.roster_service().unwrap())
+            .unwrap();
+        let state = bus.state_subscriber(&bus.state_service().unwrap()).unwrap();
+        let telemetry = bus
+            .telemetry_subscriber(&bus.telemetry_service().unwrap())
+            .unwrap();
+        let commands = bus
+            .command_publisher(&bus.command_service().unwrap())
+            .unwrap();
+        let bell = bus.doorbell(&bus.command_ready_service().unwrap()).unwrap();
+        let mut token = None;
+        let mut last_state = None;
+        let mut seen = [0u64; RejectCause::COUNT];
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while seen[RejectCause::WrongToken as usize] == 0
+            || seen[RejectCause::WrongPublisher as usize] == 0
+        {
+            assert!(Instant::now() < deadline, "refusals never showed: {seen:?}");
+            while let Some(s) = roster.receive().unwrap() {
+                let e: RosterEntry = s.payload()[2];
+                token = Some(e.token);
+            }
+            while let Some(s) = state.receive().unwrap() {
+                last_state = Some(*s.user_header());
+            }
+            while let Some(s) = telemetry.receive().unwrap() {
+                seen = s.user_header().rejected_by_cause;
+            }
+            if let (Some(token), Some(h)) = (token, last_state) {
+                let cmd = wire::Command {
+                    tick: h.tick,
+                    u: [1e6, -1e6],
+                    agent: 2,
+                    kind: wire::Command::VELOCITY,
+                    epoch: h.epoch,
+                    token,
+                    ..wire::Command::default()
+                };
+                commands.send_copy(cmd).unwrap();
+                bell.ring().unwrap();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // The rogue agent stops; the test's ports close before the run ends.
+        // SAFETY: kill has no memory effects; the pid is this test's unreaped child.
+        unsafe { libc::kill(rogues.0[0].id() as libc::pid_t, libc::SIGTERM) };
+        assert!(rogues.0[0].wait().unwrap().success());
+    }
+    let output = sigint_and_wait(child);
+    guard.disarm();
+    let done = parse_report(output);
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert_eq!(r["stopped"], true);
+    let f = &r["faults"];
+    assert!(f["rejected_commands"].as_u64().unwrap() > 0, "{f}");
+    assert!(f["rejected_by_cause"]["wrong_token"].as_u64().unwrap() > 0);
+    assert!(f["rejected_by_cause"]["wrong_publisher"].as_u64().unwrap() > 0);
+    assert!(events(r).is_empty(), "{f}");
+    assert_eq!(r["agents"][2]["restarts"].as_u64(), Some(0));
+    for h in held(r) {
+        assert!(h.is_empty(), "nobody was held: {h:?}");
+    }
+    // Agent 3 (and everyone) moved exactly as the law says, for the ticks the run did.
+    let ticks = r["ticks"].as_u64().unwrap();
+    let setup = setup_of(&["--n", "6"]);
+    let expected = setup
+        .formation
+        .euler(&setup.initial, setup.scenario.dt, ticks);
+    assert_close(&points(&r["final_positions"]), &expected);
+}
+
+/// The namespace a supervisor picked for itself (`p<pid>c...`), found in shared memory.
+fn namespace_of(supervisor: u32) -> Option<Namespace> {
+    let prefix = format!("fm_p{supervisor:x}c");
+    std::fs::read_dir("/dev/shm")
+        .ok()?
+        .flatten()
+        .filter_map(|e| e.file_name().to_str().map(str::to_string))
+        .find(|f| f.starts_with(&prefix))
+        .and_then(|f| f.strip_prefix("fm_")?.split('_').next().map(str::to_string))
+        .and_then(|name| Namespace::new(&name).ok())
+}
+
+#[test]
+fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
+    // The supervisor picks its own namespace: named after its pid, so that a later run can
+    // tell that its owner is gone.
+    let args = [&["--steps", "1000000000", "--n", "4"][..], &PATIENT[..]].concat();
+    let mut child = run_command(None, &args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let placeholder = Namespace::unique();
+    let mut guard = KillOnPanic::new(pid, &placeholder);
+    let processes = wait_for_children(pid, 4);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let crashed = loop {
+        if let Some(ns) = namespace_of(pid) {
+            break ns;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the run's namespace never showed"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    child.kill().unwrap();
+    child.wait().unwrap();
+    guard.disarm();
+
+    // The kernel kills every child with the supervisor (PR_SET_PDEATHSIG): none is left after
+    // 2 s, even one that would not handle a signal.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while processes.iter().any(|&p| alive(p)) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let left: Vec<u32> = processes.iter().copied().filter(|&p| alive(p)).collect();
+    assert!(
+        left.is_empty(),
+        "processes of the run outlived it: {left:?}"
+    );
+    assert!(
+        !leftovers(&crashed).is_empty(),
+        "a killed run leaves its files"
+    );
+
+    // The next run starts cleanly and removes what the crashed one left.
+    let ns = Namespace::unique();
+    let done = run(&ns, &[&["--steps", "50"][..], &PATIENT[..]].concat());
+    assert_eq!(done.report["ticks"].as_u64(), Some(50));
+    assert_eq!(leftovers(&crashed), Vec::<PathBuf>::new());
+    no_leftovers(&ns);
+}

@@ -91,8 +91,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let swept = crate::sweep::sweep(&namespace);
     if swept.namespaces > 0 {
         eprintln!(
-            "supervisor: removed {} file(s) that {} crashed run(s) left in shared memory",
-            swept.files, swept.namespaces
+            "supervisor: cleaned what {} crashed run(s) left in shared memory ({} dead nodes, {} \
+             files)",
+            swept.namespaces, swept.dead_nodes, swept.files
         );
     }
     signals::install_stop_handler()?;

@@ -18,29 +18,54 @@ const SHM_DIR: &str = "/dev/shm";
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Swept {
     pub namespaces: usize,
+    /// Dead nodes whose resources iceoryx2 removed.
+    pub dead_nodes: usize,
+    /// Files removed after that.
     pub files: usize,
 }
 
-/// The pid in a name made by [`Namespace::unique`], if `name` is one.
-pub fn owner_pid(name: &str) -> Option<i32> {
+/// The pids that may have made `name` with [`Namespace::unique`] (`None` if it is not such a
+/// name): `p<pid>n<count>t<time>` names one. Names of older builds used `c` (a hex digit)
+/// between pid and count, so `p3c4fc0t..` is pid `0x3c4f` with count 0 or pid `0x3` with count
+/// `0x4fc0`: every split is a candidate, and all must be gone.
+pub fn owner_pids(name: &str) -> Option<Vec<i32>> {
     let rest = name.strip_prefix('p')?;
-    let (pid, rest) = rest.split_once('c')?;
-    let (count, time) = rest.split_once('t')?;
+    let (pid_and_count, time) = rest.split_once('t')?;
     let hex = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_hexdigit());
-    if !(hex(pid) && hex(count) && hex(time)) {
+    if !hex(time) {
         return None;
     }
-    i32::from_str_radix(pid, 16).ok()
+    if let Some((pid, count)) = pid_and_count.split_once('n') {
+        return (hex(pid) && hex(count))
+            .then(|| i32::from_str_radix(pid, 16).ok().map(|p| vec![p]))
+            .flatten();
+    }
+    if !hex(pid_and_count) {
+        return None;
+    }
+    let pids: Vec<i32> = pid_and_count
+        .match_indices('c')
+        .filter_map(|(i, _)| {
+            let (pid, count) = (&pid_and_count[..i], &pid_and_count[i + 1..]);
+            (hex(pid) && hex(count))
+                .then(|| i32::from_str_radix(pid, 16).ok())
+                .flatten()
+        })
+        .collect();
+    (!pids.is_empty()).then_some(pids)
 }
 
-/// True if a process `pid` exists (or exists but is not ours to signal).
+/// True if a user process `pid` exists (or exists but is not ours to signal). Kernel threads
+/// (an empty command line) never own a namespace.
 fn process_exists(pid: i32) -> bool {
     if pid <= 0 {
         return true;
     }
     // SAFETY: signal 0 only checks for existence and permission.
     let r = unsafe { libc::kill(pid, 0) };
-    r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+    let exists = r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
+    exists
+        && std::fs::read(format!("/proc/{pid}/cmdline")).map_or(true, |cmdline| !cmdline.is_empty())
 }
 
 /// Namespaces of this project found in shared memory whose owner process is gone.
@@ -54,8 +79,8 @@ pub fn orphaned() -> Vec<Namespace> {
             let file = e.file_name().to_str()?.to_string();
             // iceoryx2 names every file of a namespace `fm_<name>_...`.
             let name = file.strip_prefix("fm_")?.split('_').next()?.to_string();
-            let pid = owner_pid(&name)?;
-            (!process_exists(pid)).then_some(name)
+            let pids = owner_pids(&name)?;
+            pids.iter().all(|&p| !process_exists(p)).then_some(name)
         })
         .collect();
     names
@@ -68,9 +93,13 @@ pub fn orphaned() -> Vec<Namespace> {
 pub fn sweep(keep: &Namespace) -> Swept {
     let mut swept = Swept::default();
     for ns in orphaned().into_iter().filter(|ns| ns != keep) {
-        if let Ok(report) = ns.cleanup() {
-            swept.namespaces += 1;
-            swept.files += report.files_removed;
+        match ns.cleanup() {
+            Ok(report) => {
+                swept.namespaces += 1;
+                swept.dead_nodes += report.dead_nodes;
+                swept.files += report.files_removed;
+            }
+            Err(e) => eprintln!("supervisor: warning: cannot clean a crashed run's files: {e}"),
         }
     }
     swept
@@ -81,12 +110,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn only_unique_names_have_an_owner() {
+    fn only_unique_names_have_owners_and_every_split_is_one() {
         let ns = Namespace::unique();
-        assert_eq!(owner_pid(ns.name()), Some(std::process::id() as i32));
-        assert_eq!(owner_pid("p1fc0t5"), Some(0x1f));
-        for other in ["bench12n0", "p12", "p12c0", "pzzc0t1", "p1c2t", "run42", ""] {
-            assert_eq!(owner_pid(other), None, "{other}");
+        let me = std::process::id() as i32;
+        assert_eq!(owner_pids(ns.name()), Some(vec![me]));
+        assert_eq!(owner_pids("p3c4fn0t33b"), Some(vec![0x3c4f]));
+        assert_eq!(owner_pids("p1fc0t5"), Some(vec![0x1f]));
+        assert_eq!(owner_pids("p3c4fc0t33b"), Some(vec![0x3, 0x3c4f]));
+        for other in [
+            "bench12n0",
+            "p12",
+            "p12c0",
+            "pzzc0t1",
+            "p1c2t",
+            "p12t5",
+            "p1n2",
+            "pxn1t2",
+            "run42",
+            "",
+        ] {
+            assert_eq!(owner_pids(other), None, "{other}");
         }
     }
 

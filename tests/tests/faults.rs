@@ -447,9 +447,9 @@ fn a_rogue_agent_cannot_move_agent_3() {
     assert_close(&points(&r["final_positions"]), &expected);
 }
 
-/// The namespace a supervisor picked for itself (`p<pid>c...`), found in shared memory.
+/// The namespace a supervisor picked for itself (`p<pid>n0t...`), found in shared memory.
 fn namespace_of(supervisor: u32) -> Option<Namespace> {
-    let prefix = format!("fm_p{supervisor:x}c");
+    let prefix = format!("fm_p{supervisor:x}n0t");
     std::fs::read_dir("/dev/shm")
         .ok()?
         .flatten()

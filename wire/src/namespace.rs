@@ -101,7 +101,7 @@ impl Namespace {
             .unwrap_or(0);
         Self {
             name: format!(
-                "p{:x}c{:x}t{:x}",
+                "p{:x}n{:x}t{:x}",
                 std::process::id(),
                 count,
                 now & 0xffff_ffff_ffff

@@ -6,9 +6,10 @@
 //!
 //! - **An agent died** (killed, crashed, or exited before the end): the roster marks it down at
 //!   once, so the plant holds it still without waiting for it; its dead node's resources are
-//!   removed; it is restarted per `restart` / `max_restarts` after `restart_backoff_ms`
-//!   (doubling per restart of the same agent, at most `restart_backoff_max_ms`), with a new
-//!   incarnation and a new token.
+//!   removed; it is restarted per `restart` / `max_restarts` after `restart_backoff_ms`,
+//!   doubling with every restart in a row that fails again (at most `restart_backoff_max_ms`;
+//!   an agent that ran well for `restart_backoff_max_ms` starts over from the first delay),
+//!   with a new incarnation and a new token.
 //! - **An agent is hung**: connected, but the plant's records show no command of it used for
 //!   `agent_timeout_ms` (measured on the plant's clock, so a slow supervisor never mistakes a
 //!   live agent for a hung one). **An agent never connected**: no hello `startup_timeout_ms`
@@ -108,6 +109,10 @@ struct AgentSlot {
     /// The newest process ever started.
     last_pid: u32,
     restarts: u32,
+    /// Restarts in a row that did not stay up: the exponent of the backoff.
+    failures: u32,
+    /// When the current incarnation's first command was accepted.
+    recovered_at: Option<Instant>,
     spawned_ns: u64,
     /// The plant has registered this incarnation.
     connected: bool,
@@ -214,6 +219,8 @@ pub fn supervise(
             pid: None,
             last_pid: 0,
             restarts: 0,
+            failures: 0,
+            recovered_at: None,
             spawned_ns: 0,
             connected: false,
             progress_ns: 0,
@@ -477,6 +484,7 @@ impl Supervisor<'_> {
         a.spawned_ns = now;
         a.progress_ns = now;
         a.connected = false;
+        a.recovered_at = None;
         self.roster_dirty = true;
         Ok(pid)
     }
@@ -569,6 +577,9 @@ impl Supervisor<'_> {
             let used = !h.is_startup() && registered && a.status == AgentTelemetry::USED;
             if used {
                 slot.progress_ns = h.sent_ns;
+                if slot.recovered_at.is_none() {
+                    slot.recovered_at = Some(Instant::now());
+                }
                 if slot.status == RosterEntry::STARTING {
                     slot.status = RosterEntry::UP;
                     self.roster_dirty = true;
@@ -765,9 +776,16 @@ impl Supervisor<'_> {
             );
         }
         let e = self.event(Some(i), fault, pid, status, restart);
+        let stable = Duration::from_millis(self.setup.scenario.restart_backoff_max_ms);
         let slot = &mut self.agents[i];
+        // The backoff grows while restarts fail in a row; an agent that ran well for the
+        // longest backoff starts over from the first delay.
+        if slot.recovered_at.is_some_and(|t| t.elapsed() >= stable) {
+            slot.failures = 0;
+        }
         if restart {
-            slot.restart_at = Some(Instant::now() + faults::backoff(self.setup, restarts));
+            slot.restart_at = Some(Instant::now() + faults::backoff(self.setup, slot.failures));
+            slot.failures = slot.failures.saturating_add(1);
             slot.open_event = Some(e);
         } else {
             slot.open_event = None;

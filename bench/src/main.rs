@@ -397,7 +397,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     for &n in &a.agents {
         let spec = base_spec(&a.common, n, a.ticks, warmup, Mode::Lockstep)?;
         let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
-        let svg = a.common.out.join(format!("latency-n{n}.svg"));
+        let svg = a.common.out.join(format!("scale-n{n}.svg"));
         plot::latency_distribution(&svg, &format!("Lockstep cycle time, n = {n}"), &ms)?;
         points.push((n, report::summarize(&ms)));
         all.extend(ms);

@@ -23,11 +23,15 @@ use formation::{Scenario, ScenarioError, Setup};
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
-///
-/// The environment variable FORMATION_TOKEN (a u64, set by the supervisor) is the secret of
-/// this agent's incarnation; a plant run by the supervisor ignores an agent without it.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(
+    version,
+    about,
+    long_about = None,
+    after_help = "Environment:\n  FORMATION_TOKEN  The secret of this agent's incarnation (a u64), given by the \
+                  supervisor.\n                   A plant run by the supervisor refuses every message \
+                  without the current token."
+)]
 struct Args {
     /// This agent's label, 1-based (1..=n).
     #[arg(long)]

@@ -13,7 +13,13 @@ fn help_explains_the_flags() {
     let out = agent().arg("--help").output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    for flag in ["--id", "--namespace", "--scenario", "--poll-us"] {
+    for flag in [
+        "--id",
+        "--namespace",
+        "--scenario",
+        "--poll-us",
+        "FORMATION_TOKEN",
+    ] {
         assert!(text.contains(flag), "--help lacks {flag}:\n{text}");
     }
 }
@@ -24,6 +30,30 @@ fn bad_flags_exit_2() {
     assert_eq!(out.status.code(), Some(2));
     let out = agent().args(["--namespace", "x"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2), "--id is required");
+}
+
+#[test]
+fn a_token_that_is_not_a_number_exits_2() {
+    let mut child = agent()
+        .args([
+            "--namespace",
+            "agentclitoken",
+            "--id",
+            "1",
+            "--scenario",
+            "-",
+        ])
+        .env("FORMATION_TOKEN", "secret")
+        .stdin(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(b"n = 6\n").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("FORMATION_TOKEN"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
 }
 
 #[test]

@@ -34,7 +34,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "US", default_value_t = 200, help_heading = "Run")]
     pub poll_us: u64,
     /// Have the plant write every tick's cycle time to FILE (ns, one line per tick, `-` for a
-    /// tick whose commands were not all in).
+    /// tick whose commands were not all in). If the plant is restarted, FILE holds the first
+    /// plant's ticks.
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub cycle_log: Option<PathBuf>,
     /// Write a trajectory log to FILE (JSON lines; `supervisor plot --out OUT.svg FILE` draws it).

@@ -841,10 +841,15 @@ impl Supervisor<'_> {
             self.plant.open_event = Some(e);
         } else {
             self.plant.exit = Some(status);
+            let policy = match self.setup.scenario.restart {
+                RestartPolicy::Always => "always",
+                RestartPolicy::OnFailure => "on-failure",
+                RestartPolicy::Never => "never",
+            };
             self.fatal = Some(format!(
-                "the plant died at tick {resume} ({status}) and is not restarted (restart = {:?}, \
-                 max_restarts = {})",
-                self.setup.scenario.restart, self.setup.scenario.max_restarts
+                "the plant died at tick {resume} ({status}) and is not restarted (restart = \
+                 {policy}, {} of max_restarts = {} done)",
+                self.plant.restarts, self.setup.scenario.max_restarts
             ));
             self.done = true;
         }

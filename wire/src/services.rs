@@ -99,7 +99,9 @@ pub struct Limits {
     /// derives which ticks each agent was held still from every record, so this is sized for
     /// tens of milliseconds of a fast lockstep run: about 2 MiB per reader, 512..=8192 records.
     pub telemetry_buffer: usize,
-    /// Trajectory records queued at a reader (it drains every few milliseconds).
+    /// Trajectory records queued at a reader (it drains every few milliseconds): about 2 MiB
+    /// per reader, 256..=8192 records, so that a log of every tick of a fast lockstep run has
+    /// no gaps when the supervisor is held up for tens of milliseconds.
     pub record_buffer: usize,
 }
 
@@ -118,7 +120,7 @@ impl Limits {
             state_buffer: 2,
             command_buffer: 4,
             telemetry_buffer: Self::telemetry_buffer_for(n),
-            record_buffer: 256,
+            record_buffer: Self::record_buffer_for(n),
         }
     }
 }
@@ -130,6 +132,11 @@ impl Limits {
     fn telemetry_buffer_for(n: usize) -> usize {
         let record = size_of::<TelemetryHeader>() + 64 + n * size_of::<AgentTelemetry>();
         (Self::TELEMETRY_BYTES / record).clamp(512, 8192)
+    }
+
+    fn record_buffer_for(n: usize) -> usize {
+        let record = size_of::<RecordHeader>() + 64 + 4 * n * size_of::<f64>();
+        (Self::TELEMETRY_BYTES / record).clamp(256, 8192)
     }
 }
 
@@ -518,6 +525,8 @@ mod tests {
             assert!((512..=8192).contains(&l.telemetry_buffer));
         }
         assert!(Limits::for_n(6).telemetry_buffer > 4096);
+        assert!(Limits::for_n(6).record_buffer > 4096);
+        assert_eq!(Limits::for_n(1024).record_buffer, 256);
         assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
     }
 }

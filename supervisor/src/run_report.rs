@@ -407,6 +407,9 @@ pub struct Report {
     pub namespace: String,
     pub final_positions: Vec<[f64; 2]>,
     pub steady_state: Option<Vec<[f64; 2]>>,
+    /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
+    /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
+    pub reference: Option<supervisor::trajlog::ReferenceRecord>,
     pub symmetry: SymmetryReport,
     pub theory: TheoryReport,
     pub timing: TimingReport,
@@ -459,6 +462,12 @@ impl Report {
             "symmetry    cnv_full {:.3e} ({:.3e} of the initial)  edge_max {:.3e}  self_max {:.3e}",
             r.symmetry.cnv_full, r.symmetry.cnv_reduction, r.symmetry.edge_max, r.symmetry.self_max
         );
+        if let Some(reference) = &r.reference {
+            println!(
+                "reference   r = [{:.6}, {:.6}]  theta {:.6}  s {:.6}   (symmetry in its moving frame)",
+                reference.r[0], reference.r[1], reference.theta, reference.s
+            );
+        }
         println!(
             "theory      null_dim {}  lambda_min {:.6}  lambda_max {:.6}  dt_max {:.6}",
             r.theory.null_dim, r.theory.lambda_min, r.theory.lambda_max, r.theory.dt_max

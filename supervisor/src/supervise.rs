@@ -997,7 +997,7 @@ impl Supervisor<'_> {
         let stats = &self.stats;
         let mut meter = LogMeter::new(f);
         let final_points = watch.points();
-        let (sym_final, _) = meter.measure(watch.t, &final_points);
+        let (sym_final, reference) = meter.measure(watch.t, &final_points);
         let (sym_initial, _) = meter.measure(0.0, &setup.initial);
         let cnv_reduction = if sym_initial.cnv_full > 0.0 {
             sym_final.cnv_full / sym_initial.cnv_full
@@ -1051,6 +1051,7 @@ impl Supervisor<'_> {
             namespace: self.namespace.name().to_string(),
             final_positions: final_points.iter().map(|v| [v.x, v.y]).collect(),
             steady_state,
+            reference,
             symmetry: SymmetryReport {
                 edge_max: sym_final.edge_max,
                 self_max: sym_final.self_max,

@@ -316,6 +316,15 @@ pub fn case_scenario(case: &serde_json::Value) -> String {
         })
         .collect();
     toml.push_str(&format!("initial = [{}]\n", points.join(", ")));
+    if let Some(anchor) = case["anchor"].as_str() {
+        toml.push_str(&format!("maneuver_anchor = \"{anchor}\"\n[reference]\n"));
+        for (key, value) in case["trajectory"]
+            .as_object()
+            .expect("a maneuver case has a trajectory")
+        {
+            toml.push_str(&format!("{key} = {value}\n"));
+        }
+    }
     toml
 }
 

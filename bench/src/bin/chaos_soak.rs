@@ -29,7 +29,12 @@ enum Mode {
 /// Kill a random agent every few hundred milliseconds for a minute; report restarts, recovery
 /// time p50/p99, degraded ticks and the final symmetry error.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(
+    version,
+    about = "Chaos soak: a long run of the runtime with a random agent SIGKILLed every few hundred ms; \
+             reports restarts, recovery time p50/p99, degraded ticks and the final symmetry error",
+    long_about = None
+)]
 struct Args {
     /// Number of agents.
     #[arg(long, default_value_t = 16)]

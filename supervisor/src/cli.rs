@@ -101,7 +101,11 @@ pub struct ScenarioArgs {
 
 /// Parses `A,B` (two 1-based agents) for `--removed-edge`.
 fn parse_edge(text: &str) -> Result<[usize; 2], String> {
-    let parse = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("`{v}` is not an agent number"));
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("`{v}` is not an agent number"))
+    };
     match text.split_once(',') {
         Some((a, b)) => Ok([parse(a)?, parse(b)?]),
         None => Err(format!("`{text}` is not A,B (two agents, e.g. 6,1)")),

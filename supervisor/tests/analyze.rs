@@ -13,11 +13,24 @@ fn analyze(args: &[&str]) -> std::process::Output {
 #[test]
 fn json_is_one_object_with_the_documented_keys() {
     let out = analyze(&["--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.trim().lines().count(), 1, "one line of JSON: {text}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    for key in ["links", "null_dim", "lambda_min", "lambda_max", "dt_max", "steady_state", "alpha", "time_to_1e6"] {
+    for key in [
+        "links",
+        "null_dim",
+        "lambda_min",
+        "lambda_max",
+        "dt_max",
+        "steady_state",
+        "alpha",
+        "time_to_1e6",
+    ] {
         assert!(v.get(key).is_some(), "missing key {key}: {text}");
     }
     assert_eq!(v["links"], 5);
@@ -36,8 +49,20 @@ fn rotational_law_has_no_alpha_and_flags_override_the_file() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("s.toml");
     std::fs::write(&file, "n = 5\nlaw = \"augmented\"\n").unwrap();
-    let out = analyze(&["--scenario", file.to_str().unwrap(), "--law", "rotational", "--n", "7", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = analyze(&[
+        "--scenario",
+        file.to_str().unwrap(),
+        "--law",
+        "rotational",
+        "--n",
+        "7",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["links"], 6);
     assert_eq!(v["null_dim"], 2);

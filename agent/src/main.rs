@@ -30,7 +30,8 @@ use wire::{Namespace, WaitPolicy};
     long_about = None,
     after_help = "Environment:\n  FORMATION_TOKEN  The secret of this agent's incarnation (a u64), given by the \
                   supervisor.\n                   A plant run by the supervisor refuses every message \
-                  without the current token."
+                  without the current token.\n  FORMATION_CPU_PIN  `spread`: pin this process to one CPU, agents spread \
+                  evenly (default `off`)."
 )]
 struct Args {
     /// This agent's label, 1-based (1..=n).
@@ -42,9 +43,10 @@ struct Args {
     /// Scenario TOML file, or `-` to read it from stdin.
     #[arg(long, value_name = "FILE", default_value = "-")]
     scenario: String,
-    /// Microseconds of cooperative polling (check, yield) before blocking on an event.
-    #[arg(long, default_value_t = 200)]
-    poll_us: u64,
+    /// Microseconds of cooperative polling (check, yield) before blocking [default: 200, or
+    /// 10 per agent when that is more].
+    #[arg(long)]
+    poll_us: Option<u64>,
 }
 
 /// Exit code for input the user can fix (bad scenario, bad flag).
@@ -110,7 +112,13 @@ fn main() -> ExitCode {
         }
     };
     let law = setup.formation.agent_law(args.id - 1);
-    let wait = WaitPolicy::with_poll_us(args.poll_us);
+    let wait = args
+        .poll_us
+        .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us);
+    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Agent(args.id - 1)) {
+        eprintln!("agent {}: error: {e}", args.id);
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
     match step::run(&args.namespace, n, law, wait, token) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

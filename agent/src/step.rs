@@ -86,7 +86,7 @@ impl Agent {
             let epoch = self.epoch;
             let outcome = self
                 .state_waiter
-                .wait(deadline, || newest_unanswered(state, last, epoch))?;
+                .wait_new(deadline, || newest_unanswered(state, last, epoch))?;
             match outcome {
                 Wait::TimedOut => {}
                 Wait::Stopped => return Ok(()),

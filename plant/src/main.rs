@@ -26,7 +26,13 @@ use wire::{Namespace, WaitPolicy};
 /// The plant process of a formation run: owns the state, publishes it every tick and integrates
 /// the agents' commands (lockstep or realtime, as the scenario says).
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(
+    version,
+    about,
+    long_about = None,
+    after_help = "Environment:\n  FORMATION_CPU_PIN  `spread`: pin this process to the first CPU it may use, \
+                  the agents to the others in turn (default `off`)."
+)]
 struct Args {
     /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
     #[arg(long)]
@@ -37,9 +43,10 @@ struct Args {
     /// Incarnation of this plant; a restarted plant gets a higher one.
     #[arg(long, default_value_t = 0)]
     epoch: u32,
-    /// Microseconds of cooperative polling (check, yield) before blocking on an event.
-    #[arg(long, default_value_t = 200)]
-    poll_us: u64,
+    /// Microseconds of cooperative polling (check, yield) before blocking [default: 200, or
+    /// 10 per agent when that is more].
+    #[arg(long)]
+    poll_us: Option<u64>,
     /// Write every tick's cycle time (state published -> last command in) to FILE: one line per
     /// tick in tick order, the time in integer nanoseconds, or `-` for a tick whose commands
     /// were not all in (lockstep timeout, realtime deadline).
@@ -93,9 +100,16 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_BAD_INPUT);
         }
     };
+    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Plant) {
+        eprintln!("plant: error: {e}");
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
     let options = plant::Options {
         epoch: args.epoch,
-        wait: WaitPolicy::with_poll_us(args.poll_us),
+        wait: args.poll_us.map_or_else(
+            || WaitPolicy::for_agents(setup.formation.n()),
+            WaitPolicy::with_poll_us,
+        ),
         cycle_log: args.cycle_log,
         record_every: args.record_every,
         roster: args.roster,

@@ -589,7 +589,7 @@ impl Plant {
             let deadline = published + self.agent_timeout;
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait(Some(deadline), || {
+            let outcome = ports.command_waiter.wait_new(Some(deadline), || {
                 Ok(swarm.drain(ports, k, published)?.then_some(()))
             })?;
             if outcome == Wait::Stopped {
@@ -624,7 +624,7 @@ impl Plant {
 
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait(Some(next), || {
+            let outcome = ports.command_waiter.wait_new(Some(next), || {
                 Ok(swarm.drain(ports, k, published)?.then_some(()))
             })?;
             match outcome {

@@ -30,9 +30,10 @@ pub struct RunArgs {
     /// Namespace of the run (`[a-z0-9]`, at most 40); default: a fresh one.
     #[arg(long, value_name = "NAME", help_heading = "Run")]
     pub namespace: Option<Namespace>,
-    /// Microseconds the plant and agents poll (yielding the core) before blocking on an event.
-    #[arg(long, value_name = "US", default_value_t = 200, help_heading = "Run")]
-    pub poll_us: u64,
+    /// Microseconds the plant and agents poll (yielding the core) before blocking [default:
+    /// 200, or 10 per agent when that is more].
+    #[arg(long, value_name = "US", help_heading = "Run")]
+    pub poll_us: Option<u64>,
     /// Have the plant write every tick's cycle time to FILE (ns, one line per tick, `-` for a
     /// tick whose commands were not all in). If the plant is restarted, FILE holds the first
     /// plant's ticks.

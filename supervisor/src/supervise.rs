@@ -285,14 +285,16 @@ impl Supervisor<'_> {
     }
 
     fn common_args(&self) -> Vec<String> {
-        vec![
+        let mut args = vec![
             "--namespace".to_string(),
             self.namespace.name().to_string(),
             "--scenario".to_string(),
             "-".to_string(),
-            "--poll-us".to_string(),
-            self.args.poll_us.to_string(),
-        ]
+        ];
+        if let Some(us) = self.args.poll_us {
+            args.extend(["--poll-us".to_string(), us.to_string()]);
+        }
+        args
     }
 
     fn run(&mut self) -> Result<()> {

@@ -7,7 +7,9 @@
 //! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
 //! - [`services`]: service names, limits sized from `n`, and typed constructors of every port;
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
-//!   (poll cooperatively, then block on an iceoryx2 event) behind one small abstraction;
+//!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
+//! - [`futex`]: cross-process futex words in a shared-memory file of the namespace;
+//! - [`affinity`]: optional CPU pinning of the run's processes (`FORMATION_CPU_PIN`);
 //! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
 //! - [`clock`]: the system-wide monotonic clock used for timestamps across processes.
 //!
@@ -19,7 +21,9 @@
 //! trajectory log, the plant also publishes every K-th tick's positions and commands
 //! ([`payload::RecordHeader`]).
 
+pub mod affinity;
 pub mod clock;
+pub mod futex;
 pub mod namespace;
 pub mod payload;
 pub mod services;
@@ -31,7 +35,7 @@ pub use payload::{
     AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
 };
 pub use services::{Bus, Limits, OpenError, ReceiveError, SendError};
-pub use wake::{Doorbell, RingError, Wait, WaitError, WaitPolicy, Waiter};
+pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
 /// Sets iceoryx2's log level to `Warn`, unless `IOX2_LOG_LEVEL` says otherwise.
 ///

@@ -24,12 +24,10 @@
 //! drains every few milliseconds).
 
 use iceoryx2::node::NodeBuilder;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
-use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::port_factory::{PortFactory as _, event, publish_subscribe};
 use thiserror::Error;
 
 use crate::namespace::Namespace;
@@ -472,22 +470,16 @@ impl Bus {
             .map_err(|e| OpenError::new("a telemetry subscriber", e))
     }
 
-    /// The ringing side of an event service.
+    /// The ringing side of an event service: its doorbell (see [`crate::wake`]).
     pub fn doorbell(&self, service: &EventService) -> Result<Doorbell, OpenError> {
-        let notifier: Notifier<ipc::Service> = service
-            .notifier_builder()
-            .create()
-            .map_err(|e| OpenError::new("a notifier", e))?;
-        Ok(Doorbell::new(notifier))
+        Doorbell::open(&self.namespace, service.name().as_str())
+            .map_err(|e| OpenError::new("a doorbell", e))
     }
 
     /// The waiting side of an event service, with the given wait policy.
     pub fn waiter(&self, service: &EventService, policy: WaitPolicy) -> Result<Waiter, OpenError> {
-        let listener: Listener<ipc::Service> = service
-            .listener_builder()
-            .create()
-            .map_err(|e| OpenError::new("a listener", e))?;
-        Ok(Waiter::new(listener, policy))
+        Waiter::open(&self.namespace, service.name().as_str(), policy)
+            .map_err(|e| OpenError::new("a waiter", e))
     }
 }
 

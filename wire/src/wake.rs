@@ -1,29 +1,48 @@
 //! The wake-up path: how a process waits for the next message, and how it wakes the waiters.
 //!
-//! Version 1, measured in `notes/wakeup-floor.md`: a blocked process takes tens of microseconds
-//! to wake on these machines, so a waiter first polls its data cooperatively (checking, then
-//! yielding the core) for [`WaitPolicy::poll`], and only then blocks on an iceoryx2 event
-//! listener, in slices of at most [`WaitPolicy::block`]. The writer rings a [`Doorbell`]
-//! (`notify()`) after every send.
+//! Measured in `BENCHMARKS.md`: a blocked process takes tens of microseconds to wake on these
+//! machines, and iceoryx2's event notification costs a syscall per listener. So the doorbell of
+//! an event service is one futex word in a `MAP_SHARED` file of the run's namespace
+//! (`/dev/shm/fm_<namespace>_<service>.doorbell`, swept by [`crate::Namespace::cleanup`]);
+//! the data itself stays on iceoryx2 (zero-copy samples).
 //!
-//! No wake-up is lost: an iceoryx2 listener latches notifications. Before blocking, the waiter
-//! drains stale notifications, checks the data once more and only then blocks; a notification
-//! that arrives after that check is still pending when the wait starts, so the wait returns at
-//! once. Timeouts are never inferred from elapsed time alone: when a deadline has passed the
-//! data is checked one last time before [`Wait::TimedOut`] is returned.
+//! - [`Doorbell::ring`] (after every send) bumps the word `seq`, and issues one `FUTEX_WAKE`
+//!   for all sleepers only if some waiter announced that it sleeps.
+//! - [`Waiter::wait`] checks the data once, then polls the word cooperatively (a load, then
+//!   `sched_yield`) for [`WaitPolicy::poll`] and checks the data again only when the word moved;
+//!   then it blocks in `FUTEX_WAIT` in slices of at most [`WaitPolicy::block`], checking the data
+//!   after each slice.
 //!
-//! The plant and agents use only [`Waiter::wait`] and [`Doorbell::ring`], so a faster mechanism
-//! can replace this one behind the same two calls.
+//! No wake-up is lost: a waiter reads `seq` before each check of the data, so a ring after
+//! the check changes the word it compares with. Before it blocks it announces itself in
+//! `sleepers`, re-reads `seq` (both sequentially consistent; the ringer bumps `seq` before it
+//! reads `sleepers`) and blocks only while `seq` still holds the value read before its last
+//! check: either the ringer sees the sleeper and wakes it, or the sleeper sees the new `seq`.
+//! A timed-out slice is known from the futex call's own result, and the data is checked after
+//! it anyway; [`Wait::TimedOut`] is returned only after a last check past the deadline.
+//! SIGINT/SIGTERM interrupt a blocked wait (`EINTR`, see [`crate::signals`]) and end it.
+//!
+//! The plant and agents use only [`Waiter::wait`] and [`Doorbell::ring`].
 
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::prelude::ipc;
 use thiserror::Error;
 
+use crate::futex::{self, MapError, SharedPage, Woke};
+use crate::namespace::Namespace;
 use crate::services::ReceiveError;
 use crate::signals;
+
+/// Where the doorbell files live (with the namespace's iceoryx2 files).
+const SHM_DIR: &str = "/dev/shm";
+/// File-name suffix of a doorbell.
+const SUFFIX: &str = ".doorbell";
+/// Word index of `seq` in the doorbell page (its own cache line).
+const SEQ: usize = 0;
+/// Word index of `sleepers` (its own cache line).
+const SLEEPERS: usize = 16;
 
 /// How long to poll before blocking, and the longest single block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,6 +63,26 @@ impl Default for WaitPolicy {
 }
 
 impl WaitPolicy {
+    /// Polling time of [`WaitPolicy::for_agents`]: at least this long...
+    pub const MIN_POLL: Duration = Duration::from_micros(200);
+    /// ...and this long per agent.
+    pub const POLL_PER_AGENT: Duration = Duration::from_micros(10);
+
+    /// The default policy of a run of `n` agents: poll `max(200 us, n * 10 us)`.
+    ///
+    /// In lockstep a process waits about one cycle between its messages, and the cycle grows
+    /// with `n` (100-300 us at n = 64 on 2 cores); a waiter that stops polling before the next
+    /// message blocks, and a blocked process takes tens of microseconds to wake (and waking
+    /// many costs the ringer as much). Measured: at n = 128, 200 us of polling gave a cycle p50
+    /// of 540-600 us, 640 us gave 340-360 us; below n = 32 the two did not differ.
+    pub fn for_agents(n: usize) -> Self {
+        let per_agent = Self::POLL_PER_AGENT.saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));
+        Self {
+            poll: per_agent.max(Self::MIN_POLL),
+            ..Self::default()
+        }
+    }
+
     /// The default policy with `poll_us` microseconds of polling.
     pub fn with_poll_us(poll_us: u64) -> Self {
         Self {
@@ -69,8 +108,6 @@ pub enum Wait<T> {
 pub enum WaitError {
     #[error(transparent)]
     Receive(#[from] ReceiveError),
-    #[error("waiting on the event listener failed: {0}")]
-    Listener(String),
 }
 
 /// A doorbell could not be rung.
@@ -78,66 +115,198 @@ pub enum WaitError {
 #[error("cannot notify the waiters: {0}")]
 pub struct RingError(pub String);
 
-/// The waiting side: an event listener plus the poll-then-block policy.
-#[derive(Debug)]
-pub struct Waiter {
-    listener: Listener<ipc::Service>,
-    policy: WaitPolicy,
+/// A doorbell could not be opened.
+#[derive(Debug, Error)]
+#[error("cannot open the doorbell of {service}: {source}")]
+pub struct DoorbellError {
+    pub service: String,
+    pub source: MapError,
 }
 
+/// The doorbell file of event service `service` in `namespace`.
+pub fn doorbell_path(namespace: &Namespace, service: &str) -> PathBuf {
+    let name: String = service
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+        .collect();
+    Path::new(SHM_DIR).join(format!("{}{name}{SUFFIX}", namespace.prefix()))
+}
+
+/// The shared words of one doorbell.
+#[derive(Debug)]
+struct Bell {
+    page: SharedPage,
+}
+
+impl Bell {
+    fn open(namespace: &Namespace, service: &str) -> Result<Self, DoorbellError> {
+        let page = SharedPage::open(&doorbell_path(namespace, service)).map_err(|source| {
+            DoorbellError {
+                service: service.to_string(),
+                source,
+            }
+        })?;
+        Ok(Self { page })
+    }
+
+    /// Bumped once per ring.
+    fn seq(&self) -> &AtomicU32 {
+        self.page.word(SEQ)
+    }
+
+    /// Waiters that are blocked (or about to block) on `seq`.
+    fn sleepers(&self) -> &AtomicU32 {
+        self.page.word(SLEEPERS)
+    }
+}
+
+/// The waiting side: a doorbell plus the poll-then-block policy.
+#[derive(Debug)]
+pub struct Waiter {
+    bell: Bell,
+    policy: WaitPolicy,
+    /// Blocking slices that ended by their timeout (not by a ring or a signal).
+    timed_out: AtomicU64,
+    /// `seq` as read before the last check of a [`Waiter::wait_new`]; [`NEVER`] before the first.
+    drained: AtomicU64,
+}
+
+/// No value of `seq` (a u32) equals it.
+const NEVER: u64 = u64::MAX;
+
 impl Waiter {
-    pub fn new(listener: Listener<ipc::Service>, policy: WaitPolicy) -> Self {
-        Self { listener, policy }
+    /// Opens the doorbell of event service `service` in `namespace`.
+    pub fn open(
+        namespace: &Namespace,
+        service: &str,
+        policy: WaitPolicy,
+    ) -> Result<Self, DoorbellError> {
+        Ok(Self {
+            bell: Bell::open(namespace, service)?,
+            policy,
+            timed_out: AtomicU64::new(0),
+            drained: AtomicU64::new(NEVER),
+        })
     }
 
     pub fn policy(&self) -> WaitPolicy {
         self.policy
     }
 
+    /// How many blocking slices of this waiter ended by their timeout so far (the safety net:
+    /// a wait that a ring ended does not count).
+    pub fn timed_out_slices(&self) -> u64 {
+        self.timed_out.load(Ordering::Relaxed)
+    }
+
     /// Calls `check` until it returns `Some`, `deadline` passes (`None`: no deadline) or a stop
-    /// is requested. `check` must be cheap and non-blocking (e.g. drain a subscriber).
+    /// is requested. `check` must be cheap and non-blocking (e.g. drain a subscriber). It runs
+    /// at the start, whenever the doorbell was rung since its last run, and after every blocking
+    /// slice.
     pub fn wait<T>(
         &self,
         deadline: Option<Instant>,
+        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        self.wait_impl(deadline, false, check)
+    }
+
+    /// [`Waiter::wait`] for a `check` that takes everything available each time it runs (drains
+    /// its subscribers): the first check is skipped when the doorbell has not been rung since
+    /// the last check of a `wait_new` of this waiter, because then nothing new can be there.
+    ///
+    /// This saves one empty receive per wait where a process waits for the answer to what it
+    /// has just sent (an agent after its command, the plant after the state). Checks of
+    /// [`Waiter::wait`] do not count, so the two can be mixed on one waiter.
+    pub fn wait_new<T>(
+        &self,
+        deadline: Option<Instant>,
+        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        self.wait_impl(deadline, true, check)
+    }
+
+    fn wait_impl<T>(
+        &self,
+        deadline: Option<Instant>,
+        exhaustive: bool,
         mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        let start = Instant::now();
-        loop {
-            if let Some(v) = check()? {
-                return Ok(Wait::Ready(v));
+        let seq = self.bell.seq();
+        // `seen` is always read before the check it stands for; with `exhaustive`, the last
+        // such value is kept in `drained` across waits.
+        let mut seen = seq.load(Ordering::Acquire);
+        let mut run_check = |seen: u32| {
+            if exhaustive {
+                self.drained.store(u64::from(seen), Ordering::Relaxed);
             }
+            check()
+        };
+        let nothing_new = exhaustive && self.drained.load(Ordering::Relaxed) == u64::from(seen);
+        if !nothing_new && let Some(v) = run_check(seen)? {
+            return Ok(Wait::Ready(v));
+        }
+        let poll_until = Instant::now() + self.policy.poll;
+        // Poll: a ring moves the word; only then is the data checked again.
+        loop {
             if signals::stop_requested() {
                 return Ok(Wait::Stopped);
             }
-            let now = Instant::now();
-            if deadline.is_some_and(|d| now >= d) {
-                return Ok(Wait::TimedOut);
+            let now = seq.load(Ordering::Acquire);
+            if now != seen {
+                seen = now;
+                if let Some(v) = run_check(seen)? {
+                    return Ok(Wait::Ready(v));
+                }
             }
-            if now.duration_since(start) < self.policy.poll {
-                std::thread::yield_now();
-                continue;
+            let t = Instant::now();
+            if deadline.is_some_and(|d| t >= d) {
+                return Self::last_check(seq, &mut run_check);
             }
-            // Block: drain stale notifications, check once more, then wait for a new one.
-            self.listener
-                .try_wait(|_| {})
-                .map_err(|e| WaitError::Listener(format!("{e:?}")))?;
-            if let Some(v) = check()? {
-                return Ok(Wait::Ready(v));
+            if t >= poll_until {
+                break;
             }
+            futex::yield_now();
+        }
+        // Block, in slices; the data is checked after each.
+        let sleepers = self.bell.sleepers();
+        loop {
+            if signals::stop_requested() {
+                return Ok(Wait::Stopped);
+            }
+            let t = Instant::now();
             let mut slice = self.policy.block;
             if let Some(d) = deadline {
-                slice = slice.min(d.saturating_duration_since(Instant::now()));
+                if t >= d {
+                    return Self::last_check(seq, &mut run_check);
+                }
+                slice = slice.min(d - t);
             }
-            if slice.is_zero() {
-                continue;
+            sleepers.fetch_add(1, Ordering::SeqCst);
+            let now = seq.load(Ordering::SeqCst);
+            if now == seen {
+                // Ends at a ring, a signal or the slice's end; the data is checked in every case.
+                if futex::wait(seq, seen, slice) == Woke::TimedOut {
+                    self.timed_out.fetch_add(1, Ordering::Relaxed);
+                }
             }
-            match self.listener.timed_wait(|_| {}, slice) {
-                Ok(_) => {}
-                // A signal interrupted the wait: the loop checks the stop flag.
-                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(WaitError::Listener(format!("{e:?}"))),
+            sleepers.fetch_sub(1, Ordering::SeqCst);
+            seen = seq.load(Ordering::Acquire);
+            if let Some(v) = run_check(seen)? {
+                return Ok(Wait::Ready(v));
             }
         }
+    }
+
+    /// The deadline passed: one last check, then [`Wait::TimedOut`].
+    fn last_check<T>(
+        seq: &AtomicU32,
+        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        Ok(match run_check(seq.load(Ordering::Acquire))? {
+            Some(v) => Wait::Ready(v),
+            None => Wait::TimedOut,
+        })
     }
 
     /// Blocks until `deadline` or a stop request, ignoring notifications (a schedule's sleep).
@@ -155,7 +324,7 @@ impl Waiter {
             if left > spin {
                 std::thread::sleep((left - spin).min(Duration::from_millis(10)));
             } else {
-                std::thread::yield_now();
+                futex::yield_now();
             }
         }
     }
@@ -164,18 +333,156 @@ impl Waiter {
 /// The ringing side: wakes every waiter of an event service.
 #[derive(Debug)]
 pub struct Doorbell {
-    notifier: Notifier<ipc::Service>,
+    bell: Bell,
 }
 
 impl Doorbell {
-    pub fn new(notifier: Notifier<ipc::Service>) -> Self {
-        Self { notifier }
+    /// Opens the doorbell of event service `service` in `namespace`.
+    pub fn open(namespace: &Namespace, service: &str) -> Result<Self, DoorbellError> {
+        Ok(Self {
+            bell: Bell::open(namespace, service)?,
+        })
     }
 
-    /// Wakes the waiters (call it after every send). Returns how many listeners were notified.
+    /// Wakes the waiters (call it after every send): one atomic increment, and one
+    /// `FUTEX_WAKE` for all of them if some sleep. Returns how many sleepers woke.
     pub fn ring(&self) -> Result<usize, RingError> {
-        self.notifier
-            .notify()
-            .map_err(|e| RingError(format!("{e:?}")))
+        self.bell.seq().fetch_add(1, Ordering::SeqCst);
+        if self.bell.sleepers().load(Ordering::SeqCst) == 0 {
+            return Ok(0);
+        }
+        Ok(futex::wake(self.bell.seq(), i32::MAX))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+
+    struct Clean(Namespace);
+
+    impl Drop for Clean {
+        fn drop(&mut self) {
+            for path in self.0.leftovers() {
+                std::fs::remove_file(path).ok();
+            }
+        }
+    }
+
+    #[test]
+    fn polling_grows_with_the_swarm() {
+        assert_eq!(WaitPolicy::for_agents(3).poll, Duration::from_micros(200));
+        assert_eq!(WaitPolicy::for_agents(20).poll, Duration::from_micros(200));
+        assert_eq!(WaitPolicy::for_agents(64).poll, Duration::from_micros(640));
+        assert_eq!(
+            WaitPolicy::for_agents(64).block,
+            WaitPolicy::default().block
+        );
+    }
+
+    #[test]
+    fn the_doorbell_is_a_file_of_the_namespace() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let path = doorbell_path(&ns, "formation/state-ready");
+        assert!(
+            path.file_name()
+                .and_then(|f| f.to_str())
+                .is_some_and(|f| f.starts_with(&ns.prefix()) && f.ends_with(SUFFIX))
+        );
+        let _bell = Doorbell::open(&ns, "formation/state-ready").unwrap();
+        assert_eq!(ns.leftovers(), vec![path]);
+    }
+
+    #[test]
+    fn a_ring_from_another_thread_ends_a_blocked_wait() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        // No polling: the waiter blocks at once, in one slice that a lost wake-up would let
+        // run out.
+        let policy = WaitPolicy {
+            poll: Duration::ZERO,
+            block: Duration::from_secs(30),
+        };
+        let waiter = Waiter::open(&ns, "svc", policy).unwrap();
+        let flag = Arc::new(AtomicBool::new(false));
+        let ringer = {
+            let (ns, flag) = (ns.clone(), flag.clone());
+            std::thread::spawn(move || {
+                let bell = Doorbell::open(&ns, "svc").unwrap();
+                // Once the waiter announced that it sleeps: the data, then the ring.
+                while bell.bell.sleepers().load(Ordering::SeqCst) == 0 {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                flag.store(true, Ordering::SeqCst);
+                bell.ring().unwrap();
+            })
+        };
+        let got = waiter
+            .wait(None, || Ok(flag.load(Ordering::SeqCst).then_some(())))
+            .unwrap();
+        ringer.join().unwrap();
+        assert_eq!(got, Wait::Ready(()));
+        assert_eq!(waiter.timed_out_slices(), 0, "the ring ended the wait");
+    }
+
+    #[test]
+    fn a_deadline_ends_the_wait_after_a_last_check() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let waiter = Waiter::open(&ns, "svc", WaitPolicy::with_poll_us(100)).unwrap();
+        let mut checks = 0;
+        let got = waiter
+            .wait(Some(Instant::now() + Duration::from_millis(30)), || {
+                checks += 1;
+                Ok(None::<()>)
+            })
+            .unwrap();
+        assert_eq!(got, Wait::TimedOut);
+        // The first check, one after each blocking slice (at least one) and the last one.
+        assert!(checks >= 3, "{checks}");
+    }
+
+    #[test]
+    fn wait_new_skips_the_first_check_only_when_nothing_rang() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let waiter = Waiter::open(&ns, "svc", WaitPolicy::with_poll_us(0)).unwrap();
+        let bell = Doorbell::open(&ns, "svc").unwrap();
+        let checks = std::cell::Cell::new(0);
+        let check = || {
+            checks.set(checks.get() + 1);
+            Ok(None::<()>)
+        };
+        // A deadline that has passed: the first check (if any), then the last one.
+        let past = || Some(Instant::now());
+        assert_eq!(waiter.wait_new(past(), check).unwrap(), Wait::TimedOut);
+        assert_eq!(
+            checks.replace(0),
+            2,
+            "no earlier wait_new: the first check runs"
+        );
+        assert_eq!(waiter.wait_new(past(), check).unwrap(), Wait::TimedOut);
+        assert_eq!(checks.replace(0), 1, "nothing rang: only the last check");
+        assert_eq!(waiter.wait(past(), check).unwrap(), Wait::TimedOut);
+        assert_eq!(checks.replace(0), 2, "wait always checks first");
+        bell.ring().unwrap();
+        assert_eq!(waiter.wait_new(past(), check).unwrap(), Wait::TimedOut);
+        assert_eq!(checks.replace(0), 2, "a ring since: the first check runs");
+    }
+
+    #[test]
+    fn rings_without_sleepers_make_no_syscall_and_move_the_word() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let bell = Doorbell::open(&ns, "svc").unwrap();
+        let before = bell.bell.seq().load(Ordering::SeqCst);
+        assert_eq!(bell.ring().unwrap(), 0);
+        assert_eq!(
+            bell.bell.seq().load(Ordering::SeqCst),
+            before.wrapping_add(1)
+        );
     }
 }

@@ -28,6 +28,7 @@ pub enum ChildError {
 pub struct Children {
     kids: Vec<Child>,
     death_signal: libc::c_int,
+    env: Vec<(OsString, OsString)>,
 }
 
 impl Default for Children {
@@ -48,7 +49,13 @@ impl Children {
         Self {
             kids: Vec::new(),
             death_signal: signal,
+            env: Vec::new(),
         }
+    }
+
+    /// Sets an environment variable for the children started from now on.
+    pub fn set_env(&mut self, key: impl Into<OsString>, value: impl Into<OsString>) {
+        self.env.push((key.into(), value.into()));
     }
 
     /// Starts `exe args...` with stdin and stdout closed and stderr inherited.
@@ -58,6 +65,20 @@ impl Children {
         S: Into<OsString>,
     {
         self.spawn_to(exe, args, Stdio::null())
+    }
+
+    /// [`Children::spawn`], the child pinned to `cpu` (if any) from its first instruction.
+    pub fn spawn_on<I, S>(
+        &mut self,
+        exe: &Path,
+        args: I,
+        cpu: Option<usize>,
+    ) -> Result<u32, ChildError>
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<OsString>,
+    {
+        self.spawn_impl(exe, args, Stdio::null(), cpu)
     }
 
     /// Starts `exe args...` with stdin closed, stdout to `stdout` and stderr inherited.
@@ -71,19 +92,49 @@ impl Children {
         I: IntoIterator<Item = S>,
         S: Into<OsString>,
     {
+        self.spawn_impl(exe, args, stdout, None)
+    }
+
+    fn spawn_impl<I, S>(
+        &mut self,
+        exe: &Path,
+        args: I,
+        stdout: impl Into<Stdio>,
+        cpu: Option<usize>,
+    ) -> Result<u32, ChildError>
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<OsString>,
+    {
         let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
         let signal = self.death_signal as libc::c_ulong;
+        // Built before the fork: the child only makes system calls.
+        // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET adds one CPU below its capacity.
+        let set = cpu
+            .filter(|&c| c < 8 * size_of::<libc::cpu_set_t>())
+            .map(|c| unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(c, &mut set);
+                set
+            });
         let mut command = Command::new(exe);
-        // SAFETY: the closure runs in the forked child before exec and calls only prctl, which
-        // is async-signal-safe. The death signal survives exec and fires when the spawning
-        // thread (the bench's main thread) exits.
+        // SAFETY: the closure runs in the forked child before exec and calls only prctl and
+        // sched_setaffinity, which are async-signal-safe system calls. The death signal
+        // survives exec and fires when the spawning thread (the bench's main thread) exits;
+        // the CPU set survives exec.
         unsafe {
             command.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, signal, 0, 0, 0);
+                if let Some(set) = &set
+                    && libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), set) != 0
+                {
+                    return Err(std::io::Error::last_os_error());
+                }
                 Ok(())
             });
         }
         let child = command
+            .envs(self.env.iter().map(|(k, v)| (k, v)))
             .args(&args)
             .stdin(Stdio::null())
             .stdout(stdout)

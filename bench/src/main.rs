@@ -24,7 +24,8 @@ agents, each agent reads its own and its neighbours' positions, computes its com
 formation law and answers; when all n commands are in the plant integrates p += dt*u and starts \
 the next tick. The cycle time (state sent -> last command in) of every tick after a warm-up goes \
 into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
-Transports: iceoryx2 (the runtime's plant and agent binaries), udp (blocking loopback sockets, one \
+Transports: iceoryx2 (the runtime's plant and agent binaries; iceoryx2-before: those of \
+--before-dir, another build to compare with), udp (blocking loopback sockets, one \
 datagram each way, agents are processes), threads (agents are threads, crossbeam channels), floor \
 (no control law: n processes poll then block on one shared futex word, one wake for all, atomic \
 answers) and floor-block (the same without polling)."
@@ -72,7 +73,8 @@ enum Cmd {
 
 #[derive(Debug, Clone, Args)]
 struct Common {
-    /// Transports to run, comma-separated (iceoryx2, udp, threads, floor, floor-block).
+    /// Transports to run, comma-separated (iceoryx2, iceoryx2-before, udp, threads, floor,
+    /// floor-block).
     #[arg(
         long,
         value_delimiter = ',',
@@ -104,6 +106,15 @@ struct Common {
     /// Directory of the runtime's plant, agent and supervisor binaries [default: the bench's own].
     #[arg(long)]
     runtime_dir: Option<PathBuf>,
+    /// Directory of another build of the runtime (e.g. before a change): adds the transport
+    /// `iceoryx2-before`, run with those binaries in the same interleaved rounds.
+    #[arg(long, value_name = "DIR")]
+    before_dir: Option<PathBuf>,
+    /// Pin every process of every transport to one CPU (the plant to the first CPU the bench
+    /// may use, agent i to the (i+1)-th modulo their number), as the runtime's
+    /// FORMATION_CPU_PIN=spread does. Default: the scheduler places them.
+    #[arg(long)]
+    pin: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -227,6 +238,29 @@ fn pick(common: &Common) -> anyhow::Result<Vec<Box<dyn Transport>>> {
     if out.is_empty() {
         return Err(usage("--transports: name at least one transport"));
     }
+    let named = |n: &str| out.iter().any(|x| x.name() == n);
+    match &common.before_dir {
+        Some(dir) if !dir.is_dir() => {
+            return Err(usage(format!(
+                "--before-dir: {} is not a directory",
+                dir.display()
+            )));
+        }
+        Some(_) if !named("iceoryx2-before") => {
+            // Right after the runtime, so that the two builds are neighbours in every table.
+            let at = out
+                .iter()
+                .position(|x| x.name() == "iceoryx2")
+                .map_or(0, |i| i + 1);
+            if let Some(t) = transports::by_name("iceoryx2-before") {
+                out.insert(at, t);
+            }
+        }
+        None if named("iceoryx2-before") => {
+            return Err(usage("--transports: iceoryx2-before needs --before-dir"));
+        }
+        _ => {}
+    }
     Ok(out)
 }
 
@@ -256,9 +290,23 @@ fn base_spec(
         runtime_poll_us: common.runtime_poll_us,
         agent_exe,
         runtime_dir,
+        before_dir: common.before_dir.clone(),
+        pin: pin_cpus(common)?,
         tick_timeout: Duration::from_millis(common.tick_timeout_ms.max(1)),
         mode,
     })
+}
+
+/// The CPUs of `--pin`: those the bench may run on.
+fn pin_cpus(common: &Common) -> anyhow::Result<Option<Vec<usize>>> {
+    if !common.pin {
+        return Ok(None);
+    }
+    let cpus = wire::affinity::allowed_cpus().context("cannot read the CPUs the bench may use")?;
+    if cpus.len() < 2 {
+        return Err(usage("--pin needs at least 2 CPUs"));
+    }
+    Ok(Some(cpus))
 }
 
 fn check_common(common: &Common) -> anyhow::Result<()> {

@@ -33,8 +33,13 @@ const COLORS: [RGBColor; 6] = [
 
 /// A fixed colour per transport name, the same in every plot.
 fn color_of(name: &str) -> RGBColor {
+    if name == "iceoryx2-before" {
+        // The runtime's colour, lighter.
+        return RGBColor(0x9e, 0xc7, 0xe6);
+    }
     let i = crate::transports::NAMES
         .iter()
+        .filter(|n| **n != "iceoryx2-before")
         .position(|n| *n == name)
         .unwrap_or(COLORS.len() - 1);
     COLORS[i % COLORS.len()]

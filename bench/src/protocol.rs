@@ -41,6 +41,11 @@ pub struct Spec {
     pub agent_exe: PathBuf,
     /// Directory of the runtime's `plant`, `agent` and `supervisor` binaries.
     pub runtime_dir: PathBuf,
+    /// Directory of another build of the runtime (transport `iceoryx2-before`), if any.
+    pub before_dir: Option<PathBuf>,
+    /// `--pin`: the CPUs over which every process of a run is pinned (see [`crate::pin`]);
+    /// `None`: the scheduler places them.
+    pub pin: Option<Vec<usize>>,
     /// A tick that takes longer than this fails the run (a dead or stuck agent).
     pub tick_timeout: Duration,
     /// Lockstep, or ticks on a fixed schedule.

@@ -244,21 +244,27 @@ pub fn latency_table(rows: &[Summary]) -> String {
     s
 }
 
-/// The scale table: p50 / p99 of every transport for every `n` (rows: n).
+/// The scale table: p50 / p99 of every transport for every `n` (rows: n), then the runtime's
+/// ratios to `floor` (and those of `iceoryx2-before`, when it ran) and udp's to the runtime.
 pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
     let names: Vec<String> = points
         .first()
         .map(|(_, rows)| rows.iter().map(|r| r.transport.clone()).collect())
         .unwrap_or_default();
+    let runtimes: Vec<&str> = ["iceoryx2", "iceoryx2-before"]
+        .into_iter()
+        .filter(|t| names.iter().any(|n| n == t))
+        .collect();
     let mut s = String::from("| n |");
     for name in &names {
         s.push_str(&format!(" {name} p50 / p99 us |"));
     }
-    s.push_str(" iceoryx2 / floor p50, p99 | udp / iceoryx2 p50 |\n|---:|");
-    for _ in &names {
-        s.push_str("---:|");
+    for t in &runtimes {
+        s.push_str(&format!(" {t} / floor p50, p99 |"));
     }
-    s.push_str("---:|---:|\n");
+    s.push_str(" udp / iceoryx2 p50 |\n|---:|");
+    s.push_str(&"---:|".repeat(names.len() + runtimes.len()));
+    s.push_str("---:|\n");
     for (n, rows) in points {
         s.push_str(&format!("| {n} |"));
         for name in &names {
@@ -270,13 +276,17 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
                 None => s.push_str(" - |"),
             }
         }
-        let iox = rows.iter().find(|r| r.transport == "iceoryx2");
+        for t in &runtimes {
+            let to_floor = rows
+                .iter()
+                .find(|r| r.transport == *t)
+                .and_then(|r| r.ratio_to_floor);
+            s.push_str(&format!(
+                " {} |",
+                to_floor.map_or_else(|| "-".into(), |r| format!("{:.2}, {:.2}", r.p50, r.p99))
+            ));
+        }
         let udp = rows.iter().find(|r| r.transport == "udp");
-        let to_floor = iox.and_then(|r| r.ratio_to_floor);
-        s.push_str(&format!(
-            " {} |",
-            to_floor.map_or_else(|| "-".into(), |r| format!("{:.2}, {:.2}", r.p50, r.p99))
-        ));
         s.push_str(&format!(
             " {} |\n",
             fmt_ratio(udp.and_then(|r| r.ratio_to_iceoryx2).map(|r| r.p50))

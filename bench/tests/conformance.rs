@@ -22,6 +22,8 @@ fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
         runtime_poll_us: None,
         agent_exe: exe,
         runtime_dir,
+        before_dir: None,
+        pin: None,
         tick_timeout: Duration::from_secs(20),
         mode,
     }
@@ -191,4 +193,31 @@ fn every_name_is_a_transport() {
         assert_eq!(transports::by_name(name).map(|t| t.name()), Some(name));
     }
     assert!(transports::by_name("tcp").is_none());
+}
+
+#[test]
+fn pinned_runs_and_a_second_build_of_the_runtime() {
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cpus = wire::affinity::allowed_cpus().unwrap();
+    for name in transports::NAMES {
+        let t = transports::by_name(name).expect("known transport");
+        let mut s = spec(5, 30, 5, Mode::Lockstep);
+        // `--pin` (with one CPU there is nothing to spread) and `--before-dir` (the same build).
+        s.pin = (cpus.len() > 1).then(|| cpus.clone());
+        s.before_dir = Some(s.runtime_dir.clone());
+        if let Some(reason) = t.unavailable(&s) {
+            assert!(name.starts_with("iceoryx2"), "{reason}");
+            eprintln!("skipped: {reason}");
+            continue;
+        }
+        let run = t.run(&s).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(run.ticks, 30, "{name}");
+        assert_eq!(run.answers, 5 * s.total_ticks(), "{name}");
+        leaves_nothing_behind();
+    }
+    assert_eq!(
+        wire::affinity::allowed_cpus().unwrap(),
+        cpus,
+        "the plants' CPU sets are restored"
+    );
 }

@@ -17,9 +17,11 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::children::Children;
+use crate::pin;
 use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
 use crate::shm::{self, SharedMap, Wake, futex_wait, futex_wake, yield_now};
 use formation::Vector2;
+use wire::affinity::Role;
 
 /// Most agents one mapping has answer slots for.
 pub const MAX_AGENTS: usize = 1024;
@@ -85,6 +87,8 @@ impl Transport for Floor {
         } else {
             Duration::ZERO
         };
+        let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
+            .map_err(|e| RunError::io(name, "pin the plant", e))?;
         let map = SharedMap::<FloorShm>::create(shm::unique_path("floor"))
             .map_err(|e| RunError::failed(name, e))?;
         let realtime = matches!(spec.mode, protocol::Mode::Realtime { .. });
@@ -93,7 +97,7 @@ impl Transport for Floor {
         let parent = std::process::id().to_string();
         let poll_us = if self.poll { spec.poll_us } else { 0 };
         for i in 0..spec.n {
-            kids.spawn(
+            kids.spawn_on(
                 &spec.agent_exe,
                 [
                     "agent-floor".to_string(),
@@ -108,6 +112,7 @@ impl Transport for Floor {
                     "--parent".into(),
                     parent.clone(),
                 ],
+                pin::cpu(spec, Role::Agent(i)),
             )
             .map_err(|e| RunError::failed(name, e))?;
         }

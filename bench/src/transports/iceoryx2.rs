@@ -25,17 +25,30 @@ use std::time::{Duration, Instant};
 
 use formation::{Mode as RunMode, Scenario};
 use hdrhistogram::Histogram;
+use wire::affinity::Role;
 
 use crate::children::Children;
+use crate::pin;
 use crate::protocol::{
     self, Figures, Mode, Percentiles, RealtimeStats, Run, RunError, Spec, Transport,
 };
 
-const NAME: &str = "iceoryx2";
-
-/// The `iceoryx2` transport.
+/// The `iceoryx2` transport: the runtime's binaries of [`Spec::runtime_dir`], or (`before`)
+/// those of [`Spec::before_dir`], to compare two builds of the runtime in one invocation.
 #[derive(Debug, Clone, Copy)]
-pub struct Iceoryx2;
+pub struct Iceoryx2 {
+    pub before: bool,
+}
+
+impl Iceoryx2 {
+    fn binary(&self, spec: &Spec, name: &str) -> Option<PathBuf> {
+        if self.before {
+            spec.before_dir.as_ref().map(|d| d.join(name))
+        } else {
+            Some(spec.runtime_dir.join(name))
+        }
+    }
+}
 
 /// A temporary file, removed on drop.
 struct TempFile(PathBuf);
@@ -92,10 +105,6 @@ pub fn clean_stale_namespaces() -> usize {
         .count()
 }
 
-fn binary(spec: &Spec, name: &str) -> PathBuf {
-    spec.runtime_dir.join(name)
-}
-
 /// True if `exe --help` mentions `flag`.
 fn accepts(exe: &Path, flag: &str) -> bool {
     Process::new(exe)
@@ -107,7 +116,11 @@ fn accepts(exe: &Path, flag: &str) -> bool {
 
 impl Transport for Iceoryx2 {
     fn name(&self) -> &'static str {
-        NAME
+        if self.before {
+            "iceoryx2-before"
+        } else {
+            "iceoryx2"
+        }
     }
 
     fn carries_law(&self) -> bool {
@@ -127,7 +140,9 @@ impl Transport for Iceoryx2 {
             Mode::Realtime { .. } => &[("plant", "--cycle-log"), ("supervisor", "run")],
         };
         for (bin, flag) in needed {
-            let exe = binary(spec, bin);
+            let Some(exe) = self.binary(spec, bin) else {
+                return Some("no --before-dir given".into());
+            };
             if !exe.is_file() {
                 return Some(format!(
                     "{} not found (cargo build --release -p {bin})",
@@ -144,13 +159,13 @@ impl Transport for Iceoryx2 {
     fn run(&self, spec: &Spec) -> Result<Run, RunError> {
         if let Some(reason) = self.unavailable(spec) {
             return Err(RunError::Unavailable {
-                transport: NAME,
+                transport: self.name(),
                 reason,
             });
         }
         match spec.mode {
-            Mode::Lockstep => lockstep(spec),
-            Mode::Realtime { .. } => realtime(spec),
+            Mode::Lockstep => lockstep(self, spec),
+            Mode::Realtime { .. } => realtime(self, spec),
         }
     }
 }
@@ -180,13 +195,15 @@ struct Growth {
     cpu: Duration,
 }
 
-fn lockstep(spec: &Spec) -> Result<Run, RunError> {
-    let fail = |e: anyhow::Error| RunError::failed(NAME, e);
+fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
+    let name = t.name();
+    let bin = |b: &str| t.binary(spec, b).unwrap_or_default();
+    let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
     let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
-        .map_err(|e| RunError::io(NAME, "write the scenario", e))?;
+        .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
     let poll: Vec<String> = spec
         .runtime_poll_us
@@ -194,6 +211,11 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
         .unwrap_or_default();
     let scenario_arg = scenario_file.0.display().to_string();
 
+    // The services exist before any process opens them (as `supervisor run` does): n agents
+    // creating them at once can fail (iceoryx2's `SystemInFlux`).
+    let bus = wire::Bus::open(&ns, "bench", wire::Limits::for_n(spec.n))
+        .and_then(|bus| Ok((bus.create_all()?, bus)))
+        .map_err(|e| fail(e.into()))?;
     let mut kids = Children::with_death_signal(libc::SIGTERM);
     let started = (|| -> Result<(), RunError> {
         let mut plant_args = vec![
@@ -205,7 +227,7 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
             log.0.display().to_string(),
         ];
         plant_args.extend(poll.iter().cloned());
-        kids.spawn(&binary(spec, "plant"), plant_args)
+        kids.spawn_on(&bin("plant"), plant_args, pin::cpu(spec, Role::Plant))
             .map_err(|e| fail(e.into()))?;
         for i in 0..spec.n {
             let mut args = vec![
@@ -217,18 +239,19 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
                 scenario_arg.clone(),
             ];
             args.extend(poll.iter().cloned());
-            kids.spawn(&binary(spec, "agent"), args)
+            kids.spawn_on(&bin("agent"), args, pin::cpu(spec, Role::Agent(i)))
                 .map_err(|e| fail(e.into()))?;
         }
         Ok(())
     })();
-    let outcome = started.and_then(|()| watch(spec, &mut kids, &log.0));
+    let outcome = started.and_then(|()| watch(name, spec, &mut kids, &log.0));
     // Every process is reaped (agents exit on the plant's final state) before the namespace
     // is cleaned, whatever happened.
     if outcome.is_err() {
         kids.terminate();
     }
     let reaped = kids.wait_all(Duration::from_secs(10));
+    drop(bus);
     let cleaned = ns.cleanup();
     let (growth, status) = outcome?;
     reaped.map_err(|e| fail(e.into()))?;
@@ -238,7 +261,7 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
     }
 
     let text =
-        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(NAME, "read the cycle log", e))?;
+        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(name, "read the cycle log", e))?;
     let (cycle, degraded, lines) = parse_log(&text, spec.warmup);
     if lines != spec.total_ticks() {
         return Err(fail(anyhow::anyhow!(
@@ -248,7 +271,7 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
     }
     if let Some(tick) = degraded.first() {
         return Err(RunError::TickTimeout {
-            transport: NAME,
+            transport: name,
             tick: *tick,
             got: 0,
             n: spec.n,
@@ -282,7 +305,12 @@ fn lockstep(spec: &Spec) -> Result<Run, RunError> {
 type Watched = ((Option<Growth>, Option<Growth>), std::process::ExitStatus);
 
 /// Waits for the plant (child 0) to exit, sampling the growth of its cycle log.
-fn watch(spec: &Spec, kids: &mut Children, log: &Path) -> Result<Watched, RunError> {
+fn watch(
+    name: &'static str,
+    spec: &Spec,
+    kids: &mut Children,
+    log: &Path,
+) -> Result<Watched, RunError> {
     let hard_deadline = Instant::now()
         + Duration::from_secs(60)
         + spec.tick_timeout
@@ -299,7 +327,7 @@ fn watch(spec: &Spec, kids: &mut Children, log: &Path) -> Result<Watched, RunErr
         }
         if Instant::now() > hard_deadline {
             return Err(RunError::failed(
-                NAME,
+                name,
                 anyhow::anyhow!("the plant did not finish in time"),
             ));
         }
@@ -349,13 +377,15 @@ fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u64) {
 }
 
 /// Realtime through `supervisor run --json --cycle-log`.
-fn realtime(spec: &Spec) -> Result<Run, RunError> {
-    let fail = |e: anyhow::Error| RunError::failed(NAME, e);
+fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
+    let name = t.name();
+    let bin = |b: &str| t.binary(spec, b).unwrap_or_default();
+    let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
     let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
-        .map_err(|e| RunError::io(NAME, "write the scenario", e))?;
+        .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
     let mut args = vec![
         "run".to_string(),
@@ -373,11 +403,16 @@ fn realtime(spec: &Spec) -> Result<Run, RunError> {
         args.extend(["--poll-us".to_string(), p.to_string()]);
     }
     let report = TempFile::new("report.json");
-    let stdout = File::create(&report.0).map_err(|e| RunError::io(NAME, "create the report", e))?;
+    let stdout = File::create(&report.0).map_err(|e| RunError::io(name, "create the report", e))?;
     let cpu0 = rusage_children();
     let started = Instant::now();
     let mut kids = Children::with_death_signal(libc::SIGTERM);
-    kids.spawn_to(&binary(spec, "supervisor"), args, stdout)
+    if spec.pin.is_some() {
+        // The supervisor passes it on to the plant and the agents (a runtime that does not
+        // know it runs unpinned).
+        kids.set_env(wire::affinity::ENV, "spread");
+    }
+    kids.spawn_to(&bin("supervisor"), args, stdout)
         .map_err(|e| fail(e.into()))?;
     let limit = Duration::from_secs(60) + spec.tick_timeout * 2 + {
         let run = match spec.mode {
@@ -420,7 +455,7 @@ fn realtime(spec: &Spec) -> Result<Run, RunError> {
         return Err(fail(anyhow::anyhow!("supervisor run failed: {status}")));
     }
     reaped.map_err(|e| fail(e.into()))?;
-    let out = std::fs::read(&report.0).map_err(|e| RunError::io(NAME, "read the report", e))?;
+    let out = std::fs::read(&report.0).map_err(|e| RunError::io(name, "read the report", e))?;
     let v: serde_json::Value = serde_json::from_slice(&out).map_err(|e| fail(e.into()))?;
     let timing = &v["timing"];
     let reported = |key: &str| -> Figures {
@@ -437,7 +472,7 @@ fn realtime(spec: &Spec) -> Result<Run, RunError> {
         }
     };
     let text =
-        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(NAME, "read the cycle log", e))?;
+        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(name, "read the cycle log", e))?;
     let (cycle, missed, lines) = parse_log(&text, spec.warmup);
     if lines != spec.total_ticks() {
         return Err(fail(anyhow::anyhow!(

@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TrySendError};
 use formation::Vector2;
 
+use crate::pin;
 use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
+use wire::affinity::Role;
 
 const NAME: &str = "threads";
 
@@ -45,6 +47,8 @@ impl Transport for Threads {
     }
 
     fn run(&self, spec: &Spec) -> Result<Run, RunError> {
+        let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
+            .map_err(|e| RunError::io(NAME, "pin the plant", e))?;
         let (formation, initial) =
             protocol::workload(spec.n).map_err(|e| RunError::failed(NAME, e))?;
         let (answer_tx, answers) = channel::bounded::<Answer>(spec.n);
@@ -54,9 +58,16 @@ impl Transport for Threads {
             let (tx, rx) = channel::bounded::<ToAgent>(1);
             let law = formation.agent_law(id);
             let answer_tx = answer_tx.clone();
+            let cpu = pin::cpu(spec, Role::Agent(id));
             let handle = std::thread::Builder::new()
                 .name(format!("agent-{id}"))
-                .spawn(move || agent(law, rx, answer_tx))
+                .spawn(move || {
+                    // A thread starts with its creator's CPU set (the pinned plant's): set its own.
+                    let own = cpu.map_or(Ok(()), wire::affinity::pin_to);
+                    if own.is_ok() {
+                        agent(law, rx, answer_tx);
+                    }
+                })
                 .map_err(|e| RunError::io(NAME, "spawn agent thread", e))?;
             agents.push(tx);
             threads.push(handle);

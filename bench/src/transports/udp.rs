@@ -10,8 +10,10 @@ use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use formation::Vector2;
+use wire::affinity::Role;
 
 use crate::children::Children;
+use crate::pin;
 use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
 use crate::shm;
 
@@ -49,6 +51,7 @@ impl Transport for Udp {
             let what = what.to_string();
             move |e| RunError::io(NAME, what, e)
         };
+        let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant)).map_err(io("pin the plant"))?;
         let socket = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).map_err(io("bind"))?;
         let port = socket.local_addr().map_err(io("local address"))?.port();
         socket
@@ -60,7 +63,7 @@ impl Transport for Udp {
         let mut kids = Children::new();
         let parent = std::process::id().to_string();
         for i in 0..spec.n {
-            kids.spawn(
+            kids.spawn_on(
                 &spec.agent_exe,
                 [
                     "agent-udp".to_string(),
@@ -73,6 +76,7 @@ impl Transport for Udp {
                     "--parent".into(),
                     parent.clone(),
                 ],
+                pin::cpu(spec, Role::Agent(i)),
             )
             .map_err(|e| RunError::failed(NAME, e))?;
         }

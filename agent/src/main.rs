@@ -19,7 +19,7 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use clap::Parser;
-use formation::{Scenario, ScenarioError, Setup};
+use formation::{Mode, Scenario, ScenarioError, Setup};
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
@@ -115,6 +115,11 @@ fn main() -> ExitCode {
     let wait = args
         .poll_us
         .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us);
+    // Realtime states come on the plant's schedule: sleep between them, wake before the next.
+    let wait = match setup.scenario.mode {
+        Mode::Realtime => wait.paced(),
+        Mode::Lockstep => wait,
+    };
     if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Agent(args.id - 1)) {
         eprintln!("agent {}: error: {e}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);

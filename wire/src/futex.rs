@@ -174,6 +174,15 @@ pub fn wake(word: &AtomicU32, count: i32) -> usize {
     usize::try_from(r).unwrap_or(0)
 }
 
+/// Sets the calling thread's timer slack to 1 ns (the least), so that timed waits end when
+/// asked rather than up to 50 us (the default slack) later.
+pub fn precise_timers() {
+    // SAFETY: PR_SET_TIMERSLACK takes a value and changes only the calling thread's slack.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
 /// Gives the core to another runnable thread, if any.
 pub fn yield_now() {
     // SAFETY: sched_yield has no preconditions.

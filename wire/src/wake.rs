@@ -22,14 +22,22 @@
 //! it anyway; [`Wait::TimedOut`] is returned only after a last check past the deadline.
 //! SIGINT/SIGTERM interrupt a blocked wait (`EINTR`, see [`crate::signals`]) and end it.
 //!
-//! The plant and agents use only [`Waiter::wait`] and [`Doorbell::ring`].
+//! [`Waiter::wait_new`] is the same wait for a check that drains everything: it skips the first
+//! check when nothing rang since its last one. With a [`WaitPolicy::paced`] policy (an agent in
+//! realtime mode, whose states come one tick period apart) it also sleeps on the word until
+//! [`WaitPolicy::lead`] before the next message is due and polls from there, instead of
+//! polling right after its answer and then sleeping through the next state's arrival.
+//!
+//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] and
+//! [`Doorbell::ring`].
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use crate::clock;
 use crate::futex::{self, MapError, SharedPage, Woke};
 use crate::namespace::Namespace;
 use crate::services::ReceiveError;
@@ -51,6 +59,11 @@ pub struct WaitPolicy {
     pub poll: Duration,
     /// Longest single blocking wait; the stop flag and the deadline are checked between them.
     pub block: Duration,
+    /// For messages that come on a schedule (realtime ticks, see [`WaitPolicy::paced`]),
+    /// [`Waiter::wait_new`] sleeps first when the next one is due more than twice this later,
+    /// and wakes this long before it is due, then polls. Zero (the default): never sleeps
+    /// first.
+    pub lead: Duration,
 }
 
 impl Default for WaitPolicy {
@@ -58,6 +71,7 @@ impl Default for WaitPolicy {
         Self {
             poll: Duration::from_micros(200),
             block: Duration::from_millis(10),
+            lead: Duration::ZERO,
         }
     }
 }
@@ -80,6 +94,21 @@ impl WaitPolicy {
         Self {
             poll: per_agent.max(Self::MIN_POLL),
             ..Self::default()
+        }
+    }
+
+    /// How long before a scheduled message a [`WaitPolicy::paced`] waiter wakes.
+    pub const PACED_LEAD: Duration = Duration::from_micros(200);
+
+    /// This policy for messages that come on a schedule, one period after the last (an agent
+    /// in realtime mode): between them the waiter sleeps, and it wakes
+    /// [`WaitPolicy::PACED_LEAD`] before the next is due (the shortest of the last 8 periods
+    /// after the last message), instead of polling right after its answer and then sleeping
+    /// through the next message's arrival (a blocked process takes 50-100 us to wake here).
+    pub fn paced(self) -> Self {
+        Self {
+            lead: Self::PACED_LEAD,
+            ..self
         }
     }
 
@@ -169,23 +198,41 @@ pub struct Waiter {
     timed_out: AtomicU64,
     /// `seq` as read before the last check of a [`Waiter::wait_new`]; [`NEVER`] before the first.
     drained: AtomicU64,
+    /// When `wait_new` last found data ([`clock::monotonic_ns`]; [`NEVER`]: not yet).
+    last_ready_ns: AtomicU64,
+    /// The last [`RECENT`] intervals between data found by `wait_new`, ns ([`NEVER`]: not yet).
+    intervals: [AtomicU64; RECENT],
+    next_interval: AtomicUsize,
 }
+
+/// Intervals remembered to anticipate the next message ([`WaitPolicy::lead`]).
+const RECENT: usize = 8;
 
 /// No value of `seq` (a u32) equals it.
 const NEVER: u64 = u64::MAX;
 
 impl Waiter {
     /// Opens the doorbell of event service `service` in `namespace`.
+    ///
+    /// With a non-zero [`WaitPolicy::lead`] this also sets the calling thread's timer slack to
+    /// 1 ns: with Linux's default of 50 us a timed sleep here ends 100 us late at the median
+    /// (measured: 97 us p50, 151 us p90 for a 1 ms futex wait; 42 us and 69-90 us with 1 ns).
     pub fn open(
         namespace: &Namespace,
         service: &str,
         policy: WaitPolicy,
     ) -> Result<Self, DoorbellError> {
+        if !policy.lead.is_zero() {
+            futex::precise_timers();
+        }
         Ok(Self {
             bell: Bell::open(namespace, service)?,
             policy,
             timed_out: AtomicU64::new(0),
             drained: AtomicU64::new(NEVER),
+            last_ready_ns: AtomicU64::new(NEVER),
+            intervals: std::array::from_fn(|_| AtomicU64::new(NEVER)),
+            next_interval: AtomicUsize::new(0),
         })
     }
 
@@ -244,10 +291,19 @@ impl Waiter {
         };
         let nothing_new = exhaustive && self.drained.load(Ordering::Relaxed) == u64::from(seen);
         if !nothing_new && let Some(v) = run_check(seen)? {
-            return Ok(Wait::Ready(v));
+            return Ok(self.record(exhaustive, Wait::Ready(v)));
         }
-        let poll_until = Instant::now() + self.policy.poll;
+        let mut poll = self.policy.poll;
+        // Anticipate: the next message is not due for a while (see `WaitPolicy::lead`).
+        if let Some(until) = self.wake_up_at(exhaustive) {
+            let until = deadline.map_or(until, |d| until.min(d));
+            if let Some(end) = self.sleep(&mut seen, Some(until), true, &mut run_check)? {
+                return Ok(self.record(exhaustive, end));
+            }
+            poll += self.policy.lead;
+        }
         // Poll: a ring moves the word; only then is the data checked again.
+        let poll_until = Instant::now() + poll;
         loop {
             if signals::stop_requested() {
                 return Ok(Wait::Stopped);
@@ -256,7 +312,7 @@ impl Waiter {
             if now != seen {
                 seen = now;
                 if let Some(v) = run_check(seen)? {
-                    return Ok(Wait::Ready(v));
+                    return Ok(self.record(exhaustive, Wait::Ready(v)));
                 }
             }
             let t = Instant::now();
@@ -269,33 +325,93 @@ impl Waiter {
             futex::yield_now();
         }
         // Block, in slices; the data is checked after each.
+        match self.sleep(&mut seen, deadline, false, &mut run_check)? {
+            Some(end) => Ok(self.record(exhaustive, end)),
+            None => Self::last_check(seq, &mut run_check),
+        }
+    }
+
+    /// Sleeps on the doorbell in slices of at most [`WaitPolicy::block`] until `until` (`None`:
+    /// no end), checking the data after each slice (`early`, the sleep of a
+    /// [`Waiter::wait_new`] before its message is due: only after a ring). `Some` if a check
+    /// found it or a stop came, `None` at `until`.
+    fn sleep<T>(
+        &self,
+        seen: &mut u32,
+        until: Option<Instant>,
+        early: bool,
+        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Option<Wait<T>>, WaitError> {
+        let seq = self.bell.seq();
         let sleepers = self.bell.sleepers();
         loop {
             if signals::stop_requested() {
-                return Ok(Wait::Stopped);
+                return Ok(Some(Wait::Stopped));
             }
-            let t = Instant::now();
             let mut slice = self.policy.block;
-            if let Some(d) = deadline {
-                if t >= d {
-                    return Self::last_check(seq, &mut run_check);
+            if let Some(until) = until {
+                let t = Instant::now();
+                if t >= until {
+                    return Ok(None);
                 }
-                slice = slice.min(d - t);
+                slice = slice.min(until - t);
             }
             sleepers.fetch_add(1, Ordering::SeqCst);
             let now = seq.load(Ordering::SeqCst);
-            if now == seen {
-                // Ends at a ring, a signal or the slice's end; the data is checked in every case.
-                if futex::wait(seq, seen, slice) == Woke::TimedOut {
+            if now == *seen {
+                // Ends at a ring, a signal or the slice's end; the data is checked in every case
+                // but that of an early sleep that nothing rang.
+                if futex::wait(seq, *seen, slice) == Woke::TimedOut && !early {
                     self.timed_out.fetch_add(1, Ordering::Relaxed);
                 }
             }
             sleepers.fetch_sub(1, Ordering::SeqCst);
-            seen = seq.load(Ordering::Acquire);
-            if let Some(v) = run_check(seen)? {
-                return Ok(Wait::Ready(v));
+            let now = seq.load(Ordering::Acquire);
+            if early && now == *seen {
+                continue;
+            }
+            *seen = now;
+            if let Some(v) = run_check(*seen)? {
+                return Ok(Some(Wait::Ready(v)));
             }
         }
+    }
+
+    /// When a [`Waiter::wait_new`] should stop sleeping and poll: `lead` before the next
+    /// message is due, if that is more than `2 * lead` away; else `None` (poll at once). The
+    /// next message is due the shortest of the last [`RECENT`] intervals between data found by
+    /// `wait_new` after the last one (the tick period, in realtime mode).
+    fn wake_up_at(&self, exhaustive: bool) -> Option<Instant> {
+        let lead = self.policy.lead;
+        if !exhaustive || lead.is_zero() {
+            return None;
+        }
+        let shortest = self
+            .intervals
+            .iter()
+            .map(|r| r.load(Ordering::Relaxed))
+            .min()
+            .filter(|&ns| ns != NEVER)?;
+        let due_ns = self
+            .last_ready_ns
+            .load(Ordering::Relaxed)
+            .checked_add(shortest)?;
+        let now_ns = clock::monotonic_ns();
+        let ahead = Duration::from_nanos(due_ns.checked_sub(now_ns)?);
+        (ahead > 2 * lead).then(|| Instant::now() + (ahead - lead))
+    }
+
+    /// Keeps when a [`Waiter::wait_new`] found data, and the interval since the last time.
+    fn record<T>(&self, exhaustive: bool, end: Wait<T>) -> Wait<T> {
+        if exhaustive && matches!(end, Wait::Ready(_)) {
+            let now_ns = clock::monotonic_ns();
+            let last = self.last_ready_ns.swap(now_ns, Ordering::Relaxed);
+            if last != NEVER && now_ns > last {
+                let i = self.next_interval.fetch_add(1, Ordering::Relaxed) % RECENT;
+                self.intervals[i].store(now_ns - last, Ordering::Relaxed);
+            }
+        }
+        end
     }
 
     /// The deadline passed: one last check, then [`Wait::TimedOut`].
@@ -310,8 +426,13 @@ impl Waiter {
     }
 
     /// Blocks until `deadline` or a stop request, ignoring notifications (a schedule's sleep).
-    /// Sleeps until `spin` before the deadline, then yields the core until it is reached.
+    /// Sleeps until `spin` before the deadline, then spins on the clock without yielding: the
+    /// processes that would get the core are waiting for what this one is about to publish
+    /// (with 64 polling agents, yielding made the plant's ticks up to milliseconds late). The
+    /// first call sets the thread's timer slack to 1 ns (see [`Waiter::open`]).
     pub fn sleep_until(deadline: Instant, spin: Duration) -> Wait<()> {
+        static PRECISE: std::sync::Once = std::sync::Once::new();
+        PRECISE.call_once(futex::precise_timers);
         loop {
             if signals::stop_requested() {
                 return Wait::Stopped;
@@ -324,7 +445,7 @@ impl Waiter {
             if left > spin {
                 std::thread::sleep((left - spin).min(Duration::from_millis(10)));
             } else {
-                futex::yield_now();
+                std::hint::spin_loop();
             }
         }
     }
@@ -405,6 +526,7 @@ mod tests {
         let policy = WaitPolicy {
             poll: Duration::ZERO,
             block: Duration::from_secs(30),
+            lead: Duration::ZERO,
         };
         let waiter = Waiter::open(&ns, "svc", policy).unwrap();
         let flag = Arc::new(AtomicBool::new(false));
@@ -426,6 +548,48 @@ mod tests {
         ringer.join().unwrap();
         assert_eq!(got, Wait::Ready(()));
         assert_eq!(waiter.timed_out_slices(), 0, "the ring ended the wait");
+    }
+
+    #[test]
+    fn a_paced_waiter_sleeps_between_messages_and_still_wakes_at_every_ring() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let policy = WaitPolicy {
+            poll: Duration::ZERO,
+            block: Duration::from_secs(30),
+            lead: Duration::from_millis(1),
+        };
+        assert_eq!(WaitPolicy::default().paced().lead, WaitPolicy::PACED_LEAD);
+        let waiter = Waiter::open(&ns, "svc", policy).unwrap();
+        let count = Arc::new(AtomicU32::new(0));
+        let ringer = {
+            let (ns, count) = (ns.clone(), count.clone());
+            std::thread::spawn(move || {
+                let bell = Doorbell::open(&ns, "svc").unwrap();
+                for i in 1..=24 {
+                    // Every 6 ms, but two messages come early (while the waiter sleeps).
+                    let gap = if i == 14 || i == 20 { 1 } else { 6 };
+                    std::thread::sleep(Duration::from_millis(gap));
+                    count.store(i, Ordering::SeqCst);
+                    bell.ring().unwrap();
+                }
+            })
+        };
+        let mut seen = 0;
+        while seen < 24 {
+            let got = waiter
+                .wait_new(None, || {
+                    let c = count.load(Ordering::SeqCst);
+                    Ok((c > seen).then_some(c))
+                })
+                .unwrap();
+            let Wait::Ready(c) = got else {
+                panic!("{got:?}")
+            };
+            seen = c;
+        }
+        ringer.join().unwrap();
+        assert_eq!(waiter.timed_out_slices(), 0, "every ring ended a sleep");
     }
 
     #[test]

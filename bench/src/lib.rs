@@ -8,6 +8,7 @@
 //! results into tables, JSON and SVG.
 
 pub mod children;
+pub mod costs;
 pub mod pin;
 pub mod plot;
 pub mod protocol;

@@ -43,6 +43,8 @@ enum Cmd {
     Scale(ScaleArgs),
     /// Realtime mode (fixed tick rate): period jitter, command age, deadline misses.
     Realtime(RealtimeArgs),
+    /// What each step of the runtime's tick costs by itself (one process, warm caches).
+    Costs(CostsArgs),
     /// A floor agent process (started by the bench itself).
     #[command(hide = true)]
     AgentFloor {
@@ -156,6 +158,19 @@ struct RealtimeArgs {
     common: Common,
 }
 
+#[derive(Debug, Clone, Args)]
+struct CostsArgs {
+    /// Numbers of agents, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "8,64")]
+    agents: Vec<usize>,
+    /// Repetitions of each step.
+    #[arg(long, default_value_t = 20_000)]
+    reps: usize,
+    /// Print one JSON object on stdout instead of the markdown tables.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Bad user input: exit code 2 with one line.
 #[derive(Debug)]
 struct Usage(String);
@@ -170,6 +185,7 @@ impl std::error::Error for Usage {}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    wire::init_logging();
     let result = match cli.command {
         Cmd::AgentFloor {
             shm,
@@ -193,6 +209,7 @@ fn main() -> ExitCode {
         Cmd::Latency(a) => latency(&a),
         Cmd::Scale(a) => scale(&a),
         Cmd::Realtime(a) => realtime(&a),
+        Cmd::Costs(a) => costs(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -550,4 +567,40 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         print!("{}", report::realtime_table(&points));
     }
     failures(&all)
+}
+
+fn costs(a: &CostsArgs) -> anyhow::Result<()> {
+    for &n in &a.agents {
+        check_n(n)?;
+    }
+    if a.agents.is_empty() {
+        return Err(usage("--agents: name at least one n"));
+    }
+    if a.reps < 100 {
+        return Err(usage("--reps must be at least 100"));
+    }
+    let mut machine = Machine::probe();
+    let mut all = Vec::new();
+    for &n in &a.agents {
+        all.push((n, bench::costs::measure(n, a.reps)?));
+    }
+    machine.finish();
+    if a.json {
+        let v = json!({
+            "command": command_line(),
+            "kind": "costs",
+            "machine": machine,
+            "reps": a.reps,
+            "points": all.iter().map(|(n, c)| json!({"n": n, "steps": c})).collect::<Vec<_>>(),
+        });
+        println!("{v}");
+    } else {
+        println!("## Cost of each step, one process, warm caches\n");
+        println!("`{}`\n", command_line());
+        println!("Machine: {}\n", machine.line());
+        for (n, c) in &all {
+            println!("{}", bench::costs::table(*n, c));
+        }
+    }
+    Ok(())
 }

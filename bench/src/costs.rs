@@ -1,0 +1,231 @@
+//! `bench costs`: what each step of the runtime's tick costs by itself, in one process with
+//! warm caches. A lower bound: in a run every process finds its caches and TLB cold after each
+//! context switch. The ports are the runtime's own ([`wire::Bus`]), with `n` agent-side ports.
+
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use serde::Serialize;
+use wire::services::StateSubscriber;
+use wire::{Bus, Command, Limits, Namespace, StateHeader};
+
+/// One measured step.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cost {
+    pub step: &'static str,
+    /// Median over the repetitions, ns.
+    pub p50_ns: f64,
+    /// 90th percentile, ns.
+    pub p90_ns: f64,
+}
+
+/// Runs `f` `reps` times after 100 warm-up runs; `f` returns the nanoseconds of the part it
+/// measures. Returns the median and the 90th percentile.
+fn time(reps: usize, mut f: impl FnMut() -> Result<u64>) -> Result<(f64, f64)> {
+    for _ in 0..100 {
+        f()?;
+    }
+    let mut v = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        v.push(f()? as f64);
+    }
+    v.sort_by(f64::total_cmp);
+    Ok((v[v.len() / 2], v[v.len() * 9 / 10]))
+}
+
+fn since(t: Instant) -> u64 {
+    u64::try_from(t.elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Removes the namespace's files also when a step fails half-way.
+struct Clean(Namespace);
+
+impl Drop for Clean {
+    fn drop(&mut self) {
+        self.0.cleanup().ok();
+    }
+}
+
+fn drain(subs: &[StateSubscriber]) -> Result<()> {
+    for s in subs {
+        while s
+            .receive()
+            .map_err(|e| anyhow!("receive: {e:?}"))?
+            .is_some()
+        {}
+    }
+    Ok(())
+}
+
+/// Measures the steps for `n` agents (`n >= 1`), `reps` repetitions each.
+pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
+    anyhow::ensure!(n >= 1 && reps >= 10, "n >= 1 and reps >= 10");
+    let ns = Namespace::unique();
+    let clean = Clean(ns.clone());
+    let mut out = Vec::new();
+    {
+        let bus = Bus::open(&ns, "costs", Limits::for_n(n))?;
+        let services = bus.create_all()?;
+        let state_pub = bus.state_publisher(&services.state)?;
+        let subs = (0..n)
+            .map(|_| bus.state_subscriber(&services.state))
+            .collect::<Result<Vec<_>, _>>()?;
+        let cmd_pubs = (0..n)
+            .map(|_| bus.command_publisher(&services.commands))
+            .collect::<Result<Vec<_>, _>>()?;
+        let cmd_sub = bus.command_subscriber(&services.commands)?;
+        let bell = bus.doorbell(&services.state_ready)?;
+        let p: Vec<f64> = (0..2 * n).map(|i| i as f64).collect();
+        let cmd = Command::default();
+        let mut push = |step: &'static str, (p50_ns, p90_ns): (f64, f64)| {
+            out.push(Cost {
+                step,
+                p50_ns,
+                p90_ns,
+            })
+        };
+        let publish = || -> Result<u64> {
+            let t = Instant::now();
+            let mut s = state_pub
+                .loan_slice_uninit(2 * n)
+                .map_err(|e| anyhow!("loan: {e:?}"))?;
+            *s.user_header_mut() = StateHeader::default();
+            s.write_from_slice(&p)
+                .send()
+                .map_err(|e| anyhow!("send: {e:?}"))?;
+            Ok(since(t))
+        };
+
+        push(
+            "plant: loan, write and send the state (n readers)",
+            time(reps, || {
+                let ns = publish()?;
+                drain(&subs)?;
+                Ok(ns)
+            })?,
+        );
+        push(
+            "agent: receive the state (a sample is there)",
+            time(reps, || {
+                publish()?;
+                drain(&subs[1..])?;
+                let t = Instant::now();
+                let got = subs[0].receive().map_err(|e| anyhow!("receive: {e:?}"))?;
+                anyhow::ensure!(got.is_some(), "no state");
+                drop(got);
+                Ok(since(t))
+            })?,
+        );
+        push(
+            "agent: receive, nothing there",
+            time(reps, || {
+                let t = Instant::now();
+                let got = subs[0].receive().map_err(|e| anyhow!("receive: {e:?}"))?;
+                anyhow::ensure!(got.is_none(), "unexpected state");
+                Ok(since(t))
+            })?,
+        );
+        push(
+            "agent: loan, write and send a command",
+            time(reps, || {
+                let t = Instant::now();
+                let s = cmd_pubs[0]
+                    .loan_uninit()
+                    .map_err(|e| anyhow!("loan: {e:?}"))?;
+                s.write_payload(cmd)
+                    .send()
+                    .map_err(|e| anyhow!("send: {e:?}"))?;
+                let ns = since(t);
+                while cmd_sub
+                    .receive()
+                    .map_err(|e| anyhow!("receive: {e:?}"))?
+                    .is_some()
+                {}
+                Ok(ns)
+            })?,
+        );
+        push(
+            "agent: ring the doorbell (nobody sleeps)",
+            time(reps, || {
+                let t = Instant::now();
+                bell.ring().map_err(|e| anyhow!("ring: {e}"))?;
+                Ok(since(t))
+            })?,
+        );
+        push(
+            "plant: receive one command of n publishers (all n queued)",
+            time(reps / n.min(reps / 10).max(1), || {
+                for p in &cmd_pubs {
+                    p.send_copy(cmd).map_err(|e| anyhow!("send: {e:?}"))?;
+                }
+                let t = Instant::now();
+                let mut got = 0u64;
+                while cmd_sub
+                    .receive()
+                    .map_err(|e| anyhow!("receive: {e:?}"))?
+                    .is_some()
+                {
+                    got += 1;
+                }
+                anyhow::ensure!(got == n as u64, "{got} of {n} commands");
+                Ok(since(t) / got)
+            })?,
+        );
+        push(
+            "plant: receive, nothing there (n publishers)",
+            time(reps, || {
+                let t = Instant::now();
+                let got = cmd_sub.receive().map_err(|e| anyhow!("receive: {e:?}"))?;
+                anyhow::ensure!(got.is_none(), "unexpected command");
+                Ok(since(t))
+            })?,
+        );
+        push(
+            "sched_yield (nothing else runnable here)",
+            time(reps, || {
+                let t = Instant::now();
+                wire::futex::yield_now();
+                Ok(since(t))
+            })?,
+        );
+        push(
+            "clock read (Instant::now)",
+            time(reps, || {
+                let t = Instant::now();
+                std::hint::black_box(Instant::now());
+                Ok(since(t))
+            })?,
+        );
+    }
+    drop(clean);
+    anyhow::ensure!(
+        ns.leftovers().is_empty(),
+        "files of namespace {ns} were left"
+    );
+    Ok(out)
+}
+
+/// The costs as a markdown table.
+pub fn table(n: usize, costs: &[Cost]) -> String {
+    let mut s = format!("| step, n = {n} | p50 ns | p90 ns |\n|---|---:|---:|\n");
+    for c in costs {
+        s.push_str(&format!(
+            "| {} | {:.0} | {:.0} |\n",
+            c.step, c.p50_ns, c.p90_ns
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_step_is_measured_and_nothing_is_left() {
+        let costs = measure(3, 200).unwrap();
+        assert_eq!(costs.len(), 9);
+        assert!(costs.iter().all(|c| c.p90_ns >= c.p50_ns));
+        assert!(table(3, &costs).lines().count() == 11);
+    }
+}

@@ -14,12 +14,10 @@
 
 mod step;
 
-use std::io::Read as _;
-use std::path::Path;
 use std::process::ExitCode;
 
 use clap::Parser;
-use formation::{Mode, Scenario, ScenarioError, Setup};
+use formation::{Mode, Scenario};
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
@@ -67,23 +65,6 @@ fn token() -> Result<u64, String> {
     }
 }
 
-/// Reads a scenario from a file or, for `-`, from stdin, and validates it.
-fn load(arg: &str) -> Result<Setup, ScenarioError> {
-    let scenario = if arg == "-" {
-        let mut text = String::new();
-        std::io::stdin()
-            .read_to_string(&mut text)
-            .map_err(|source| ScenarioError::Read {
-                path: "<stdin>".into(),
-                source,
-            })?;
-        Scenario::from_toml(&text)?
-    } else {
-        Scenario::from_file(Path::new(arg))?
-    };
-    scenario.build()
-}
-
 fn main() -> ExitCode {
     let args = Args::parse();
     // First, so that a stop request that comes early is a clean stop, not a kill.
@@ -92,7 +73,7 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     wire::init_logging();
-    let setup = match load(&args.scenario) {
+    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("agent {}: error: {e}", args.id);

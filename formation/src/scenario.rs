@@ -271,6 +271,29 @@ impl Scenario {
         })
     }
 
+    /// Reads a scenario from a file, or from standard input when `source` is `-` (how the
+    /// supervisor hands its validated scenario to the processes it starts).
+    pub fn load(source: &str) -> Result<Self, ScenarioError> {
+        if source == "-" {
+            let mut text = String::new();
+            std::io::Read::read_to_string(&mut std::io::stdin(), &mut text).map_err(|source| {
+                ScenarioError::Read {
+                    path: "<stdin>".into(),
+                    source,
+                }
+            })?;
+            Self::from_toml(&text).map_err(|e| match e {
+                ScenarioError::Parse { message, .. } => ScenarioError::Parse {
+                    path: "<stdin>".into(),
+                    message,
+                },
+                other => other,
+            })
+        } else {
+            Self::from_file(Path::new(source))
+        }
+    }
+
     /// Parses TOML text (unknown keys are refused).
     pub fn from_toml(text: &str) -> Result<Self, ScenarioError> {
         toml::from_str(text).map_err(|e| ScenarioError::Parse {

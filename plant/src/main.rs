@@ -15,12 +15,11 @@
 
 mod plant;
 
-use std::io::Read as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use formation::{Scenario, ScenarioError, Setup};
+use formation::Scenario;
 use wire::{Namespace, WaitPolicy};
 
 /// The plant process of a formation run: owns the state, publishes it every tick and integrates
@@ -68,23 +67,6 @@ struct Args {
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
-/// Reads a scenario from a file or, for `-`, from stdin, and validates it.
-fn load(arg: &str) -> Result<Setup, ScenarioError> {
-    let scenario = if arg == "-" {
-        let mut text = String::new();
-        std::io::stdin()
-            .read_to_string(&mut text)
-            .map_err(|source| ScenarioError::Read {
-                path: "<stdin>".into(),
-                source,
-            })?;
-        Scenario::from_toml(&text)?
-    } else {
-        Scenario::from_file(Path::new(arg))?
-    };
-    scenario.build()
-}
-
 fn main() -> ExitCode {
     let args = Args::parse();
     // First, so that a stop request that comes early is a clean stop, not a kill.
@@ -93,7 +75,7 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     wire::init_logging();
-    let setup = match load(&args.scenario) {
+    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("plant: error: {e}");

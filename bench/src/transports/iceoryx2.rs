@@ -302,6 +302,9 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     })
 }
 
+/// How often the bench looks at a lockstep run's cycle log.
+const WATCH_PERIOD: Duration = Duration::from_millis(20);
+
 type Watched = ((Option<Growth>, Option<Growth>), std::process::ExitStatus);
 
 /// Waits for the plant (child 0) to exit, sampling the growth of its cycle log.
@@ -352,7 +355,9 @@ fn watch(
                 last = Some(g);
             }
         }
-        std::thread::sleep(Duration::from_millis(5));
+        // Seldom: every wake-up of the bench takes a core from the run it measures (at 5 ms,
+        // reading the log and the CPU times of n + 1 processes showed in the p99 at n = 8).
+        std::thread::sleep(WATCH_PERIOD);
     }
 }
 

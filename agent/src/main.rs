@@ -28,8 +28,8 @@ use wire::{Namespace, WaitPolicy};
     long_about = None,
     after_help = "Environment:\n  FORMATION_TOKEN  The secret of this agent's incarnation (a u64), given by the \
                   supervisor.\n                   A plant run by the supervisor refuses every message \
-                  without the current token.\n  FORMATION_CPU_PIN  `spread`: pin this process to one CPU, agents spread \
-                  evenly (default `off`)."
+                  without the current token.\n  FORMATION_CPU_PIN  `spread` (default): pin this process to one CPU, the run's \
+                  processes spread evenly; `off`: let the scheduler place it."
 )]
 struct Args {
     /// This agent's label, 1-based (1..=n).
@@ -101,7 +101,8 @@ fn main() -> ExitCode {
         Mode::Realtime => wait.paced(),
         Mode::Lockstep => wait,
     };
-    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Agent(args.id - 1)) {
+    let role = wire::affinity::Role::Agent(args.id - 1);
+    if let Err(e) = wire::affinity::apply_from_env(role, &args.namespace) {
         eprintln!("agent {}: error: {e}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }

@@ -112,11 +112,12 @@ struct Common {
     /// `iceoryx2-before`, run with those binaries in the same interleaved rounds.
     #[arg(long, value_name = "DIR")]
     before_dir: Option<PathBuf>,
-    /// Pin every process of every transport to one CPU (the plant to the first CPU the bench
-    /// may use, agent i to the (i+1)-th modulo their number), as the runtime's
-    /// FORMATION_CPU_PIN=spread does. Default: the scheduler places them.
+    /// Let the scheduler place every process of every transport (the runtime's with
+    /// FORMATION_CPU_PIN=off). Default: each is pinned to one CPU, spread as the runtime
+    /// spreads its own (the plant on the first CPU the bench may use, agent i on the (i+1)-th
+    /// modulo their number).
     #[arg(long)]
-    pin: bool,
+    no_pin: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -314,16 +315,13 @@ fn base_spec(
     })
 }
 
-/// The CPUs of `--pin`: those the bench may run on.
+/// The CPUs to pin over: those the bench may run on (none with `--no-pin` or a single CPU).
 fn pin_cpus(common: &Common) -> anyhow::Result<Option<Vec<usize>>> {
-    if !common.pin {
+    if common.no_pin {
         return Ok(None);
     }
     let cpus = wire::affinity::allowed_cpus().context("cannot read the CPUs the bench may use")?;
-    if cpus.len() < 2 {
-        return Err(usage("--pin needs at least 2 CPUs"));
-    }
-    Ok(Some(cpus))
+    Ok((cpus.len() > 1).then_some(cpus))
 }
 
 fn check_common(common: &Common) -> anyhow::Result<()> {

@@ -1,7 +1,8 @@
-//! `--pin`: every transport's processes (and the `threads` transport's threads) pinned to one
-//! CPU each, spread as the runtime's `FORMATION_CPU_PIN=spread` does
-//! ([`wire::affinity::spread_cpu`]): the plant on the first CPU, agent `i` on the
-//! `(i + 1) mod m`-th. So that the runtime pinned is compared with baselines pinned alike.
+//! Placement of every transport's processes (and of the `threads` transport's threads): by
+//! default each is pinned to one CPU, spread as the runtime spreads its own processes
+//! ([`wire::affinity::spread_cpu`], offset 0: the plant on the first CPU, agent `i` on the
+//! `(i + 1) mod m`-th), so that the runtime is compared with baselines placed alike;
+//! `--no-pin` leaves every transport to the scheduler.
 
 use std::io;
 
@@ -11,7 +12,9 @@ use crate::protocol::Spec;
 
 /// The CPU `role` is pinned to in this run, if the run pins.
 pub fn cpu(spec: &Spec, role: Role) -> Option<usize> {
-    spec.pin.as_deref().and_then(|cpus| spread_cpu(role, cpus))
+    spec.pin
+        .as_deref()
+        .and_then(|cpus| spread_cpu(role, cpus, 0))
 }
 
 /// Pins the calling thread to `cpu` (if any) until dropped; then its former CPU set is back.

@@ -29,8 +29,8 @@ use wire::{Namespace, WaitPolicy};
     version,
     about,
     long_about = None,
-    after_help = "Environment:\n  FORMATION_CPU_PIN  `spread`: pin this process to the first CPU it may use, \
-                  the agents to the others in turn (default `off`)."
+    after_help = "Environment:\n  FORMATION_CPU_PIN  `spread` (default): pin this process to one CPU, the \
+                  agents to the others in turn; `off`: let the scheduler place it."
 )]
 struct Args {
     /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
@@ -82,7 +82,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_BAD_INPUT);
         }
     };
-    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Plant) {
+    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Plant, &args.namespace) {
         eprintln!("plant: error: {e}");
         return ExitCode::from(EXIT_BAD_INPUT);
     }

@@ -1,21 +1,26 @@
-//! Optional CPU placement of the runtime's processes (`FORMATION_CPU_PIN`).
+//! CPU placement of the runtime's processes (`FORMATION_CPU_PIN`).
 //!
 //! All `n + 1` processes of a lockstep run poll (yielding the core) while they wait, so each
-//! CPU round-robins the processes that the scheduler put on it, and the cycle lasts about one
-//! round of the plant's CPU. Linux places these always-runnable processes unevenly and keeps
-//! them there (on 2 CPUs, 9 processes were split 6 / 3 as often as 5 / 4), so the cycle differs
-//! from run to run by up to a third. `FORMATION_CPU_PIN=spread` pins every process to one CPU
-//! of the set it may run on (`sched_getaffinity`, so `taskset` still chooses the set): the
-//! plant to the first, agent `i` (0-based) to the `(i + 1) mod m`-th of the `m` CPUs. Agents
-//! are then split evenly and the plant shares its CPU with at most as many agents as any other
-//! CPU has.
+//! CPU round-robins the processes that the scheduler put on it, and a cycle lasts about one
+//! round of the plant's CPU. Left to itself, Linux puts these processes on the CPUs unevenly
+//! and keeps them there: agents woken by the plant's first state are pulled onto the plant's
+//! CPU, and always-runnable processes are not moved back. On 2 CPUs, 9 processes ran split
+//! 6 / 3 and 7 / 2 (measured with `perf sched`), and the cycle varied from run to run by a third.
 //!
-//! Pinning is off by default: pinned processes cannot move away from a CPU that something else
-//! keeps busy, and two pinned runs on one machine would share the same CPUs.
+//! So by default (`FORMATION_CPU_PIN` unset or `spread`) every process pins itself to one CPU of
+//! the set it may run on (`sched_getaffinity`, so `taskset` still chooses the set), spread
+//! evenly: with `m` CPUs and an offset `h` taken from the namespace's name (so that concurrent
+//! runs start on different CPUs), the plant takes CPU `h mod m` and agent `i` (0-based) CPU
+//! `(h + i + 1) mod m` of the set. The plant then shares its CPU with at most as many agents as
+//! any other CPU has. `FORMATION_CPU_PIN=off` leaves placement to the scheduler (pinned
+//! processes cannot move away from a CPU that something else keeps busy). If the system refuses
+//! the affinity, the process runs unpinned.
 
 use std::io;
 
 use thiserror::Error;
+
+use crate::namespace::Namespace;
 
 /// The environment variable that selects the placement.
 pub const ENV: &str = "FORMATION_CPU_PIN";
@@ -31,50 +36,60 @@ pub enum Role {
 /// What `FORMATION_CPU_PIN` asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Placement {
-    /// Leave placement to the scheduler (unset, empty or `off`).
+    /// Leave placement to the scheduler (`off`).
     Off,
-    /// One CPU per process, agents spread evenly (`spread`).
+    /// One CPU per process, agents spread evenly (`spread`, unset or empty: the default).
     Spread,
 }
 
-/// The placement could not be applied.
-#[derive(Debug, Error)]
-pub enum AffinityError {
-    #[error("{ENV} must be `off` or `spread`, got `{0}`")]
-    BadValue(String),
-    #[error("cannot read or set the CPU affinity: {0}")]
-    Os(#[from] io::Error),
-}
+/// `FORMATION_CPU_PIN` has a value that is neither `off` nor `spread`.
+#[derive(Debug, Error, PartialEq, Eq)]
+#[error("{ENV} must be `spread` (the default) or `off`, got `{0}`")]
+pub struct BadPlacement(pub String);
 
 impl Placement {
     /// The placement the environment asks for.
-    pub fn from_env() -> Result<Self, AffinityError> {
+    pub fn from_env() -> Result<Self, BadPlacement> {
         match std::env::var(ENV) {
-            Err(std::env::VarError::NotPresent) => Ok(Self::Off),
+            Err(std::env::VarError::NotPresent) => Ok(Self::Spread),
             Err(std::env::VarError::NotUnicode(v)) => {
-                Err(AffinityError::BadValue(v.to_string_lossy().into_owned()))
+                Err(BadPlacement(v.to_string_lossy().into_owned()))
             }
             Ok(v) => Self::parse(&v),
         }
     }
 
-    pub fn parse(value: &str) -> Result<Self, AffinityError> {
+    pub fn parse(value: &str) -> Result<Self, BadPlacement> {
         match value.trim() {
-            "" | "off" => Ok(Self::Off),
-            "spread" => Ok(Self::Spread),
-            other => Err(AffinityError::BadValue(other.to_string())),
+            "off" => Ok(Self::Off),
+            "" | "spread" => Ok(Self::Spread),
+            other => Err(BadPlacement(other.to_string())),
         }
     }
 }
 
-/// The CPU of `allowed` (non-empty) that [`Placement::Spread`] gives `role`.
-pub fn spread_cpu(role: Role, allowed: &[usize]) -> Option<usize> {
+/// The CPU of `allowed` that [`Placement::Spread`] gives `role` with offset `offset`.
+pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize> {
     let m = allowed.len();
+    if m == 0 {
+        return None;
+    }
     let index = match role {
-        Role::Plant => 0,
-        Role::Agent(i) => (i % m.max(1) + 1) % m.max(1),
+        Role::Plant => offset % m,
+        Role::Agent(i) => (offset % m + i % m + 1) % m,
     };
     allowed.get(index).copied()
+}
+
+/// The offset of a namespace's runs: a hash of its name (FNV-1a).
+pub fn offset_of(namespace: &Namespace) -> usize {
+    let hash = namespace
+        .name()
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+    (hash % 4096) as usize
 }
 
 /// The CPUs this process may run on, in increasing order.
@@ -93,13 +108,13 @@ pub fn allowed_cpus() -> io::Result<Vec<usize>> {
         .collect())
 }
 
-/// Pins the calling process (its current thread and the threads it starts later) to `cpu`.
+/// Pins the calling thread (and the threads it starts later) to `cpu`.
 pub fn pin_to(cpu: usize) -> io::Result<()> {
-    // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET adds one CPU below its capacity.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     if cpu >= 8 * size_of::<libc::cpu_set_t>() {
         return Err(io::Error::from(io::ErrorKind::InvalidInput));
     }
+    // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET adds one CPU below its capacity.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     // SAFETY: as above.
     unsafe { libc::CPU_SET(cpu, &mut set) };
     // SAFETY: pid 0 is the calling thread; the pointer and size describe `set`.
@@ -111,22 +126,20 @@ pub fn pin_to(cpu: usize) -> io::Result<()> {
     }
 }
 
-/// Applies what `FORMATION_CPU_PIN` asks for to the calling process, as `role`; returns the
-/// CPU it was pinned to (`None`: not pinned). Call it first thing, before threads start.
-pub fn apply_from_env(role: Role) -> Result<Option<usize>, AffinityError> {
-    match Placement::from_env()? {
-        Placement::Off => Ok(None),
-        Placement::Spread => {
-            let allowed = allowed_cpus()?;
-            match spread_cpu(role, &allowed) {
-                Some(cpu) if allowed.len() > 1 => {
-                    pin_to(cpu)?;
-                    Ok(Some(cpu))
-                }
-                _ => Ok(None),
-            }
-        }
+/// Places the calling process, as `role` of a run in `namespace`, as `FORMATION_CPU_PIN` asks;
+/// returns the CPU it was pinned to (`None`: not pinned: `off`, a single CPU, or the system
+/// refused). Call it first thing, before threads start. Only a bad value is an error.
+pub fn apply_from_env(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+    if Placement::from_env()? == Placement::Off {
+        return Ok(None);
     }
+    let Ok(allowed) = allowed_cpus() else {
+        return Ok(None);
+    };
+    if allowed.len() < 2 {
+        return Ok(None);
+    }
+    Ok(spread_cpu(role, &allowed, offset_of(namespace)).filter(|&cpu| pin_to(cpu).is_ok()))
 }
 
 #[cfg(test)]
@@ -135,36 +148,45 @@ mod tests {
 
     #[test]
     fn values_are_parsed() {
-        assert_eq!(Placement::parse("").unwrap(), Placement::Off);
+        assert_eq!(Placement::parse("").unwrap(), Placement::Spread);
         assert_eq!(Placement::parse("off").unwrap(), Placement::Off);
         assert_eq!(Placement::parse(" spread ").unwrap(), Placement::Spread);
-        assert!(matches!(
-            Placement::parse("all"),
-            Err(AffinityError::BadValue(v)) if v == "all"
-        ));
+        assert_eq!(Placement::parse("all"), Err(BadPlacement("all".into())));
     }
 
     #[test]
     fn agents_are_spread_evenly_and_the_plant_has_no_more_than_others() {
         let cpus = [0, 1];
-        let agents = |cpu: usize, n: usize| {
-            (0..n)
-                .filter(|&i| spread_cpu(Role::Agent(i), &cpus) == Some(cpu))
-                .count()
-        };
-        assert_eq!(spread_cpu(Role::Plant, &cpus), Some(0));
-        assert_eq!((agents(0, 8), agents(1, 8)), (4, 4));
-        assert_eq!((agents(0, 7), agents(1, 7)), (3, 4));
+        for offset in [0, 1, 7] {
+            let agents = |cpu: usize, n: usize| {
+                (0..n)
+                    .filter(|&i| spread_cpu(Role::Agent(i), &cpus, offset) == Some(cpu))
+                    .count()
+            };
+            let plant = spread_cpu(Role::Plant, &cpus, offset).unwrap();
+            let other = 1 - plant;
+            assert_eq!((agents(plant, 8), agents(other, 8)), (4, 4));
+            assert_eq!((agents(plant, 7), agents(other, 7)), (3, 4));
+        }
         // Enough CPUs: one each.
         let many: Vec<usize> = (4..12).collect();
         let mut used: Vec<usize> = (0..7)
-            .filter_map(|i| spread_cpu(Role::Agent(i), &many))
-            .chain(spread_cpu(Role::Plant, &many))
+            .filter_map(|i| spread_cpu(Role::Agent(i), &many, 5))
+            .chain(spread_cpu(Role::Plant, &many, 5))
             .collect();
         used.sort();
         used.dedup();
         assert_eq!(used.len(), 8);
-        assert_eq!(spread_cpu(Role::Agent(0), &[]), None);
+        assert_eq!(spread_cpu(Role::Agent(0), &[], 0), None);
+    }
+
+    #[test]
+    fn offsets_differ_between_namespaces() {
+        let offsets: std::collections::BTreeSet<usize> = ["a", "b", "run1", "run2", "p1n0t5"]
+            .iter()
+            .map(|n| offset_of(&Namespace::new(n).unwrap()) % 2)
+            .collect();
+        assert_eq!(offsets.len(), 2);
     }
 
     #[test]

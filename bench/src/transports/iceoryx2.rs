@@ -217,6 +217,8 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         .and_then(|bus| Ok((bus.create_all()?, bus)))
         .map_err(|e| fail(e.into()))?;
     let mut kids = Children::with_death_signal(libc::SIGTERM);
+    // The bench places the processes itself (pinned at spawn, or not at all).
+    kids.set_env(wire::affinity::ENV, "off");
     let started = (|| -> Result<(), RunError> {
         let mut plant_args = vec![
             "--namespace".to_string(),
@@ -412,11 +414,12 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let cpu0 = rusage_children();
     let started = Instant::now();
     let mut kids = Children::with_death_signal(libc::SIGTERM);
-    if spec.pin.is_some() {
-        // The supervisor passes it on to the plant and the agents (a runtime that does not
-        // know it runs unpinned).
-        kids.set_env(wire::affinity::ENV, "spread");
-    }
+    // The supervisor's children inherit it: pinned, they place themselves as the runtime
+    // does by default (a build of the runtime that does not pin runs unpinned).
+    kids.set_env(
+        wire::affinity::ENV,
+        if spec.pin.is_some() { "spread" } else { "off" },
+    );
     kids.spawn_to(&bin("supervisor"), args, stdout)
         .map_err(|e| fail(e.into()))?;
     let limit = Duration::from_secs(60) + spec.tick_timeout * 2 + {

@@ -12,8 +12,7 @@ use std::io;
 use std::os::fd::AsRawFd as _;
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use thiserror::Error;
 
@@ -216,56 +215,9 @@ impl<T> Drop for SharedMap<T> {
     }
 }
 
-/// How a [`futex_wait`] ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Wake {
-    /// Woken, or the word no longer held the expected value, or a signal: re-check the word.
-    Recheck,
-    /// The timeout passed (known from the call's own `ETIMEDOUT`, never from elapsed time).
-    TimedOut,
-}
-
-/// `FUTEX_WAIT` (shared, not private): sleeps while `*word == expected`, at most `timeout`.
-pub fn futex_wait(word: &AtomicU32, expected: u32, timeout: Duration) -> Wake {
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: `word` is a valid, aligned u32 for the duration of the call; the timespec lives on
-    // the stack across it.
-    let r = unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAIT,
-            expected,
-            &ts as *const libc::timespec,
-            std::ptr::null::<u32>(),
-            0u32,
-        )
-    };
-    if r == -1 && io::Error::last_os_error().raw_os_error() == Some(libc::ETIMEDOUT) {
-        Wake::TimedOut
-    } else {
-        Wake::Recheck
-    }
-}
-
-/// `FUTEX_WAKE` (shared, not private): wakes up to `count` waiters of `word`.
-pub fn futex_wake(word: &AtomicU32, count: i32) {
-    // SAFETY: `word` is a valid, aligned u32; FUTEX_WAKE only reads the address.
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAKE,
-            count,
-            std::ptr::null::<libc::timespec>(),
-            std::ptr::null::<u32>(),
-            0u32,
-        );
-    }
-}
+/// The cross-process futex calls are the runtime's own (`wire::futex`): the floor measures the
+/// same mechanism the runtime wakes its processes with.
+pub use wire::futex::{Woke as Wake, wait as futex_wait, wake as futex_wake};
 
 /// Gives the core to another runnable thread, if any.
 pub fn yield_now() {
@@ -296,6 +248,8 @@ pub fn die_with_parent(parent: u32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::atomic::AtomicU32;
+    use std::time::Duration;
 
     #[repr(C)]
     #[derive(Default)]

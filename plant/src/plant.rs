@@ -40,8 +40,10 @@ pub struct Options {
 /// Realtime: publish instants of this many recent ticks are kept to age commands.
 const PUBLISH_RING: usize = 4096;
 
-/// Realtime: the plant sleeps until this long before a tick, then yields until it is due.
-const SCHEDULE_SPIN: Duration = Duration::from_micros(100);
+/// Realtime: the plant sleeps until this long before a tick, then yields until it is due. It
+/// must wake before the agents do ([`wire::WaitPolicy::PACED_LEAD`] before the tick): a plant
+/// woken among dozens of polling agents waited up to 3 ms for the core.
+const SCHEDULE_SPIN: Duration = Duration::from_micros(300);
 
 /// While it waits for its agents before the first tick, the plant says so this often.
 const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);

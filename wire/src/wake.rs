@@ -98,13 +98,15 @@ impl WaitPolicy {
     }
 
     /// How long before a scheduled message a [`WaitPolicy::paced`] waiter wakes.
-    pub const PACED_LEAD: Duration = Duration::from_micros(200);
+    pub const PACED_LEAD: Duration = Duration::from_micros(150);
 
     /// This policy for messages that come on a schedule, one period after the last (an agent
     /// in realtime mode): between them the waiter sleeps, and it wakes
     /// [`WaitPolicy::PACED_LEAD`] before the next is due (the shortest of the last 8 periods
     /// after the last message), instead of polling right after its answer and then sleeping
     /// through the next message's arrival (a blocked process takes 50-100 us to wake here).
+    /// The lead covers the lateness of a timed wake-up here (42 us p50, 69-90 us p90 with 1 ns
+    /// timer slack); the publisher must wake before it (the plant: 300 us before its tick).
     pub fn paced(self) -> Self {
         Self {
             lead: Self::PACED_LEAD,
@@ -426,10 +428,13 @@ impl Waiter {
     }
 
     /// Blocks until `deadline` or a stop request, ignoring notifications (a schedule's sleep).
-    /// Sleeps until `spin` before the deadline, then spins on the clock without yielding: the
-    /// processes that would get the core are waiting for what this one is about to publish
-    /// (with 64 polling agents, yielding made the plant's ticks up to milliseconds late). The
+    /// Sleeps until `spin` before the deadline, then yields the core until it is reached. The
     /// first call sets the thread's timer slack to 1 ns (see [`Waiter::open`]).
+    ///
+    /// Wake up before the processes that wait for what comes at the deadline: Linux (EEVDF)
+    /// lets a process that wakes among many polling ones wait until they have had their share
+    /// (measured: a plant woken 100 us before its tick, after 64 agents had started polling,
+    /// published it 1-3.3 ms late).
     pub fn sleep_until(deadline: Instant, spin: Duration) -> Wait<()> {
         static PRECISE: std::sync::Once = std::sync::Once::new();
         PRECISE.call_once(futex::precise_timers);
@@ -445,7 +450,7 @@ impl Waiter {
             if left > spin {
                 std::thread::sleep((left - spin).min(Duration::from_millis(10)));
             } else {
-                std::hint::spin_loop();
+                futex::yield_now();
             }
         }
     }

@@ -18,6 +18,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use formation::{Mode, Scenario};
+use wire::services::INCARNATION_VAR;
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
@@ -28,7 +29,7 @@ use wire::{Namespace, WaitPolicy};
     long_about = None,
     after_help = "Environment:\n  FORMATION_TOKEN  The secret of this agent's incarnation (a u64), given by the \
                   supervisor.\n                   A plant run by the supervisor refuses every message \
-                  without the current token.\n  FORMATION_CPU_PIN  `spread` (default): pin this process to one CPU, the run's \
+                  without the current token.\n  FORMATION_INCARNATION  This agent's incarnation (a u32, default 0): which command board it writes.\n  FORMATION_CPU_PIN  `spread` (default): pin this process to one CPU, the run's \
                   processes spread evenly; `off`: let the scheduler place it."
 )]
 struct Args {
@@ -53,15 +54,15 @@ const EXIT_BAD_INPUT: u8 = 2;
 /// The environment variable that carries the incarnation's token.
 const TOKEN_VAR: &str = "FORMATION_TOKEN";
 
-/// The token from the environment: 0 when unset, an error when it is not a u64.
-fn token() -> Result<u64, String> {
-    match std::env::var(TOKEN_VAR) {
-        Err(std::env::VarError::NotPresent) => Ok(0),
-        Err(std::env::VarError::NotUnicode(_)) => Err(format!("{TOKEN_VAR} is not a number")),
+/// The number in environment variable `var`: 0 when unset, an error when it is not one.
+fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {
+    match std::env::var(var) {
+        Err(std::env::VarError::NotPresent) => Ok(T::default()),
+        Err(std::env::VarError::NotUnicode(_)) => Err(format!("{var} is not a number")),
         Ok(text) => text
             .trim()
             .parse()
-            .map_err(|_| format!("{TOKEN_VAR} must be an unsigned 64-bit number, got `{text}`")),
+            .map_err(|_| format!("{var} must be {what}, got `{text}`")),
     }
 }
 
@@ -85,8 +86,11 @@ fn main() -> ExitCode {
         eprintln!("agent: error: --id must be in 1..={n}, got {}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
-    let token = match token() {
-        Ok(t) => t,
+    let ids = from_env::<u64>(TOKEN_VAR, "an unsigned 64-bit number").and_then(|token| {
+        from_env::<u32>(INCARNATION_VAR, "an unsigned 32-bit number").map(|inc| (token, inc))
+    });
+    let (token, incarnation) = match ids {
+        Ok(ids) => ids,
         Err(e) => {
             eprintln!("agent {}: error: {e}", args.id);
             return ExitCode::from(EXIT_BAD_INPUT);
@@ -106,7 +110,7 @@ fn main() -> ExitCode {
         eprintln!("agent {}: error: {e}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
-    match step::run(&args.namespace, n, law, wait, token) {
+    match step::run(&args.namespace, n, law, wait, token, incarnation) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("agent {}: error: {e:#}", args.id);

@@ -8,10 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use formation::{AgentLaw, Vector2};
-use wire::services::{COMMANDS, CommandPublisher, STATE, StateSample, StateSubscriber};
+use wire::services::{CommandWriter, STATE, StateSample, StateSubscriber};
 use wire::{
-    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, SendError, Wait, WaitPolicy, Waiter,
-    clock,
+    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, Wait, WaitPolicy, Waiter, clock,
 };
 
 /// Until the first state arrives, a hello goes out this often.
@@ -23,7 +22,9 @@ struct Agent {
     token: u64,
     state: StateSubscriber,
     state_waiter: Waiter,
-    commands: CommandPublisher,
+    commands: CommandWriter,
+    /// Messages written so far (the next one's `seq` is one more).
+    sent: u64,
     command_bell: Doorbell,
     /// `(epoch, tick)` of the last state answered.
     last: Option<(u32, u64)>,
@@ -39,6 +40,7 @@ pub fn run(
     law: AgentLaw,
     wait: WaitPolicy,
     token: u64,
+    incarnation: u32,
 ) -> Result<()> {
     let bus = Bus::open(
         namespace,
@@ -46,14 +48,15 @@ pub fn run(
         Limits::for_n(n),
     )?;
     let state_service = bus.state_service()?;
-    let command_service = bus.command_service()?;
+    let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;
     let mut agent = Agent {
         law,
         pid: std::process::id(),
         token,
         state: bus.state_subscriber(&state_service)?,
         state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
-        commands: bus.command_publisher(&command_service)?,
+        commands,
+        sent: 0,
         command_bell: bus.doorbell(&bus.command_ready_service()?)?,
         last: None,
         epoch: 0,
@@ -105,7 +108,7 @@ impl Agent {
     }
 
     /// The per-tick step: own and neighbours' positions -> local law -> command.
-    fn answer(&self, sample: &StateSample) -> Result<()> {
+    fn answer(&mut self, sample: &StateSample) -> Result<()> {
         let header = sample.user_header();
         let p = sample.payload();
         let me = self.law.id();
@@ -148,16 +151,11 @@ impl Agent {
         }
     }
 
-    fn send(&self, mut cmd: Command) -> Result<()> {
-        let sample = self
-            .commands
-            .loan_uninit()
-            .map_err(|e| SendError::new(COMMANDS, e))?;
+    fn send(&mut self, mut cmd: Command) -> Result<()> {
+        self.sent += 1;
+        cmd.seq = self.sent;
         cmd.sent_ns = clock::monotonic_ns();
-        sample
-            .write_payload(cmd)
-            .send()
-            .map_err(|e| SendError::new(COMMANDS, e))?;
+        self.commands.write(cmd);
         self.command_bell.ring()?;
         Ok(())
     }

@@ -70,10 +70,17 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
         let subs = (0..n)
             .map(|_| bus.state_subscriber(&services.state))
             .collect::<Result<Vec<_>, _>>()?;
-        let cmd_pubs = (0..n)
-            .map(|_| bus.command_publisher(&services.commands))
+        let boards = (0..n)
+            .map(|i| bus.command_board(i, 0))
             .collect::<Result<Vec<_>, _>>()?;
-        let cmd_sub = bus.command_subscriber(&services.commands)?;
+        let writers = boards
+            .iter()
+            .map(|b| bus.command_writer(b))
+            .collect::<Result<Vec<_>, _>>()?;
+        let readers = boards
+            .iter()
+            .map(|b| bus.command_reader(b))
+            .collect::<Result<Vec<_>, _>>()?;
         let bell = bus.doorbell(&services.state_ready)?;
         let p: Vec<f64> = (0..2 * n).map(|i| i as f64).collect();
         let cmd = Command::default();
@@ -126,22 +133,11 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
             })?,
         );
         push(
-            "agent: loan, write and send a command",
+            "agent: write a command to its board",
             time(reps, || {
                 let t = Instant::now();
-                let s = cmd_pubs[0]
-                    .loan_uninit()
-                    .map_err(|e| anyhow!("loan: {e:?}"))?;
-                s.write_payload(cmd)
-                    .send()
-                    .map_err(|e| anyhow!("send: {e:?}"))?;
-                let ns = since(t);
-                while cmd_sub
-                    .receive()
-                    .map_err(|e| anyhow!("receive: {e:?}"))?
-                    .is_some()
-                {}
-                Ok(ns)
+                writers[0].write(cmd);
+                Ok(since(t))
             })?,
         );
         push(
@@ -152,32 +148,18 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
                 Ok(since(t))
             })?,
         );
+        let mut seq = 0;
         push(
-            "plant: receive one command of n publishers (all n queued)",
+            "plant: read one command (each of n boards, all written)",
             time(reps / n.min(reps / 10).max(1), || {
-                for p in &cmd_pubs {
-                    p.send_copy(cmd).map_err(|e| anyhow!("send: {e:?}"))?;
+                seq += 1;
+                for w in &writers {
+                    w.write(Command { seq, ..cmd });
                 }
                 let t = Instant::now();
-                let mut got = 0u64;
-                while cmd_sub
-                    .receive()
-                    .map_err(|e| anyhow!("receive: {e:?}"))?
-                    .is_some()
-                {
-                    got += 1;
-                }
-                anyhow::ensure!(got == n as u64, "{got} of {n} commands");
-                Ok(since(t) / got)
-            })?,
-        );
-        push(
-            "plant: receive, nothing there (n publishers)",
-            time(reps, || {
-                let t = Instant::now();
-                let got = cmd_sub.receive().map_err(|e| anyhow!("receive: {e:?}"))?;
-                anyhow::ensure!(got.is_none(), "unexpected command");
-                Ok(since(t))
+                let got = readers.iter().filter(|r| r.read().seq == seq).count();
+                anyhow::ensure!(got == n, "{got} of {n} commands");
+                Ok(since(t) / got as u64)
             })?,
         );
         push(
@@ -224,8 +206,8 @@ mod tests {
     #[test]
     fn every_step_is_measured_and_nothing_is_left() {
         let costs = measure(3, 200).unwrap();
-        assert_eq!(costs.len(), 9);
+        assert_eq!(costs.len(), 8);
         assert!(costs.iter().all(|c| c.p90_ns >= c.p50_ns));
-        assert!(table(3, &costs).lines().count() == 11);
+        assert!(table(3, &costs).lines().count() == 10);
     }
 }

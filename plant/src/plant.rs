@@ -6,6 +6,7 @@
 //! publisher that first sent that token. Started by hand (no roster), every agent is expected
 //! and every publisher is believed.
 
+use std::cell::RefCell;
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
 use std::path::PathBuf;
@@ -15,12 +16,13 @@ use anyhow::{Context as _, Result};
 use formation::{Mode, Setup};
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    COMMANDS, CommandSubscriber, RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE,
+    COMMANDS, CommandReader, RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE,
     StatePublisher, TELEMETRY, TelemetryPublisher,
 };
 use wire::{
-    AgentTelemetry, Bus, Command, CommandKind, Doorbell, Limits, Namespace, ReceiveError,
-    RecordHeader, SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter, clock,
+    AgentTelemetry, Bus, Command, CommandKind, Doorbell, Found, Limits, Namespace, OpenError,
+    ReceiveError, RecordHeader, SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter,
+    clock,
 };
 
 /// How the plant runs, beyond the scenario.
@@ -53,13 +55,47 @@ const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);
 struct Ports {
     state: StatePublisher,
     state_bell: Doorbell,
-    commands: CommandSubscriber,
+    /// The command board of each agent's current incarnation.
+    commands: RefCell<Boards>,
     command_waiter: Waiter,
     telemetry: TelemetryPublisher,
     record: Option<RecordPublisher>,
     roster: Option<RosterSubscriber>,
     // Last: the node outlives its ports.
     _bus: Bus,
+}
+
+/// The command board of each agent's current incarnation (see [`wire::services`]).
+struct Boards {
+    readers: Vec<CommandReader>,
+    incarnation: Vec<u32>,
+    /// The roster these incarnations are from.
+    roster_version: Option<u64>,
+}
+
+impl Boards {
+    /// The boards of every agent's first incarnation.
+    fn open(bus: &Bus, n: usize) -> Result<Self, OpenError> {
+        let readers = (0..n)
+            .map(|i| bus.command_reader(&bus.command_board(i, 0)?))
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            readers,
+            incarnation: vec![0; n],
+            roster_version: None,
+        })
+    }
+
+    /// Reads agent `i`'s board of `incarnation` from now on (the old one is closed).
+    fn reopen(&mut self, bus: &Bus, i: usize, incarnation: u32) -> Result<(), ReceiveError> {
+        let reader = bus
+            .command_board(i, incarnation)
+            .and_then(|board| bus.command_reader(&board))
+            .map_err(|e| ReceiveError::new(COMMANDS, e))?;
+        self.readers[i] = reader;
+        self.incarnation[i] = incarnation;
+        Ok(())
+    }
 }
 
 /// Cumulative counters, as sent in every telemetry record.
@@ -71,11 +107,10 @@ struct Totals {
     stale: u64,
 }
 
-/// The publisher that first used an incarnation's token: the only one believed for it.
+/// The incarnation of an agent that has written to the plant with its current token.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Registration {
     token: u64,
-    publisher: u128,
     incarnation: u32,
 }
 
@@ -101,6 +136,10 @@ struct Swarm {
     p: Vec<f64>,
     roster: Roster,
     registered: Vec<Option<Registration>>,
+    /// `(token, seq)` of the last message read from each agent's board.
+    read: Vec<(u64, u64)>,
+    /// When this plant started ([`clock::monotonic_ns`]).
+    started_ns: u64,
     connected: Vec<bool>,
     connected_count: usize,
     /// Whether the plant waits for the agent's command (lockstep) / counts it missing.
@@ -144,6 +183,8 @@ impl Swarm {
                 entries: vec![RosterEntry::default(); n],
             },
             registered: vec![None; n],
+            read: vec![(0, 0); n],
+            started_ns: clock::monotonic_ns(),
             connected: vec![false; n],
             connected_count: 0,
             // Without a roster every agent is expected; with one, the roster says.
@@ -244,14 +285,10 @@ impl Swarm {
         }
     }
 
-    /// Checks who sent a message: with a roster, its token must be the current incarnation's
-    /// and its publisher the one registered for it (the first to use that token).
-    fn check_sender(
-        &mut self,
-        i: usize,
-        cmd: &Command,
-        publisher: u128,
-    ) -> Result<(), RejectCause> {
+    /// Checks who sent a message found on agent `board`'s command board: with a roster, its
+    /// token must be the current incarnation's of the agent it names, and that agent must be
+    /// the board's (only agent `i`'s process can write board `i`).
+    fn check_sender(&mut self, i: usize, cmd: &Command, board: usize) -> Result<(), RejectCause> {
         if !self.roster.enforced {
             self.set_connected(i, true);
             return Ok(());
@@ -260,29 +297,25 @@ impl Swarm {
         if entry.status == RosterEntry::DOWN || cmd.token != entry.token {
             return Err(RejectCause::WrongToken);
         }
-        match self.registered[i] {
-            Some(r) if r.token == cmd.token => {
-                if r.publisher != publisher {
-                    return Err(RejectCause::WrongPublisher);
-                }
-            }
-            _ => {
-                self.registered[i] = Some(Registration {
-                    token: cmd.token,
-                    publisher,
-                    incarnation: entry.incarnation,
-                });
-                self.set_connected(i, true);
-                self.refresh_expected(i);
-            }
+        if board != i {
+            return Err(RejectCause::WrongPublisher);
+        }
+        if self.registered[i].is_none_or(|r| r.token != cmd.token) {
+            self.registered[i] = Some(Registration {
+                token: cmd.token,
+                incarnation: entry.incarnation,
+            });
+            self.set_connected(i, true);
+            self.refresh_expected(i);
         }
         Ok(())
     }
 
-    /// Takes one message from `publisher`, during tick `k` whose state was published at
-    /// `published`. A refused message is counted under its cause and never moves an agent.
-    fn handle(&mut self, cmd: &Command, publisher: u128, k: u64, published: Instant) {
-        if let Err(cause) = self.take(cmd, publisher, k, published) {
+    /// Takes one message found on agent `board`'s command board, during tick `k` whose state
+    /// was published at `published`. A refused message is counted under its cause and never
+    /// moves an agent.
+    fn handle(&mut self, cmd: &Command, board: usize, k: u64, published: Instant) {
+        if let Err(cause) = self.take(cmd, board, k, published) {
             self.reject(cause);
         }
     }
@@ -290,7 +323,7 @@ impl Swarm {
     fn take(
         &mut self,
         cmd: &Command,
-        publisher: u128,
+        board: usize,
         k: u64,
         published: Instant,
     ) -> Result<(), RejectCause> {
@@ -299,7 +332,7 @@ impl Swarm {
         if i >= self.n {
             return Err(RejectCause::UnknownAgent);
         }
-        self.check_sender(i, cmd, publisher)?;
+        self.check_sender(i, cmd, board)?;
         if kind == CommandKind::Hello {
             return Ok(());
         }
@@ -357,18 +390,43 @@ impl Swarm {
         Ok(())
     }
 
-    /// Drains the roster, then every queued message; true once every expected agent has
-    /// answered tick `k`.
+    /// Drains the roster, then reads the board of every agent that has not answered tick `k`
+    /// and takes each new message; true once every expected agent has answered.
     fn drain(&mut self, ports: &Ports, k: u64, published: Instant) -> Result<bool, ReceiveError> {
         self.drain_roster(ports.roster.as_ref())?;
-        while let Some(sample) = ports
-            .commands
-            .receive()
-            .map_err(|e| ReceiveError::new(COMMANDS, e))?
-        {
-            self.handle(sample.payload(), sample.origin().value(), k, published);
+        let mut boards = ports.commands.borrow_mut();
+        if boards.roster_version != self.roster.version {
+            // A roster names each agent's incarnation, and so the board to read.
+            for (i, entry) in self.roster.entries.iter().enumerate() {
+                if boards.incarnation[i] != entry.incarnation {
+                    boards.reopen(&ports._bus, i, entry.incarnation)?;
+                    self.read[i] = (0, 0);
+                }
+            }
+            boards.roster_version = self.roster.version;
+        }
+        for (board, reader) in boards.readers.iter().enumerate() {
+            if self.done[board] {
+                continue;
+            }
+            let cmd = reader.read();
+            if cmd.seq == 0 || (cmd.token, cmd.seq) == self.read[board] {
+                continue;
+            }
+            self.read[board] = (cmd.token, cmd.seq);
+            // A restarted plant finds its predecessor's last commands on the boards.
+            if cmd.sent_ns < self.started_ns && cmd.kind() == Some(CommandKind::Velocity) {
+                continue;
+            }
+            self.handle(&cmd, board, k, published);
         }
         Ok(self.remaining == 0)
+    }
+
+    /// How many more rings the plant awaits this tick: one per expected agent that has not
+    /// answered (a roster that changes who is expected rings too).
+    fn awaiting(&self) -> u32 {
+        u32::try_from(self.remaining).unwrap_or(u32::MAX)
     }
 
     /// Picks each agent's `u` for the step (0 where `u` gives none) and says why in `status`;
@@ -431,11 +489,10 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     let bus = Bus::open(namespace, "plant", Limits::for_n(n))?;
     let state_service = bus.state_service()?;
     let telemetry_service = bus.telemetry_service()?;
-    let command_service = bus.command_service()?;
     let ports = Ports {
         state: bus.state_publisher(&state_service)?,
         state_bell: bus.doorbell(&bus.state_ready_service()?)?,
-        commands: bus.command_subscriber(&command_service)?,
+        commands: RefCell::new(Boards::open(&bus, n)?),
         command_waiter: bus.waiter(&bus.command_ready_service()?, options.wait)?,
         telemetry: bus.telemetry_publisher(&telemetry_service)?,
         record: match options.record_every {
@@ -591,8 +648,11 @@ impl Plant {
             let deadline = published + self.agent_timeout;
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait_new(Some(deadline), || {
-                Ok(swarm.drain(ports, k, published)?.then_some(()))
+            let outcome = ports.command_waiter.wait_counted(Some(deadline), || {
+                Ok(match swarm.drain(ports, k, published)? {
+                    true => Found::Ready(()),
+                    false => Found::Awaiting(swarm.awaiting()),
+                })
             })?;
             if outcome == Wait::Stopped {
                 return Ok(k);
@@ -626,8 +686,11 @@ impl Plant {
 
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait_new(Some(next), || {
-                Ok(swarm.drain(ports, k, published)?.then_some(()))
+            let outcome = ports.command_waiter.wait_counted(Some(next), || {
+                Ok(match swarm.drain(ports, k, published)? {
+                    true => Found::Ready(()),
+                    false => Found::Awaiting(swarm.awaiting()),
+                })
             })?;
             match outcome {
                 Wait::Stopped => return Ok(k),
@@ -881,26 +944,24 @@ mod tests {
     const UP: u32 = RosterEntry::UP;
 
     #[test]
-    fn only_the_current_token_from_its_first_publisher_moves_an_agent() {
+    fn only_the_current_token_on_the_agents_own_board_moves_it() {
         let mut s = swarm("lockstep", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         s.begin_tick();
         assert_eq!(s.remaining, 3);
         let t0 = Instant::now();
-        // A hand-started agent 3 (no token) and one that stole the token from another publisher.
-        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 7, 0, t0);
+        // Agent 3 without its token, and agent 3's token on agent 2's board.
+        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0, t0);
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
-        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 8, 0, t0);
-        assert_eq!(
-            s.u_tick[2],
-            Some([0.5, 0.0]),
-            "the first publisher is registered"
-        );
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 9, 0, t0);
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 1, 0, t0);
         assert_eq!(rejected(&s, RejectCause::WrongPublisher), 1);
-        // The registered publisher again, same tick: a duplicate.
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 8, 0, t0);
+        assert_eq!(s.u_tick[2], None);
+        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 2, 0, t0);
+        assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
+        assert_eq!(s.registered[2].map(|r| r.token), Some(33));
+        // Its own board again, same tick: a duplicate.
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 2, 0, t0);
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
         assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
         assert_eq!(s.remaining, 2);
@@ -913,16 +974,16 @@ mod tests {
         s.apply_roster(&h, &e);
         s.begin_tick();
         let t0 = Instant::now();
-        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 1, 5, t0);
-        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 2, 5, t0);
-        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 3, 5, t0);
-        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 3, 5, t0);
+        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5, t0);
+        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5, t0);
+        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 2, 5, t0);
         s.handle(
             &Command {
                 epoch: 3,
                 ..velocity(2, 5, [0.1, 0.0], 33)
             },
-            3,
+            2,
             5,
             t0,
         );
@@ -932,7 +993,7 @@ mod tests {
                 kind: 9,
                 ..velocity(2, 5, [0.1, 0.0], 33)
             },
-            3,
+            2,
             5,
             t0,
         );
@@ -966,7 +1027,7 @@ mod tests {
         assert_eq!(s.remaining, 2);
         let t0 = Instant::now();
         // The dead incarnation's last command is refused.
-        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 2, 0, t0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0, t0);
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
         // Restarted: a new token, starting; not waited for until it says hello.
         let (h, e) = roster(
@@ -980,13 +1041,13 @@ mod tests {
                 kind: Command::HELLO,
                 ..velocity(1, 0, [0.0; 2], 44)
             },
-            5,
+            1,
             0,
             t0,
         );
         assert_eq!(s.remaining, 3);
         assert_eq!(s.registered[1].map(|r| r.incarnation), Some(1));
-        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 5, 0, t0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 1, 0, t0);
         assert_eq!(s.remaining, 2);
         assert_eq!(s.u_tick[1], Some([0.1, 0.0]));
         // An older roster is ignored.
@@ -1006,7 +1067,7 @@ mod tests {
         let mut s = swarm("lockstep", false);
         s.begin_tick();
         assert_eq!(s.remaining, 3);
-        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 1, 0, Instant::now());
+        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0, Instant::now());
         assert_eq!(s.u_tick[0], Some([0.1, 0.0]));
         assert_eq!(s.connected_count, 1);
     }
@@ -1018,14 +1079,14 @@ mod tests {
         s.apply_roster(&h, &e);
         s.begin_tick();
         let t0 = Instant::now();
-        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5, t0);
         assert_eq!(s.latest[0], Some((4, [0.1, 0.0])));
-        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5, t0);
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
-        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 1, 5, t0);
-        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 0, 5, t0);
         assert_eq!(rejected(&s, RejectCause::WrongTick), 2);
-        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 1, 5, t0);
+        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 0, 5, t0);
         assert_eq!(s.u_tick[0], Some([0.3, 0.0]));
         // Down: its last command is forgotten.
         let (h, e) = roster(2, [(11, 0, RosterEntry::DOWN), (22, 0, UP), (33, 0, UP)]);

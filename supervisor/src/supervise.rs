@@ -33,8 +33,8 @@ use formation::{Mode, RestartPolicy, Setup, Vector2, analysis};
 use supervisor::trajlog::LogMeter;
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    ROSTER, RecordSubscriber, RosterPublisher, STATE, Services, StateSubscriber, TELEMETRY,
-    TelemetrySubscriber,
+    INCARNATION_VAR, ROSTER, RecordSubscriber, RosterPublisher, STATE, Services, StateSubscriber,
+    TELEMETRY, TelemetrySubscriber,
 };
 use wire::{
     AgentTelemetry, Bus, Doorbell, Limits, Namespace, ReceiveError, SendError, TelemetryHeader,
@@ -469,7 +469,10 @@ impl Supervisor<'_> {
     fn spawn_agent(&mut self, i: usize) -> Result<u32> {
         let mut args = self.common_args();
         args.extend(["--id".to_string(), (i + 1).to_string()]);
-        let env = [(TOKEN_VAR, self.agents[i].token.to_string())];
+        let env = [
+            (TOKEN_VAR, self.agents[i].token.to_string()),
+            (INCARNATION_VAR, self.agents[i].incarnation.to_string()),
+        ];
         let pid = self.children.start(
             Role::Agent(i),
             &self.binaries.agent,

@@ -1,7 +1,7 @@
 //! Supervision and fault injection with real processes and real signals: killed agents are
 //! restarted and the run still equals forward Euler once their held ticks are accounted for; a
-//! killed plant resumes at the same tick with the same state; a hung agent is replaced; a rogue
-//! agent cannot steer; a SIGKILLed supervisor leaves no process, and the next run removes its
+//! killed plant resumes at the same tick with the same state; a hung agent is replaced; a second
+//! process for an agent cannot write its board, and a rogue with its token cannot steer; a SIGKILLed supervisor leaves no process, and the next run removes its
 //! files. Fixed seeds, no wall-clock assertions: timeouts are generous and every deadline only
 //! bounds how long a test waits for something that must happen.
 
@@ -10,12 +10,13 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use e2e::{
-    Finished, KillOnPanic, Namespace, Reaper, TempDir, alive, bin_dir, children_of, leftovers,
+    Finished, KillOnPanic, Namespace, TempDir, alive, bin_dir, children_of, leftovers,
     parse_report, points, supervisor,
 };
 use formation::{Scenario, Setup, Vector2};
 use serde_json::Value;
-use wire::payload::{RejectCause, RosterEntry};
+use wire::payload::RosterEntry;
+use wire::services::CommandWriterError;
 use wire::{Bus, Limits};
 
 /// `supervisor run --json` in `namespace` with exactly `args` (no default timeouts).
@@ -344,9 +345,9 @@ fn sigint_and_wait(child: std::process::Child) -> Output {
 }
 
 #[test]
-fn a_rogue_agent_cannot_move_agent_3() {
+fn a_second_agent_3_cannot_write_agent_3s_board() {
     let ns = Namespace::unique();
-    let dir = TempDir::new("rogue");
+    let dir = TempDir::new("second");
     let scenario = dir.path().join("scenario.toml");
     std::fs::write(&scenario, "n = 6\n").unwrap();
     let args = [&["--steps", "1000000000"][..], &PATIENT[..]].concat();
@@ -357,71 +358,26 @@ fn a_rogue_agent_cannot_move_agent_3() {
         .unwrap();
     let mut guard = KillOnPanic::new(child.id(), &ns);
     wait_for_children(child.id(), 6);
-
-    let mut rogues = Reaper::default();
     {
-        // A second `agent --id 3`, started by hand in the run's namespace (it has no token).
-        rogues.0.push(
-            Command::new(bin_dir().join("agent"))
-                .args(["--namespace", ns.name(), "--id", "3", "--scenario"])
-                .arg(&scenario)
-                .env_remove("FORMATION_TOKEN")
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
-        // And a process that reads agent 3's token from the roster and sends huge commands
-        // for the tick being collected, from its own publisher.
-        let bus = Bus::open(&ns, "rogue", Limits::for_n(6)).unwrap();
-        let roster = bus
-            .roster_subscriber(&bus.roster_service().unwrap())
+        // A second `agent --id 3`, started by hand in the run's namespace: it gives up.
+        let second = Command::new(bin_dir().join("agent"))
+            .args(["--namespace", ns.name(), "--id", "3", "--scenario"])
+            .arg(&scenario)
+            .env_remove("FORMATION_TOKEN")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .output()
             .unwrap();
-        let state = bus.state_subscriber(&bus.state_service().unwrap()).unwrap();
-        let telemetry = bus
-            .telemetry_subscriber(&bus.telemetry_service().unwrap())
-            .unwrap();
-        let commands = bus
-            .command_publisher(&bus.command_service().unwrap())
-            .unwrap();
-        let bell = bus.doorbell(&bus.command_ready_service().unwrap()).unwrap();
-        let mut token = None;
-        let mut last_state = None;
-        let mut seen = [0u64; RejectCause::COUNT];
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while seen[RejectCause::WrongToken as usize] == 0
-            || seen[RejectCause::WrongPublisher as usize] == 0
-        {
-            assert!(Instant::now() < deadline, "refusals never showed: {seen:?}");
-            while let Some(s) = roster.receive().unwrap() {
-                let e: RosterEntry = s.payload()[2];
-                token = Some(e.token);
-            }
-            while let Some(s) = state.receive().unwrap() {
-                last_state = Some(*s.user_header());
-            }
-            while let Some(s) = telemetry.receive().unwrap() {
-                seen = s.user_header().rejected_by_cause;
-            }
-            if let (Some(token), Some(h)) = (token, last_state) {
-                let cmd = wire::Command {
-                    tick: h.tick,
-                    u: [1e6, -1e6],
-                    agent: 2,
-                    kind: wire::Command::VELOCITY,
-                    epoch: h.epoch,
-                    token,
-                    ..wire::Command::default()
-                };
-                commands.send_copy(cmd).unwrap();
-                bell.ring().unwrap();
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        // The rogue agent stops; the test's ports close before the run ends.
-        // SAFETY: kill has no memory effects; the pid is this test's unreaped child.
-        unsafe { libc::kill(rogues.0[0].id() as libc::pid_t, libc::SIGTERM) };
-        assert!(rogues.0[0].wait().unwrap().success());
+        assert!(!second.status.success());
+        let stderr = String::from_utf8_lossy(&second.stderr);
+        assert!(stderr.contains("has a writer already"), "{stderr}");
+        // Nor can any other process write it while agent 3 lives.
+        let bus = Bus::open(&ns, "intruder", Limits::for_n(6)).unwrap();
+        let board = bus.command_board(2, 0).unwrap();
+        assert!(matches!(
+            bus.command_writer(&board),
+            Err(CommandWriterError::Taken(_))
+        ));
     }
     let output = sigint_and_wait(child);
     guard.disarm();
@@ -429,16 +385,88 @@ fn a_rogue_agent_cannot_move_agent_3() {
     let r = &done.report;
     no_leftovers(&ns);
     assert_eq!(r["stopped"], true);
-    let f = &r["faults"];
-    assert!(f["rejected_commands"].as_u64().unwrap() > 0, "{f}");
-    assert!(f["rejected_by_cause"]["wrong_token"].as_u64().unwrap() > 0);
-    assert!(f["rejected_by_cause"]["wrong_publisher"].as_u64().unwrap() > 0);
-    assert!(events(r).is_empty(), "{f}");
-    assert_eq!(r["agents"][2]["restarts"].as_u64(), Some(0));
+    assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
+    assert!(events(r).is_empty(), "{}", r["faults"]);
     for h in held(r) {
         assert!(h.is_empty(), "nobody was held: {h:?}");
     }
-    // Agent 3 (and everyone) moved exactly as the law says, for the ticks the run did.
+    let ticks = r["ticks"].as_u64().unwrap();
+    let setup = setup_of(&["--n", "6"]);
+    let expected = setup
+        .formation
+        .euler(&setup.initial, setup.scenario.dt, ticks);
+    assert_close(&points(&r["final_positions"]), &expected);
+}
+
+#[test]
+fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
+    let ns = Namespace::unique();
+    let args = [&["--n", "6", "--steps", "1000000000"][..], &PATIENT[..]].concat();
+    let child = run_command(Some(&ns), &args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut guard = KillOnPanic::new(child.id(), &ns);
+    wait_for_children(child.id(), 6);
+    {
+        // A rogue reads agent 3's token from the roster and writes huge commands as agent 3 on
+        // the boards of agent 3's next incarnations and of agent 2's, for the current tick.
+        let bus = Bus::open(&ns, "rogue", Limits::for_n(6)).unwrap();
+        let writers: Vec<_> = [(2, 1), (2, 7), (1, 1)]
+            .into_iter()
+            .map(|(i, inc)| {
+                bus.command_writer(&bus.command_board(i, inc).unwrap())
+                    .unwrap()
+            })
+            .collect();
+        let roster = bus
+            .roster_subscriber(&bus.roster_service().unwrap())
+            .unwrap();
+        let state = bus.state_subscriber(&bus.state_service().unwrap()).unwrap();
+        let bell = bus.doorbell(&bus.command_ready_service().unwrap()).unwrap();
+        let mut token = None;
+        let mut ticks = Vec::new();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while ticks.len() < 200 {
+            assert!(Instant::now() < deadline, "the run made no progress");
+            while let Some(s) = roster.receive().unwrap() {
+                let e: &[RosterEntry] = s.payload();
+                token = Some(e[2].token);
+            }
+            while let Some(s) = state.receive().unwrap() {
+                let h = *s.user_header();
+                if let Some(token) = token {
+                    for w in &writers {
+                        w.write(wire::Command {
+                            tick: h.tick,
+                            u: [1e6, -1e6],
+                            agent: 2,
+                            kind: wire::Command::VELOCITY,
+                            epoch: h.epoch,
+                            token,
+                            seq: h.tick + 1,
+                            ..wire::Command::default()
+                        });
+                    }
+                    bell.ring().unwrap();
+                    ticks.push(h.tick);
+                }
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    let output = sigint_and_wait(child);
+    guard.disarm();
+    let done = parse_report(output);
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert_eq!(r["stopped"], true);
+    assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
+    assert!(events(r).is_empty(), "{}", r["faults"]);
+    for h in held(r) {
+        assert!(h.is_empty(), "nobody was held: {h:?}");
+    }
     let ticks = r["ticks"].as_u64().unwrap();
     let setup = setup_of(&["--n", "6"]);
     let expected = setup

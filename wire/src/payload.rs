@@ -51,7 +51,9 @@ pub enum CommandKind {
     Hello,
 }
 
-/// An agent's message to the plant.
+/// An agent's message to the plant, written to the agent's command board (see
+/// [`crate::services::command_board_name`]): the board holds the newest message only, and
+/// `seq` tells a new message from one already read.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("formation.Command")]
@@ -62,6 +64,8 @@ pub struct Command {
     pub u: [f64; 2],
     /// [`crate::clock::monotonic_ns`] when the agent sent it.
     pub sent_ns: u64,
+    /// The message's number in its incarnation, from 1 (0: the board was never written).
+    pub seq: u64,
     /// The sender, 0-based.
     pub agent: u32,
     /// [`Command::VELOCITY`] or [`Command::HELLO`].

@@ -4,11 +4,20 @@
 //! |---|---|---|---|
 //! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> agents, supervisor |
 //! | [`STATE_READY`] | event | - | plant -> agents |
-//! | [`COMMANDS`] | publish-subscribe | [`Command`] | agents -> plant |
+//! | [`command_board_name`] `(i, incarnation)` | blackboard, key 0 | [`Command`] | agent `i` -> plant |
 //! | [`COMMAND_READY`] | event | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
 //! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
+//!
+//! Each incarnation of an agent has a command board of its own: a blackboard holding its
+//! newest [`Command`], with one writer (iceoryx2 admits no second one, so a second process for
+//! the same agent cannot write it) and readers that copy the entry out of shared memory in a
+//! few nanoseconds. A board is never written by two incarnations: the entry of a writer that
+//! died stays claimed, so a restarted agent writes the board of its new incarnation (the
+//! supervisor gives it in [`INCARNATION_VAR`], the plant reads it from the roster). The plant reads the boards of the agents it waits for after the command
+//! doorbell rang once for each of them: collecting `n` commands costs `n` reads, where a
+//! shared publish-subscribe service made each `receive` scan every publisher's queue.
 //!
 //! The roster says, per agent, whether a process runs for it and the token of its current
 //! incarnation; the supervisor rings [`COMMAND_READY`] after each roster so that a waiting plant
@@ -27,7 +36,8 @@ use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
-use iceoryx2::service::port_factory::{PortFactory as _, event, publish_subscribe};
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::port_factory::{PortFactory as _, blackboard, event, publish_subscribe};
 use thiserror::Error;
 
 use crate::namespace::Namespace;
@@ -40,8 +50,21 @@ use crate::wake::{Doorbell, WaitPolicy, Waiter};
 pub const STATE: &str = "formation/state";
 /// Rung by the plant after each state sample.
 pub const STATE_READY: &str = "formation/state-ready";
-/// The agents' velocity commands (and hellos).
+/// The agents' command boards, see [`command_board_name`].
 pub const COMMANDS: &str = "formation/commands";
+
+/// The name of the command board of agent `i` (0-based) in its incarnation `incarnation`:
+/// `formation/commands/<i + 1>/<incarnation>`.
+pub fn command_board_name(i: usize, incarnation: u32) -> String {
+    format!("{COMMANDS}/{}/{incarnation}", i + 1)
+}
+
+/// The environment variable that gives an agent its incarnation (0 when unset): the board it
+/// writes.
+pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
+
+/// The key of the one entry of a command board.
+pub const COMMAND_KEY: u32 = 0;
 /// Rung by an agent after each command.
 pub const COMMAND_READY: &str = "formation/command-ready";
 /// The plant's per-tick timing record.
@@ -55,9 +78,9 @@ pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], Stat
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
 pub type StateSubscriber = Subscriber<ipc::Service, [f64], StateHeader>;
 pub type StateSample = iceoryx2::sample::Sample<ipc::Service, [f64], StateHeader>;
-pub type CommandService = publish_subscribe::PortFactory<ipc::Service, Command, ()>;
-pub type CommandPublisher = Publisher<ipc::Service, Command, ()>;
-pub type CommandSubscriber = Subscriber<ipc::Service, Command, ()>;
+pub type CommandBoard = blackboard::PortFactory<ipc::Service, u32>;
+pub type CommandEntry = iceoryx2::port::reader::EntryHandle<ipc::Service, u32, Command>;
+pub type CommandEntryMut = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, Command>;
 pub type TelemetryService =
     publish_subscribe::PortFactory<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type TelemetryPublisher = Publisher<ipc::Service, [AgentTelemetry], TelemetryHeader>;
@@ -152,6 +175,54 @@ impl OpenError {
             what: what.into(),
             detail: format!("{detail:?}"),
         }
+    }
+}
+
+/// An agent's command board could not be written.
+#[derive(Debug, Error)]
+pub enum CommandWriterError {
+    /// Another process writes, or wrote, this board: a second process for the same agent.
+    #[error("{0} has a writer already: another process of this agent runs in the namespace")]
+    Taken(String),
+    #[error(transparent)]
+    Open(#[from] OpenError),
+}
+
+/// The writing end of an agent's command board.
+pub struct CommandWriter {
+    entry: CommandEntryMut,
+    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
+}
+
+impl CommandWriter {
+    /// Replaces the board's message.
+    pub fn write(&self, cmd: Command) {
+        self.entry.update_with_copy(cmd);
+    }
+}
+
+impl std::fmt::Debug for CommandWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CommandWriter").finish_non_exhaustive()
+    }
+}
+
+/// A reading end of an agent's command board.
+pub struct CommandReader {
+    entry: CommandEntry,
+    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
+}
+
+impl CommandReader {
+    /// A copy of the board's newest message (all zero before the first, `seq` 0).
+    pub fn read(&self) -> Command {
+        *self.entry.get()
+    }
+}
+
+impl std::fmt::Debug for CommandReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CommandReader").finish_non_exhaustive()
     }
 }
 
@@ -251,21 +322,93 @@ impl Bus {
             .map_err(|e| OpenError::new(STATE, e))
     }
 
-    /// The commands service: one small sample per agent and tick.
-    pub fn command_service(&self) -> Result<CommandService, OpenError> {
+    /// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
+    /// first process that needs it).
+    pub fn command_board(&self, i: usize, incarnation: u32) -> Result<CommandBoard, OpenError> {
         let l = &self.limits;
-        self.node
-            .service_builder(&service_name(COMMANDS)?)
-            .publish_subscribe::<Command>()
-            .max_publishers(l.agent_slots + l.observer_slots)
-            .max_subscribers(l.plant_slots + l.observer_slots)
-            .max_nodes(l.max_nodes)
-            .history_size(0)
-            .subscriber_max_buffer_size(l.command_buffer)
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| OpenError::new(COMMANDS, e))
+        let name = command_board_name(i, incarnation);
+        let service = service_name(&name)?;
+        let readers = l.plant_slots + l.observer_slots;
+        // Two processes may both find it missing; the loser of the creation opens it.
+        let mut attempts = 0;
+        loop {
+            let opened = self
+                .node
+                .service_builder(&service)
+                .blackboard_opener::<u32>()
+                .max_readers(readers)
+                .max_nodes(l.max_nodes)
+                .open();
+            let error = match opened {
+                Ok(board) => return Ok(board),
+                Err(BlackboardOpenError::DoesNotExist) => {
+                    let created = self
+                        .node
+                        .service_builder(&service)
+                        .blackboard_creator::<u32>()
+                        .max_readers(readers)
+                        .max_nodes(l.max_nodes)
+                        .add_with_default::<Command>(COMMAND_KEY)
+                        .create();
+                    match created {
+                        Ok(board) => return Ok(board),
+                        Err(
+                            e @ (BlackboardCreateError::AlreadyExists
+                            | BlackboardCreateError::IsBeingCreatedByAnotherInstance),
+                        ) => format!("{e:?}"),
+                        Err(e) => return Err(OpenError::new(name, e)),
+                    }
+                }
+                Err(e @ BlackboardOpenError::HangsInCreation) => format!("{e:?}"),
+                Err(e) => return Err(OpenError::new(name, e)),
+            };
+            attempts += 1;
+            if attempts >= 100 {
+                return Err(OpenError::new(name, error));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+
+    /// The writing end of a command board: for one process only. Fails with
+    /// [`CommandWriterError::Taken`] if another process holds it or held it and died.
+    pub fn command_writer(
+        &self,
+        board: &CommandBoard,
+    ) -> Result<CommandWriter, CommandWriterError> {
+        use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
+        let name = board.name().to_string();
+        let writer = board.writer_builder().create().map_err(|e| match e {
+            WriterCreateError::ExceedsMaxSupportedWriters => {
+                CommandWriterError::Taken(name.clone())
+            }
+            e => CommandWriterError::Open(OpenError::new(name.clone(), e)),
+        })?;
+        // A writer that died keeps the entry claimed.
+        let entry = writer.entry::<Command>(&COMMAND_KEY).map_err(|e| match e {
+            EntryHandleMutError::HandleAlreadyExists => CommandWriterError::Taken(name.clone()),
+            e => CommandWriterError::Open(OpenError::new(name.clone(), e)),
+        })?;
+        Ok(CommandWriter {
+            entry,
+            _writer: writer,
+        })
+    }
+
+    /// A reading end of a command board.
+    pub fn command_reader(&self, board: &CommandBoard) -> Result<CommandReader, OpenError> {
+        let name = board.name().to_string();
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| OpenError::new(name.clone(), e))?;
+        let entry = reader
+            .entry::<Command>(&COMMAND_KEY)
+            .map_err(|e| OpenError::new(name, e))?;
+        Ok(CommandReader {
+            entry,
+            _reader: reader,
+        })
     }
 
     /// The telemetry service: one record per tick for the supervisor.
@@ -398,7 +541,6 @@ impl Bus {
         Ok(Services {
             state: self.state_service()?,
             state_ready: self.state_ready_service()?,
-            commands: self.command_service()?,
             command_ready: self.command_ready_service()?,
             telemetry: self.telemetry_service()?,
             roster: self.roster_service()?,
@@ -423,28 +565,6 @@ impl Bus {
             .history_request(1)
             .create()
             .map_err(|e| OpenError::new("a state subscriber", e))
-    }
-
-    pub fn command_publisher(
-        &self,
-        service: &CommandService,
-    ) -> Result<CommandPublisher, OpenError> {
-        service
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .create()
-            .map_err(|e| OpenError::new("a command publisher", e))
-    }
-
-    pub fn command_subscriber(
-        &self,
-        service: &CommandService,
-    ) -> Result<CommandSubscriber, OpenError> {
-        service
-            .subscriber_builder()
-            .buffer_size(self.limits.command_buffer)
-            .create()
-            .map_err(|e| OpenError::new("the command subscriber", e))
     }
 
     pub fn telemetry_publisher(
@@ -498,7 +618,6 @@ pub fn offer_roster(publisher: &RosterPublisher) -> Result<(), SendError> {
 pub struct Services {
     pub state: StateService,
     pub state_ready: EventService,
-    pub commands: CommandService,
     pub command_ready: EventService,
     pub telemetry: TelemetryService,
     pub roster: RosterService,

@@ -134,6 +134,44 @@ pub enum Wait<T> {
     Stopped,
 }
 
+/// What a check of [`Waiter::wait_counted`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Found<T> {
+    /// What the wait was for.
+    Ready(T),
+    /// Not yet: this many more rings are expected before it is (at least one is assumed).
+    Awaiting(u32),
+}
+
+impl<T> From<Option<T>> for Found<T> {
+    fn from(v: Option<T>) -> Self {
+        v.map_or(Found::Awaiting(1), Found::Ready)
+    }
+}
+
+/// When a waiting check runs again: after `awaiting` rings counted from the `seq` read before
+/// its last run.
+#[derive(Debug, Clone, Copy)]
+struct Gate {
+    checked_at: u32,
+    awaiting: u32,
+}
+
+impl Default for Gate {
+    fn default() -> Self {
+        Self {
+            checked_at: 0,
+            awaiting: 1,
+        }
+    }
+}
+
+impl Gate {
+    fn open(&self, seq: u32) -> bool {
+        seq.wrapping_sub(self.checked_at) >= self.awaiting
+    }
+}
+
 /// A wait failed.
 #[derive(Debug, Error)]
 pub enum WaitError {
@@ -255,9 +293,9 @@ impl Waiter {
     pub fn wait<T>(
         &self,
         deadline: Option<Instant>,
-        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, false, check)
+        self.wait_impl(deadline, false, || check().map(Found::from))
     }
 
     /// [`Waiter::wait`] for a `check` that takes everything available each time it runs (drains
@@ -270,7 +308,22 @@ impl Waiter {
     pub fn wait_new<T>(
         &self,
         deadline: Option<Instant>,
-        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        self.wait_impl(deadline, true, || check().map(Found::from))
+    }
+
+    /// [`Waiter::wait_new`] for a wait on several ringers: a `check` that finds too little says
+    /// how many more rings it awaits ([`Found::Awaiting`]), and runs again only once the
+    /// doorbell rang that often since it last ran, or when the polling phase ends, after a
+    /// blocking slice that nothing rang, and at the deadline.
+    ///
+    /// The plant collecting `m` commands checks once when the `m`-th ring came, instead of
+    /// after each of them (each check reads every board it still waits for).
+    pub fn wait_counted<T>(
+        &self,
+        deadline: Option<Instant>,
+        check: impl FnMut() -> Result<Found<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         self.wait_impl(deadline, true, check)
     }
@@ -279,27 +332,39 @@ impl Waiter {
         &self,
         deadline: Option<Instant>,
         exhaustive: bool,
-        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Found<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         let seq = self.bell.seq();
+        let mut gate = Gate::default();
         // `seen` is always read before the check it stands for; with `exhaustive`, the last
         // such value is kept in `drained` across waits.
         let mut seen = seq.load(Ordering::Acquire);
-        let mut run_check = |seen: u32| {
+        let mut run_check = |seen: u32, gate: &mut Gate| {
             if exhaustive {
                 self.drained.store(u64::from(seen), Ordering::Relaxed);
             }
-            check()
+            gate.checked_at = seen;
+            Ok::<_, ReceiveError>(match check()? {
+                Found::Ready(v) => Some(v),
+                Found::Awaiting(rings) => {
+                    gate.awaiting = rings.max(1);
+                    None
+                }
+            })
         };
         let nothing_new = exhaustive && self.drained.load(Ordering::Relaxed) == u64::from(seen);
-        if !nothing_new && let Some(v) = run_check(seen)? {
+        if nothing_new {
+            gate.checked_at = seen;
+        } else if let Some(v) = run_check(seen, &mut gate)? {
             return Ok(self.record(exhaustive, Wait::Ready(v)));
         }
         let mut poll = self.policy.poll;
         // Anticipate: the next message is not due for a while (see `WaitPolicy::lead`).
         if let Some(until) = self.wake_up_at(exhaustive) {
             let until = deadline.map_or(until, |d| until.min(d));
-            if let Some(end) = self.sleep(&mut seen, Some(until), true, &mut run_check)? {
+            if let Some(end) =
+                self.sleep(&mut seen, &mut gate, Some(until), true, &mut run_check)?
+            {
                 return Ok(self.record(exhaustive, end));
             }
             poll += self.policy.lead;
@@ -313,36 +378,45 @@ impl Waiter {
             let now = seq.load(Ordering::Acquire);
             if now != seen {
                 seen = now;
-                if let Some(v) = run_check(seen)? {
+                if gate.open(seen)
+                    && let Some(v) = run_check(seen, &mut gate)?
+                {
                     return Ok(self.record(exhaustive, Wait::Ready(v)));
                 }
             }
             let t = Instant::now();
             if deadline.is_some_and(|d| t >= d) {
-                return Self::last_check(seq, &mut run_check);
+                return Self::last_check(seq, &mut gate, &mut run_check);
             }
             if t >= poll_until {
                 break;
             }
             futex::yield_now();
         }
+        // Rings that did not open the gate: check once before blocking.
+        if gate.checked_at != seen
+            && let Some(v) = run_check(seen, &mut gate)?
+        {
+            return Ok(self.record(exhaustive, Wait::Ready(v)));
+        }
         // Block, in slices; the data is checked after each.
-        match self.sleep(&mut seen, deadline, false, &mut run_check)? {
+        match self.sleep(&mut seen, &mut gate, deadline, false, &mut run_check)? {
             Some(end) => Ok(self.record(exhaustive, end)),
-            None => Self::last_check(seq, &mut run_check),
+            None => Self::last_check(seq, &mut gate, &mut run_check),
         }
     }
 
     /// Sleeps on the doorbell in slices of at most [`WaitPolicy::block`] until `until` (`None`:
-    /// no end), checking the data after each slice (`early`, the sleep of a
-    /// [`Waiter::wait_new`] before its message is due: only after a ring). `Some` if a check
-    /// found it or a stop came, `None` at `until`.
+    /// no end), checking the data after each slice that a ring opening the gate or the slice's
+    /// timeout ended (`early`, the sleep of a [`Waiter::wait_new`] before its message is due:
+    /// only after a ring). `Some` if a check found it or a stop came, `None` at `until`.
     fn sleep<T>(
         &self,
         seen: &mut u32,
+        gate: &mut Gate,
         until: Option<Instant>,
         early: bool,
-        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
+        run_check: &mut impl FnMut(u32, &mut Gate) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Option<Wait<T>>, WaitError> {
         let seq = self.bell.seq();
         let sleepers = self.bell.sleepers();
@@ -360,20 +434,24 @@ impl Waiter {
             }
             sleepers.fetch_add(1, Ordering::SeqCst);
             let now = seq.load(Ordering::SeqCst);
+            let mut timed_out = false;
             if now == *seen {
-                // Ends at a ring, a signal or the slice's end; the data is checked in every case
-                // but that of an early sleep that nothing rang.
-                if futex::wait(seq, *seen, slice) == Woke::TimedOut && !early {
+                // Ends at a ring, a signal or the slice's end.
+                timed_out = futex::wait(seq, *seen, slice) == Woke::TimedOut;
+                if timed_out && !early {
                     self.timed_out.fetch_add(1, Ordering::Relaxed);
                 }
             }
             sleepers.fetch_sub(1, Ordering::SeqCst);
             let now = seq.load(Ordering::Acquire);
-            if early && now == *seen {
-                continue;
-            }
+            let rang = now != *seen;
             *seen = now;
-            if let Some(v) = run_check(*seen)? {
+            let due = if early {
+                rang
+            } else {
+                gate.open(now) || timed_out || !rang
+            };
+            if due && let Some(v) = run_check(*seen, gate)? {
                 return Ok(Some(Wait::Ready(v)));
             }
         }
@@ -419,9 +497,10 @@ impl Waiter {
     /// The deadline passed: one last check, then [`Wait::TimedOut`].
     fn last_check<T>(
         seq: &AtomicU32,
-        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
+        gate: &mut Gate,
+        run_check: &mut impl FnMut(u32, &mut Gate) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        Ok(match run_check(seq.load(Ordering::Acquire))? {
+        Ok(match run_check(seq.load(Ordering::Acquire), gate)? {
             Some(v) => Wait::Ready(v),
             None => Wait::TimedOut,
         })

@@ -15,7 +15,7 @@ impl Drop for CleanOnDrop {
 }
 
 #[test]
-fn state_and_commands_round_trip_and_nothing_is_left() {
+fn state_and_commands_go_through_and_nothing_is_left() {
     let ns = Namespace::unique();
     let _clean = CleanOnDrop(ns.clone());
     let n = 4;
@@ -65,17 +65,28 @@ fn state_and_commands_round_trip_and_nothing_is_left() {
             .unwrap();
         assert_eq!(none, Wait::TimedOut);
 
-        let cmd_pub = bus.command_publisher(&services.commands).unwrap();
-        let cmd_sub = bus.command_subscriber(&services.commands).unwrap();
+        // Agent 4's board: one writer, read by copy; the newest message only.
+        let writer = bus
+            .command_writer(&bus.command_board(3, 0).unwrap())
+            .unwrap();
+        let reader = bus
+            .command_reader(&bus.command_board(3, 0).unwrap())
+            .unwrap();
+        assert_eq!(reader.read().seq, 0, "never written");
         let c = Command {
             tick: 7,
             u: [1.0, -2.0],
             agent: 3,
+            seq: 1,
             ..Command::default()
         };
-        cmd_pub.send_copy(c).unwrap();
-        let back = cmd_sub.receive().unwrap().map(|s| *s.payload());
-        assert_eq!(back, Some(c));
+        writer.write(Command { seq: 1, ..c });
+        writer.write(Command { seq: 2, ..c });
+        assert_eq!(reader.read(), Command { seq: 2, ..c });
+        assert!(matches!(
+            bus.command_writer(&bus.command_board(3, 0).unwrap()),
+            Err(wire::services::CommandWriterError::Taken(_))
+        ));
         assert!(!ns.leftovers().is_empty());
     }
     let report = ns.cleanup().unwrap();
@@ -96,7 +107,10 @@ fn crashing_child() {
     let bus = Bus::open(&ns, "crasher", Limits::for_n(3)).unwrap();
     let services = bus.create_all().unwrap();
     let _p = bus.state_publisher(&services.state).unwrap();
-    let _s = bus.command_subscriber(&services.commands).unwrap();
+    let _s = bus.state_subscriber(&services.state).unwrap();
+    let _c = bus
+        .command_writer(&bus.command_board(0, 0).unwrap())
+        .unwrap();
     let _w = bus
         .waiter(&services.command_ready, WaitPolicy::default())
         .unwrap();
@@ -121,8 +135,15 @@ fn cleanup_removes_what_a_crashed_run_left() {
         .unwrap();
     assert!(!status.success(), "the child should have aborted");
     assert!(!ns.leftovers().is_empty(), "the crash should leave files");
-    let report = ns.cleanup().unwrap();
-    assert!(report.dead_nodes >= 1, "{report:?}");
+    {
+        // The dead writer's slot is taken until its node is cleaned; then it is free.
+        let bus = Bus::open(&ns, "heir", Limits::for_n(3)).unwrap();
+        let (_, removed) = ns.clean_dead_nodes().unwrap();
+        assert!(removed >= 1, "the crashed node is removed");
+        let board = bus.command_board(0, 0).unwrap();
+        bus.command_writer(&board).unwrap();
+    }
+    ns.cleanup().unwrap();
     assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
 }
 

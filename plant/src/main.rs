@@ -8,7 +8,7 @@
 //! Normally started by `supervisor run`, which picks the namespace, passes the scenario on stdin
 //! and gives `--roster`: the plant then obeys the supervisor's roster (who is up, with which
 //! token) and refuses every message that does not carry its agent's current token, or that
-//! comes from another publisher than the one that first used it. A plant the supervisor
+//! is found on another agent's command board. A plant the supervisor
 //! restarts gets `--epoch E --start-tick K` and the scenario with `initial` set to the last
 //! published positions, and resumes at tick K. SIGINT/SIGTERM end the run early: the plant
 //! still publishes a final state.

@@ -2,9 +2,9 @@
 //!
 //! Started by the supervisor (`--roster`), the plant obeys the supervisor's roster: it waits
 //! only for agents that are up, holds the others still (u = 0) without waiting for them, and
-//! accepts an agent's messages only with its current incarnation's token and only from the
-//! publisher that first sent that token. Started by hand (no roster), every agent is expected
-//! and every publisher is believed.
+//! accepts an agent's messages only with its current incarnation's token, read from that
+//! incarnation's command board. Started by hand (no roster), every agent is expected, every
+//! board is its agent's first incarnation's, and every message is believed.
 
 use std::cell::RefCell;
 use std::fs::File;
@@ -140,6 +140,8 @@ struct Swarm {
     read: Vec<(u64, u64)>,
     /// When this plant started ([`clock::monotonic_ns`]).
     started_ns: u64,
+    /// When the state of this tick was published ([`clock::monotonic_ns`]).
+    published_ns: u64,
     connected: Vec<bool>,
     connected_count: usize,
     /// Whether the plant waits for the agent's command (lockstep) / counts it missing.
@@ -185,6 +187,7 @@ impl Swarm {
             registered: vec![None; n],
             read: vec![(0, 0); n],
             started_ns: clock::monotonic_ns(),
+            published_ns: 0,
             connected: vec![false; n],
             connected_count: 0,
             // Without a roster every agent is expected; with one, the roster says.
@@ -311,22 +314,16 @@ impl Swarm {
         Ok(())
     }
 
-    /// Takes one message found on agent `board`'s command board, during tick `k` whose state
-    /// was published at `published`. A refused message is counted under its cause and never
+    /// Takes one message found on agent `board`'s command board, during tick `k`. A refused
+    /// message is counted under its cause and never
     /// moves an agent.
-    fn handle(&mut self, cmd: &Command, board: usize, k: u64, published: Instant) {
-        if let Err(cause) = self.take(cmd, board, k, published) {
+    fn handle(&mut self, cmd: &Command, board: usize, k: u64) {
+        if let Err(cause) = self.take(cmd, board, k) {
             self.reject(cause);
         }
     }
 
-    fn take(
-        &mut self,
-        cmd: &Command,
-        board: usize,
-        k: u64,
-        published: Instant,
-    ) -> Result<(), RejectCause> {
+    fn take(&mut self, cmd: &Command, board: usize, k: u64) -> Result<(), RejectCause> {
         let i = cmd.agent as usize;
         let kind = cmd.kind().ok_or(RejectCause::UnknownAgent)?;
         if i >= self.n {
@@ -372,8 +369,9 @@ impl Swarm {
         if current {
             self.answered(i, now);
             self.u_tick[i] = Some(cmd.u);
+            // The agent's own stamp: the plant reads a batch of boards at once.
             self.latency[i] =
-                AgentTelemetry::latency_from_ns(now.duration_since(published).as_nanos() as u64);
+                AgentTelemetry::latency_from_ns(cmd.sent_ns.saturating_sub(self.published_ns));
         }
         self.latest[i] = Some((cmd.tick, cmd.u));
         Ok(())
@@ -392,7 +390,7 @@ impl Swarm {
 
     /// Drains the roster, then reads the board of every agent that has not answered tick `k`
     /// and takes each new message; true once every expected agent has answered.
-    fn drain(&mut self, ports: &Ports, k: u64, published: Instant) -> Result<bool, ReceiveError> {
+    fn drain(&mut self, ports: &Ports, k: u64) -> Result<bool, ReceiveError> {
         self.drain_roster(ports.roster.as_ref())?;
         let mut boards = ports.commands.borrow_mut();
         if boards.roster_version != self.roster.version {
@@ -418,7 +416,7 @@ impl Swarm {
             if cmd.sent_ns < self.started_ns && cmd.kind() == Some(CommandKind::Velocity) {
                 continue;
             }
-            self.handle(&cmd, board, k, published);
+            self.handle(&cmd, board, k);
         }
         Ok(self.remaining == 0)
     }
@@ -590,7 +588,7 @@ impl Plant {
             let swarm = &mut self.swarm;
             let slice = (Instant::now() + STARTUP_HEARTBEAT).min(deadline);
             let outcome = ports.command_waiter.wait(Some(slice), || {
-                swarm.drain(ports, self.start_tick, start)?;
+                swarm.drain(ports, self.start_tick)?;
                 Ok(Self::all_connected(swarm).then_some(()))
             })?;
             match outcome {
@@ -649,7 +647,7 @@ impl Plant {
             let ports = &self.ports;
             let swarm = &mut self.swarm;
             let outcome = ports.command_waiter.wait_counted(Some(deadline), || {
-                Ok(match swarm.drain(ports, k, published)? {
+                Ok(match swarm.drain(ports, k)? {
                     true => Found::Ready(()),
                     false => Found::Awaiting(swarm.awaiting()),
                 })
@@ -687,7 +685,7 @@ impl Plant {
             let ports = &self.ports;
             let swarm = &mut self.swarm;
             let outcome = ports.command_waiter.wait_counted(Some(next), || {
-                Ok(match swarm.drain(ports, k, published)? {
+                Ok(match swarm.drain(ports, k)? {
                     true => Found::Ready(()),
                     false => Found::Awaiting(swarm.awaiting()),
                 })
@@ -702,7 +700,7 @@ impl Plant {
                 Wait::TimedOut => {}
             }
             // The tick is due: the last commands, then the step with each agent's newest one.
-            swarm.drain(ports, k, published)?;
+            swarm.drain(ports, k)?;
             let cycle = swarm.cycle_ns(published);
             if swarm.remaining > 0 {
                 swarm.totals.deadline_misses += 1;
@@ -726,6 +724,7 @@ impl Plant {
 
     /// Publishes the state of tick `k` and rings the doorbell; returns the publish instant.
     fn publish_state(&mut self, k: u64, flags: u32) -> Result<Instant> {
+        self.swarm.published_ns = clock::monotonic_ns();
         let swarm = &self.swarm;
         let mut sample = self
             .ports
@@ -736,7 +735,7 @@ impl Plant {
         *sample.user_header_mut() = StateHeader {
             tick: k,
             t: k as f64 * swarm.dt,
-            published_ns: clock::monotonic_ns(),
+            published_ns: swarm.published_ns,
             epoch: swarm.epoch,
             flags,
             n: swarm.n as u32,
@@ -950,18 +949,17 @@ mod tests {
         s.apply_roster(&h, &e);
         s.begin_tick();
         assert_eq!(s.remaining, 3);
-        let t0 = Instant::now();
         // Agent 3 without its token, and agent 3's token on agent 2's board.
-        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0, t0);
+        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0);
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 1, 0, t0);
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 1, 0);
         assert_eq!(rejected(&s, RejectCause::WrongPublisher), 1);
         assert_eq!(s.u_tick[2], None);
-        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 2, 0, t0);
+        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 2, 0);
         assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
         assert_eq!(s.registered[2].map(|r| r.token), Some(33));
         // Its own board again, same tick: a duplicate.
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 2, 0, t0);
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 2, 0);
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
         assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
         assert_eq!(s.remaining, 2);
@@ -973,11 +971,10 @@ mod tests {
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         s.begin_tick();
-        let t0 = Instant::now();
-        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5, t0);
-        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5, t0);
-        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5, t0);
-        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 2, 5, t0);
+        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5);
+        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5);
+        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5);
+        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 2, 5);
         s.handle(
             &Command {
                 epoch: 3,
@@ -985,9 +982,8 @@ mod tests {
             },
             2,
             5,
-            t0,
         );
-        s.handle(&velocity(9, 5, [0.1, 0.0], 33), 3, 5, t0);
+        s.handle(&velocity(9, 5, [0.1, 0.0], 33), 3, 5);
         s.handle(
             &Command {
                 kind: 9,
@@ -995,7 +991,6 @@ mod tests {
             },
             2,
             5,
-            t0,
         );
         assert_eq!(rejected(&s, RejectCause::NonFinite), 1);
         assert_eq!(rejected(&s, RejectCause::TooFast), 1);
@@ -1025,9 +1020,8 @@ mod tests {
         s.apply_roster(&h, &e);
         s.begin_tick();
         assert_eq!(s.remaining, 2);
-        let t0 = Instant::now();
         // The dead incarnation's last command is refused.
-        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0, t0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0);
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
         // Restarted: a new token, starting; not waited for until it says hello.
         let (h, e) = roster(
@@ -1043,11 +1037,10 @@ mod tests {
             },
             1,
             0,
-            t0,
         );
         assert_eq!(s.remaining, 3);
         assert_eq!(s.registered[1].map(|r| r.incarnation), Some(1));
-        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 1, 0, t0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 1, 0);
         assert_eq!(s.remaining, 2);
         assert_eq!(s.u_tick[1], Some([0.1, 0.0]));
         // An older roster is ignored.
@@ -1067,7 +1060,7 @@ mod tests {
         let mut s = swarm("lockstep", false);
         s.begin_tick();
         assert_eq!(s.remaining, 3);
-        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0, Instant::now());
+        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0);
         assert_eq!(s.u_tick[0], Some([0.1, 0.0]));
         assert_eq!(s.connected_count, 1);
     }
@@ -1078,15 +1071,14 @@ mod tests {
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         s.begin_tick();
-        let t0 = Instant::now();
-        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5);
         assert_eq!(s.latest[0], Some((4, [0.1, 0.0])));
-        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5);
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
-        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 0, 5, t0);
-        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 0, 5);
+        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 0, 5);
         assert_eq!(rejected(&s, RejectCause::WrongTick), 2);
-        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 0, 5, t0);
+        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 0, 5);
         assert_eq!(s.u_tick[0], Some([0.3, 0.0]));
         // Down: its last command is forgotten.
         let (h, e) = roster(2, [(11, 0, RosterEntry::DOWN), (22, 0, UP), (33, 0, UP)]);

@@ -15,8 +15,9 @@
 //!
 //! The data flow of one tick: the plant publishes the state (`2n` positions with a
 //! [`payload::StateHeader`]) and rings the state doorbell; each agent reads its own and its
-//! neighbours' positions, publishes one [`payload::Command`] and rings the command doorbell; the
-//! plant integrates and publishes one telemetry record ([`payload::TelemetryHeader`] with one
+//! neighbours' positions, writes one [`payload::Command`] to its command board (a blackboard of
+//! its own) and rings the command doorbell; once it rang for every agent the plant waits for,
+//! the plant reads their boards, integrates and publishes one telemetry record ([`payload::TelemetryHeader`] with one
 //! [`payload::AgentTelemetry`] per agent) for the supervisor. When the supervisor writes a
 //! trajectory log, the plant also publishes every K-th tick's positions and commands
 //! ([`payload::RecordHeader`]).

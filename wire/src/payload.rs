@@ -244,8 +244,8 @@ impl RecordHeader {
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("formation.AgentTelemetry")]
 pub struct AgentTelemetry {
-    /// State published -> this agent's command for the tick in, in ns (saturated), or
-    /// [`AgentTelemetry::NONE`] if it did not come in time.
+    /// State published -> this agent's command for the tick written ([`Command::sent_ns`]),
+    /// in ns (saturated), or [`AgentTelemetry::NONE`] if it did not come in time.
     pub latency_ns: u32,
     /// Velocity commands of this agent the plant has accepted so far.
     pub commands_total: u32,

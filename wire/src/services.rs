@@ -359,7 +359,11 @@ impl Bus {
                         Err(e) => return Err(OpenError::new(name, e)),
                     }
                 }
-                Err(e @ BlackboardOpenError::HangsInCreation) => format!("{e:?}"),
+                // Another process is creating it right now.
+                Err(
+                    e @ (BlackboardOpenError::HangsInCreation
+                    | BlackboardOpenError::ServiceInCorruptedState),
+                ) => format!("{e:?}"),
                 Err(e) => return Err(OpenError::new(name, e)),
             };
             attempts += 1;
@@ -541,6 +545,9 @@ impl Bus {
         Ok(Services {
             state: self.state_service()?,
             state_ready: self.state_ready_service()?,
+            command_boards: (0..self.limits.n)
+                .map(|i| self.command_board(i, 0))
+                .collect::<Result<_, _>>()?,
             command_ready: self.command_ready_service()?,
             telemetry: self.telemetry_service()?,
             roster: self.roster_service()?,
@@ -618,6 +625,8 @@ pub fn offer_roster(publisher: &RosterPublisher) -> Result<(), SendError> {
 pub struct Services {
     pub state: StateService,
     pub state_ready: EventService,
+    /// The boards of every agent's first incarnation.
+    pub command_boards: Vec<CommandBoard>,
     pub command_ready: EventService,
     pub telemetry: TelemetryService,
     pub roster: RosterService,

@@ -1,26 +1,64 @@
 //! The agent's loop: wait for a new state, answer it, repeat.
 //!
-//! [`Agent::answer`] is the per-tick step: it reads the agent's own and its neighbours'
-//! positions (nothing else) from the loaned state sample, evaluates the local law and sends the
-//! command. It allocates nothing.
+//! [`Agent::answer`] is the per-tick step: it takes the agent's own and its neighbours'
+//! positions (nothing else), read from the plant's state board, evaluates the local law and
+//! writes the command to the agent's command board. It allocates nothing.
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use formation::{AgentLaw, Vector2};
-use wire::services::{CommandWriter, STATE, StateSample, StateSubscriber};
+use wire::services::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
 use wire::{
-    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, Wait, WaitPolicy, Waiter, clock,
+    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, Wait, WaitPolicy, Waiter,
+    clock,
 };
 
 /// Until the first state arrives, a hello goes out this often.
 const HELLO_EVERY: Duration = Duration::from_millis(20);
 
+/// The agent's own position and its neighbours' (at most two on a tree of the cycle).
+type Positions = [[f64; 2]; 3];
+
+/// What the agent reads of the plant: the state board of the current plant epoch.
+struct StateView {
+    epochs: EpochReader,
+    /// The epoch of `board`, and its reader; `None` until the first check.
+    board: Option<(u32, StateBoardReader)>,
+    /// Agents whose positions are read: this agent, then its neighbours.
+    watched: Vec<usize>,
+}
+
+impl StateView {
+    /// The newest state of the current plant and the watched positions, unless it is the one
+    /// answered last.
+    fn newest_unanswered(
+        &mut self,
+        bus: &Bus,
+        last: Option<(u32, u64)>,
+        out: &mut Positions,
+    ) -> Result<Option<StateHeader>, ReceiveError> {
+        let epoch = self.epochs.read();
+        if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
+            // A new plant: its own board (the old one's writer may be dead).
+            let reader = bus
+                .state_board(epoch)
+                .and_then(|board| bus.state_board_reader(&board, &self.watched))
+                .map_err(|e| ReceiveError::new(STATE_BOARD, e))?;
+            self.board = Some((epoch, reader));
+        }
+        let Some((_, reader)) = &self.board else {
+            return Ok(None);
+        };
+        Ok(reader.read(out).filter(|h| last != Some((h.epoch, h.tick))))
+    }
+}
+
 struct Agent {
     law: AgentLaw,
     pid: u32,
     token: u64,
-    state: StateSubscriber,
+    state: StateView,
     state_waiter: Waiter,
     commands: CommandWriter,
     /// Messages written so far (the next one's `seq` is one more).
@@ -28,10 +66,8 @@ struct Agent {
     command_bell: Doorbell,
     /// `(epoch, tick)` of the last state answered.
     last: Option<(u32, u64)>,
-    /// The newest plant epoch seen: states of older (dead) plants are not answered.
-    epoch: u32,
     // Last: the node outlives its ports.
-    _bus: Bus,
+    bus: Bus,
 }
 
 pub fn run(
@@ -47,33 +83,34 @@ pub fn run(
         &format!("agent-{}", law.id() + 1),
         Limits::for_n(n),
     )?;
-    let state_service = bus.state_service()?;
     let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;
+    let watched = std::iter::once(law.id())
+        .chain(law.neighbors().iter().copied())
+        .take(3)
+        .collect();
     let mut agent = Agent {
         law,
         pid: std::process::id(),
         token,
-        state: bus.state_subscriber(&state_service)?,
+        state: StateView {
+            epochs: bus.epoch_reader(&bus.epoch_board()?)?,
+            board: None,
+            watched,
+        },
         state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
         commands,
         sent: 0,
         command_bell: bus.doorbell(&bus.command_ready_service()?)?,
         last: None,
-        epoch: 0,
-        _bus: bus,
+        bus,
     };
     agent.run()
-}
-
-/// Position of agent `j` (0-based) in a state payload, if the payload has it.
-fn position(p: &[f64], j: usize) -> Option<Vector2<f64>> {
-    let xy = p.get(2 * j..2 * j + 2)?;
-    Some(Vector2::new(xy[0], xy[1]))
 }
 
 impl Agent {
     fn run(&mut self) -> Result<()> {
         let mut connected = false;
+        let mut positions: Positions = [[0.0; 2]; 3];
         loop {
             let deadline = if connected {
                 None
@@ -84,52 +121,32 @@ impl Agent {
                 })?;
                 Some(Instant::now() + HELLO_EVERY)
             };
-            let state = &self.state;
-            let last = self.last;
-            let epoch = self.epoch;
-            let outcome = self
-                .state_waiter
-                .wait_new(deadline, || newest_unanswered(state, last, epoch))?;
+            let (state, bus, last) = (&mut self.state, &self.bus, self.last);
+            let outcome = self.state_waiter.wait_new(deadline, || {
+                state.newest_unanswered(bus, last, &mut positions)
+            })?;
             match outcome {
                 Wait::TimedOut => {}
                 Wait::Stopped => return Ok(()),
-                Wait::Ready(sample) => {
+                Wait::Ready(header) => {
                     connected = true;
-                    let header = *sample.user_header();
                     if header.is_final() {
                         return Ok(());
                     }
                     self.last = Some((header.epoch, header.tick));
-                    self.epoch = header.epoch;
-                    self.answer(&sample)?;
+                    self.answer(&header, &positions)?;
                 }
             }
         }
     }
 
     /// The per-tick step: own and neighbours' positions -> local law -> command.
-    fn answer(&mut self, sample: &StateSample) -> Result<()> {
-        let header = sample.user_header();
-        let p = sample.payload();
-        let me = self.law.id();
-        let Some(p_self) = position(p, me) else {
-            bail!(
-                "the state has {} numbers, too few for agent {}",
-                p.len(),
-                me + 1
-            );
-        };
-        let mut neighbors = [Vector2::zeros(); 2];
+    fn answer(&mut self, header: &StateHeader, positions: &Positions) -> Result<()> {
         let count = self.law.neighbors().len().min(2);
-        for (slot, &j) in neighbors.iter_mut().zip(self.law.neighbors()) {
-            let Some(p_j) = position(p, j) else {
-                bail!(
-                    "the state has {} numbers, too few for neighbour {}",
-                    p.len(),
-                    j + 1
-                );
-            };
-            *slot = p_j;
+        let p_self = Vector2::from(positions[0]);
+        let mut neighbors = [Vector2::zeros(); 2];
+        for (slot, p) in neighbors.iter_mut().zip(&positions[1..=count]) {
+            *slot = Vector2::from(*p);
         }
         let u = self.law.command(header.t, p_self, &neighbors[..count]);
         self.send(Command {
@@ -159,23 +176,4 @@ impl Agent {
         self.command_bell.ring()?;
         Ok(())
     }
-}
-
-/// The newest queued state, if it is not the one answered last and not from a plant older
-/// than `epoch` (a dead plant's last sample can still be queued after its successor's).
-fn newest_unanswered(
-    state: &StateSubscriber,
-    last: Option<(u32, u64)>,
-    epoch: u32,
-) -> Result<Option<StateSample>, ReceiveError> {
-    let mut newest: Option<StateSample> = None;
-    while let Some(sample) = state.receive().map_err(|e| ReceiveError::new(STATE, e))? {
-        if sample.user_header().epoch >= newest.as_ref().map_or(epoch, |s| s.user_header().epoch) {
-            newest = Some(sample);
-        }
-    }
-    Ok(newest.filter(|s| {
-        let h = s.user_header();
-        last != Some((h.epoch, h.tick))
-    }))
 }

@@ -104,32 +104,41 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
         };
 
         push(
-            "plant: loan, write and send the state (n readers)",
+            "plant: loan, write and send a state sample (n subscribers)",
             time(reps, || {
                 let ns = publish()?;
                 drain(&subs)?;
                 Ok(ns)
             })?,
         );
+        let board = bus.state_board(0)?;
+        let board_writer = bus.state_board_writer(&board)?;
+        let watched: Vec<usize> = (0..n.min(3)).collect();
+        let board_reader = bus.state_board_reader(&board, &watched)?;
+        let mut tick = 0;
+        let header = |tick| StateHeader {
+            tick,
+            n: n as u32,
+            ..StateHeader::default()
+        };
         push(
-            "agent: receive the state (a sample is there)",
+            "plant: write the state board (n positions and the header)",
             time(reps, || {
-                publish()?;
-                drain(&subs[1..])?;
+                tick += 1;
                 let t = Instant::now();
-                let got = subs[0].receive().map_err(|e| anyhow!("receive: {e:?}"))?;
-                anyhow::ensure!(got.is_some(), "no state");
-                drop(got);
+                board_writer.write(header(tick), &p);
                 Ok(since(t))
             })?,
         );
+        let mut out = [[0.0; 2]; 3];
         push(
-            "agent: receive, nothing there",
+            "agent: read the state board (header, own and 2 neighbours)",
             time(reps, || {
                 let t = Instant::now();
-                let got = subs[0].receive().map_err(|e| anyhow!("receive: {e:?}"))?;
-                anyhow::ensure!(got.is_none(), "unexpected state");
-                Ok(since(t))
+                let got = board_reader.read(&mut out[..watched.len()]);
+                let ns = since(t);
+                anyhow::ensure!(got.is_some(), "no state");
+                Ok(ns)
             })?,
         );
         push(

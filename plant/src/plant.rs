@@ -17,7 +17,7 @@ use formation::{Mode, Setup};
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
     COMMANDS, CommandReader, RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE,
-    StatePublisher, TELEMETRY, TelemetryPublisher,
+    StateBoardWriter, StatePublisher, TELEMETRY, TelemetryPublisher,
 };
 use wire::{
     AgentTelemetry, Bus, Command, CommandKind, Doorbell, Found, Limits, Namespace, OpenError,
@@ -54,6 +54,8 @@ const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);
 /// check mutates the swarm.
 struct Ports {
     state: StatePublisher,
+    /// The state board of this plant's epoch: what the agents read.
+    state_board: StateBoardWriter,
     state_bell: Doorbell,
     /// The command board of each agent's current incarnation.
     commands: RefCell<Boards>,
@@ -489,6 +491,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     let telemetry_service = bus.telemetry_service()?;
     let ports = Ports {
         state: bus.state_publisher(&state_service)?,
+        state_board: bus.state_board_writer(&bus.state_board(options.epoch)?)?,
         state_bell: bus.doorbell(&bus.state_ready_service()?)?,
         commands: RefCell::new(Boards::open(&bus, n)?),
         command_waiter: bus.waiter(&bus.command_ready_service()?, options.wait)?,
@@ -724,15 +727,10 @@ impl Plant {
 
     /// Publishes the state of tick `k` and rings the doorbell; returns the publish instant.
     fn publish_state(&mut self, k: u64, flags: u32) -> Result<Instant> {
+        let published = Instant::now();
         self.swarm.published_ns = clock::monotonic_ns();
         let swarm = &self.swarm;
-        let mut sample = self
-            .ports
-            .state
-            .loan_slice_uninit(2 * swarm.n)
-            .map_err(|e| SendError::new(STATE, e))?;
-        let published = Instant::now();
-        *sample.user_header_mut() = StateHeader {
+        let header = StateHeader {
             tick: k,
             t: k as f64 * swarm.dt,
             published_ns: swarm.published_ns,
@@ -741,9 +739,18 @@ impl Plant {
             n: swarm.n as u32,
             reserved: 0,
         };
+        // The agents read the board; the sample is for observers (the supervisor), so it goes
+        // out after the agents are woken.
+        self.ports.state_board.write(header, &swarm.p);
+        self.ports.state_bell.ring()?;
+        let mut sample = self
+            .ports
+            .state
+            .loan_slice_uninit(2 * swarm.n)
+            .map_err(|e| SendError::new(STATE, e))?;
+        *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(&swarm.p);
         sample.send().map_err(|e| SendError::new(STATE, e))?;
-        self.ports.state_bell.ring()?;
         Ok(published)
     }
 

@@ -33,8 +33,8 @@ use formation::{Mode, RestartPolicy, Setup, Vector2, analysis};
 use supervisor::trajlog::LogMeter;
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    INCARNATION_VAR, ROSTER, RecordSubscriber, RosterPublisher, STATE, Services, StateSubscriber,
-    TELEMETRY, TelemetrySubscriber,
+    EpochWriter, INCARNATION_VAR, ROSTER, RecordSubscriber, RosterPublisher, STATE, Services,
+    StateSubscriber, TELEMETRY, TelemetrySubscriber,
 };
 use wire::{
     AgentTelemetry, Bus, Doorbell, Limits, Namespace, ReceiveError, SendError, TelemetryHeader,
@@ -144,6 +144,8 @@ struct Ports {
     record: Option<RecordSubscriber>,
     roster: RosterPublisher,
     command_bell: Doorbell,
+    /// Names the current plant epoch: which state board the agents read.
+    epoch: EpochWriter,
     _services: Services,
     _bus: Bus,
 }
@@ -207,6 +209,7 @@ pub fn supervise(
         },
         roster: bus.roster_publisher(&services.roster)?,
         command_bell: bus.doorbell(&services.command_ready)?,
+        epoch: bus.epoch_writer(&services.epoch)?,
         _services: services,
         _bus: bus,
     };
@@ -426,6 +429,8 @@ impl Supervisor<'_> {
         let mut args = self.common_args();
         args.extend(["--roster".to_string(), "--epoch".to_string()]);
         args.push(self.plant.epoch.to_string());
+        // The agents follow the new plant to its state board.
+        self.ports.epoch.write(self.plant.epoch);
         let resumed = self.plant.epoch > 0;
         if let Some(path) = &self.args.cycle_log
             && !resumed

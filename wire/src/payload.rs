@@ -42,6 +42,29 @@ impl StateHeader {
     }
 }
 
+/// One agent's position on a state board (see [`crate::services::state_board_name`]), stamped
+/// with the tick and epoch it belongs to, so that a reader can tell a tick's positions from
+/// the next one's that the plant is writing.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.StatePoint")]
+pub struct StatePoint {
+    pub tick: u64,
+    pub epoch: u32,
+    pub reserved: u32,
+    /// `[x_i, y_i]`.
+    pub p: [f64; 2],
+}
+
+/// The current plant epoch, on the epoch board (see [`crate::services::PLANT_EPOCH`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.PlantEpoch")]
+pub struct PlantEpoch {
+    pub epoch: u32,
+    pub reserved: u32,
+}
+
 /// What a [`Command`] carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CommandKind {

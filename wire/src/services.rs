@@ -2,13 +2,21 @@
 //!
 //! | service | pattern | payload | writers -> readers |
 //! |---|---|---|---|
-//! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> agents, supervisor |
+//! | [`state_board_name`] `(epoch)` | blackboard, keys `0..n` and `n` | [`StatePoint`] per agent, [`StateHeader`] | plant -> agents |
+//! | [`PLANT_EPOCH`] | blackboard, key 0 | [`PlantEpoch`] | supervisor -> agents |
+//! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> supervisor, observers |
 //! | [`STATE_READY`] | event | - | plant -> agents |
 //! | [`command_board_name`] `(i, incarnation)` | blackboard, key 0 | [`Command`] | agent `i` -> plant |
 //! | [`COMMAND_READY`] | event | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
 //! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
+//!
+//! The agents read the state from the plant's state board: each copies the header and its own
+//! and its neighbours' positions out of shared memory (a few nanoseconds each, no queue), every
+//! position stamped with its tick so that a reader never mixes two ticks. Each plant epoch
+//! writes a board of its own, named on the epoch board by the supervisor before it starts the
+//! plant. The state sample on [`STATE`] goes to observers, after the agents are woken.
 //!
 //! Each incarnation of an agent has a command board of its own: a blackboard holding its
 //! newest [`Command`], with one writer (iceoryx2 admits no second one, so a second process for
@@ -42,7 +50,8 @@ use thiserror::Error;
 
 use crate::namespace::Namespace;
 use crate::payload::{
-    AgentTelemetry, Command, RecordHeader, RosterEntry, RosterHeader, StateHeader, TelemetryHeader,
+    AgentTelemetry, Command, PlantEpoch, RecordHeader, RosterEntry, RosterHeader, StateHeader,
+    StatePoint, TelemetryHeader,
 };
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
@@ -65,6 +74,32 @@ pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
 
 /// The key of the one entry of a command board.
 pub const COMMAND_KEY: u32 = 0;
+
+/// The plant's state boards, see [`state_board_name`].
+pub const STATE_BOARD: &str = "formation/state-board";
+
+/// The name of the state board of plant epoch `epoch`: `formation/state-board/<epoch>`. Each
+/// plant incarnation writes its own (a writer that died keeps its entries claimed).
+pub fn state_board_name(epoch: u32) -> String {
+    format!("{STATE_BOARD}/{epoch}")
+}
+
+/// The key of agent `i`'s position on a state board.
+fn point_key(i: usize) -> u32 {
+    u32::try_from(i).unwrap_or(u32::MAX)
+}
+
+/// The key of the header on a state board of `n` agents.
+fn header_key(n: usize) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
+}
+
+/// The board that names the current plant epoch, written by the supervisor before it starts
+/// a plant; 0 when nobody wrote it (a plant started by hand).
+pub const PLANT_EPOCH: &str = "formation/plant-epoch";
+
+/// The key of the one entry of the epoch board.
+const EPOCH_KEY: u32 = 0;
 /// Rung by an agent after each command.
 pub const COMMAND_READY: &str = "formation/command-ready";
 /// The plant's per-tick timing record.
@@ -79,6 +114,9 @@ pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
 pub type StateSubscriber = Subscriber<ipc::Service, [f64], StateHeader>;
 pub type StateSample = iceoryx2::sample::Sample<ipc::Service, [f64], StateHeader>;
 pub type CommandBoard = blackboard::PortFactory<ipc::Service, u32>;
+pub type StateBoard = blackboard::PortFactory<ipc::Service, u32>;
+pub type EpochBoard = blackboard::PortFactory<ipc::Service, u32>;
+type BlackboardCreator = iceoryx2::service::builder::blackboard::Creator<u32, ipc::Service>;
 pub type CommandEntry = iceoryx2::port::reader::EntryHandle<ipc::Service, u32, Command>;
 pub type CommandEntryMut = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, Command>;
 pub type TelemetryService =
@@ -226,6 +264,118 @@ impl std::fmt::Debug for CommandReader {
     }
 }
 
+/// The plant's writing end of a state board.
+pub struct StateBoardWriter {
+    points: Vec<iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, StatePoint>>,
+    header: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, StateHeader>,
+    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
+}
+
+impl StateBoardWriter {
+    /// Writes the positions `p` (`x_1, y_1, ...`) of the tick, then its header: a reader that
+    /// sees the header finds every position of that tick or of a later one.
+    pub fn write(&self, header: StateHeader, p: &[f64]) {
+        for (entry, xy) in self.points.iter().zip(p.chunks_exact(2)) {
+            entry.update_with_copy(StatePoint {
+                tick: header.tick,
+                epoch: header.epoch,
+                reserved: 0,
+                p: [xy[0], xy[1]],
+            });
+        }
+        self.header.update_with_copy(header);
+    }
+}
+
+impl std::fmt::Debug for StateBoardWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StateBoardWriter").finish_non_exhaustive()
+    }
+}
+
+/// A reading end of a state board: the header and the positions of a few agents.
+pub struct StateBoardReader {
+    points: Vec<iceoryx2::port::reader::EntryHandle<ipc::Service, u32, StatePoint>>,
+    header: iceoryx2::port::reader::EntryHandle<ipc::Service, u32, StateHeader>,
+    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
+}
+
+impl StateBoardReader {
+    /// Tries this often to read a tick's positions while the plant overwrites them.
+    const ATTEMPTS: usize = 64;
+
+    /// The newest header (all zero, `n == 0`, before the plant's first state).
+    pub fn header(&self) -> StateHeader {
+        *self.header.get()
+    }
+
+    /// The newest state: its header, and into `out` the positions of the agents this reader
+    /// was made for, all of that tick. `None` before the first state, or if the plant
+    /// overwrote the positions [`Self::ATTEMPTS`] times while they were read.
+    pub fn read(&self, out: &mut [[f64; 2]]) -> Option<StateHeader> {
+        for _ in 0..Self::ATTEMPTS {
+            let header = self.header();
+            if header.n == 0 {
+                return None;
+            }
+            let mut same = true;
+            for (slot, entry) in out.iter_mut().zip(&self.points) {
+                let point = *entry.get();
+                same &= point.tick == header.tick && point.epoch == header.epoch;
+                *slot = point.p;
+            }
+            if same {
+                return Some(header);
+            }
+        }
+        None
+    }
+}
+
+impl std::fmt::Debug for StateBoardReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StateBoardReader").finish_non_exhaustive()
+    }
+}
+
+/// The supervisor's writing end of the epoch board.
+pub struct EpochWriter {
+    entry: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, PlantEpoch>,
+    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
+}
+
+impl EpochWriter {
+    pub fn write(&self, epoch: u32) {
+        self.entry
+            .update_with_copy(PlantEpoch { epoch, reserved: 0 });
+    }
+}
+
+impl std::fmt::Debug for EpochWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpochWriter").finish_non_exhaustive()
+    }
+}
+
+/// A reading end of the epoch board.
+pub struct EpochReader {
+    entry: iceoryx2::port::reader::EntryHandle<ipc::Service, u32, PlantEpoch>,
+    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
+}
+
+impl EpochReader {
+    /// The current plant epoch.
+    pub fn read(&self) -> u32 {
+        self.entry.get().epoch
+    }
+}
+
+impl std::fmt::Debug for EpochReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpochReader").finish_non_exhaustive()
+    }
+}
+
 /// A sample could not be loaned or sent.
 #[derive(Debug, Error)]
 #[error("cannot send on {service}: {detail}")]
@@ -325,11 +475,49 @@ impl Bus {
     /// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
     /// first process that needs it).
     pub fn command_board(&self, i: usize, incarnation: u32) -> Result<CommandBoard, OpenError> {
+        let readers = self.limits.plant_slots + self.limits.observer_slots;
+        self.blackboard(&command_board_name(i, incarnation), readers, |b| {
+            b.add_with_default::<Command>(COMMAND_KEY)
+        })
+    }
+
+    /// The state board of plant epoch `epoch`: `n` positions and a header (opened, or created
+    /// by the first process that needs it).
+    pub fn state_board(&self, epoch: u32) -> Result<StateBoard, OpenError> {
         let l = &self.limits;
-        let name = command_board_name(i, incarnation);
-        let service = service_name(&name)?;
-        let readers = l.plant_slots + l.observer_slots;
-        // Two processes may both find it missing; the loser of the creation opens it.
+        let n = l.n;
+        self.blackboard(
+            &state_board_name(epoch),
+            l.agent_slots + l.observer_slots,
+            |mut b| {
+                for i in 0..n {
+                    b = b.add_with_default::<StatePoint>(point_key(i));
+                }
+                b.add_with_default::<StateHeader>(header_key(n))
+            },
+        )
+    }
+
+    /// The board that says which plant epoch is current (written by the supervisor).
+    pub fn epoch_board(&self) -> Result<EpochBoard, OpenError> {
+        let l = &self.limits;
+        self.blackboard(
+            PLANT_EPOCH,
+            l.agent_slots + l.observer_slots + l.plant_slots,
+            |b| b.add_with_default::<PlantEpoch>(EPOCH_KEY),
+        )
+    }
+
+    /// Opens blackboard `name`, or creates it with the entries `add` gives. Two processes may
+    /// both find it missing; the loser of the creation opens it.
+    fn blackboard(
+        &self,
+        name: &str,
+        readers: usize,
+        add: impl Fn(BlackboardCreator) -> BlackboardCreator,
+    ) -> Result<blackboard::PortFactory<ipc::Service, u32>, OpenError> {
+        let l = &self.limits;
+        let service = service_name(name)?;
         let mut attempts = 0;
         loop {
             let opened = self
@@ -342,15 +530,13 @@ impl Bus {
             let error = match opened {
                 Ok(board) => return Ok(board),
                 Err(BlackboardOpenError::DoesNotExist) => {
-                    let created = self
+                    let creator = self
                         .node
                         .service_builder(&service)
                         .blackboard_creator::<u32>()
                         .max_readers(readers)
-                        .max_nodes(l.max_nodes)
-                        .add_with_default::<Command>(COMMAND_KEY)
-                        .create();
-                    match created {
+                        .max_nodes(l.max_nodes);
+                    match add(creator).create() {
                         Ok(board) => return Ok(board),
                         Err(
                             e @ (BlackboardCreateError::AlreadyExists
@@ -372,6 +558,85 @@ impl Bus {
             }
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
+    }
+
+    /// The plant's writing end of a state board.
+    pub fn state_board_writer(&self, board: &StateBoard) -> Result<StateBoardWriter, OpenError> {
+        let what = || board.name().to_string();
+        let writer = board
+            .writer_builder()
+            .create()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let points = (0..self.limits.n)
+            .map(|i| writer.entry::<StatePoint>(&point_key(i)))
+            .collect::<Result<_, _>>()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let header = writer
+            .entry::<StateHeader>(&header_key(self.limits.n))
+            .map_err(|e| OpenError::new(what(), e))?;
+        Ok(StateBoardWriter {
+            points,
+            header,
+            _writer: writer,
+        })
+    }
+
+    /// A reading end of a state board for the positions of agents `agents` (0-based) only.
+    pub fn state_board_reader(
+        &self,
+        board: &StateBoard,
+        agents: &[usize],
+    ) -> Result<StateBoardReader, OpenError> {
+        let what = || board.name().to_string();
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let points = agents
+            .iter()
+            .map(|&i| reader.entry::<StatePoint>(&point_key(i)))
+            .collect::<Result<_, _>>()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let header = reader
+            .entry::<StateHeader>(&header_key(self.limits.n))
+            .map_err(|e| OpenError::new(what(), e))?;
+        Ok(StateBoardReader {
+            points,
+            header,
+            _reader: reader,
+        })
+    }
+
+    /// The supervisor's writing end of the epoch board.
+    pub fn epoch_writer(&self, board: &EpochBoard) -> Result<EpochWriter, OpenError> {
+        let what = || board.name().to_string();
+        let writer = board
+            .writer_builder()
+            .create()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let entry = writer
+            .entry::<PlantEpoch>(&EPOCH_KEY)
+            .map_err(|e| OpenError::new(what(), e))?;
+        Ok(EpochWriter {
+            entry,
+            _writer: writer,
+        })
+    }
+
+    /// A reading end of the epoch board.
+    pub fn epoch_reader(&self, board: &EpochBoard) -> Result<EpochReader, OpenError> {
+        let what = || board.name().to_string();
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| OpenError::new(what(), e))?;
+        let entry = reader
+            .entry::<PlantEpoch>(&EPOCH_KEY)
+            .map_err(|e| OpenError::new(what(), e))?;
+        Ok(EpochReader {
+            entry,
+            _reader: reader,
+        })
     }
 
     /// The writing end of a command board: for one process only. Fails with
@@ -549,6 +814,8 @@ impl Bus {
                 .map(|i| self.command_board(i, 0))
                 .collect::<Result<_, _>>()?,
             command_ready: self.command_ready_service()?,
+            epoch: self.epoch_board()?,
+            state_board: self.state_board(0)?,
             telemetry: self.telemetry_service()?,
             roster: self.roster_service()?,
         })
@@ -628,6 +895,9 @@ pub struct Services {
     /// The boards of every agent's first incarnation.
     pub command_boards: Vec<CommandBoard>,
     pub command_ready: EventService,
+    pub epoch: EpochBoard,
+    /// The state board of the first plant.
+    pub state_board: StateBoard,
     pub telemetry: TelemetryService,
     pub roster: RosterService,
 }

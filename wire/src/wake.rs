@@ -369,8 +369,11 @@ impl Waiter {
             }
             poll += self.policy.lead;
         }
-        // Poll: a ring moves the word; only then is the data checked again.
-        let poll_until = Instant::now() + poll;
+        // Poll: a ring moves the word; only then is the data checked again. The clock is
+        // first read after the first yield: a process that has just answered gives up the
+        // core at once (the others on its CPU wait for that turn).
+        let mut poll_until: Option<Instant> = None;
+        let mut turns = 0u32;
         loop {
             if signals::stop_requested() {
                 return Ok(Wait::Stopped);
@@ -384,13 +387,16 @@ impl Waiter {
                     return Ok(self.record(exhaustive, Wait::Ready(v)));
                 }
             }
-            let t = Instant::now();
-            if deadline.is_some_and(|d| t >= d) {
-                return Self::last_check(seq, &mut gate, &mut run_check);
+            if turns > 0 {
+                let t = Instant::now();
+                if deadline.is_some_and(|d| t >= d) {
+                    return Self::last_check(seq, &mut gate, &mut run_check);
+                }
+                if t >= *poll_until.get_or_insert(t + poll) {
+                    break;
+                }
             }
-            if t >= poll_until {
-                break;
-            }
+            turns = turns.saturating_add(1);
             futex::yield_now();
         }
         // Rings that did not open the gate: check once before blocking.
@@ -483,7 +489,7 @@ impl Waiter {
 
     /// Keeps when a [`Waiter::wait_new`] found data, and the interval since the last time.
     fn record<T>(&self, exhaustive: bool, end: Wait<T>) -> Wait<T> {
-        if exhaustive && matches!(end, Wait::Ready(_)) {
+        if exhaustive && !self.policy.lead.is_zero() && matches!(end, Wait::Ready(_)) {
             let now_ns = clock::monotonic_ns();
             let last = self.last_ready_ns.swap(now_ns, Ordering::Relaxed);
             if last != NEVER && now_ns > last {

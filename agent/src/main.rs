@@ -1,8 +1,9 @@
 //! `agent --id I`: one agent of the swarm, as its own OS process.
 //!
-//! It waits for the plant's state (polling cooperatively, then blocking on the state event),
-//! reads only its own and its tree neighbours' positions, evaluates its local law from the
-//! formation core and publishes its velocity command stamped with the tick it answers. Until the
+//! It waits for the plant's state (polling the state doorbell cooperatively, then blocking on
+//! it), reads only its own and its tree neighbours' positions from the plant's state board,
+//! evaluates its local law from the formation core and writes its velocity command, stamped with
+//! the tick it answers, to its command board. Until the
 //! first state arrives it says hello, so the plant knows it is connected before tick 0. It exits
 //! on the plant's final state, or on SIGINT/SIGTERM.
 //!

@@ -1,8 +1,9 @@
 //! `plant`: owns the positions of the swarm and advances time.
 //!
-//! Every tick it publishes the state (the `2n` positions, zero-copy, with the tick, `t = k dt`
-//! and its epoch in the header) and rings the state doorbell; it collects the agents' velocity
-//! commands and integrates `p_i += dt * u_i` (forward Euler, the same f64 operations as
+//! Every tick it writes the state (the `2n` positions, each stamped with the tick, and a header
+//! with the tick, `t = k dt` and its epoch) to its state board in shared memory, rings the state
+//! doorbell and publishes the same state as a zero-copy sample for observers; it reads the
+//! agents' velocity commands from their command boards and integrates `p_i += dt * u_i` (forward Euler, the same f64 operations as
 //! `Formation::euler`). After each tick it publishes one telemetry record for the supervisor.
 //!
 //! Normally started by `supervisor run`, which picks the namespace, passes the scenario on stdin

@@ -13,9 +13,10 @@
 //! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
 //! - [`clock`]: the system-wide monotonic clock used for timestamps across processes.
 //!
-//! The data flow of one tick: the plant publishes the state (`2n` positions with a
-//! [`payload::StateHeader`]) and rings the state doorbell; each agent reads its own and its
-//! neighbours' positions, writes one [`payload::Command`] to its command board (a blackboard of
+//! The data flow of one tick: the plant writes the state (`2n` positions as
+//! [`payload::StatePoint`]s and a [`payload::StateHeader`]) to its state board, rings the state
+//! doorbell and publishes the state as a sample for observers; each agent copies its own and its
+//! neighbours' positions off the board, writes one [`payload::Command`] to its command board (a blackboard of
 //! its own) and rings the command doorbell; once it rang for every agent the plant waits for,
 //! the plant reads their boards, integrates and publishes one telemetry record ([`payload::TelemetryHeader`] with one
 //! [`payload::AgentTelemetry`] per agent) for the supervisor. When the supervisor writes a

@@ -19,7 +19,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use formation::{Mode, Scenario};
-use wire::services::INCARNATION_VAR;
+use wire::boards::INCARNATION_VAR;
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.

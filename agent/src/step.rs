@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use formation::{AgentLaw, Vector2};
-use wire::services::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
+use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, Wait, WaitPolicy, Waiter,
     clock,
@@ -38,7 +38,7 @@ impl StateView {
         last: Option<(u32, u64)>,
         out: &mut Positions,
     ) -> Result<Option<StateHeader>, ReceiveError> {
-        let epoch = self.epochs.read();
+        let epoch = self.epochs.read().epoch;
         if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
             // A new plant: its own board (the old one's writer may be dead).
             let reader = bus

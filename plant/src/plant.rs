@@ -14,10 +14,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use formation::{Mode, Setup};
+use wire::boards::{COMMANDS, CommandReader, StateBoardWriter};
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    COMMANDS, CommandReader, RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE,
-    StateBoardWriter, StatePublisher, TELEMETRY, TelemetryPublisher,
+    RECORD, ROSTER, RecordPublisher, RosterSubscriber, STATE, StatePublisher, TELEMETRY,
+    TelemetryPublisher,
 };
 use wire::{
     AgentTelemetry, Bus, Command, CommandKind, Doorbell, Found, Limits, Namespace, OpenError,

@@ -31,10 +31,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result, bail};
 use formation::{Mode, RestartPolicy, Setup, Vector2, analysis};
 use supervisor::trajlog::LogMeter;
+use wire::boards::{EpochWriter, INCARNATION_VAR};
+use wire::payload::PlantEpoch;
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::services::{
-    EpochWriter, INCARNATION_VAR, ROSTER, RecordSubscriber, RosterPublisher, STATE, Services,
-    StateSubscriber, TELEMETRY, TelemetrySubscriber,
+    ROSTER, RecordSubscriber, RosterPublisher, STATE, Services, StateSubscriber, TELEMETRY,
+    TelemetrySubscriber,
 };
 use wire::{
     AgentTelemetry, Bus, Doorbell, Limits, Namespace, ReceiveError, SendError, TelemetryHeader,
@@ -430,7 +432,10 @@ impl Supervisor<'_> {
         args.extend(["--roster".to_string(), "--epoch".to_string()]);
         args.push(self.plant.epoch.to_string());
         // The agents follow the new plant to its state board.
-        self.ports.epoch.write(self.plant.epoch);
+        self.ports.epoch.write(PlantEpoch {
+            epoch: self.plant.epoch,
+            reserved: 0,
+        });
         let resumed = self.plant.epoch > 0;
         if let Some(path) = &self.args.cycle_log
             && !resumed

@@ -15,8 +15,8 @@ use e2e::{
 };
 use formation::{Scenario, Setup, Vector2};
 use serde_json::Value;
+use wire::boards::BoardWriterError;
 use wire::payload::RosterEntry;
-use wire::services::CommandWriterError;
 use wire::{Bus, Limits};
 
 /// `supervisor run --json` in `namespace` with exactly `args` (no default timeouts).
@@ -344,20 +344,48 @@ fn sigint_and_wait(child: std::process::Child) -> Output {
     child.wait_with_output().unwrap()
 }
 
+/// A run of 6 agents that lasts until it is stopped, with all its processes up.
+fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
+    let args = [&["--n", "6", "--steps", "1000000000"][..], &PATIENT[..]].concat();
+    let child = run_command(Some(ns), &args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let guard = KillOnPanic::new(child.id(), ns);
+    wait_for_children(child.id(), 6);
+    (child, guard)
+}
+
+/// Stops the run and checks that nothing disturbed it: no message refused, nobody held or
+/// restarted, and the positions are forward Euler of the law, bit for bit.
+fn stop_and_check_untouched(child: std::process::Child, mut guard: KillOnPanic, ns: &Namespace) {
+    let output = sigint_and_wait(child);
+    guard.disarm();
+    let done = parse_report(output);
+    let r = &done.report;
+    no_leftovers(ns);
+    assert_eq!(r["stopped"], true);
+    assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
+    assert!(events(r).is_empty(), "{}", r["faults"]);
+    for h in held(r) {
+        assert!(h.is_empty(), "nobody was held: {h:?}");
+    }
+    let ticks = r["ticks"].as_u64().unwrap();
+    let setup = setup_of(&["--n", "6"]);
+    let expected = setup
+        .formation
+        .euler(&setup.initial, setup.scenario.dt, ticks);
+    assert_close(&points(&r["final_positions"]), &expected);
+}
+
 #[test]
 fn a_second_agent_3_cannot_write_agent_3s_board() {
     let ns = Namespace::unique();
     let dir = TempDir::new("second");
     let scenario = dir.path().join("scenario.toml");
     std::fs::write(&scenario, "n = 6\n").unwrap();
-    let args = [&["--steps", "1000000000"][..], &PATIENT[..]].concat();
-    let child = run_command(Some(&ns), &args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut guard = KillOnPanic::new(child.id(), &ns);
-    wait_for_children(child.id(), 6);
+    let (child, guard) = start_long_run(&ns);
     {
         // A second `agent --id 3`, started by hand in the run's namespace: it gives up.
         let second = Command::new(bin_dir().join("agent"))
@@ -376,39 +404,16 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
         let board = bus.command_board(2, 0).unwrap();
         assert!(matches!(
             bus.command_writer(&board),
-            Err(CommandWriterError::Taken(_))
+            Err(BoardWriterError::Taken(_))
         ));
     }
-    let output = sigint_and_wait(child);
-    guard.disarm();
-    let done = parse_report(output);
-    let r = &done.report;
-    no_leftovers(&ns);
-    assert_eq!(r["stopped"], true);
-    assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
-    assert!(events(r).is_empty(), "{}", r["faults"]);
-    for h in held(r) {
-        assert!(h.is_empty(), "nobody was held: {h:?}");
-    }
-    let ticks = r["ticks"].as_u64().unwrap();
-    let setup = setup_of(&["--n", "6"]);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.dt, ticks);
-    assert_close(&points(&r["final_positions"]), &expected);
+    stop_and_check_untouched(child, guard, &ns);
 }
 
 #[test]
 fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
     let ns = Namespace::unique();
-    let args = [&["--n", "6", "--steps", "1000000000"][..], &PATIENT[..]].concat();
-    let child = run_command(Some(&ns), &args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut guard = KillOnPanic::new(child.id(), &ns);
-    wait_for_children(child.id(), 6);
+    let (child, guard) = start_long_run(&ns);
     {
         // A rogue reads agent 3's token from the roster and writes huge commands as agent 3 on
         // the boards of agent 3's next incarnations and of agent 2's, for the current tick.
@@ -456,23 +461,7 @@ fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
             std::thread::sleep(Duration::from_micros(200));
         }
     }
-    let output = sigint_and_wait(child);
-    guard.disarm();
-    let done = parse_report(output);
-    let r = &done.report;
-    no_leftovers(&ns);
-    assert_eq!(r["stopped"], true);
-    assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
-    assert!(events(r).is_empty(), "{}", r["faults"]);
-    for h in held(r) {
-        assert!(h.is_empty(), "nobody was held: {h:?}");
-    }
-    let ticks = r["ticks"].as_u64().unwrap();
-    let setup = setup_of(&["--n", "6"]);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.dt, ticks);
-    assert_close(&points(&r["final_positions"]), &expected);
+    stop_and_check_untouched(child, guard, &ns);
 }
 
 /// The namespace a supervisor picked for itself (`p<pid>n0t...`), found in shared memory.

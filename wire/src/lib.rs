@@ -6,6 +6,7 @@
 //!   each other, and the cleanup that removes every shared-memory file a run left;
 //! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
 //! - [`services`]: service names, limits sized from `n`, and typed constructors of every port;
+//! - [`boards`]: the blackboards the tick's state and commands travel on;
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
 //!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
 //! - [`futex`]: cross-process futex words in a shared-memory file of the namespace;
@@ -24,6 +25,7 @@
 //! ([`payload::RecordHeader`]).
 
 pub mod affinity;
+pub mod boards;
 pub mod clock;
 pub mod futex;
 pub mod namespace;

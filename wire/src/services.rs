@@ -2,35 +2,18 @@
 //!
 //! | service | pattern | payload | writers -> readers |
 //! |---|---|---|---|
-//! | [`state_board_name`] `(epoch)` | blackboard, keys `0..n` and `n` | [`StatePoint`] per agent, [`StateHeader`] | plant -> agents |
-//! | [`PLANT_EPOCH`] | blackboard, key 0 | [`PlantEpoch`] | supervisor -> agents |
+//! | [`crate::boards`]: state, commands, epoch | blackboard | see there | plant <-> agents |
 //! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> supervisor, observers |
 //! | [`STATE_READY`] | event | - | plant -> agents |
-//! | [`command_board_name`] `(i, incarnation)` | blackboard, key 0 | [`Command`] | agent `i` -> plant |
 //! | [`COMMAND_READY`] | event | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
 //! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
 //!
-//! The agents read the state from the plant's state board: each copies the header and its own
-//! and its neighbours' positions out of shared memory (a few nanoseconds each, no queue), every
-//! position stamped with its tick so that a reader never mixes two ticks. Each plant epoch
-//! writes a board of its own, named on the epoch board by the supervisor before it starts the
-//! plant. The state sample on [`STATE`] goes to observers, after the agents are woken.
-//!
-//! Each incarnation of an agent has a command board of its own: a blackboard holding its
-//! newest [`Command`], with one writer (iceoryx2 admits no second one, so a second process for
-//! the same agent cannot write it) and readers that copy the entry out of shared memory in a
-//! few nanoseconds. A board is never written by two incarnations: the entry of a writer that
-//! died stays claimed, so a restarted agent writes the board of its new incarnation (the
-//! supervisor gives it in [`INCARNATION_VAR`], the plant reads it from the roster). The plant reads the boards of the agents it waits for after the command
-//! doorbell rang once for each of them: collecting `n` commands costs `n` reads, where a
-//! shared publish-subscribe service made each `receive` scan every publisher's queue.
-//!
 //! The roster says, per agent, whether a process runs for it and the token of its current
 //! incarnation; the supervisor rings [`COMMAND_READY`] after each roster so that a waiting plant
 //! sees it at once. A plant started with a roster accepts an agent's messages only with that
-//! token and only from the publisher that first used it.
+//! token, and only from that agent's current command board.
 //!
 //! Every process opens the services with the same [`Limits::for_n`]; the supervisor creates
 //! them before it starts any child, so the limits are the run's from the first port on.
@@ -44,14 +27,13 @@ use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
-use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
-use iceoryx2::service::port_factory::{PortFactory as _, blackboard, event, publish_subscribe};
+use iceoryx2::service::port_factory::{PortFactory as _, event, publish_subscribe};
 use thiserror::Error;
 
+use crate::boards::{CommandBoard, EpochBoard, StateBoard};
 use crate::namespace::Namespace;
 use crate::payload::{
-    AgentTelemetry, Command, PlantEpoch, RecordHeader, RosterEntry, RosterHeader, StateHeader,
-    StatePoint, TelemetryHeader,
+    AgentTelemetry, RecordHeader, RosterEntry, RosterHeader, StateHeader, TelemetryHeader,
 };
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
@@ -59,47 +41,6 @@ use crate::wake::{Doorbell, WaitPolicy, Waiter};
 pub const STATE: &str = "formation/state";
 /// Rung by the plant after each state sample.
 pub const STATE_READY: &str = "formation/state-ready";
-/// The agents' command boards, see [`command_board_name`].
-pub const COMMANDS: &str = "formation/commands";
-
-/// The name of the command board of agent `i` (0-based) in its incarnation `incarnation`:
-/// `formation/commands/<i + 1>/<incarnation>`.
-pub fn command_board_name(i: usize, incarnation: u32) -> String {
-    format!("{COMMANDS}/{}/{incarnation}", i + 1)
-}
-
-/// The environment variable that gives an agent its incarnation (0 when unset): the board it
-/// writes.
-pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
-
-/// The key of the one entry of a command board.
-pub const COMMAND_KEY: u32 = 0;
-
-/// The plant's state boards, see [`state_board_name`].
-pub const STATE_BOARD: &str = "formation/state-board";
-
-/// The name of the state board of plant epoch `epoch`: `formation/state-board/<epoch>`. Each
-/// plant incarnation writes its own (a writer that died keeps its entries claimed).
-pub fn state_board_name(epoch: u32) -> String {
-    format!("{STATE_BOARD}/{epoch}")
-}
-
-/// The key of agent `i`'s position on a state board.
-fn point_key(i: usize) -> u32 {
-    u32::try_from(i).unwrap_or(u32::MAX)
-}
-
-/// The key of the header on a state board of `n` agents.
-fn header_key(n: usize) -> u32 {
-    u32::try_from(n).unwrap_or(u32::MAX)
-}
-
-/// The board that names the current plant epoch, written by the supervisor before it starts
-/// a plant; 0 when nobody wrote it (a plant started by hand).
-pub const PLANT_EPOCH: &str = "formation/plant-epoch";
-
-/// The key of the one entry of the epoch board.
-const EPOCH_KEY: u32 = 0;
 /// Rung by an agent after each command.
 pub const COMMAND_READY: &str = "formation/command-ready";
 /// The plant's per-tick timing record.
@@ -113,12 +54,6 @@ pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], Stat
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
 pub type StateSubscriber = Subscriber<ipc::Service, [f64], StateHeader>;
 pub type StateSample = iceoryx2::sample::Sample<ipc::Service, [f64], StateHeader>;
-pub type CommandBoard = blackboard::PortFactory<ipc::Service, u32>;
-pub type StateBoard = blackboard::PortFactory<ipc::Service, u32>;
-pub type EpochBoard = blackboard::PortFactory<ipc::Service, u32>;
-type BlackboardCreator = iceoryx2::service::builder::blackboard::Creator<u32, ipc::Service>;
-pub type CommandEntry = iceoryx2::port::reader::EntryHandle<ipc::Service, u32, Command>;
-pub type CommandEntryMut = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, Command>;
 pub type TelemetryService =
     publish_subscribe::PortFactory<ipc::Service, [AgentTelemetry], TelemetryHeader>;
 pub type TelemetryPublisher = Publisher<ipc::Service, [AgentTelemetry], TelemetryHeader>;
@@ -208,171 +143,11 @@ pub struct OpenError {
 }
 
 impl OpenError {
-    fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
+    pub(crate) fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
         Self {
             what: what.into(),
             detail: format!("{detail:?}"),
         }
-    }
-}
-
-/// An agent's command board could not be written.
-#[derive(Debug, Error)]
-pub enum CommandWriterError {
-    /// Another process writes, or wrote, this board: a second process for the same agent.
-    #[error("{0} has a writer already: another process of this agent runs in the namespace")]
-    Taken(String),
-    #[error(transparent)]
-    Open(#[from] OpenError),
-}
-
-/// The writing end of an agent's command board.
-pub struct CommandWriter {
-    entry: CommandEntryMut,
-    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
-}
-
-impl CommandWriter {
-    /// Replaces the board's message.
-    pub fn write(&self, cmd: Command) {
-        self.entry.update_with_copy(cmd);
-    }
-}
-
-impl std::fmt::Debug for CommandWriter {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CommandWriter").finish_non_exhaustive()
-    }
-}
-
-/// A reading end of an agent's command board.
-pub struct CommandReader {
-    entry: CommandEntry,
-    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
-}
-
-impl CommandReader {
-    /// A copy of the board's newest message (all zero before the first, `seq` 0).
-    pub fn read(&self) -> Command {
-        *self.entry.get()
-    }
-}
-
-impl std::fmt::Debug for CommandReader {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CommandReader").finish_non_exhaustive()
-    }
-}
-
-/// The plant's writing end of a state board.
-pub struct StateBoardWriter {
-    points: Vec<iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, StatePoint>>,
-    header: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, StateHeader>,
-    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
-}
-
-impl StateBoardWriter {
-    /// Writes the positions `p` (`x_1, y_1, ...`) of the tick, then its header: a reader that
-    /// sees the header finds every position of that tick or of a later one.
-    pub fn write(&self, header: StateHeader, p: &[f64]) {
-        for (entry, xy) in self.points.iter().zip(p.chunks_exact(2)) {
-            entry.update_with_copy(StatePoint {
-                tick: header.tick,
-                epoch: header.epoch,
-                reserved: 0,
-                p: [xy[0], xy[1]],
-            });
-        }
-        self.header.update_with_copy(header);
-    }
-}
-
-impl std::fmt::Debug for StateBoardWriter {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("StateBoardWriter").finish_non_exhaustive()
-    }
-}
-
-/// A reading end of a state board: the header and the positions of a few agents.
-pub struct StateBoardReader {
-    points: Vec<iceoryx2::port::reader::EntryHandle<ipc::Service, u32, StatePoint>>,
-    header: iceoryx2::port::reader::EntryHandle<ipc::Service, u32, StateHeader>,
-    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
-}
-
-impl StateBoardReader {
-    /// Tries this often to read a tick's positions while the plant overwrites them.
-    const ATTEMPTS: usize = 64;
-
-    /// The newest header (all zero, `n == 0`, before the plant's first state).
-    pub fn header(&self) -> StateHeader {
-        *self.header.get()
-    }
-
-    /// The newest state: its header, and into `out` the positions of the agents this reader
-    /// was made for, all of that tick. `None` before the first state, or if the plant
-    /// overwrote the positions [`Self::ATTEMPTS`] times while they were read.
-    pub fn read(&self, out: &mut [[f64; 2]]) -> Option<StateHeader> {
-        for _ in 0..Self::ATTEMPTS {
-            let header = self.header();
-            if header.n == 0 {
-                return None;
-            }
-            let mut same = true;
-            for (slot, entry) in out.iter_mut().zip(&self.points) {
-                let point = *entry.get();
-                same &= point.tick == header.tick && point.epoch == header.epoch;
-                *slot = point.p;
-            }
-            if same {
-                return Some(header);
-            }
-        }
-        None
-    }
-}
-
-impl std::fmt::Debug for StateBoardReader {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("StateBoardReader").finish_non_exhaustive()
-    }
-}
-
-/// The supervisor's writing end of the epoch board.
-pub struct EpochWriter {
-    entry: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u32, PlantEpoch>,
-    _writer: iceoryx2::port::writer::Writer<ipc::Service, u32>,
-}
-
-impl EpochWriter {
-    pub fn write(&self, epoch: u32) {
-        self.entry
-            .update_with_copy(PlantEpoch { epoch, reserved: 0 });
-    }
-}
-
-impl std::fmt::Debug for EpochWriter {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EpochWriter").finish_non_exhaustive()
-    }
-}
-
-/// A reading end of the epoch board.
-pub struct EpochReader {
-    entry: iceoryx2::port::reader::EntryHandle<ipc::Service, u32, PlantEpoch>,
-    _reader: iceoryx2::port::reader::Reader<ipc::Service, u32>,
-}
-
-impl EpochReader {
-    /// The current plant epoch.
-    pub fn read(&self) -> u32 {
-        self.entry.get().epoch
-    }
-}
-
-impl std::fmt::Debug for EpochReader {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EpochReader").finish_non_exhaustive()
     }
 }
 
@@ -419,7 +194,7 @@ pub struct Bus {
     namespace: Namespace,
 }
 
-fn service_name(name: &str) -> Result<ServiceName, OpenError> {
+pub(crate) fn service_name(name: &str) -> Result<ServiceName, OpenError> {
     ServiceName::new(name).map_err(|e| OpenError::new(name, e))
 }
 
@@ -470,214 +245,6 @@ impl Bus {
             .enable_safe_overflow(true)
             .open_or_create()
             .map_err(|e| OpenError::new(STATE, e))
-    }
-
-    /// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
-    /// first process that needs it).
-    pub fn command_board(&self, i: usize, incarnation: u32) -> Result<CommandBoard, OpenError> {
-        let readers = self.limits.plant_slots + self.limits.observer_slots;
-        self.blackboard(&command_board_name(i, incarnation), readers, |b| {
-            b.add_with_default::<Command>(COMMAND_KEY)
-        })
-    }
-
-    /// The state board of plant epoch `epoch`: `n` positions and a header (opened, or created
-    /// by the first process that needs it).
-    pub fn state_board(&self, epoch: u32) -> Result<StateBoard, OpenError> {
-        let l = &self.limits;
-        let n = l.n;
-        self.blackboard(
-            &state_board_name(epoch),
-            l.agent_slots + l.observer_slots,
-            |mut b| {
-                for i in 0..n {
-                    b = b.add_with_default::<StatePoint>(point_key(i));
-                }
-                b.add_with_default::<StateHeader>(header_key(n))
-            },
-        )
-    }
-
-    /// The board that says which plant epoch is current (written by the supervisor).
-    pub fn epoch_board(&self) -> Result<EpochBoard, OpenError> {
-        let l = &self.limits;
-        self.blackboard(
-            PLANT_EPOCH,
-            l.agent_slots + l.observer_slots + l.plant_slots,
-            |b| b.add_with_default::<PlantEpoch>(EPOCH_KEY),
-        )
-    }
-
-    /// Opens blackboard `name`, or creates it with the entries `add` gives. Two processes may
-    /// both find it missing; the loser of the creation opens it.
-    fn blackboard(
-        &self,
-        name: &str,
-        readers: usize,
-        add: impl Fn(BlackboardCreator) -> BlackboardCreator,
-    ) -> Result<blackboard::PortFactory<ipc::Service, u32>, OpenError> {
-        let l = &self.limits;
-        let service = service_name(name)?;
-        let mut attempts = 0;
-        loop {
-            let opened = self
-                .node
-                .service_builder(&service)
-                .blackboard_opener::<u32>()
-                .max_readers(readers)
-                .max_nodes(l.max_nodes)
-                .open();
-            let error = match opened {
-                Ok(board) => return Ok(board),
-                Err(BlackboardOpenError::DoesNotExist) => {
-                    let creator = self
-                        .node
-                        .service_builder(&service)
-                        .blackboard_creator::<u32>()
-                        .max_readers(readers)
-                        .max_nodes(l.max_nodes);
-                    match add(creator).create() {
-                        Ok(board) => return Ok(board),
-                        Err(
-                            e @ (BlackboardCreateError::AlreadyExists
-                            | BlackboardCreateError::IsBeingCreatedByAnotherInstance),
-                        ) => format!("{e:?}"),
-                        Err(e) => return Err(OpenError::new(name, e)),
-                    }
-                }
-                // Another process is creating it right now.
-                Err(
-                    e @ (BlackboardOpenError::HangsInCreation
-                    | BlackboardOpenError::ServiceInCorruptedState),
-                ) => format!("{e:?}"),
-                Err(e) => return Err(OpenError::new(name, e)),
-            };
-            attempts += 1;
-            if attempts >= 100 {
-                return Err(OpenError::new(name, error));
-            }
-            std::thread::sleep(std::time::Duration::from_millis(1));
-        }
-    }
-
-    /// The plant's writing end of a state board.
-    pub fn state_board_writer(&self, board: &StateBoard) -> Result<StateBoardWriter, OpenError> {
-        let what = || board.name().to_string();
-        let writer = board
-            .writer_builder()
-            .create()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let points = (0..self.limits.n)
-            .map(|i| writer.entry::<StatePoint>(&point_key(i)))
-            .collect::<Result<_, _>>()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let header = writer
-            .entry::<StateHeader>(&header_key(self.limits.n))
-            .map_err(|e| OpenError::new(what(), e))?;
-        Ok(StateBoardWriter {
-            points,
-            header,
-            _writer: writer,
-        })
-    }
-
-    /// A reading end of a state board for the positions of agents `agents` (0-based) only.
-    pub fn state_board_reader(
-        &self,
-        board: &StateBoard,
-        agents: &[usize],
-    ) -> Result<StateBoardReader, OpenError> {
-        let what = || board.name().to_string();
-        let reader = board
-            .reader_builder()
-            .create()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let points = agents
-            .iter()
-            .map(|&i| reader.entry::<StatePoint>(&point_key(i)))
-            .collect::<Result<_, _>>()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let header = reader
-            .entry::<StateHeader>(&header_key(self.limits.n))
-            .map_err(|e| OpenError::new(what(), e))?;
-        Ok(StateBoardReader {
-            points,
-            header,
-            _reader: reader,
-        })
-    }
-
-    /// The supervisor's writing end of the epoch board.
-    pub fn epoch_writer(&self, board: &EpochBoard) -> Result<EpochWriter, OpenError> {
-        let what = || board.name().to_string();
-        let writer = board
-            .writer_builder()
-            .create()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let entry = writer
-            .entry::<PlantEpoch>(&EPOCH_KEY)
-            .map_err(|e| OpenError::new(what(), e))?;
-        Ok(EpochWriter {
-            entry,
-            _writer: writer,
-        })
-    }
-
-    /// A reading end of the epoch board.
-    pub fn epoch_reader(&self, board: &EpochBoard) -> Result<EpochReader, OpenError> {
-        let what = || board.name().to_string();
-        let reader = board
-            .reader_builder()
-            .create()
-            .map_err(|e| OpenError::new(what(), e))?;
-        let entry = reader
-            .entry::<PlantEpoch>(&EPOCH_KEY)
-            .map_err(|e| OpenError::new(what(), e))?;
-        Ok(EpochReader {
-            entry,
-            _reader: reader,
-        })
-    }
-
-    /// The writing end of a command board: for one process only. Fails with
-    /// [`CommandWriterError::Taken`] if another process holds it or held it and died.
-    pub fn command_writer(
-        &self,
-        board: &CommandBoard,
-    ) -> Result<CommandWriter, CommandWriterError> {
-        use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
-        let name = board.name().to_string();
-        let writer = board.writer_builder().create().map_err(|e| match e {
-            WriterCreateError::ExceedsMaxSupportedWriters => {
-                CommandWriterError::Taken(name.clone())
-            }
-            e => CommandWriterError::Open(OpenError::new(name.clone(), e)),
-        })?;
-        // A writer that died keeps the entry claimed.
-        let entry = writer.entry::<Command>(&COMMAND_KEY).map_err(|e| match e {
-            EntryHandleMutError::HandleAlreadyExists => CommandWriterError::Taken(name.clone()),
-            e => CommandWriterError::Open(OpenError::new(name.clone(), e)),
-        })?;
-        Ok(CommandWriter {
-            entry,
-            _writer: writer,
-        })
-    }
-
-    /// A reading end of a command board.
-    pub fn command_reader(&self, board: &CommandBoard) -> Result<CommandReader, OpenError> {
-        let name = board.name().to_string();
-        let reader = board
-            .reader_builder()
-            .create()
-            .map_err(|e| OpenError::new(name.clone(), e))?;
-        let entry = reader
-            .entry::<Command>(&COMMAND_KEY)
-            .map_err(|e| OpenError::new(name, e))?;
-        Ok(CommandReader {
-            entry,
-            _reader: reader,
-        })
     }
 
     /// The telemetry service: one record per tick for the supervisor.

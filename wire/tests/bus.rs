@@ -85,7 +85,7 @@ fn state_and_commands_go_through_and_nothing_is_left() {
         assert_eq!(reader.read(), Command { seq: 2, ..c });
         assert!(matches!(
             bus.command_writer(&bus.command_board(3, 0).unwrap()),
-            Err(wire::services::CommandWriterError::Taken(_))
+            Err(wire::boards::BoardWriterError::Taken(_))
         ));
         assert!(!ns.leftovers().is_empty());
     }

@@ -641,6 +641,9 @@ impl Plant {
     /// Lockstep: tick `k + 1` starts when every expected agent answered tick `k`, or at the
     /// timeout. Returns the number of ticks done.
     fn run_lockstep(&mut self) -> Result<u64> {
+        if self.start_tick < self.steps {
+            self.observe(self.start_tick, 0)?;
+        }
         for k in self.start_tick..self.steps {
             self.swarm.begin_tick();
             let published = self.publish_state(k, 0)?;
@@ -675,6 +678,9 @@ impl Plant {
         let start = Instant::now();
         let first = self.start_tick;
         let mut published_at: Vec<(u64, Instant)> = vec![(u64::MAX, start); PUBLISH_RING];
+        if first < self.steps {
+            self.observe(first, 0)?;
+        }
         for k in first..self.steps {
             let scheduled = start + self.period.mul_f64((k - first) as f64);
             let next = start + self.period.mul_f64((k - first + 1) as f64);
@@ -740,19 +746,35 @@ impl Plant {
             n: swarm.n as u32,
             reserved: 0,
         };
-        // The agents read the board; the sample is for observers (the supervisor), so it goes
-        // out after the agents are woken.
         self.ports.state_board.write(header, &swarm.p);
         self.ports.state_bell.ring()?;
+        Ok(published)
+    }
+
+    /// Publishes the state of tick `k` (the positions now) as a sample for observers (the
+    /// supervisor). The agents read the board, so this goes out between ticks, before the
+    /// board is written, outside the agents' way: once the sample of tick `k` is out, the plant
+    /// has done tick `k - 1` and not yet begun tick `k`, which is where a restarted plant
+    /// resumes.
+    fn observe(&mut self, k: u64, flags: u32) -> Result<()> {
+        let swarm = &self.swarm;
         let mut sample = self
             .ports
             .state
             .loan_slice_uninit(2 * swarm.n)
             .map_err(|e| SendError::new(STATE, e))?;
-        *sample.user_header_mut() = header;
+        *sample.user_header_mut() = StateHeader {
+            tick: k,
+            t: k as f64 * swarm.dt,
+            published_ns: clock::monotonic_ns(),
+            epoch: swarm.epoch,
+            flags,
+            n: swarm.n as u32,
+            reserved: 0,
+        };
         let sample = sample.write_from_slice(&swarm.p);
         sample.send().map_err(|e| SendError::new(STATE, e))?;
-        Ok(published)
+        Ok(())
     }
 
     /// The end of tick `k`, its commands chosen: the trajectory record (if one is due), the
@@ -769,6 +791,9 @@ impl Plant {
             self.publish_record(k, cycle_ns, period_ns, 0)?;
         }
         self.swarm.integrate();
+        if k + 1 < self.steps {
+            self.observe(k + 1, 0)?;
+        }
         self.publish_telemetry(k, published, cycle_ns, period_ns, late_ns, 0)?;
         if let Some(log) = &mut self.cycle_log {
             let written = if cycle_ns == TelemetryHeader::NONE {
@@ -888,6 +913,7 @@ impl Plant {
             )?;
         }
         let published = self.publish_state(ticks, flags)?;
+        self.observe(ticks, flags)?;
         self.publish_telemetry(
             ticks,
             published,

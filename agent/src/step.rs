@@ -11,7 +11,6 @@ use formation::{AgentLaw, Vector2};
 use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, Wait, WaitPolicy, Waiter,
-    clock,
 };
 
 /// Until the first state arrives, a hello goes out this often.
@@ -171,9 +170,8 @@ impl Agent {
     fn send(&mut self, mut cmd: Command) -> Result<()> {
         self.sent += 1;
         cmd.seq = self.sent;
-        cmd.sent_ns = clock::monotonic_ns();
         self.commands.write(cmd);
-        self.command_bell.ring()?;
+        self.command_bell.ring_as(self.law.id())?;
         Ok(())
     }
 }

@@ -21,7 +21,7 @@ use wire::services::{
     TelemetryPublisher,
 };
 use wire::{
-    AgentTelemetry, Bus, Command, CommandKind, Doorbell, Found, Limits, Namespace, OpenError,
+    AgentTelemetry, Bus, Command, CommandKind, Doorbell, Limits, Namespace, OpenError,
     ReceiveError, RecordHeader, SendError, StateHeader, TelemetryHeader, Wait, WaitPolicy, Waiter,
     clock,
 };
@@ -141,10 +141,10 @@ struct Swarm {
     registered: Vec<Option<Registration>>,
     /// `(token, seq)` of the last message read from each agent's board.
     read: Vec<(u64, u64)>,
-    /// When this plant started ([`clock::monotonic_ns`]).
-    started_ns: u64,
     /// When the state of this tick was published ([`clock::monotonic_ns`]).
     published_ns: u64,
+    /// The same instant on this process's clock.
+    published_at: Instant,
     connected: Vec<bool>,
     connected_count: usize,
     /// Whether the plant waits for the agent's command (lockstep) / counts it missing.
@@ -189,8 +189,8 @@ impl Swarm {
             },
             registered: vec![None; n],
             read: vec![(0, 0); n],
-            started_ns: clock::monotonic_ns(),
             published_ns: 0,
+            published_at: Instant::now(),
             connected: vec![false; n],
             connected_count: 0,
             // Without a roster every agent is expected; with one, the roster says.
@@ -320,13 +320,19 @@ impl Swarm {
     /// Takes one message found on agent `board`'s command board, during tick `k`. A refused
     /// message is counted under its cause and never
     /// moves an agent.
-    fn handle(&mut self, cmd: &Command, board: usize, k: u64) {
-        if let Err(cause) = self.take(cmd, board, k) {
+    fn handle(&mut self, cmd: &Command, board: usize, k: u64, now: Instant) {
+        if let Err(cause) = self.take(cmd, board, k, now) {
             self.reject(cause);
         }
     }
 
-    fn take(&mut self, cmd: &Command, board: usize, k: u64) -> Result<(), RejectCause> {
+    fn take(
+        &mut self,
+        cmd: &Command,
+        board: usize,
+        k: u64,
+        now: Instant,
+    ) -> Result<(), RejectCause> {
         let i = cmd.agent as usize;
         let kind = cmd.kind().ok_or(RejectCause::UnknownAgent)?;
         if i >= self.n {
@@ -353,7 +359,7 @@ impl Swarm {
         if current && self.done[i] {
             return Err(RejectCause::Duplicate);
         }
-        let now = Instant::now();
+
         let invalid = if !cmd.u.iter().all(|v| v.is_finite()) {
             Some(RejectCause::NonFinite)
         } else if (cmd.u[0] * cmd.u[0] + cmd.u[1] * cmd.u[1]).sqrt() > self.max_speed {
@@ -372,9 +378,9 @@ impl Swarm {
         if current {
             self.answered(i, now);
             self.u_tick[i] = Some(cmd.u);
-            // The agent's own stamp: the plant reads a batch of boards at once.
-            self.latency[i] =
-                AgentTelemetry::latency_from_ns(cmd.sent_ns.saturating_sub(self.published_ns));
+            self.latency[i] = AgentTelemetry::latency_from_ns(
+                now.duration_since(self.published_at).as_nanos() as u64,
+            );
         }
         self.latest[i] = Some((cmd.tick, cmd.u));
         Ok(())
@@ -401,33 +407,55 @@ impl Swarm {
             for (i, entry) in self.roster.entries.iter().enumerate() {
                 if boards.incarnation[i] != entry.incarnation {
                     boards.reopen(&ports._bus, i, entry.incarnation)?;
-                    self.read[i] = (0, 0);
+                    self.read[i] = self.unread_mark(&boards.readers[i]);
                 }
             }
             boards.roster_version = self.roster.version;
         }
-        for (board, reader) in boards.readers.iter().enumerate() {
-            if self.done[board] {
-                continue;
+        let now = Instant::now();
+        // The boards of the agents that rang since the last check; a ring that names nobody
+        // (a roster, or none at all: a deadline, the end of the poll) reads every board that
+        // has not answered.
+        let named = ports
+            .command_waiter
+            .take_ringers(self.n, |i| self.read_board(&boards.readers[i], i, k, now));
+        if named == 0 {
+            for (board, reader) in boards.readers.iter().enumerate() {
+                if !self.done[board] {
+                    self.read_board(reader, board, k, now);
+                }
             }
-            let cmd = reader.read();
-            if cmd.seq == 0 || (cmd.token, cmd.seq) == self.read[board] {
-                continue;
-            }
-            self.read[board] = (cmd.token, cmd.seq);
-            // A restarted plant finds its predecessor's last commands on the boards.
-            if cmd.sent_ns < self.started_ns && cmd.kind() == Some(CommandKind::Velocity) {
-                continue;
-            }
-            self.handle(&cmd, board, k);
         }
         Ok(self.remaining == 0)
     }
 
-    /// How many more rings the plant awaits this tick: one per expected agent that has not
-    /// answered (a roster that changes who is expected rings too).
-    fn awaiting(&self) -> u32 {
-        u32::try_from(self.remaining).unwrap_or(u32::MAX)
+    /// Takes the message on agent `board`'s board if it is new.
+    fn read_board(&mut self, reader: &CommandReader, board: usize, k: u64, now: Instant) {
+        let cmd = reader.read();
+        if cmd.seq == 0 || (cmd.token, cmd.seq) == self.read[board] {
+            return;
+        }
+        self.read[board] = (cmd.token, cmd.seq);
+        self.handle(&cmd, board, k, now);
+    }
+
+    /// The read mark of a board just opened: a restarted plant (epoch > 0) takes what is on
+    /// it as read, since it was written to its predecessor (an agent that started since says
+    /// hello again); a first plant takes it (the hellos of agents that started before it).
+    fn unread_mark(&self, reader: &CommandReader) -> (u64, u64) {
+        if self.epoch == 0 {
+            return (0, 0);
+        }
+        let cmd = reader.read();
+        (cmd.token, cmd.seq)
+    }
+
+    /// Sets every board's read mark, as [`Swarm::unread_mark`] says.
+    fn mark_boards(&mut self, ports: &Ports) {
+        let boards = ports.commands.borrow();
+        for (i, reader) in boards.readers.iter().enumerate() {
+            self.read[i] = self.unread_mark(reader);
+        }
     }
 
     /// Picks each agent's `u` for the step (0 where `u` gives none) and says why in `status`;
@@ -531,6 +559,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     };
     // A restarted plant does not wait for hellos: its agents are running and answer the state.
     let resumed = options.start_tick > 0 || options.epoch > 0;
+    plant.swarm.mark_boards(&plant.ports);
     let ready = plant.await_roster()? && (resumed || plant.await_agents()?);
     let last = if ready {
         match plant.mode {
@@ -653,12 +682,9 @@ impl Plant {
             let deadline = published + self.agent_timeout;
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait_counted(Some(deadline), || {
-                Ok(match swarm.drain(ports, k)? {
-                    true => Found::Ready(()),
-                    false => Found::Awaiting(swarm.awaiting()),
-                })
-            })?;
+            let outcome = ports
+                .command_waiter
+                .wait_new(Some(deadline), || Ok(swarm.drain(ports, k)?.then_some(())))?;
             if outcome == Wait::Stopped {
                 return Ok(k);
             }
@@ -694,12 +720,9 @@ impl Plant {
 
             let ports = &self.ports;
             let swarm = &mut self.swarm;
-            let outcome = ports.command_waiter.wait_counted(Some(next), || {
-                Ok(match swarm.drain(ports, k)? {
-                    true => Found::Ready(()),
-                    false => Found::Awaiting(swarm.awaiting()),
-                })
-            })?;
+            let outcome = ports
+                .command_waiter
+                .wait_new(Some(next), || Ok(swarm.drain(ports, k)?.then_some(())))?;
             match outcome {
                 Wait::Stopped => return Ok(k),
                 Wait::Ready(()) => {
@@ -735,6 +758,7 @@ impl Plant {
     /// Publishes the state of tick `k` and rings the doorbell; returns the publish instant.
     fn publish_state(&mut self, k: u64, flags: u32) -> Result<Instant> {
         let published = Instant::now();
+        self.swarm.published_at = published;
         self.swarm.published_ns = clock::monotonic_ns();
         let swarm = &self.swarm;
         let header = StateHeader {
@@ -984,16 +1008,16 @@ mod tests {
         s.begin_tick();
         assert_eq!(s.remaining, 3);
         // Agent 3 without its token, and agent 3's token on agent 2's board.
-        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0);
+        s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0, Instant::now());
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 1, 0);
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 1, 0, Instant::now());
         assert_eq!(rejected(&s, RejectCause::WrongPublisher), 1);
         assert_eq!(s.u_tick[2], None);
-        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 2, 0);
+        s.handle(&velocity(2, 0, [0.5, 0.0], 33), 2, 0, Instant::now());
         assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
         assert_eq!(s.registered[2].map(|r| r.token), Some(33));
         // Its own board again, same tick: a duplicate.
-        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 2, 0);
+        s.handle(&velocity(2, 0, [1.0, 0.0], 33), 2, 0, Instant::now());
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
         assert_eq!(s.u_tick[2], Some([0.5, 0.0]));
         assert_eq!(s.remaining, 2);
@@ -1005,10 +1029,10 @@ mod tests {
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         s.begin_tick();
-        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5);
-        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5);
-        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5);
-        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 2, 5);
+        s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5, Instant::now());
+        s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5, Instant::now());
+        s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5, Instant::now());
+        s.handle(&velocity(2, 6, [0.1, 0.0], 33), 2, 5, Instant::now());
         s.handle(
             &Command {
                 epoch: 3,
@@ -1016,8 +1040,9 @@ mod tests {
             },
             2,
             5,
+            Instant::now(),
         );
-        s.handle(&velocity(9, 5, [0.1, 0.0], 33), 3, 5);
+        s.handle(&velocity(9, 5, [0.1, 0.0], 33), 3, 5, Instant::now());
         s.handle(
             &Command {
                 kind: 9,
@@ -1025,6 +1050,7 @@ mod tests {
             },
             2,
             5,
+            Instant::now(),
         );
         assert_eq!(rejected(&s, RejectCause::NonFinite), 1);
         assert_eq!(rejected(&s, RejectCause::TooFast), 1);
@@ -1055,7 +1081,7 @@ mod tests {
         s.begin_tick();
         assert_eq!(s.remaining, 2);
         // The dead incarnation's last command is refused.
-        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0, Instant::now());
         assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
         // Restarted: a new token, starting; not waited for until it says hello.
         let (h, e) = roster(
@@ -1071,10 +1097,11 @@ mod tests {
             },
             1,
             0,
+            Instant::now(),
         );
         assert_eq!(s.remaining, 3);
         assert_eq!(s.registered[1].map(|r| r.incarnation), Some(1));
-        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 1, 0);
+        s.handle(&velocity(1, 0, [0.1, 0.0], 44), 1, 0, Instant::now());
         assert_eq!(s.remaining, 2);
         assert_eq!(s.u_tick[1], Some([0.1, 0.0]));
         // An older roster is ignored.
@@ -1094,7 +1121,7 @@ mod tests {
         let mut s = swarm("lockstep", false);
         s.begin_tick();
         assert_eq!(s.remaining, 3);
-        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0);
+        s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0, Instant::now());
         assert_eq!(s.u_tick[0], Some([0.1, 0.0]));
         assert_eq!(s.connected_count, 1);
     }
@@ -1105,14 +1132,14 @@ mod tests {
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         s.begin_tick();
-        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5);
+        s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5, Instant::now());
         assert_eq!(s.latest[0], Some((4, [0.1, 0.0])));
-        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5);
+        s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5, Instant::now());
         assert_eq!(rejected(&s, RejectCause::Duplicate), 1);
-        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 0, 5);
-        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 0, 5);
+        s.handle(&velocity(0, 3, [0.2, 0.0], 11), 0, 5, Instant::now());
+        s.handle(&velocity(0, 6, [0.2, 0.0], 11), 0, 5, Instant::now());
         assert_eq!(rejected(&s, RejectCause::WrongTick), 2);
-        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 0, 5);
+        s.handle(&velocity(0, 5, [0.3, 0.0], 11), 0, 5, Instant::now());
         assert_eq!(s.u_tick[0], Some([0.3, 0.0]));
         // Down: its last command is forgotten.
         let (h, e) = roster(2, [(11, 0, RosterEntry::DOWN), (22, 0, UP), (33, 0, UP)]);

@@ -9,10 +9,10 @@
 //!
 //! The agents read the state from the plant's state board: each copies the header and its own
 //! and its neighbours' positions, every position stamped with its tick so that a reader never
-//! mixes two ticks. Each incarnation of an agent writes a command board of its own; the plant
-//! reads the boards of the agents it waits for once the command doorbell has rung once for each
-//! of them, so collecting `n` commands costs `n` reads (a shared publish-subscribe service made
-//! each `receive` scan every publisher's queue).
+//! mixes two ticks. Each incarnation of an agent writes a command board of its own and rings
+//! the command doorbell with its bit set ([`crate::Doorbell::ring_as`]); the plant reads the
+//! boards of the agents that rang, so collecting `n` commands costs `n` reads (a shared
+//! publish-subscribe service made each `receive` scan every publisher's queue).
 //!
 //! iceoryx2 admits one writer per board, so a second process for the same agent cannot write
 //! its board; and the entry of a writer that died stays claimed, so every plant epoch writes a

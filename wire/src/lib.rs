@@ -39,7 +39,7 @@ pub use payload::{
     AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
 };
 pub use services::{Bus, Limits, OpenError, ReceiveError, SendError};
-pub use wake::{Doorbell, DoorbellError, Found, RingError, Wait, WaitError, WaitPolicy, Waiter};
+pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
 /// Sets iceoryx2's log level to `Warn`, unless `IOX2_LOG_LEVEL` says otherwise.
 ///

@@ -85,8 +85,6 @@ pub struct Command {
     pub tick: u64,
     /// The velocity `u_i`.
     pub u: [f64; 2],
-    /// [`crate::clock::monotonic_ns`] when the agent sent it.
-    pub sent_ns: u64,
     /// The message's number in its incarnation, from 1 (0: the board was never written).
     pub seq: u64,
     /// The sender, 0-based.
@@ -267,8 +265,9 @@ impl RecordHeader {
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("formation.AgentTelemetry")]
 pub struct AgentTelemetry {
-    /// State published -> this agent's command for the tick written ([`Command::sent_ns`]),
-    /// in ns (saturated), or [`AgentTelemetry::NONE`] if it did not come in time.
+    /// State published -> this agent's command for the tick read by the plant (in the plant's
+    /// first turn after the agent rang), in ns (saturated), or [`AgentTelemetry::NONE`] if it
+    /// did not come in time.
     pub latency_ns: u32,
     /// Velocity commands of this agent the plant has accepted so far.
     pub commands_total: u32,

@@ -28,8 +28,12 @@
 //! [`WaitPolicy::lead`] before the next message is due and polls from there, instead of
 //! polling right after its answer and then sleeping through the next state's arrival.
 //!
-//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] and
-//! [`Doorbell::ring`].
+//! [`Doorbell::ring_as`] also sets the ringer's bit in the page, so that a waiter with many
+//! ringers (the plant, of the agents) reads only what the ones that rang wrote
+//! ([`Waiter::take_ringers`]) instead of looking at every one of them after each ring.
+//!
+//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`],
+//! [`Waiter::take_ringers`], [`Doorbell::ring`] and [`Doorbell::ring_as`].
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
@@ -51,6 +55,17 @@ const SUFFIX: &str = ".doorbell";
 const SEQ: usize = 0;
 /// Word index of `sleepers` (its own cache line).
 const SLEEPERS: usize = 16;
+/// The "who rang" bits of [`Doorbell::ring_as`]: ringer `i` sets bit `i % 32` of word
+/// `RINGERS[i / 32]`; the first 15 words share `seq`'s cache line (a ringer's two atomic
+/// operations then take one line transfer), the others follow `sleepers`' line.
+const RINGER_WORDS: usize = 15 + (futex::PAGE / 4 - 32);
+
+fn ringer_word(w: usize) -> usize {
+    if w < 15 { 1 + w } else { 32 + (w - 15) }
+}
+
+/// Most ringers [`Doorbell::ring_as`] tells apart; others ring as [`Doorbell::ring`] does.
+pub const MAX_RINGERS: usize = RINGER_WORDS * 32;
 
 /// How long to poll before blocking, and the longest single block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -134,44 +149,6 @@ pub enum Wait<T> {
     Stopped,
 }
 
-/// What a check of [`Waiter::wait_counted`] found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Found<T> {
-    /// What the wait was for.
-    Ready(T),
-    /// Not yet: this many more rings are expected before it is (at least one is assumed).
-    Awaiting(u32),
-}
-
-impl<T> From<Option<T>> for Found<T> {
-    fn from(v: Option<T>) -> Self {
-        v.map_or(Found::Awaiting(1), Found::Ready)
-    }
-}
-
-/// When a waiting check runs again: after `awaiting` rings counted from the `seq` read before
-/// its last run.
-#[derive(Debug, Clone, Copy)]
-struct Gate {
-    checked_at: u32,
-    awaiting: u32,
-}
-
-impl Default for Gate {
-    fn default() -> Self {
-        Self {
-            checked_at: 0,
-            awaiting: 1,
-        }
-    }
-}
-
-impl Gate {
-    fn open(&self, seq: u32) -> bool {
-        seq.wrapping_sub(self.checked_at) >= self.awaiting
-    }
-}
-
 /// A wait failed.
 #[derive(Debug, Error)]
 pub enum WaitError {
@@ -227,6 +204,11 @@ impl Bell {
     fn sleepers(&self) -> &AtomicU32 {
         self.page.word(SLEEPERS)
     }
+
+    /// Word `w` of the ringer bits.
+    fn ringers(&self, w: usize) -> &AtomicU32 {
+        self.page.word(ringer_word(w))
+    }
 }
 
 /// The waiting side: a doorbell plus the poll-then-block policy.
@@ -280,6 +262,28 @@ impl Waiter {
         self.policy
     }
 
+    /// Takes the "who rang" bits of ringers `0..n` (see [`Doorbell::ring_as`]) and calls
+    /// `rang(i)` for each ringer `i` that rang since they were last taken; returns how many.
+    /// A hint, not a count: a ringer that rang twice is reported once, and a ring of
+    /// [`Doorbell::ring`] sets no bit.
+    pub fn take_ringers(&self, n: usize, mut rang: impl FnMut(usize)) -> usize {
+        let mut found = 0;
+        for w in 0..n.min(MAX_RINGERS).div_ceil(32) {
+            let word = self.bell.ringers(w);
+            if word.load(Ordering::Relaxed) == 0 {
+                continue;
+            }
+            let mut bits = word.swap(0, Ordering::AcqRel);
+            while bits != 0 {
+                let b = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                rang(32 * w + b);
+                found += 1;
+            }
+        }
+        found
+    }
+
     /// How many blocking slices of this waiter ended by their timeout so far (the safety net:
     /// a wait that a ring ended does not count).
     pub fn timed_out_slices(&self) -> u64 {
@@ -293,9 +297,9 @@ impl Waiter {
     pub fn wait<T>(
         &self,
         deadline: Option<Instant>,
-        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, false, || check().map(Found::from))
+        self.wait_impl(deadline, false, check)
     }
 
     /// [`Waiter::wait`] for a `check` that takes everything available each time it runs (drains
@@ -308,22 +312,7 @@ impl Waiter {
     pub fn wait_new<T>(
         &self,
         deadline: Option<Instant>,
-        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
-    ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, true, || check().map(Found::from))
-    }
-
-    /// [`Waiter::wait_new`] for a wait on several ringers: a `check` that finds too little says
-    /// how many more rings it awaits ([`Found::Awaiting`]), and runs again only once the
-    /// doorbell rang that often since it last ran, or when the polling phase ends, after a
-    /// blocking slice that nothing rang, and at the deadline.
-    ///
-    /// The plant collecting `m` commands checks once when the `m`-th ring came, instead of
-    /// after each of them (each check reads every board it still waits for).
-    pub fn wait_counted<T>(
-        &self,
-        deadline: Option<Instant>,
-        check: impl FnMut() -> Result<Found<T>, ReceiveError>,
+        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         self.wait_impl(deadline, true, check)
     }
@@ -332,39 +321,27 @@ impl Waiter {
         &self,
         deadline: Option<Instant>,
         exhaustive: bool,
-        mut check: impl FnMut() -> Result<Found<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         let seq = self.bell.seq();
-        let mut gate = Gate::default();
         // `seen` is always read before the check it stands for; with `exhaustive`, the last
         // such value is kept in `drained` across waits.
         let mut seen = seq.load(Ordering::Acquire);
-        let mut run_check = |seen: u32, gate: &mut Gate| {
+        let mut run_check = |seen: u32| {
             if exhaustive {
                 self.drained.store(u64::from(seen), Ordering::Relaxed);
             }
-            gate.checked_at = seen;
-            Ok::<_, ReceiveError>(match check()? {
-                Found::Ready(v) => Some(v),
-                Found::Awaiting(rings) => {
-                    gate.awaiting = rings.max(1);
-                    None
-                }
-            })
+            check()
         };
         let nothing_new = exhaustive && self.drained.load(Ordering::Relaxed) == u64::from(seen);
-        if nothing_new {
-            gate.checked_at = seen;
-        } else if let Some(v) = run_check(seen, &mut gate)? {
+        if !nothing_new && let Some(v) = run_check(seen)? {
             return Ok(self.record(exhaustive, Wait::Ready(v)));
         }
         let mut poll = self.policy.poll;
         // Anticipate: the next message is not due for a while (see `WaitPolicy::lead`).
         if let Some(until) = self.wake_up_at(exhaustive) {
             let until = deadline.map_or(until, |d| until.min(d));
-            if let Some(end) =
-                self.sleep(&mut seen, &mut gate, Some(until), true, &mut run_check)?
-            {
+            if let Some(end) = self.sleep(&mut seen, Some(until), true, &mut run_check)? {
                 return Ok(self.record(exhaustive, end));
             }
             poll += self.policy.lead;
@@ -381,16 +358,14 @@ impl Waiter {
             let now = seq.load(Ordering::Acquire);
             if now != seen {
                 seen = now;
-                if gate.open(seen)
-                    && let Some(v) = run_check(seen, &mut gate)?
-                {
+                if let Some(v) = run_check(seen)? {
                     return Ok(self.record(exhaustive, Wait::Ready(v)));
                 }
             }
             if turns > 0 {
                 let t = Instant::now();
                 if deadline.is_some_and(|d| t >= d) {
-                    return Self::last_check(seq, &mut gate, &mut run_check);
+                    return Self::last_check(seq, &mut run_check);
                 }
                 if t >= *poll_until.get_or_insert(t + poll) {
                     break;
@@ -399,30 +374,23 @@ impl Waiter {
             turns = turns.saturating_add(1);
             futex::yield_now();
         }
-        // Rings that did not open the gate: check once before blocking.
-        if gate.checked_at != seen
-            && let Some(v) = run_check(seen, &mut gate)?
-        {
-            return Ok(self.record(exhaustive, Wait::Ready(v)));
-        }
         // Block, in slices; the data is checked after each.
-        match self.sleep(&mut seen, &mut gate, deadline, false, &mut run_check)? {
+        match self.sleep(&mut seen, deadline, false, &mut run_check)? {
             Some(end) => Ok(self.record(exhaustive, end)),
-            None => Self::last_check(seq, &mut gate, &mut run_check),
+            None => Self::last_check(seq, &mut run_check),
         }
     }
 
     /// Sleeps on the doorbell in slices of at most [`WaitPolicy::block`] until `until` (`None`:
-    /// no end), checking the data after each slice that a ring opening the gate or the slice's
-    /// timeout ended (`early`, the sleep of a [`Waiter::wait_new`] before its message is due:
-    /// only after a ring). `Some` if a check found it or a stop came, `None` at `until`.
+    /// no end), checking the data after each slice (`early`, the sleep of a
+    /// [`Waiter::wait_new`] before its message is due: only after a ring). `Some` if a check
+    /// found it or a stop came, `None` at `until`.
     fn sleep<T>(
         &self,
         seen: &mut u32,
-        gate: &mut Gate,
         until: Option<Instant>,
         early: bool,
-        run_check: &mut impl FnMut(u32, &mut Gate) -> Result<Option<T>, ReceiveError>,
+        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Option<Wait<T>>, WaitError> {
         let seq = self.bell.seq();
         let sleepers = self.bell.sleepers();
@@ -440,24 +408,20 @@ impl Waiter {
             }
             sleepers.fetch_add(1, Ordering::SeqCst);
             let now = seq.load(Ordering::SeqCst);
-            let mut timed_out = false;
             if now == *seen {
-                // Ends at a ring, a signal or the slice's end.
-                timed_out = futex::wait(seq, *seen, slice) == Woke::TimedOut;
-                if timed_out && !early {
+                // Ends at a ring, a signal or the slice's end; the data is checked in every case
+                // but that of an early sleep that nothing rang.
+                if futex::wait(seq, *seen, slice) == Woke::TimedOut && !early {
                     self.timed_out.fetch_add(1, Ordering::Relaxed);
                 }
             }
             sleepers.fetch_sub(1, Ordering::SeqCst);
             let now = seq.load(Ordering::Acquire);
-            let rang = now != *seen;
+            if early && now == *seen {
+                continue;
+            }
             *seen = now;
-            let due = if early {
-                rang
-            } else {
-                gate.open(now) || timed_out || !rang
-            };
-            if due && let Some(v) = run_check(*seen, gate)? {
+            if let Some(v) = run_check(*seen)? {
                 return Ok(Some(Wait::Ready(v)));
             }
         }
@@ -503,10 +467,9 @@ impl Waiter {
     /// The deadline passed: one last check, then [`Wait::TimedOut`].
     fn last_check<T>(
         seq: &AtomicU32,
-        gate: &mut Gate,
-        run_check: &mut impl FnMut(u32, &mut Gate) -> Result<Option<T>, ReceiveError>,
+        run_check: &mut impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        Ok(match run_check(seq.load(Ordering::Acquire), gate)? {
+        Ok(match run_check(seq.load(Ordering::Acquire))? {
             Some(v) => Wait::Ready(v),
             None => Wait::TimedOut,
         })
@@ -553,6 +516,18 @@ impl Doorbell {
         Ok(Self {
             bell: Bell::open(namespace, service)?,
         })
+    }
+
+    /// [`Doorbell::ring`] that also says who rings: ringer `i` (`< MAX_RINGERS`) sets its bit
+    /// first, so a waiter that takes the bits ([`Waiter::take_ringers`]) finds what `i` wrote
+    /// before it rang.
+    pub fn ring_as(&self, i: usize) -> Result<usize, RingError> {
+        if i < MAX_RINGERS {
+            self.bell
+                .ringers(i / 32)
+                .fetch_or(1 << (i % 32), Ordering::SeqCst);
+        }
+        self.ring()
     }
 
     /// Wakes the waiters (call it after every send): one atomic increment, and one

@@ -150,11 +150,25 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
             })?,
         );
         push(
-            "agent: ring the doorbell (nobody sleeps)",
+            "agent: ring the doorbell with its bit (nobody sleeps)",
             time(reps, || {
                 let t = Instant::now();
-                bell.ring().map_err(|e| anyhow!("ring: {e}"))?;
+                bell.ring_as(0).map_err(|e| anyhow!("ring: {e}"))?;
                 Ok(since(t))
+            })?,
+        );
+        let waiter = bus.waiter(&services.state_ready, wire::WaitPolicy::default())?;
+        push(
+            "plant: take the bits of n ringers (all rang)",
+            time(reps, || {
+                for i in 0..n {
+                    bell.ring_as(i).map_err(|e| anyhow!("ring: {e}"))?;
+                }
+                let t = Instant::now();
+                let rang = waiter.take_ringers(n, |_| {});
+                let ns = since(t);
+                anyhow::ensure!(rang == n, "{rang} of {n} ringers");
+                Ok(ns)
             })?,
         );
         let mut seq = 0;
@@ -215,8 +229,8 @@ mod tests {
     #[test]
     fn every_step_is_measured_and_nothing_is_left() {
         let costs = measure(3, 200).unwrap();
-        assert_eq!(costs.len(), 8);
+        assert_eq!(costs.len(), 9);
         assert!(costs.iter().all(|c| c.p90_ns >= c.p50_ns));
-        assert!(table(3, &costs).lines().count() == 10);
+        assert!(table(3, &costs).lines().count() == 11);
     }
 }

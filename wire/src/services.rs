@@ -87,8 +87,6 @@ pub struct Limits {
     pub max_nodes: usize,
     /// Samples a state reader may hold queued (it reads the latest only).
     pub state_buffer: usize,
-    /// Commands queued per agent at the plant.
-    pub command_buffer: usize,
     /// Telemetry records queued at a reader (it drains every few milliseconds). The supervisor
     /// derives which ticks each agent was held still from every record, so this is sized for
     /// tens of milliseconds of a fast lockstep run: about 2 MiB per reader, 512..=8192 records.
@@ -112,7 +110,6 @@ impl Limits {
             observer_slots,
             max_nodes: agent_slots + plant_slots + observer_slots,
             state_buffer: 2,
-            command_buffer: 4,
             telemetry_buffer: Self::telemetry_buffer_for(n),
             record_buffer: Self::record_buffer_for(n),
         }

@@ -275,10 +275,13 @@ impl Waiter {
             }
             let mut bits = word.swap(0, Ordering::AcqRel);
             while bits != 0 {
-                let b = bits.trailing_zeros() as usize;
+                let i = 32 * w + bits.trailing_zeros() as usize;
                 bits &= bits - 1;
-                rang(32 * w + b);
-                found += 1;
+                // Bits past `n` (a ringer that is no agent) are cleared, not reported.
+                if i < n {
+                    rang(i);
+                    found += 1;
+                }
             }
         }
         found
@@ -580,6 +583,26 @@ mod tests {
         );
         let _bell = Doorbell::open(&ns, "formation/state-ready").unwrap();
         assert_eq!(ns.leftovers(), vec![path]);
+    }
+
+    #[test]
+    fn the_waiter_learns_who_rang_once() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let bell = Doorbell::open(&ns, "svc").unwrap();
+        let waiter = Waiter::open(&ns, "svc", WaitPolicy::default()).unwrap();
+        let n = 1000;
+        // Both sides of a word boundary, the last word in seq's cache line and the first one
+        // after sleepers' line, twice one of them, and a ringer past n.
+        for i in [0, 31, 32, 479, 480, 999, 31, 1001] {
+            bell.ring_as(i).unwrap();
+        }
+        bell.ring().unwrap();
+        let mut rang = Vec::new();
+        assert_eq!(waiter.take_ringers(n, |i| rang.push(i)), 6);
+        assert_eq!(rang, vec![0, 31, 32, 479, 480, 999]);
+        assert_eq!(waiter.take_ringers(n, |_| panic!("taken already")), 0);
+        assert_eq!(waiter.bell.seq().load(Ordering::SeqCst), 9);
     }
 
     #[test]

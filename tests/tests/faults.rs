@@ -1,9 +1,10 @@
 //! Supervision and fault injection with real processes and real signals: killed agents are
 //! restarted and the run still equals forward Euler once their held ticks are accounted for; a
-//! killed plant resumes at the same tick with the same state; a hung agent is replaced; a second
-//! process for an agent cannot write its board, and a rogue with its token cannot steer; a SIGKILLed supervisor leaves no process, and the next run removes its
-//! files. Fixed seeds, no wall-clock assertions: timeouts are generous and every deadline only
-//! bounds how long a test waits for something that must happen.
+//! killed plant resumes at the same tick with the same state; a hung agent and one that never
+//! connects are replaced; a second process for an agent cannot write its board, and a rogue
+//! with its token cannot steer; a SIGKILLed supervisor leaves no process, and the next run
+//! removes its files. Fixed seeds, no wall-clock assertions: timeouts are generous and every
+//! deadline only bounds how long a test waits for something that must happen.
 
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
@@ -342,6 +343,70 @@ fn sigint_and_wait(child: std::process::Child) -> Output {
         0
     );
     child.wait_with_output().unwrap()
+}
+
+#[test]
+fn an_agent_that_never_connects_is_replaced() {
+    let ns = Namespace::unique();
+    // A copy of the runtime whose `agent` is a script: agent 3's first incarnation only sleeps
+    // (it never says hello), every other process is the real agent. The startup timeout is
+    // long enough for any healthy agent to connect on a loaded machine.
+    let dir = TempDir::new("neverconnects");
+    for name in ["supervisor", "plant"] {
+        std::fs::copy(bin_dir().join(name), dir.path().join(name)).unwrap();
+    }
+    let agent = dir.path().join("agent");
+    std::fs::write(
+        &agent,
+        format!(
+            "#!/bin/sh\ncase \" $* \" in *\" --id 3 \"*) [ \"$FORMATION_INCARNATION\" = 0 ] && exec sleep 600;; esac\nexec {} \"$@\"\n",
+            bin_dir().join("agent").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let output = Command::new(dir.path().join("supervisor"))
+        .args(["run", "--json", "--live", "never", "--namespace", ns.name()])
+        .args([
+            "--n",
+            "6",
+            "--steps",
+            "20000",
+            "--startup-timeout-ms",
+            "5000",
+        ])
+        .args(["--agent-timeout-ms", "60000"])
+        .output()
+        .unwrap();
+    let done = parse_report(output);
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert_eq!(r["ticks"].as_u64(), Some(20_000), "{r}");
+    let evs = events(r);
+    assert_eq!(evs.len(), 1, "{r}");
+    let ev = &evs[0];
+    assert_eq!(ev["agent"].as_u64(), Some(3), "{ev}");
+    assert_eq!(ev["cause"], "never-connected");
+    assert_eq!(ev["injected"], false);
+    assert_eq!(ev["restarted"], true);
+    assert!(
+        !alive(ev["pid"].as_u64().unwrap() as u32),
+        "the sleeper was reaped"
+    );
+    assert_eq!(r["agents"][2]["restarts"].as_u64(), Some(1));
+    // Agent 3 was held from the first tick until its second incarnation answered; nobody else.
+    let held = held(r);
+    let recovered = ev["recovered_tick"].as_u64().unwrap();
+    assert_eq!(held[2], vec![[0, recovered - 1]]);
+    for (i, h) in held.iter().enumerate() {
+        if i != 2 {
+            assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
+        }
+    }
+    let setup = setup_of(&["--n", "6", "--steps", "20000"]);
+    let expected = euler_with_holds(&setup, &held, 20_000);
+    assert_close(&points(&r["final_positions"]), &expected);
 }
 
 /// A run of 6 agents that lasts until it is stopped, with all its processes up.

@@ -19,18 +19,7 @@ fn check(scenario_toml: &str) {
     let r = &done.report;
     assert_eq!(r["ticks"].as_u64(), Some(scenario.steps));
     assert_eq!(r["timing"]["degraded_ticks"].as_u64(), Some(0), "{r}");
-    let got = points(&r["final_positions"]);
-    assert_eq!(got.len(), expected.len());
-    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
-        assert_eq!(
-            (g[0].to_bits(), g[1].to_bits()),
-            (e.x.to_bits(), e.y.to_bits()),
-            "agent {}: run {g:?} vs Euler [{}, {}]",
-            i + 1,
-            e.x,
-            e.y
-        );
-    }
+    e2e::assert_bitwise_equal(&points(&r["final_positions"]), &expected);
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
 }
 

@@ -11,8 +11,8 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use e2e::{
-    Finished, KillOnPanic, Namespace, TempDir, alive, bin_dir, children_of, leftovers,
-    parse_report, points, supervisor,
+    Finished, KillOnPanic, Namespace, TempDir, alive, assert_bitwise_equal as assert_close,
+    bin_dir, children_of, leftovers, parse_report, points, supervisor,
 };
 use formation::{Scenario, Setup, Vector2};
 use serde_json::Value;
@@ -107,22 +107,6 @@ fn euler_with_holds(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Ve
         }
     }
     p
-}
-
-/// The run's positions equal the recomputed ones bit for bit (the plant and this loop do the
-/// same f64 operations; far inside the 1e-9 relative the contract asks).
-fn assert_close(got: &[[f64; 2]], expected: &[Vector2<f64>]) {
-    assert_eq!(got.len(), expected.len());
-    for (i, (g, e)) in got.iter().zip(expected).enumerate() {
-        assert_eq!(
-            (g[0].to_bits(), g[1].to_bits()),
-            (e.x.to_bits(), e.y.to_bits()),
-            "agent {}: run {g:?} vs Euler [{}, {}]",
-            i + 1,
-            e.x,
-            e.y
-        );
-    }
 }
 
 fn events(report: &Value) -> Vec<Value> {

@@ -1,5 +1,93 @@
-//! The parts of the supervisor that other crates and tests read too: the trajectory log format
-//! ([`trajlog`]) and its pictures ([`plot`]).
+//! `supervisor`: the one command a user runs, and the plant and agent processes it starts.
+//!
+//! One executable holds the whole runtime: `supervisor run` starts the plant as `supervisor
+//! plant ...` and every agent as `supervisor agent ...`, through its own executable, so that an
+//! installed `supervisor` needs nothing beside it. Each of them is still its own OS process.
+//! The `plant` and `agent` crates keep thin binaries of their own for standalone use.
+//!
+//! The parts other crates and tests read too: the trajectory log format ([`trajlog`]), its
+//! pictures ([`plot`]), and [`main`] with its [`Cli`], which the bench embeds.
 
+mod analyze;
+mod cli;
+mod faults;
 pub mod plot;
+mod run;
+mod run_children;
+mod run_log;
+mod run_report;
+mod supervise;
+mod sweep;
 pub mod trajlog;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use formation::ScenarioError;
+
+/// Symmetry-based formation control of a robot swarm, run as real OS processes over shared memory.
+#[derive(Debug, Parser)]
+#[command(name = "supervisor", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a scenario: start the plant and one process per agent over shared memory, watch the
+    /// symmetry error and the timing, and report (flags override the scenario file's fields).
+    Run(Box<run::RunArgs>),
+    /// Print what the theory says of a scenario: spectrum, Euler limit, closed-form steady state.
+    Analyze(Box<analyze::AnalyzeArgs>),
+    /// Draw a trajectory log: the agents' paths, the final formation with its mirror lines, and
+    /// the symmetry error against time beside the predicted rate.
+    Plot(plot::PlotArgs),
+    /// The plant process of a run (started by `supervisor run`).
+    #[command(hide = true)]
+    Plant(plant::Args),
+    /// One agent process of a run (started by `supervisor run`).
+    #[command(hide = true)]
+    Agent(agent::Args),
+}
+
+/// Exit code for input the user can fix (bad scenario, bad flag).
+const EXIT_BAD_INPUT: u8 = 2;
+
+/// Names the process after its role (what `ps` and `top` show), as the standalone binaries are.
+fn name_process(name: &str) {
+    // Cosmetic: a kernel without /proc/self/comm leaves the executable's name.
+    std::fs::write("/proc/self/comm", name).ok();
+}
+
+/// Runs the command `cli` names; the exit code says how it ended (2: bad input).
+pub fn main(cli: Cli) -> ExitCode {
+    let result = match cli.command {
+        Command::Run(args) => run::run(&args),
+        Command::Analyze(args) => analyze::run(&args),
+        Command::Plot(args) => plot::run(&args),
+        Command::Plant(args) => {
+            name_process("plant");
+            return plant::main(args);
+        }
+        Command::Agent(args) => {
+            name_process("agent");
+            return agent::main(args);
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<ScenarioError>().is_some()
+                || e.downcast_ref::<run::BadInput>().is_some()
+                || e.downcast_ref::<plot::PlotError>()
+                    .is_some_and(plot::PlotError::is_bad_input)
+            {
+                ExitCode::from(EXIT_BAD_INPUT)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}

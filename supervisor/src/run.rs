@@ -75,7 +75,7 @@ pub struct BadInput(pub String);
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
     if let Some(out) = &args.plot {
-        supervisor::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.to_string()))?;
+        crate::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.to_string()))?;
     }
     // `--plot` without `--log` logs to a temporary file.
     let temporary_log = (args.plot.is_some() && args.log.is_none())
@@ -87,7 +87,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         ),
         None => None,
     };
-    let binaries = Binaries::locate()?;
+    let binaries = Binaries::own()?;
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     wire::init_logging();
     let swept = crate::sweep::sweep(&namespace);
@@ -117,7 +117,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let report = outcome;
     let plotted = match (&report, &args.plot, log_path) {
         (Ok(_), Some(out), Some(log)) => Some(
-            supervisor::plot::plot_log(log, out)
+            crate::plot::plot_log(log, out)
                 .with_context(|| format!("cannot draw the plot {}", out.display())),
         ),
         _ => None,

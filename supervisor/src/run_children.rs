@@ -1,47 +1,56 @@
-//! The child processes of a run: spawned next to the supervisor's executable, each in its own
+//! The child processes of a run: spawned from the supervisor's own executable, each in its own
 //! process group (a terminal's Ctrl-C reaches only the supervisor, which stops them in order)
 //! and with `PR_SET_PDEATHSIG` = SIGKILL so that none outlives a supervisor that dies, not even
 //! one that is stopped (SIGSTOP) or stuck (what they leave in shared memory is removed by the
 //! next run, see `sweep`). Every child is reaped; a restarted agent is a new child with the
 //! same role, and the newest one of a role is its current process.
 
+use std::ffi::OsString;
 use std::io::Write as _;
 use std::os::fd::AsFd as _;
 use std::os::unix::process::CommandExt as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context as _, Result, bail};
+use anyhow::{Context as _, Result};
 
-/// The plant and agent executables, found next to the supervisor's own.
+/// How to start one kind of child: an executable and the arguments that come before the
+/// child's own.
+#[derive(Debug, Clone)]
+pub struct Program {
+    exe: PathBuf,
+    /// What the child's `argv[0]` says (`ps` shows it).
+    name: OsString,
+    leading_args: Vec<String>,
+}
+
+/// The plant and agent processes of a run: this very executable, as `<exe> plant ...` and
+/// `<exe> agent ...` (see [`crate::main`]).
+///
+/// The children are started from `/proc/self/exe`, the image that is running, so that a
+/// rebuild of the executable during a run never mixes two builds in one run; their `argv[0]`
+/// is the executable's path.
 #[derive(Debug, Clone)]
 pub struct Binaries {
-    pub plant: PathBuf,
-    pub agent: PathBuf,
+    pub plant: Program,
+    pub agent: Program,
 }
 
 impl Binaries {
-    pub fn locate() -> Result<Self> {
-        let exe = std::env::current_exe().context("cannot locate the supervisor's executable")?;
-        let dir = exe
-            .parent()
-            .context("the supervisor's executable has no directory")?;
-        let find = |name: &str| -> Result<PathBuf> {
-            let path = dir.join(name);
-            if path.is_file() {
-                Ok(path)
-            } else {
-                bail!(
-                    "the `{name}` executable is missing next to the supervisor ({}); build the \
-                     workspace: cargo build --release --workspace",
-                    path.display()
-                )
-            }
+    pub fn own() -> Result<Self> {
+        let name = std::env::current_exe()
+            .context("cannot locate the supervisor's executable")?
+            .into_os_string();
+        let exe = PathBuf::from("/proc/self/exe");
+        let program = |role: &str| Program {
+            exe: exe.clone(),
+            name: name.clone(),
+            leading_args: vec![role.to_string()],
         };
         Ok(Self {
-            plant: find("plant")?,
-            agent: find("agent")?,
+            plant: program("plant"),
+            agent: program("agent"),
         })
     }
 }
@@ -79,7 +88,7 @@ pub struct Children {
 
 /// Starts `program` with `args` and `env`, writes `stdin_text` to its stdin and closes it.
 fn spawn(
-    program: &Path,
+    program: &Program,
     args: &[String],
     env: &[(&str, String)],
     stdin_text: &str,
@@ -89,8 +98,10 @@ fn spawn(
         .as_fd()
         .try_clone_to_owned()
         .context("cannot duplicate stderr for a child")?;
-    let mut command = Command::new(program);
+    let mut command = Command::new(&program.exe);
     command
+        .arg0(&program.name)
+        .args(&program.leading_args)
         .args(args)
         .envs(env.iter().map(|(k, v)| (k, v)))
         .stdin(Stdio::piped())
@@ -113,7 +124,7 @@ fn spawn(
     }
     let mut child = command
         .spawn()
-        .with_context(|| format!("cannot start {}", program.display()))?;
+        .with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
     if let Some(mut stdin) = child.stdin.take() {
         // A child that exits at once (bad flag) closes its end: that shows in its exit status.
         stdin.write_all(stdin_text.as_bytes()).ok();
@@ -133,7 +144,7 @@ impl Children {
     pub fn start(
         &mut self,
         role: Role,
-        program: &Path,
+        program: &Program,
         args: &[String],
         env: &[(&str, String)],
         stdin_text: &str,

@@ -1,5 +1,5 @@
 //! `run --log FILE --log-every K`: the plant's trajectory records written to a trajectory log
-//! (see `supervisor::trajlog` for the format).
+//! (see `crate::trajlog` for the format).
 //!
 //! The newest record is held back until a later one comes: if the plant dies, the record of the
 //! tick its successor resumes at may already be in, and the new plant does that tick again
@@ -7,9 +7,9 @@
 
 use std::path::Path;
 
+use crate::trajlog::{LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog};
 use anyhow::Result;
 use formation::Setup;
-use supervisor::trajlog::{LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog};
 use wire::services::{RECORD, RecordSubscriber};
 use wire::{ReceiveError, RecordHeader, TelemetryHeader};
 

@@ -409,7 +409,7 @@ pub struct Report {
     pub steady_state: Option<Vec<[f64; 2]>>,
     /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
     /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
-    pub reference: Option<supervisor::trajlog::ReferenceRecord>,
+    pub reference: Option<crate::trajlog::ReferenceRecord>,
     pub symmetry: SymmetryReport,
     pub theory: TheoryReport,
     pub timing: TimingReport,

@@ -28,9 +28,9 @@ use std::io::{IsTerminal as _, Write as _};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
+use crate::trajlog::LogMeter;
 use anyhow::{Context as _, Result, bail};
 use formation::{Mode, RestartPolicy, Setup, Vector2, analysis};
-use supervisor::trajlog::LogMeter;
 use wire::boards::{EpochWriter, INCARNATION_VAR};
 use wire::payload::PlantEpoch;
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};

@@ -1,6 +1,6 @@
 //! A wrong scenario exits 2 with one line naming the problem, before any process starts.
 
-use e2e::{Namespace, TempDir, bin_dir, leftovers, supervisor};
+use e2e::{Namespace, TempDir, leftovers, supervisor};
 
 fn assert_refused(args: &[&str], needle: &str) {
     let ns = Namespace::unique();
@@ -36,26 +36,6 @@ fn a_bad_scenario_file_exits_2() {
     std::fs::write(&file, "n = 6\nstepz = 10\n").unwrap();
     assert_refused(&["--scenario", file.to_str().unwrap()], "stepz");
     assert_refused(&["--scenario", "/no/such/file.toml"], "/no/such/file.toml");
-}
-
-/// With only the supervisor's executable in a directory, a valid scenario fails at the
-/// missing plant while an invalid one is refused first: validation comes before any process.
-#[test]
-fn validation_comes_before_starting_processes() {
-    let dir = TempDir::new("alone");
-    let alone = dir.path().join("supervisor");
-    std::fs::copy(bin_dir().join("supervisor"), &alone).unwrap();
-    let bad = std::process::Command::new(&alone)
-        .args(["run", "--n", "2"])
-        .output()
-        .unwrap();
-    assert_eq!(bad.status.code(), Some(2));
-    let good = std::process::Command::new(&alone)
-        .args(["run", "--n", "3", "--steps", "1"])
-        .output()
-        .unwrap();
-    assert_eq!(good.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&good.stderr).contains("plant"));
 }
 
 #[test]

@@ -1,0 +1,105 @@
+//! `plant`: owns the positions of the swarm and advances time.
+//!
+//! Every tick it writes the state (the `2n` positions, each stamped with the tick, and a header
+//! with the tick, `t = k dt` and its epoch) to its state board in shared memory, rings the state
+//! doorbell and publishes the same state as a zero-copy sample for observers; it reads the
+//! agents' velocity commands from their command boards and integrates `p_i += dt * u_i` (forward Euler, the same f64 operations as
+//! `Formation::euler`). After each tick it publishes one telemetry record for the supervisor.
+//!
+//! Normally started by `supervisor run`, which picks the namespace, passes the scenario on stdin
+//! and gives `--roster`: the plant then obeys the supervisor's roster (who is up, with which
+//! token) and refuses every message that does not carry its agent's current token, or that
+//! is found on another agent's command board. A plant the supervisor
+//! restarts gets `--epoch E --start-tick K` and the scenario with `initial` set to the last
+//! published positions, and resumes at tick K. SIGINT/SIGTERM end the run early: the plant
+//! still publishes a final state.
+
+mod plant;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use formation::Scenario;
+use wire::{Namespace, WaitPolicy};
+
+/// The plant process of a formation run: owns the state, publishes it every tick and integrates
+/// the agents' commands (lockstep or realtime, as the scenario says).
+/// The plant's flags: the same for the standalone `plant` binary and for `supervisor plant`.
+#[derive(Debug, Clone, clap::Args)]
+#[command(
+    after_help = "Environment:\n  FORMATION_CPU_PIN  `spread` (default): pin this process to one CPU, the \
+                  agents to the others in turn; `off`: let the scheduler place it."
+)]
+pub struct Args {
+    /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
+    #[arg(long)]
+    pub namespace: Namespace,
+    /// Scenario TOML file, or `-` to read it from stdin.
+    #[arg(long, value_name = "FILE", default_value = "-")]
+    pub scenario: String,
+    /// Incarnation of this plant; a restarted plant gets a higher one.
+    #[arg(long, default_value_t = 0)]
+    pub epoch: u32,
+    /// Microseconds of cooperative polling (check, yield) before blocking [default: 200, or
+    /// 10 per agent when that is more].
+    #[arg(long)]
+    pub poll_us: Option<u64>,
+    /// Write every tick's cycle time (state published -> last command in) to FILE: one line per
+    /// tick in tick order, the time in integer nanoseconds, or `-` for a tick whose commands
+    /// were not all in (lockstep timeout, realtime deadline).
+    #[arg(long, value_name = "FILE")]
+    pub cycle_log: Option<PathBuf>,
+    /// Publish every K-th tick's positions and commands, and the final state, on the trajectory
+    /// record service (the supervisor writes them to its `--log`).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    pub record_every: Option<u64>,
+    /// Obey the supervisor's roster: wait for it at the start, wait only for agents it says are
+    /// up, accept an agent's messages only with its incarnation's token.
+    #[arg(long)]
+    pub roster: bool,
+    /// Resume at tick K: the scenario's `initial` positions are those of tick K.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub start_tick: u64,
+}
+
+/// Exit code for input the user can fix (bad scenario, bad flag).
+const EXIT_BAD_INPUT: u8 = 2;
+
+/// Runs the plant process with `args`; the exit code says how it ended (2: bad input).
+pub fn main(args: Args) -> ExitCode {
+    // First, so that a stop request that comes early is a clean stop, not a kill.
+    if let Err(e) = wire::signals::install_stop_handler() {
+        eprintln!("plant: error: {e}");
+        return ExitCode::FAILURE;
+    }
+    wire::init_logging();
+    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("plant: error: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Plant, &args.namespace) {
+        eprintln!("plant: error: {e}");
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
+    let options = plant::Options {
+        epoch: args.epoch,
+        wait: args.poll_us.map_or_else(
+            || WaitPolicy::for_agents(setup.formation.n()),
+            WaitPolicy::with_poll_us,
+        ),
+        cycle_log: args.cycle_log,
+        record_every: args.record_every,
+        roster: args.roster,
+        start_tick: args.start_tick,
+    };
+    match plant::run(&args.namespace, &setup, &options) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -38,7 +38,7 @@ fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
     let exe = installed();
     let ns = Namespace::unique();
     let out = run_alone(
-        &exe,
+        exe,
         &[
             "run",
             "--json",
@@ -144,7 +144,7 @@ fn analyze_and_plot_need_nothing_beside_it() {
     let svg = dir.path().join("run.svg");
     let ns = Namespace::unique();
     let out = run_alone(
-        &exe,
+        exe,
         &[
             "run",
             "--live",
@@ -163,7 +163,7 @@ fn analyze_and_plot_need_nothing_beside_it() {
         String::from_utf8_lossy(&out.stderr)
     );
     let out = run_alone(
-        &exe,
+        exe,
         &[
             "plot",
             log.to_str().unwrap(),

@@ -5,7 +5,8 @@
 //! agent processes that are always reaped); [`protocol`] is the concept (one protocol, the
 //! [`protocol::Transport`] trait, the shared plant loop); [`transports`] are its
 //! implementations; [`suite`] runs them in interleaved rounds; [`report`] and [`plot`] turn the
-//! results into tables, JSON and SVG.
+//! results into tables, JSON and SVG. [`runtime`] is the runtime the bench carries in its own
+//! executable (its plant, agents and supervisor), or another build to compare with.
 
 pub mod children;
 pub mod costs;
@@ -13,6 +14,7 @@ pub mod pin;
 pub mod plot;
 pub mod protocol;
 pub mod report;
+pub mod runtime;
 pub mod shm;
 pub mod suite;
 pub mod transports;

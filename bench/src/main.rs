@@ -1,13 +1,14 @@
 //! `bench`: lockstep cycle latency of the runtime beside the designs one would use instead and
 //! beside the machine's floor, all in one invocation.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context as _;
 use bench::protocol::{Mode, Spec, Transport};
 use bench::report::{self, Machine, Summary};
+use bench::runtime::Runtime;
 use bench::suite::{self, Measurement, Status};
 use bench::transports::{self, NAMES};
 use bench::{plot, shm};
@@ -105,11 +106,13 @@ struct Common {
     /// Directory for the SVG plots and the JSON reports.
     #[arg(long, default_value = "target/bench")]
     out: PathBuf,
-    /// Directory of the runtime's plant, agent and supervisor binaries [default: the bench's own].
-    #[arg(long)]
+    /// Directory of a build of the runtime to measure (its `plant` and `agent` executables, or a
+    /// `supervisor` alone) [default: the runtime inside the bench].
+    #[arg(long, value_name = "DIR")]
     runtime_dir: Option<PathBuf>,
     /// Directory of another build of the runtime (e.g. before a change): adds the transport
-    /// `iceoryx2-before`, run with those binaries in the same interleaved rounds.
+    /// `iceoryx2-before`, run with that build (its `plant` and `agent`, or a `supervisor` alone) in
+    /// the same interleaved rounds.
     #[arg(long, value_name = "DIR")]
     before_dir: Option<PathBuf>,
     /// Let the scheduler place every process of every transport (the runtime's with
@@ -185,6 +188,10 @@ impl std::fmt::Display for Usage {
 impl std::error::Error for Usage {}
 
 fn main() -> ExitCode {
+    // `bench plant|agent|supervisor ...`: the runtime's own processes, carried by the bench.
+    if let Some(code) = bench::runtime::run_embedded() {
+        return code;
+    }
     let cli = Cli::parse();
     wire::init_logging();
     let result = match cli.command {
@@ -289,16 +296,12 @@ fn base_spec(
     warmup: u64,
     mode: Mode,
 ) -> anyhow::Result<Spec> {
-    let exe = std::env::current_exe().context("cannot find the bench's own executable")?;
     // Agents are started from /proc/self/exe: the running image, even if a rebuild has
     // replaced the file meanwhile.
     let agent_exe = PathBuf::from("/proc/self/exe");
-    let runtime_dir = match &common.runtime_dir {
-        Some(d) => d.clone(),
-        None => exe
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from(".")),
+    let runtime = match &common.runtime_dir {
+        Some(dir) => Runtime::in_dir(dir),
+        None => Runtime::this_bench(),
     };
     Ok(Spec {
         n,
@@ -307,8 +310,8 @@ fn base_spec(
         poll_us: common.poll_us,
         runtime_poll_us: common.runtime_poll_us,
         agent_exe,
-        runtime_dir,
-        before_dir: common.before_dir.clone(),
+        runtime,
+        before: common.before_dir.as_deref().map(Runtime::in_dir),
         pin: pin_cpus(common)?,
         tick_timeout: Duration::from_millis(common.tick_timeout_ms.max(1)),
         mode,

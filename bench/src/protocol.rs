@@ -39,10 +39,10 @@ pub struct Spec {
     pub runtime_poll_us: Option<u64>,
     /// Executable with the bench's hidden agent subcommands (normally the bench itself).
     pub agent_exe: PathBuf,
-    /// Directory of the runtime's `plant`, `agent` and `supervisor` binaries.
-    pub runtime_dir: PathBuf,
-    /// Directory of another build of the runtime (transport `iceoryx2-before`), if any.
-    pub before_dir: Option<PathBuf>,
+    /// The runtime measured (transport `iceoryx2`): normally the one inside the bench.
+    pub runtime: crate::runtime::Runtime,
+    /// Another build of the runtime (transport `iceoryx2-before`), if any.
+    pub before: Option<crate::runtime::Runtime>,
     /// `--pin`: the CPUs over which every process of a run is pinned (see [`crate::pin`]);
     /// `None`: the scheduler places them.
     pub pin: Option<Vec<usize>>,

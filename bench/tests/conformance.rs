@@ -6,23 +6,20 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use bench::protocol::{self, Figures, Mode, Spec, Transport};
+use bench::runtime::Runtime;
 use bench::transports;
 
 fn spec(n: usize, ticks: u64, warmup: u64, mode: Mode) -> Spec {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_bench"));
-    let runtime_dir = exe
-        .parent()
-        .map(std::path::Path::to_path_buf)
-        .unwrap_or_default();
     Spec {
         n,
         ticks,
         warmup,
         poll_us: 20,
         runtime_poll_us: None,
+        runtime: Runtime::embedded_in(exe.clone()),
         agent_exe: exe,
-        runtime_dir,
-        before_dir: None,
+        before: None,
         pin: None,
         tick_timeout: Duration::from_secs(20),
         mode,
@@ -75,12 +72,9 @@ fn children() -> Vec<u32> {
 
 fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
     let s = spec(n, 60, 15, Mode::Lockstep);
+    // Every transport runs here: the runtime is inside the bench executable.
     if let Some(reason) = t.unavailable(&s) {
-        // Only the runtime's binaries can be missing (`cargo test -p bench` does not build
-        // them; `cargo build --release -p plant -p agent` does).
-        assert_eq!(t.name(), "iceoryx2", "{reason}");
-        eprintln!("skipped: {reason}");
-        return;
+        panic!("{}: {reason}", t.name());
     }
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run.ticks, 60);
@@ -120,9 +114,7 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
 fn realtime_runs(t: &dyn Transport, n: usize) {
     let s = spec(n, 40, 5, Mode::Realtime { rate_hz: 500.0 });
     if let Some(reason) = t.unavailable(&s) {
-        assert_eq!(t.name(), "iceoryx2", "{reason}");
-        eprintln!("skipped: {reason}");
-        return;
+        panic!("{}: {reason}", t.name());
     }
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     let rt = run.realtime.expect("realtime figures");
@@ -204,11 +196,9 @@ fn pinned_runs_and_a_second_build_of_the_runtime() {
         let mut s = spec(5, 30, 5, Mode::Lockstep);
         // `--pin` (with one CPU there is nothing to spread) and `--before-dir` (the same build).
         s.pin = (cpus.len() > 1).then(|| cpus.clone());
-        s.before_dir = Some(s.runtime_dir.clone());
+        s.before = Some(s.runtime.clone());
         if let Some(reason) = t.unavailable(&s) {
-            assert!(name.starts_with("iceoryx2"), "{reason}");
-            eprintln!("skipped: {reason}");
-            continue;
+            panic!("{name}: {reason}");
         }
         let run = t.run(&s).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(run.ticks, 30, "{name}");

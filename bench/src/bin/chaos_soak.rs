@@ -1,7 +1,8 @@
 //! `chaos-soak`: a long run of the runtime with a random agent SIGKILLed every few hundred
 //! milliseconds, and what the supervision made of it.
 //!
-//! It runs `supervisor run --json` (found next to this executable) with `--chaos-kill-every`,
+//! It runs `supervisor run --json` (the runtime this executable carries, see
+//! [`bench::runtime`]) with `--chaos-kill-every`,
 //! and prints the restarts, the recovery times (fault -> the new process's first accepted
 //! command) as p50 / p99, the degraded ticks and the final symmetry error, readable on stderr
 //! and as one JSON object on stdout.
@@ -14,7 +15,9 @@
 //! ticks instead, `--steps`).
 
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::{Command, ExitCode, Stdio};
+
+use bench::runtime::{Process, Runtime};
 
 use anyhow::{Context as _, Result, bail};
 use clap::{Parser, ValueEnum};
@@ -56,7 +59,7 @@ struct Args {
     /// Seed of the victims.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// The supervisor executable (default: next to this one).
+    /// A supervisor executable to run [default: the runtime inside this executable].
     #[arg(long, value_name = "PATH")]
     supervisor: Option<PathBuf>,
     /// Also write the JSON summary to FILE.
@@ -64,22 +67,12 @@ struct Args {
     out: Option<PathBuf>,
 }
 
-fn supervisor_path(args: &Args) -> Result<PathBuf> {
-    if let Some(p) = &args.supervisor {
-        return Ok(p.clone());
+/// The supervisor to run: `--supervisor PATH`, or the one inside this executable.
+fn supervisor_command(args: &Args) -> (PathBuf, Vec<String>) {
+    match &args.supervisor {
+        Some(path) => (path.clone(), Vec::new()),
+        None => Runtime::this_bench().command(Process::Supervisor),
     }
-    let exe = std::env::current_exe().context("cannot locate this executable")?;
-    let path = exe
-        .parent()
-        .context("this executable has no directory")?
-        .join("supervisor");
-    if !path.is_file() {
-        bail!(
-            "{} is missing: build the runtime first (cargo build --release --workspace)",
-            path.display()
-        );
-    }
-    Ok(path)
 }
 
 /// Nearest-rank percentile of sorted values.
@@ -187,7 +180,11 @@ fn print_readable(s: &Value) {
     );
 }
 
-fn main() -> Result<()> {
+fn main() -> Result<ExitCode> {
+    // `chaos-soak plant|agent|supervisor ...`: the runtime's own processes, carried here.
+    if let Some(code) = bench::runtime::run_embedded() {
+        return Ok(code);
+    }
     let args = Args::parse();
     let positive = |v: f64| v.is_finite() && v > 0.0;
     if args.agents < 3 || args.every_ms == 0 || !positive(args.seconds) || !positive(args.rate_hz) {
@@ -196,9 +193,10 @@ fn main() -> Result<()> {
         );
         std::process::exit(2);
     }
-    let supervisor = supervisor_path(&args)?;
+    let (supervisor, lead) = supervisor_command(&args);
     let mut cmd = Command::new(&supervisor);
-    cmd.args(["run", "--json", "--live", "never"])
+    cmd.args(lead)
+        .args(["run", "--json", "--live", "never"])
         .args(["--n", &args.agents.to_string()])
         .args(["--chaos-kill-every", &args.every_ms.to_string()])
         .args(["--chaos-seed", &args.seed.to_string()])
@@ -236,5 +234,5 @@ fn main() -> Result<()> {
         std::fs::write(path, format!("{text}\n"))
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

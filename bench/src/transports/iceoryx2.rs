@@ -1,4 +1,5 @@
-//! `iceoryx2`: the runtime's real `plant` and `agent` binaries, as separate processes.
+//! `iceoryx2`: the runtime's real plant and agent processes (those the bench carries, see
+//! [`crate::runtime`], or another build's), each a separate process.
 //!
 //! Lockstep: the bench writes the scenario (the same formation as every other transport:
 //! scenario defaults for `n`, `steps` = warm-up + recorded ticks), starts one plant with
@@ -19,7 +20,6 @@
 use std::fs::File;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
-use std::process::Command as Process;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -32,6 +32,7 @@ use crate::pin;
 use crate::protocol::{
     self, Figures, Mode, Percentiles, RealtimeStats, Run, RunError, Spec, Transport,
 };
+use crate::runtime::{Process, Runtime};
 
 /// The `iceoryx2` transport: the runtime's binaries of [`Spec::runtime_dir`], or (`before`)
 /// those of [`Spec::before_dir`], to compare two builds of the runtime in one invocation.
@@ -41,12 +42,20 @@ pub struct Iceoryx2 {
 }
 
 impl Iceoryx2 {
-    fn binary(&self, spec: &Spec, name: &str) -> Option<PathBuf> {
+    /// The build this transport runs.
+    fn runtime<'a>(&self, spec: &'a Spec) -> Option<&'a Runtime> {
         if self.before {
-            spec.before_dir.as_ref().map(|d| d.join(name))
+            spec.before.as_ref()
         } else {
-            Some(spec.runtime_dir.join(name))
+            Some(&spec.runtime)
         }
+    }
+
+    /// The executable and leading arguments of `process` (an empty path without a build).
+    fn command(&self, spec: &Spec, process: Process) -> (PathBuf, Vec<String>) {
+        self.runtime(spec)
+            .map(|r| r.command(process))
+            .unwrap_or_default()
     }
 }
 
@@ -105,9 +114,10 @@ pub fn clean_stale_namespaces() -> usize {
         .count()
 }
 
-/// True if `exe --help` mentions `flag`.
-fn accepts(exe: &Path, flag: &str) -> bool {
-    Process::new(exe)
+/// True if `exe lead... --help` mentions `flag`.
+fn accepts(exe: &Path, lead: &[String], flag: &str) -> bool {
+    std::process::Command::new(exe)
+        .args(lead)
         .arg("--help")
         .output()
         .map(|o| String::from_utf8_lossy(&o.stdout).contains(flag))
@@ -135,22 +145,30 @@ impl Transport for Iceoryx2 {
         if spec.n < 3 {
             return Some("the runtime needs n >= 3".into());
         }
-        let needed: &[(&str, &str)] = match spec.mode {
-            Mode::Lockstep => &[("plant", "--cycle-log"), ("agent", "--namespace")],
-            Mode::Realtime { .. } => &[("plant", "--cycle-log"), ("supervisor", "run")],
+        let needed: &[(Process, &str)] = match spec.mode {
+            Mode::Lockstep => &[
+                (Process::Plant, "--cycle-log"),
+                (Process::Agent, "--namespace"),
+            ],
+            Mode::Realtime { .. } => &[
+                (Process::Plant, "--cycle-log"),
+                (Process::Supervisor, "run"),
+            ],
         };
-        for (bin, flag) in needed {
-            let Some(exe) = self.binary(spec, bin) else {
-                return Some("no --before-dir given".into());
-            };
+        let Some(runtime) = self.runtime(spec) else {
+            return Some("no --before-dir given".into());
+        };
+        for &(process, flag) in needed {
+            let (exe, lead) = runtime.command(process);
             if !exe.is_file() {
-                return Some(format!(
-                    "{} not found (cargo build --release -p {bin})",
-                    exe.display()
-                ));
+                return Some(format!("{} not found", exe.display()));
             }
-            if !accepts(&exe, flag) {
-                return Some(format!("{} has no {flag}", exe.display()));
+            if !accepts(&exe, &lead, flag) {
+                return Some(format!(
+                    "{} {} has no {flag}",
+                    exe.display(),
+                    lead.join(" ")
+                ));
             }
         }
         None
@@ -197,7 +215,6 @@ struct Growth {
 
 fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let name = t.name();
-    let bin = |b: &str| t.binary(spec, b).unwrap_or_default();
     let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
     let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
@@ -220,28 +237,30 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     // The bench places the processes itself (pinned at spawn, or not at all).
     kids.set_env(wire::affinity::ENV, "off");
     let started = (|| -> Result<(), RunError> {
-        let mut plant_args = vec![
+        let (plant, mut plant_args) = t.command(spec, Process::Plant);
+        plant_args.extend([
             "--namespace".to_string(),
             ns.name().to_string(),
             "--scenario".into(),
             scenario_arg.clone(),
             "--cycle-log".into(),
             log.0.display().to_string(),
-        ];
+        ]);
         plant_args.extend(poll.iter().cloned());
-        kids.spawn_on(&bin("plant"), plant_args, pin::cpu(spec, Role::Plant))
+        kids.spawn_on(&plant, plant_args, pin::cpu(spec, Role::Plant))
             .map_err(|e| fail(e.into()))?;
         for i in 0..spec.n {
-            let mut args = vec![
+            let (agent, mut args) = t.command(spec, Process::Agent);
+            args.extend([
                 "--id".to_string(),
                 (i + 1).to_string(),
                 "--namespace".into(),
                 ns.name().to_string(),
                 "--scenario".into(),
                 scenario_arg.clone(),
-            ];
+            ]);
             args.extend(poll.iter().cloned());
-            kids.spawn_on(&bin("agent"), args, pin::cpu(spec, Role::Agent(i)))
+            kids.spawn_on(&agent, args, pin::cpu(spec, Role::Agent(i)))
                 .map_err(|e| fail(e.into()))?;
         }
         Ok(())
@@ -386,7 +405,6 @@ fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u64) {
 /// Realtime through `supervisor run --json --cycle-log`.
 fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let name = t.name();
-    let bin = |b: &str| t.binary(spec, b).unwrap_or_default();
     let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
     let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
@@ -394,7 +412,8 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
-    let mut args = vec![
+    let (supervisor, mut args) = t.command(spec, Process::Supervisor);
+    args.extend([
         "run".to_string(),
         "--scenario".into(),
         scenario_file.0.display().to_string(),
@@ -405,7 +424,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         "--live".into(),
         "never".into(),
         "--json".into(),
-    ];
+    ]);
     if let Some(p) = spec.runtime_poll_us {
         args.extend(["--poll-us".to_string(), p.to_string()]);
     }
@@ -420,7 +439,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         wire::affinity::ENV,
         if spec.pin.is_some() { "spread" } else { "off" },
     );
-    kids.spawn_to(&bin("supervisor"), args, stdout)
+    kids.spawn_to(&supervisor, args, stdout)
         .map_err(|e| fail(e.into()))?;
     let limit = Duration::from_secs(60) + spec.tick_timeout * 2 + {
         let run = match spec.mode {

@@ -68,20 +68,20 @@ fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, 
 pub fn main(args: Args) -> ExitCode {
     // First, so that a stop request that comes early is a clean stop, not a kill.
     if let Err(e) = wire::signals::install_stop_handler() {
-        eprintln!("agent: error: {e}");
+        eprintln!("error: agent: {e}");
         return ExitCode::FAILURE;
     }
     wire::init_logging();
     let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("agent {}: error: {e}", args.id);
+            eprintln!("error: agent {}: {e}", args.id);
             return ExitCode::from(EXIT_BAD_INPUT);
         }
     };
     let n = setup.formation.n();
     if args.id == 0 || args.id > n {
-        eprintln!("agent: error: --id must be in 1..={n}, got {}", args.id);
+        eprintln!("error: agent: --id must be in 1..={n}, got {}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
     let ids = from_env::<u64>(TOKEN_VAR, "an unsigned 64-bit number").and_then(|token| {
@@ -90,7 +90,7 @@ pub fn main(args: Args) -> ExitCode {
     let (token, incarnation) = match ids {
         Ok(ids) => ids,
         Err(e) => {
-            eprintln!("agent {}: error: {e}", args.id);
+            eprintln!("error: agent {}: {e}", args.id);
             return ExitCode::from(EXIT_BAD_INPUT);
         }
     };
@@ -105,13 +105,13 @@ pub fn main(args: Args) -> ExitCode {
     };
     let role = wire::affinity::Role::Agent(args.id - 1);
     if let Err(e) = wire::affinity::apply_from_env(role, &args.namespace) {
-        eprintln!("agent {}: error: {e}", args.id);
+        eprintln!("error: agent {}: {e}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
     match step::run(&args.namespace, n, law, wait, token, incarnation) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("agent {}: error: {e:#}", args.id);
+            eprintln!("error: agent {}: {e:#}", args.id);
             ExitCode::FAILURE
         }
     }

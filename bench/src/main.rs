@@ -222,11 +222,11 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.is::<Usage>() => {
-            eprintln!("bench: {e}");
+            eprintln!("error: {e}");
             ExitCode::from(2)
         }
         Err(e) => {
-            eprintln!("bench: {e:#}");
+            eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }

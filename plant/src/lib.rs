@@ -69,19 +69,19 @@ const EXIT_BAD_INPUT: u8 = 2;
 pub fn main(args: Args) -> ExitCode {
     // First, so that a stop request that comes early is a clean stop, not a kill.
     if let Err(e) = wire::signals::install_stop_handler() {
-        eprintln!("plant: error: {e}");
+        eprintln!("error: plant: {e}");
         return ExitCode::FAILURE;
     }
     wire::init_logging();
     let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("plant: error: {e}");
+            eprintln!("error: plant: {e}");
             return ExitCode::from(EXIT_BAD_INPUT);
         }
     };
     if let Err(e) = wire::affinity::apply_from_env(wire::affinity::Role::Plant, &args.namespace) {
-        eprintln!("plant: error: {e}");
+        eprintln!("error: plant: {e}");
         return ExitCode::from(EXIT_BAD_INPUT);
     }
     let options = plant::Options {
@@ -98,7 +98,7 @@ pub fn main(args: Args) -> ExitCode {
     match plant::run(&args.namespace, &setup, &options) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("plant: error: {e:#}");
+            eprintln!("error: plant: {e:#}");
             ExitCode::FAILURE
         }
     }

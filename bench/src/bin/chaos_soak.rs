@@ -189,7 +189,7 @@ fn main() -> Result<ExitCode> {
     let positive = |v: f64| v.is_finite() && v > 0.0;
     if args.agents < 3 || args.every_ms == 0 || !positive(args.seconds) || !positive(args.rate_hz) {
         eprintln!(
-            "chaos-soak: error: need --agents >= 3, --every-ms >= 1, --seconds > 0, --rate-hz > 0"
+            "error: need --agents >= 3, --every-ms >= 1, --seconds > 0, --rate-hz > 0"
         );
         std::process::exit(2);
     }

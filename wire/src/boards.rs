@@ -19,58 +19,32 @@
 //! state board of its own (named on the epoch board by the supervisor before it starts the
 //! plant) and every agent incarnation a command board of its own (the supervisor gives it in
 //! [`INCARNATION_VAR`], the plant reads it from the roster).
+//!
+//! The names and keys of the boards are in [`crate::names`]; processes open them through
+//! [`crate::Bus`], which sizes them with the run's [`Limits`].
 
+use iceoryx2::node::Node;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer, WriterCreateError};
-use iceoryx2::prelude::{ZeroCopySend, ipc};
+use iceoryx2::prelude::{ServiceName, ZeroCopySend, ipc};
 use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError, Creator};
 use iceoryx2::service::port_factory::{PortFactory as _, blackboard};
 use thiserror::Error;
 
+use crate::error::OpenError;
+use crate::limits::Limits;
+use crate::names::{EPOCH_KEY, state_header_key, state_point_key};
 use crate::payload::{Command, PlantEpoch, StateHeader, StatePoint};
-use crate::services::{Bus, OpenError, service_name};
 
-/// The agents' command boards, see [`command_board_name`].
-pub const COMMANDS: &str = "formation/commands";
-
-/// The name of the command board of agent `i` (0-based) in its incarnation `incarnation`:
-/// `formation/commands/<i + 1>/<incarnation>`.
-pub fn command_board_name(i: usize, incarnation: u32) -> String {
-    format!("{COMMANDS}/{}/{incarnation}", i + 1)
-}
+// Where callers have always found the boards' names.
+pub use crate::names::{
+    COMMAND_KEY, COMMANDS, PLANT_EPOCH, STATE_BOARD, command_board_name, state_board_name,
+};
 
 /// The environment variable that gives an agent its incarnation (0 when unset): the board it
 /// writes.
 pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
 
-/// The key of the one entry of a command board.
-pub const COMMAND_KEY: u32 = 0;
-
-/// The plant's state boards, see [`state_board_name`].
-pub const STATE_BOARD: &str = "formation/state-board";
-
-/// The name of the state board of plant epoch `epoch`: `formation/state-board/<epoch>`. Each
-/// plant incarnation writes its own (a writer that died keeps its entries claimed).
-pub fn state_board_name(epoch: u32) -> String {
-    format!("{STATE_BOARD}/{epoch}")
-}
-
-/// The key of agent `i`'s position on a state board.
-fn point_key(i: usize) -> u32 {
-    u32::try_from(i).unwrap_or(u32::MAX)
-}
-
-/// The key of the header on a state board of `n` agents.
-fn header_key(n: usize) -> u32 {
-    u32::try_from(n).unwrap_or(u32::MAX)
-}
-
-/// The board that names the current plant epoch, written by the supervisor before it starts
-/// a plant; 0 when nobody wrote it (a plant started by hand).
-pub const PLANT_EPOCH: &str = "formation/plant-epoch";
-
-/// The key of the one entry of the epoch board.
-const EPOCH_KEY: u32 = 0;
 pub type Board = blackboard::PortFactory<ipc::Service, u32>;
 pub type CommandBoard = Board;
 pub type StateBoard = Board;
@@ -102,6 +76,18 @@ pub struct EntryWriter<T: Copy + 'static> {
     _writer: Writer<ipc::Service, u32>,
 }
 
+impl<T: Copy + ZeroCopySend + 'static> EntryWriter<T> {
+    /// The one writer of entry `key` of `board`; [`BoardWriterError::Taken`] if another
+    /// process holds it.
+    pub(crate) fn new(board: &Board, key: u32) -> Result<Self, BoardWriterError> {
+        let writer = writer_port(board)?;
+        Ok(Self {
+            entry: writer_entry(board, &writer, key)?,
+            _writer: writer,
+        })
+    }
+}
+
 impl<T: Copy + 'static> EntryWriter<T> {
     /// Replaces the entry's value.
     pub fn write(&self, value: T) {
@@ -119,6 +105,17 @@ impl<T: Copy + 'static> std::fmt::Debug for EntryWriter<T> {
 pub struct EntryReader<T: Copy> {
     entry: EntryHandle<ipc::Service, u32, T>,
     _reader: Reader<ipc::Service, u32>,
+}
+
+impl<T: Copy + ZeroCopySend> EntryReader<T> {
+    /// A reader of entry `key` of `board`.
+    pub(crate) fn new(board: &Board, key: u32) -> Result<Self, OpenError> {
+        let reader = reader_port(board)?;
+        Ok(Self {
+            entry: reader_entry(board, &reader, key)?,
+            _reader: reader,
+        })
+    }
 }
 
 impl<T: Copy> EntryReader<T> {
@@ -142,6 +139,20 @@ pub struct StateBoardWriter {
 }
 
 impl StateBoardWriter {
+    /// The one writer of the state board `board` of `n` agents.
+    pub(crate) fn new(board: &StateBoard, n: usize) -> Result<Self, BoardWriterError> {
+        let writer = writer_port(board)?;
+        let points = (0..n)
+            .map(|i| writer_entry(board, &writer, state_point_key(i)))
+            .collect::<Result<_, _>>()?;
+        let header = writer_entry(board, &writer, state_header_key(n))?;
+        Ok(Self {
+            points,
+            header,
+            _writer: writer,
+        })
+    }
+
     /// Writes the positions `p` (`x_1, y_1, ...`) of the tick, then its header: a reader that
     /// sees the header finds every position of that tick or of a later one.
     pub fn write(&self, header: StateHeader, p: &[f64]) {
@@ -174,6 +185,22 @@ impl StateBoardReader {
     /// Tries this often to read a tick's positions while the plant overwrites them.
     const ATTEMPTS: usize = 64;
 
+    /// A reader of the state board `board` of `n` agents, for the positions of agents `agents`
+    /// (0-based) only.
+    pub(crate) fn new(board: &StateBoard, agents: &[usize], n: usize) -> Result<Self, OpenError> {
+        let reader = reader_port(board)?;
+        let points = agents
+            .iter()
+            .map(|&i| reader_entry(board, &reader, state_point_key(i)))
+            .collect::<Result<_, _>>()?;
+        let header = reader_entry(board, &reader, state_header_key(n))?;
+        Ok(Self {
+            points,
+            header,
+            _reader: reader,
+        })
+    }
+
     /// The newest header (all zero, `n == 0`, before the plant's first state).
     pub fn header(&self) -> StateHeader {
         *self.header.get()
@@ -181,7 +208,7 @@ impl StateBoardReader {
 
     /// The newest state: its header, and into `out` the positions of the agents this reader
     /// was made for, all of that tick. `None` before the first state, or if the plant
-    /// overwrote the positions [`Self::ATTEMPTS`] times while they were read.
+    /// overwrote the positions `ATTEMPTS` times while they were read.
     pub fn read(&self, out: &mut [[f64; 2]]) -> Option<StateHeader> {
         for _ in 0..Self::ATTEMPTS {
             let header = self.header();
@@ -208,150 +235,119 @@ impl std::fmt::Debug for StateBoardReader {
     }
 }
 
-impl Bus {
-    /// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
-    /// first process that needs it).
-    pub fn command_board(&self, i: usize, incarnation: u32) -> Result<CommandBoard, OpenError> {
-        let readers = self.limits().plant_slots + self.limits().observer_slots;
-        self.blackboard(&command_board_name(i, incarnation), readers, |b| {
-            b.add_with_default::<Command>(COMMAND_KEY)
-        })
-    }
+/// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
+/// first process that needs it).
+pub(crate) fn command_board(
+    node: &Node<ipc::Service>,
+    limits: &Limits,
+    i: usize,
+    incarnation: u32,
+) -> Result<CommandBoard, OpenError> {
+    let readers = limits.plant_slots + limits.observer_slots;
+    open_or_create(
+        node,
+        limits,
+        &command_board_name(i, incarnation),
+        readers,
+        |b| b.add_with_default::<Command>(COMMAND_KEY),
+    )
+}
 
-    /// The state board of plant epoch `epoch`: `n` positions and a header (opened, or created
-    /// by the first process that needs it).
-    pub fn state_board(&self, epoch: u32) -> Result<StateBoard, OpenError> {
-        let l = self.limits();
-        let n = l.n;
-        self.blackboard(
-            &state_board_name(epoch),
-            l.agent_slots + l.observer_slots,
-            |mut b| {
-                for i in 0..n {
-                    b = b.add_with_default::<StatePoint>(point_key(i));
-                }
-                b.add_with_default::<StateHeader>(header_key(n))
-            },
-        )
-    }
-
-    /// The board that says which plant epoch is current (written by the supervisor).
-    pub fn epoch_board(&self) -> Result<EpochBoard, OpenError> {
-        let l = self.limits();
-        self.blackboard(
-            PLANT_EPOCH,
-            l.agent_slots + l.observer_slots + l.plant_slots,
-            |b| b.add_with_default::<PlantEpoch>(EPOCH_KEY),
-        )
-    }
-
-    /// Opens blackboard `name`, or creates it with the entries `add` gives. Two processes may
-    /// both find it missing; the loser of the creation opens it.
-    fn blackboard(
-        &self,
-        name: &str,
-        readers: usize,
-        add: impl Fn(BoardCreator) -> BoardCreator,
-    ) -> Result<Board, OpenError> {
-        let l = self.limits();
-        let service = service_name(name)?;
-        let mut attempts = 0;
-        loop {
-            let opened = self
-                .node()
-                .service_builder(&service)
-                .blackboard_opener::<u32>()
-                .max_readers(readers)
-                .max_nodes(l.max_nodes)
-                .open();
-            let error = match opened {
-                Ok(board) => return Ok(board),
-                Err(BlackboardOpenError::DoesNotExist) => {
-                    let creator = self
-                        .node()
-                        .service_builder(&service)
-                        .blackboard_creator::<u32>()
-                        .max_readers(readers)
-                        .max_nodes(l.max_nodes);
-                    match add(creator).create() {
-                        Ok(board) => return Ok(board),
-                        Err(
-                            e @ (BlackboardCreateError::AlreadyExists
-                            | BlackboardCreateError::IsBeingCreatedByAnotherInstance),
-                        ) => format!("{e:?}"),
-                        Err(e) => return Err(OpenError::new(name, e)),
-                    }
-                }
-                // Another process is creating it right now.
-                Err(
-                    e @ (BlackboardOpenError::HangsInCreation
-                    | BlackboardOpenError::ServiceInCorruptedState),
-                ) => format!("{e:?}"),
-                Err(e) => return Err(OpenError::new(name, e)),
-            };
-            attempts += 1;
-            if attempts >= 100 {
-                return Err(OpenError::new(name, error));
-            }
-            std::thread::sleep(std::time::Duration::from_millis(1));
+/// The state board of plant epoch `epoch`: `n` positions and a header (opened, or created by
+/// the first process that needs it).
+pub(crate) fn state_board(
+    node: &Node<ipc::Service>,
+    limits: &Limits,
+    epoch: u32,
+) -> Result<StateBoard, OpenError> {
+    let n = limits.n;
+    let readers = limits.agent_slots + limits.observer_slots;
+    open_or_create(node, limits, &state_board_name(epoch), readers, |mut b| {
+        for i in 0..n {
+            b = b.add_with_default::<StatePoint>(state_point_key(i));
         }
-    }
+        b.add_with_default::<StateHeader>(state_header_key(n))
+    })
+}
 
-    /// The writing end of agent `i`'s command board: for one process only.
-    pub fn command_writer(&self, board: &CommandBoard) -> Result<CommandWriter, BoardWriterError> {
-        entry_writer(board, COMMAND_KEY)
-    }
+/// The board that says which plant epoch is current (written by the supervisor).
+pub(crate) fn epoch_board(
+    node: &Node<ipc::Service>,
+    limits: &Limits,
+) -> Result<EpochBoard, OpenError> {
+    let readers = limits.agent_slots + limits.observer_slots + limits.plant_slots;
+    open_or_create(node, limits, PLANT_EPOCH, readers, |b| {
+        b.add_with_default::<PlantEpoch>(EPOCH_KEY)
+    })
+}
 
-    /// A reading end of a command board.
-    pub fn command_reader(&self, board: &CommandBoard) -> Result<CommandReader, OpenError> {
-        entry_reader(board, COMMAND_KEY)
-    }
+/// The writing end of a command board: for one process only.
+pub(crate) fn command_writer(board: &CommandBoard) -> Result<CommandWriter, BoardWriterError> {
+    EntryWriter::new(board, COMMAND_KEY)
+}
 
-    /// The supervisor's writing end of the epoch board.
-    pub fn epoch_writer(&self, board: &EpochBoard) -> Result<EpochWriter, BoardWriterError> {
-        entry_writer(board, EPOCH_KEY)
-    }
+/// A reading end of a command board.
+pub(crate) fn command_reader(board: &CommandBoard) -> Result<CommandReader, OpenError> {
+    EntryReader::new(board, COMMAND_KEY)
+}
 
-    /// A reading end of the epoch board.
-    pub fn epoch_reader(&self, board: &EpochBoard) -> Result<EpochReader, OpenError> {
-        entry_reader(board, EPOCH_KEY)
-    }
+/// The supervisor's writing end of the epoch board.
+pub(crate) fn epoch_writer(board: &EpochBoard) -> Result<EpochWriter, BoardWriterError> {
+    EntryWriter::new(board, EPOCH_KEY)
+}
 
-    /// The plant's writing end of a state board.
-    pub fn state_board_writer(
-        &self,
-        board: &StateBoard,
-    ) -> Result<StateBoardWriter, BoardWriterError> {
-        let writer = writer_port(board)?;
-        let n = self.limits().n;
-        let points = (0..n)
-            .map(|i| writer_entry(board, &writer, point_key(i)))
-            .collect::<Result<_, _>>()?;
-        let header = writer_entry(board, &writer, header_key(n))?;
-        Ok(StateBoardWriter {
-            points,
-            header,
-            _writer: writer,
-        })
-    }
+/// A reading end of the epoch board.
+pub(crate) fn epoch_reader(board: &EpochBoard) -> Result<EpochReader, OpenError> {
+    EntryReader::new(board, EPOCH_KEY)
+}
 
-    /// A reading end of a state board for the positions of agents `agents` (0-based) only.
-    pub fn state_board_reader(
-        &self,
-        board: &StateBoard,
-        agents: &[usize],
-    ) -> Result<StateBoardReader, OpenError> {
-        let reader = reader_port(board)?;
-        let points = agents
-            .iter()
-            .map(|&i| reader_entry(board, &reader, point_key(i)))
-            .collect::<Result<_, _>>()?;
-        let header = reader_entry(board, &reader, header_key(self.limits().n))?;
-        Ok(StateBoardReader {
-            points,
-            header,
-            _reader: reader,
-        })
+/// Opens blackboard `name`, or creates it with the entries `add` gives. Two processes may
+/// both find it missing; the loser of the creation opens it.
+fn open_or_create(
+    node: &Node<ipc::Service>,
+    limits: &Limits,
+    name: &str,
+    readers: usize,
+    add: impl Fn(BoardCreator) -> BoardCreator,
+) -> Result<Board, OpenError> {
+    let service = ServiceName::new(name).map_err(|e| OpenError::new(name, e))?;
+    let mut attempts = 0;
+    loop {
+        let opened = node
+            .service_builder(&service)
+            .blackboard_opener::<u32>()
+            .max_readers(readers)
+            .max_nodes(limits.max_nodes)
+            .open();
+        let error = match opened {
+            Ok(board) => return Ok(board),
+            Err(BlackboardOpenError::DoesNotExist) => {
+                let creator = node
+                    .service_builder(&service)
+                    .blackboard_creator::<u32>()
+                    .max_readers(readers)
+                    .max_nodes(limits.max_nodes);
+                match add(creator).create() {
+                    Ok(board) => return Ok(board),
+                    Err(
+                        e @ (BlackboardCreateError::AlreadyExists
+                        | BlackboardCreateError::IsBeingCreatedByAnotherInstance),
+                    ) => format!("{e:?}"),
+                    Err(e) => return Err(OpenError::new(name, e)),
+                }
+            }
+            // Another process is creating it right now.
+            Err(
+                e @ (BlackboardOpenError::HangsInCreation
+                | BlackboardOpenError::ServiceInCorruptedState),
+            ) => format!("{e:?}"),
+            Err(e) => return Err(OpenError::new(name, e)),
+        };
+        attempts += 1;
+        if attempts >= 100 {
+            return Err(OpenError::new(name, error));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
     }
 }
 
@@ -393,26 +389,4 @@ fn reader_entry<T: Copy + ZeroCopySend>(
     reader
         .entry::<T>(&key)
         .map_err(|e| OpenError::new(board.name().to_string(), e))
-}
-
-fn entry_writer<T: Copy + ZeroCopySend + 'static>(
-    board: &Board,
-    key: u32,
-) -> Result<EntryWriter<T>, BoardWriterError> {
-    let writer = writer_port(board)?;
-    Ok(EntryWriter {
-        entry: writer_entry(board, &writer, key)?,
-        _writer: writer,
-    })
-}
-
-fn entry_reader<T: Copy + ZeroCopySend>(
-    board: &Board,
-    key: u32,
-) -> Result<EntryReader<T>, OpenError> {
-    let reader = reader_port(board)?;
-    Ok(EntryReader {
-        entry: reader_entry(board, &reader, key)?,
-        _reader: reader,
-    })
 }

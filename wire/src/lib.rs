@@ -1,18 +1,23 @@
 //! The wire contract shared by `plant`, `agent` and `supervisor`.
 //!
-//! Everything two processes must agree on lives here and nowhere else:
+//! Everything two processes must agree on lives here and nowhere else. The modules are layered:
+//! each uses only modules listed before it.
 //!
+//! - [`names`]: every service, board, entry key, doorbell and file name of a run;
+//! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
+//! - [`error`]: the errors of opening a port, sending and receiving;
+//! - [`clock`]: the system-wide monotonic clock used for timestamps across processes;
+//! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
+//! - [`futex`]: cross-process futex words in a shared-memory file;
+//! - [`limits`]: service limits sized from `n`;
 //! - [`namespace`]: the per-run iceoryx2 namespace (a config prefix), so parallel runs never see
 //!   each other, and the cleanup that removes every shared-memory file a run left;
-//! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
-//! - [`services`]: service names, limits sized from `n`, and typed constructors of every port;
+//! - [`affinity`]: optional CPU pinning of the run's processes (`FORMATION_CPU_PIN`);
 //! - [`boards`]: the blackboards the tick's state and commands travel on;
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
 //!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
-//! - [`futex`]: cross-process futex words in a shared-memory file of the namespace;
-//! - [`affinity`]: optional CPU pinning of the run's processes (`FORMATION_CPU_PIN`);
-//! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
-//! - [`clock`]: the system-wide monotonic clock used for timestamps across processes.
+//! - [`services`]: the bus on top, one process's node in the run and a typed constructor of
+//!   every port of the contract (publish-subscribe and event services, boards, doorbells).
 //!
 //! The data flow of one tick: the plant writes the state (`2n` positions as
 //! [`payload::StatePoint`]s and a [`payload::StateHeader`]) to its state board, rings the state
@@ -27,18 +32,23 @@
 pub mod affinity;
 pub mod boards;
 pub mod clock;
+pub mod error;
 pub mod futex;
+pub mod limits;
+pub mod names;
 pub mod namespace;
 pub mod payload;
 pub mod services;
 pub mod signals;
 pub mod wake;
 
+pub use error::{OpenError, ReceiveError, SendError};
+pub use limits::Limits;
 pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
 pub use payload::{
     AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
 };
-pub use services::{Bus, Limits, OpenError, ReceiveError, SendError};
+pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
 /// Sets iceoryx2's log level to `Warn`, unless `IOX2_LOG_LEVEL` says otherwise.

@@ -13,8 +13,7 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::{CallbackProgression, FileName, Node, NodeState, SemanticString as _, ipc};
 use thiserror::Error;
 
-/// Where POSIX shared memory lives on Linux.
-const SHM_DIR: &str = "/dev/shm";
+use crate::names::SHM_DIR;
 
 /// A run's namespace.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]

@@ -1,6 +1,9 @@
-//! Service names, limits sized from `n`, and typed constructors of every port.
+//! The bus: one process's node in the run, and typed constructors of every port of the
+//! contract, sized with the run's [`Limits`]. It ties the leaf modules together: the names
+//! ([`crate::names`]), the payloads, the boards ([`crate::boards`]) and the doorbells
+//! ([`crate::wake`]).
 //!
-//! | service | pattern | payload | writers -> readers |
+//! | name | pattern | payload | writers -> readers |
 //! |---|---|---|---|
 //! | [`crate::boards`]: state, commands, epoch | blackboard | see there | plant <-> agents |
 //! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> supervisor, observers |
@@ -28,27 +31,21 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
 use iceoryx2::service::port_factory::{PortFactory as _, event, publish_subscribe};
-use thiserror::Error;
 
-use crate::boards::{CommandBoard, EpochBoard, StateBoard};
+use crate::boards::{
+    self, BoardWriterError, CommandBoard, CommandReader, CommandWriter, EpochBoard, EpochReader,
+    EpochWriter, StateBoard, StateBoardReader, StateBoardWriter,
+};
 use crate::namespace::Namespace;
 use crate::payload::{
     AgentTelemetry, RecordHeader, RosterEntry, RosterHeader, StateHeader, TelemetryHeader,
 };
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
-/// The plant's positions, every tick.
-pub const STATE: &str = "formation/state";
-/// Rung by the plant after each state sample.
-pub const STATE_READY: &str = "formation/state-ready";
-/// Rung by an agent after each command.
-pub const COMMAND_READY: &str = "formation/command-ready";
-/// The plant's per-tick timing record.
-pub const TELEMETRY: &str = "formation/telemetry";
-/// Every K-th tick's positions and commands, for the trajectory log.
-pub const RECORD: &str = "formation/record";
-/// The supervisor's roster: who is alive, with which token.
-pub const ROSTER: &str = "formation/roster";
+// Where callers have always found them.
+pub use crate::error::{OpenError, ReceiveError, SendError};
+pub use crate::limits::Limits;
+pub use crate::names::{COMMAND_READY, RECORD, ROSTER, STATE, STATE_READY, TELEMETRY};
 
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
@@ -68,120 +65,6 @@ pub type RosterPublisher = Publisher<ipc::Service, [RosterEntry], RosterHeader>;
 pub type RosterSubscriber = Subscriber<ipc::Service, [RosterEntry], RosterHeader>;
 pub type EventService = event::PortFactory<ipc::Service>;
 
-/// Service limits of a run of `n` agents.
-///
-/// iceoryx2's defaults (2 publishers, 8 subscribers, 20 nodes) do not fit a swarm, a port of a
-/// killed process keeps its slot until its resources are cleaned, and opening a service with a
-/// larger requirement than its creator set fails. Hence everything is sized from `n` with
-/// headroom for restarted agents, a restarted plant and a few observers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Limits {
-    pub n: usize,
-    /// Agent processes that may hold ports at once (live plus dead-but-not-cleaned).
-    pub agent_slots: usize,
-    /// Plant processes that may hold ports at once.
-    pub plant_slots: usize,
-    /// Other readers (supervisor, benchmark, tools).
-    pub observer_slots: usize,
-    /// Nodes that may open one service.
-    pub max_nodes: usize,
-    /// Samples a state reader may hold queued (it reads the latest only).
-    pub state_buffer: usize,
-    /// Telemetry records queued at a reader (it drains every few milliseconds). The supervisor
-    /// derives which ticks each agent was held still from every record, so this is sized for
-    /// tens of milliseconds of a fast lockstep run: about 2 MiB per reader, 512..=8192 records.
-    pub telemetry_buffer: usize,
-    /// Trajectory records queued at a reader (it drains every few milliseconds): about 2 MiB
-    /// per reader, 256..=8192 records, so that a log of every tick of a fast lockstep run has
-    /// no gaps when the supervisor is held up for tens of milliseconds.
-    pub record_buffer: usize,
-}
-
-impl Limits {
-    /// Limits for `n` agents.
-    pub fn for_n(n: usize) -> Self {
-        let agent_slots = n + n / 4 + 4;
-        let plant_slots = 3;
-        let observer_slots = 4;
-        Self {
-            n,
-            agent_slots,
-            plant_slots,
-            observer_slots,
-            max_nodes: agent_slots + plant_slots + observer_slots,
-            state_buffer: 2,
-            telemetry_buffer: Self::telemetry_buffer_for(n),
-            record_buffer: Self::record_buffer_for(n),
-        }
-    }
-}
-
-impl Limits {
-    /// Bytes one reader's telemetry queue may take.
-    const TELEMETRY_BYTES: usize = 2 << 20;
-
-    fn telemetry_buffer_for(n: usize) -> usize {
-        let record = size_of::<TelemetryHeader>() + 64 + n * size_of::<AgentTelemetry>();
-        (Self::TELEMETRY_BYTES / record).clamp(512, 8192)
-    }
-
-    fn record_buffer_for(n: usize) -> usize {
-        let record = size_of::<RecordHeader>() + 64 + 4 * n * size_of::<f64>();
-        (Self::TELEMETRY_BYTES / record).clamp(256, 8192)
-    }
-}
-
-/// A node or service of the run could not be created or opened.
-#[derive(Debug, Error)]
-#[error("cannot open {what}: {detail}")]
-pub struct OpenError {
-    pub what: String,
-    pub detail: String,
-}
-
-impl OpenError {
-    pub(crate) fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
-        Self {
-            what: what.into(),
-            detail: format!("{detail:?}"),
-        }
-    }
-}
-
-/// A sample could not be loaned or sent.
-#[derive(Debug, Error)]
-#[error("cannot send on {service}: {detail}")]
-pub struct SendError {
-    pub service: &'static str,
-    pub detail: String,
-}
-
-impl SendError {
-    pub fn new(service: &'static str, detail: impl std::fmt::Debug) -> Self {
-        Self {
-            service,
-            detail: format!("{detail:?}"),
-        }
-    }
-}
-
-/// A sample could not be received.
-#[derive(Debug, Error)]
-#[error("cannot receive on {service}: {detail}")]
-pub struct ReceiveError {
-    pub service: &'static str,
-    pub detail: String,
-}
-
-impl ReceiveError {
-    pub fn new(service: &'static str, detail: impl std::fmt::Debug) -> Self {
-        Self {
-            service,
-            detail: format!("{detail:?}"),
-        }
-    }
-}
-
 /// One process's attachment to a run: its node in the run's namespace and the run's limits.
 /// Every port of the runtime is made here, with the contract's settings.
 #[derive(Debug)]
@@ -191,7 +74,7 @@ pub struct Bus {
     namespace: Namespace,
 }
 
-pub(crate) fn service_name(name: &str) -> Result<ServiceName, OpenError> {
+fn service_name(name: &str) -> Result<ServiceName, OpenError> {
     ServiceName::new(name).map_err(|e| OpenError::new(name, e))
 }
 
@@ -439,6 +322,60 @@ impl Bus {
         Waiter::open(&self.namespace, service.name().as_str(), policy)
             .map_err(|e| OpenError::new("a waiter", e))
     }
+
+    /// The command board of agent `i`'s incarnation `incarnation` (opened, or created by the
+    /// first process that needs it).
+    pub fn command_board(&self, i: usize, incarnation: u32) -> Result<CommandBoard, OpenError> {
+        boards::command_board(&self.node, &self.limits, i, incarnation)
+    }
+
+    /// The state board of plant epoch `epoch`: `n` positions and a header (opened, or created
+    /// by the first process that needs it).
+    pub fn state_board(&self, epoch: u32) -> Result<StateBoard, OpenError> {
+        boards::state_board(&self.node, &self.limits, epoch)
+    }
+
+    /// The board that says which plant epoch is current (written by the supervisor).
+    pub fn epoch_board(&self) -> Result<EpochBoard, OpenError> {
+        boards::epoch_board(&self.node, &self.limits)
+    }
+
+    /// The writing end of agent `i`'s command board: for one process only.
+    pub fn command_writer(&self, board: &CommandBoard) -> Result<CommandWriter, BoardWriterError> {
+        boards::command_writer(board)
+    }
+
+    /// A reading end of a command board.
+    pub fn command_reader(&self, board: &CommandBoard) -> Result<CommandReader, OpenError> {
+        boards::command_reader(board)
+    }
+
+    /// The supervisor's writing end of the epoch board.
+    pub fn epoch_writer(&self, board: &EpochBoard) -> Result<EpochWriter, BoardWriterError> {
+        boards::epoch_writer(board)
+    }
+
+    /// A reading end of the epoch board.
+    pub fn epoch_reader(&self, board: &EpochBoard) -> Result<EpochReader, OpenError> {
+        boards::epoch_reader(board)
+    }
+
+    /// The plant's writing end of a state board.
+    pub fn state_board_writer(
+        &self,
+        board: &StateBoard,
+    ) -> Result<StateBoardWriter, BoardWriterError> {
+        StateBoardWriter::new(board, self.limits.n)
+    }
+
+    /// A reading end of a state board for the positions of agents `agents` (0-based) only.
+    pub fn state_board_reader(
+        &self,
+        board: &StateBoard,
+        agents: &[usize],
+    ) -> Result<StateBoardReader, OpenError> {
+        StateBoardReader::new(board, agents, self.limits.n)
+    }
 }
 
 /// Delivers the roster's history (the current roster) to readers that connected since the
@@ -464,23 +401,4 @@ pub struct Services {
     pub state_board: StateBoard,
     pub telemetry: TelemetryService,
     pub roster: RosterService,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn limits_leave_headroom() {
-        for n in [3, 6, 64, 256, 1024] {
-            let l = Limits::for_n(n);
-            assert!(l.agent_slots >= n + 4);
-            assert!(l.max_nodes > l.agent_slots + l.plant_slots);
-            assert!((512..=8192).contains(&l.telemetry_buffer));
-        }
-        assert!(Limits::for_n(6).telemetry_buffer > 4096);
-        assert!(Limits::for_n(6).record_buffer > 4096);
-        assert_eq!(Limits::for_n(1024).record_buffer, 256);
-        assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
-    }
 }

@@ -42,15 +42,12 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::clock;
+use crate::error::ReceiveError;
 use crate::futex::{self, MapError, SharedPage, Woke};
+use crate::names::{SHM_DIR, doorbell_file_name};
 use crate::namespace::Namespace;
-use crate::services::ReceiveError;
 use crate::signals;
 
-/// Where the doorbell files live (with the namespace's iceoryx2 files).
-const SHM_DIR: &str = "/dev/shm";
-/// File-name suffix of a doorbell.
-const SUFFIX: &str = ".doorbell";
 /// Word index of `seq` in the doorbell page (its own cache line).
 const SEQ: usize = 0;
 /// Word index of `sleepers` (its own cache line).
@@ -171,11 +168,7 @@ pub struct DoorbellError {
 
 /// The doorbell file of event service `service` in `namespace`.
 pub fn doorbell_path(namespace: &Namespace, service: &str) -> PathBuf {
-    let name: String = service
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
-        .collect();
-    Path::new(SHM_DIR).join(format!("{}{name}{SUFFIX}", namespace.prefix()))
+    Path::new(SHM_DIR).join(doorbell_file_name(&namespace.prefix(), service))
 }
 
 /// The shared words of one doorbell.
@@ -547,6 +540,7 @@ impl Doorbell {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::names::DOORBELL_SUFFIX as SUFFIX;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
 

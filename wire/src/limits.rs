@@ -1,0 +1,85 @@
+//! Service limits sized from the number of agents.
+
+use crate::payload::{AgentTelemetry, RecordHeader, TelemetryHeader};
+
+/// Service limits of a run of `n` agents.
+///
+/// iceoryx2's defaults (2 publishers, 8 subscribers, 20 nodes) do not fit a swarm, a port of a
+/// killed process keeps its slot until its resources are cleaned, and opening a service with a
+/// larger requirement than its creator set fails. Hence everything is sized from `n` with
+/// headroom for restarted agents, a restarted plant and a few observers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    pub n: usize,
+    /// Agent processes that may hold ports at once (live plus dead-but-not-cleaned).
+    pub agent_slots: usize,
+    /// Plant processes that may hold ports at once.
+    pub plant_slots: usize,
+    /// Other readers (supervisor, benchmark, tools).
+    pub observer_slots: usize,
+    /// Nodes that may open one service.
+    pub max_nodes: usize,
+    /// Samples a state reader may hold queued (it reads the latest only).
+    pub state_buffer: usize,
+    /// Telemetry records queued at a reader (it drains every few milliseconds). The supervisor
+    /// derives which ticks each agent was held still from every record, so this is sized for
+    /// tens of milliseconds of a fast lockstep run: about 2 MiB per reader, 512..=8192 records.
+    pub telemetry_buffer: usize,
+    /// Trajectory records queued at a reader (it drains every few milliseconds): about 2 MiB
+    /// per reader, 256..=8192 records, so that a log of every tick of a fast lockstep run has
+    /// no gaps when the supervisor is held up for tens of milliseconds.
+    pub record_buffer: usize,
+}
+
+impl Limits {
+    /// Limits for `n` agents.
+    pub fn for_n(n: usize) -> Self {
+        let agent_slots = n + n / 4 + 4;
+        let plant_slots = 3;
+        let observer_slots = 4;
+        Self {
+            n,
+            agent_slots,
+            plant_slots,
+            observer_slots,
+            max_nodes: agent_slots + plant_slots + observer_slots,
+            state_buffer: 2,
+            telemetry_buffer: Self::telemetry_buffer_for(n),
+            record_buffer: Self::record_buffer_for(n),
+        }
+    }
+}
+
+impl Limits {
+    /// Bytes one reader's telemetry queue may take.
+    const TELEMETRY_BYTES: usize = 2 << 20;
+
+    fn telemetry_buffer_for(n: usize) -> usize {
+        let record = size_of::<TelemetryHeader>() + 64 + n * size_of::<AgentTelemetry>();
+        (Self::TELEMETRY_BYTES / record).clamp(512, 8192)
+    }
+
+    fn record_buffer_for(n: usize) -> usize {
+        let record = size_of::<RecordHeader>() + 64 + 4 * n * size_of::<f64>();
+        (Self::TELEMETRY_BYTES / record).clamp(256, 8192)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_leave_headroom() {
+        for n in [3, 6, 64, 256, 1024] {
+            let l = Limits::for_n(n);
+            assert!(l.agent_slots >= n + 4);
+            assert!(l.max_nodes > l.agent_slots + l.plant_slots);
+            assert!((512..=8192).contains(&l.telemetry_buffer));
+        }
+        assert!(Limits::for_n(6).telemetry_buffer > 4096);
+        assert!(Limits::for_n(6).record_buffer > 4096);
+        assert_eq!(Limits::for_n(1024).record_buffer, 256);
+        assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
+    }
+}

@@ -1,0 +1,118 @@
+//! Every name two processes of a run must spell alike: iceoryx2 services, blackboards and their
+//! entry keys, doorbells and the files they live in.
+//!
+//! | name | what | written by -> read by |
+//! |---|---|---|
+//! | [`STATE`] | publish-subscribe service | plant -> supervisor, observers |
+//! | [`TELEMETRY`] | publish-subscribe service | plant -> supervisor |
+//! | [`RECORD`] | publish-subscribe service | plant -> supervisor (trajectory log) |
+//! | [`ROSTER`] | publish-subscribe service | supervisor -> plant |
+//! | [`state_board_name`] | blackboard per plant epoch | plant -> agents |
+//! | [`command_board_name`] | blackboard per agent incarnation | agent -> plant |
+//! | [`PLANT_EPOCH`] | blackboard | supervisor -> agents |
+//! | [`STATE_READY`] | event service and its doorbell | plant -> agents |
+//! | [`COMMAND_READY`] | event service and its doorbell | agents, supervisor -> plant |
+//!
+//! Every name here is relative to the run's namespace: iceoryx2 and the doorbells put the
+//! namespace's prefix in front of it (see [`crate::namespace`]).
+
+/// The plant's positions, every tick, as a sample for observers.
+pub const STATE: &str = "formation/state";
+/// The plant's per-tick timing record.
+pub const TELEMETRY: &str = "formation/telemetry";
+/// Every K-th tick's positions and commands, for the trajectory log.
+pub const RECORD: &str = "formation/record";
+/// The supervisor's roster: who is alive, with which token.
+pub const ROSTER: &str = "formation/roster";
+
+/// The agents' command boards, see [`command_board_name`].
+pub const COMMANDS: &str = "formation/commands";
+
+/// The name of the command board of agent `i` (0-based) in its incarnation `incarnation`:
+/// `formation/commands/<i + 1>/<incarnation>`.
+pub fn command_board_name(i: usize, incarnation: u32) -> String {
+    format!("{COMMANDS}/{}/{incarnation}", i + 1)
+}
+
+/// The key of the one entry of a command board.
+pub const COMMAND_KEY: u32 = 0;
+
+/// The plant's state boards, see [`state_board_name`].
+pub const STATE_BOARD: &str = "formation/state-board";
+
+/// The name of the state board of plant epoch `epoch`: `formation/state-board/<epoch>`. Each
+/// plant incarnation writes its own (a writer that died keeps its entries claimed).
+pub fn state_board_name(epoch: u32) -> String {
+    format!("{STATE_BOARD}/{epoch}")
+}
+
+/// The key of agent `i`'s position on a state board.
+pub fn state_point_key(i: usize) -> u32 {
+    u32::try_from(i).unwrap_or(u32::MAX)
+}
+
+/// The key of the header on a state board of `n` agents (the one after the last position).
+pub fn state_header_key(n: usize) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
+}
+
+/// The board that names the current plant epoch, written by the supervisor before it starts
+/// a plant; 0 when nobody wrote it (a plant started by hand).
+pub const PLANT_EPOCH: &str = "formation/plant-epoch";
+
+/// The key of the one entry of the epoch board.
+pub const EPOCH_KEY: u32 = 0;
+
+/// The event service rung by the plant after each state, and its doorbell.
+pub const STATE_READY: &str = "formation/state-ready";
+/// The event service rung by an agent after each command, and by the supervisor after each
+/// roster, and its doorbell.
+pub const COMMAND_READY: &str = "formation/command-ready";
+
+/// Where the run's shared-memory files live: iceoryx2's and the doorbells.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// File-name suffix of a doorbell.
+pub const DOORBELL_SUFFIX: &str = ".doorbell";
+
+/// The file name (in [`SHM_DIR`]) of doorbell `doorbell` in the namespace with file-name prefix
+/// `prefix`: `<prefix><doorbell>.doorbell`, every character of `doorbell` that is not ASCII
+/// alphanumeric replaced by `-`.
+pub fn doorbell_file_name(prefix: &str, doorbell: &str) -> String {
+    let name: String = doorbell
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+        .collect();
+    format!("{prefix}{name}{DOORBELL_SUFFIX}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn board_names_carry_the_label_and_the_incarnation() {
+        assert_eq!(command_board_name(0, 0), "formation/commands/1/0");
+        assert_eq!(command_board_name(6, 12), "formation/commands/7/12");
+        assert_eq!(state_board_name(3), "formation/state-board/3");
+    }
+
+    #[test]
+    fn the_header_key_follows_the_last_position() {
+        assert_eq!(state_point_key(0), 0);
+        assert_eq!(state_header_key(8), 8);
+        assert_ne!(state_header_key(8), state_point_key(7));
+    }
+
+    #[test]
+    fn doorbell_files_keep_their_names() {
+        assert_eq!(
+            doorbell_file_name("fm_abc1_", STATE_READY),
+            "fm_abc1_formation-state-ready.doorbell"
+        );
+        assert_eq!(
+            doorbell_file_name("fm_abc1_", COMMAND_READY),
+            "fm_abc1_formation-command-ready.doorbell"
+        );
+    }
+}

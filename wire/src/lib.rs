@@ -17,7 +17,7 @@
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
 //!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
 //! - [`services`]: the bus on top, one process's node in the run and a typed constructor of
-//!   every port of the contract (publish-subscribe and event services, boards, doorbells).
+//!   every port of the contract (publish-subscribe services, boards, doorbells).
 //!
 //! The data flow of one tick: the plant writes the state (`2n` positions as
 //! [`payload::StatePoint`]s and a [`payload::StateHeader`]) to its state board, rings the state
@@ -44,6 +44,7 @@ pub mod wake;
 
 pub use error::{OpenError, ReceiveError, SendError};
 pub use limits::Limits;
+pub use names::DoorbellName;
 pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
 pub use payload::{
     AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,

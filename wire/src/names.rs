@@ -10,8 +10,8 @@
 //! | [`state_board_name`] | blackboard per plant epoch | plant -> agents |
 //! | [`command_board_name`] | blackboard per agent incarnation | agent -> plant |
 //! | [`PLANT_EPOCH`] | blackboard | supervisor -> agents |
-//! | [`STATE_READY`] | event service and its doorbell | plant -> agents |
-//! | [`COMMAND_READY`] | event service and its doorbell | agents, supervisor -> plant |
+//! | [`STATE_READY`] | doorbell | plant -> agents |
+//! | [`COMMAND_READY`] | doorbell | agents, supervisor -> plant |
 //!
 //! Every name here is relative to the run's namespace: iceoryx2 and the doorbells put the
 //! namespace's prefix in front of it (see [`crate::namespace`]).
@@ -63,11 +63,27 @@ pub const PLANT_EPOCH: &str = "formation/plant-epoch";
 /// The key of the one entry of the epoch board.
 pub const EPOCH_KEY: u32 = 0;
 
-/// The event service rung by the plant after each state, and its doorbell.
-pub const STATE_READY: &str = "formation/state-ready";
-/// The event service rung by an agent after each command, and by the supervisor after each
-/// roster, and its doorbell.
-pub const COMMAND_READY: &str = "formation/command-ready";
+/// One of the run's doorbells (see [`crate::wake`]): a futex word in a file of the namespace,
+/// not an iceoryx2 service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct DoorbellName(&'static str);
+
+impl DoorbellName {
+    pub const fn as_str(self) -> &'static str {
+        self.0
+    }
+}
+
+impl std::fmt::Display for DoorbellName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0)
+    }
+}
+
+/// Rung by the plant after each state.
+pub const STATE_READY: DoorbellName = DoorbellName("formation/state-ready");
+/// Rung by an agent after each command, and by the supervisor after each roster.
+pub const COMMAND_READY: DoorbellName = DoorbellName("formation/command-ready");
 
 /// Where the run's shared-memory files live: iceoryx2's and the doorbells.
 pub const SHM_DIR: &str = "/dev/shm";
@@ -107,11 +123,11 @@ mod tests {
     #[test]
     fn doorbell_files_keep_their_names() {
         assert_eq!(
-            doorbell_file_name("fm_abc1_", STATE_READY),
+            doorbell_file_name("fm_abc1_", STATE_READY.as_str()),
             "fm_abc1_formation-state-ready.doorbell"
         );
         assert_eq!(
-            doorbell_file_name("fm_abc1_", COMMAND_READY),
+            doorbell_file_name("fm_abc1_", COMMAND_READY.as_str()),
             "fm_abc1_formation-command-ready.doorbell"
         );
     }

@@ -7,8 +7,8 @@
 //! |---|---|---|---|
 //! | [`crate::boards`]: state, commands, epoch | blackboard | see there | plant <-> agents |
 //! | [`STATE`] | publish-subscribe | `[f64]` (2n) + [`StateHeader`] | plant -> supervisor, observers |
-//! | [`STATE_READY`] | event | - | plant -> agents |
-//! | [`COMMAND_READY`] | event | - | agents -> plant |
+//! | [`STATE_READY`] | doorbell (no iceoryx2 service) | - | plant -> agents |
+//! | [`COMMAND_READY`] | doorbell (no iceoryx2 service) | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
 //! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
@@ -30,7 +30,7 @@ use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, NodeName, ServiceName, SignalHandlingMode, ipc};
-use iceoryx2::service::port_factory::{PortFactory as _, event, publish_subscribe};
+use iceoryx2::service::port_factory::publish_subscribe;
 
 use crate::boards::{
     self, BoardWriterError, CommandBoard, CommandReader, CommandWriter, EpochBoard, EpochReader,
@@ -45,7 +45,9 @@ use crate::wake::{Doorbell, WaitPolicy, Waiter};
 // Where callers have always found them.
 pub use crate::error::{OpenError, ReceiveError, SendError};
 pub use crate::limits::Limits;
-pub use crate::names::{COMMAND_READY, RECORD, ROSTER, STATE, STATE_READY, TELEMETRY};
+pub use crate::names::{
+    COMMAND_READY, DoorbellName, RECORD, ROSTER, STATE, STATE_READY, TELEMETRY,
+};
 
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
 pub type StatePublisher = Publisher<ipc::Service, [f64], StateHeader>;
@@ -63,7 +65,6 @@ pub type RecordSubscriber = Subscriber<ipc::Service, [f64], RecordHeader>;
 pub type RosterService = publish_subscribe::PortFactory<ipc::Service, [RosterEntry], RosterHeader>;
 pub type RosterPublisher = Publisher<ipc::Service, [RosterEntry], RosterHeader>;
 pub type RosterSubscriber = Subscriber<ipc::Service, [RosterEntry], RosterHeader>;
-pub type EventService = event::PortFactory<ipc::Service>;
 
 /// One process's attachment to a run: its node in the run's namespace and the run's limits.
 /// Every port of the runtime is made here, with the contract's settings.
@@ -226,41 +227,27 @@ impl Bus {
             .map_err(|e| OpenError::new("a roster subscriber", e))
     }
 
-    /// The event rung after each state sample: many listeners (agents), few notifiers.
-    pub fn state_ready_service(&self) -> Result<EventService, OpenError> {
-        let l = &self.limits;
-        self.node
-            .service_builder(&service_name(STATE_READY)?)
-            .event()
-            .max_notifiers(l.plant_slots + l.observer_slots)
-            .max_listeners(l.agent_slots + l.observer_slots)
-            .max_nodes(l.max_nodes)
-            .open_or_create()
-            .map_err(|e| OpenError::new(STATE_READY, e))
+    /// The doorbell rung after each state (a name: see [`crate::wake`]; it has no iceoryx2
+    /// service, and opening it cannot fail).
+    pub fn state_ready_service(&self) -> Result<DoorbellName, OpenError> {
+        Ok(STATE_READY)
     }
 
-    /// The event rung after each command: many notifiers (agents), few listeners.
-    pub fn command_ready_service(&self) -> Result<EventService, OpenError> {
-        let l = &self.limits;
-        self.node
-            .service_builder(&service_name(COMMAND_READY)?)
-            .event()
-            .max_notifiers(l.agent_slots + l.observer_slots)
-            .max_listeners(l.plant_slots + l.observer_slots)
-            .max_nodes(l.max_nodes)
-            .open_or_create()
-            .map_err(|e| OpenError::new(COMMAND_READY, e))
+    /// The doorbell rung after each command and each roster (a name: see [`crate::wake`]; it
+    /// has no iceoryx2 service, and opening it cannot fail).
+    pub fn command_ready_service(&self) -> Result<DoorbellName, OpenError> {
+        Ok(COMMAND_READY)
     }
 
     /// Creates every service of the run (the supervisor does this before starting children).
     pub fn create_all(&self) -> Result<Services, OpenError> {
         Ok(Services {
             state: self.state_service()?,
-            state_ready: self.state_ready_service()?,
+            state_ready: STATE_READY,
             command_boards: (0..self.limits.n)
                 .map(|i| self.command_board(i, 0))
                 .collect::<Result<_, _>>()?,
-            command_ready: self.command_ready_service()?,
+            command_ready: COMMAND_READY,
             epoch: self.epoch_board()?,
             state_board: self.state_board(0)?,
             telemetry: self.telemetry_service()?,
@@ -311,15 +298,15 @@ impl Bus {
             .map_err(|e| OpenError::new("a telemetry subscriber", e))
     }
 
-    /// The ringing side of an event service: its doorbell (see [`crate::wake`]).
-    pub fn doorbell(&self, service: &EventService) -> Result<Doorbell, OpenError> {
-        Doorbell::open(&self.namespace, service.name().as_str())
+    /// The ringing side of a doorbell (see [`crate::wake`]).
+    pub fn doorbell(&self, doorbell: &DoorbellName) -> Result<Doorbell, OpenError> {
+        Doorbell::open(&self.namespace, doorbell.as_str())
             .map_err(|e| OpenError::new("a doorbell", e))
     }
 
-    /// The waiting side of an event service, with the given wait policy.
-    pub fn waiter(&self, service: &EventService, policy: WaitPolicy) -> Result<Waiter, OpenError> {
-        Waiter::open(&self.namespace, service.name().as_str(), policy)
+    /// The waiting side of a doorbell, with the given wait policy.
+    pub fn waiter(&self, doorbell: &DoorbellName, policy: WaitPolicy) -> Result<Waiter, OpenError> {
+        Waiter::open(&self.namespace, doorbell.as_str(), policy)
             .map_err(|e| OpenError::new("a waiter", e))
     }
 
@@ -392,10 +379,10 @@ pub fn offer_roster(publisher: &RosterPublisher) -> Result<(), SendError> {
 #[derive(Debug)]
 pub struct Services {
     pub state: StateService,
-    pub state_ready: EventService,
+    pub state_ready: DoorbellName,
     /// The boards of every agent's first incarnation.
     pub command_boards: Vec<CommandBoard>,
-    pub command_ready: EventService,
+    pub command_ready: DoorbellName,
     pub epoch: EpochBoard,
     /// The state board of the first plant.
     pub state_board: StateBoard,

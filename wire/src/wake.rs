@@ -1,10 +1,10 @@
 //! The wake-up path: how a process waits for the next message, and how it wakes the waiters.
 //!
 //! Measured in `BENCHMARKS.md`: a blocked process takes tens of microseconds to wake on these
-//! machines, and iceoryx2's event notification costs a syscall per listener. So the doorbell of
-//! an event service is one futex word in a `MAP_SHARED` file of the run's namespace
-//! (`/dev/shm/fm_<namespace>_<service>.doorbell`, swept by [`crate::Namespace::cleanup`]);
-//! the data itself stays on iceoryx2 (zero-copy samples).
+//! machines, and iceoryx2's event notification costs a syscall per listener. So a doorbell
+//! (named in [`crate::names`]) is one futex word in a `MAP_SHARED` file of the run's namespace
+//! (`/dev/shm/fm_<namespace>_<doorbell>.doorbell`, swept by [`crate::Namespace::cleanup`]),
+//! not an iceoryx2 event service; the data itself stays on iceoryx2 (zero-copy samples).
 //!
 //! - [`Doorbell::ring`] (after every send) bumps the word `seq`, and issues one `FUTEX_WAKE`
 //!   for all sleepers only if some waiter announced that it sleeps.
@@ -166,7 +166,7 @@ pub struct DoorbellError {
     pub source: MapError,
 }
 
-/// The doorbell file of event service `service` in `namespace`.
+/// The file of doorbell `service` in `namespace`.
 pub fn doorbell_path(namespace: &Namespace, service: &str) -> PathBuf {
     Path::new(SHM_DIR).join(doorbell_file_name(&namespace.prefix(), service))
 }
@@ -227,7 +227,7 @@ const RECENT: usize = 8;
 const NEVER: u64 = u64::MAX;
 
 impl Waiter {
-    /// Opens the doorbell of event service `service` in `namespace`.
+    /// Opens doorbell `service` in `namespace`.
     ///
     /// With a non-zero [`WaitPolicy::lead`] this also sets the calling thread's timer slack to
     /// 1 ns: with Linux's default of 50 us a timed sleep here ends 100 us late at the median
@@ -500,14 +500,14 @@ impl Waiter {
     }
 }
 
-/// The ringing side: wakes every waiter of an event service.
+/// The ringing side: wakes every waiter of a doorbell.
 #[derive(Debug)]
 pub struct Doorbell {
     bell: Bell,
 }
 
 impl Doorbell {
-    /// Opens the doorbell of event service `service` in `namespace`.
+    /// Opens doorbell `service` in `namespace`.
     pub fn open(namespace: &Namespace, service: &str) -> Result<Self, DoorbellError> {
         Ok(Self {
             bell: Bell::open(namespace, service)?,

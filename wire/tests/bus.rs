@@ -3,6 +3,10 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::prelude::{CallbackProgression, ipc};
+use iceoryx2::service::Service as _;
+use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+use wire::names::{COMMAND_READY, STATE, STATE_READY};
 use wire::{Bus, Command, Limits, Namespace, StateHeader, Wait, WaitPolicy};
 
 /// Cleans the namespace also when a test fails half-way (declare it before the ports).
@@ -157,6 +161,60 @@ fn cleanup_refuses_a_namespace_in_use() {
         Err(wire::CleanupError::StillInUse { alive: 1, .. })
     ));
     drop(bus);
+    ns.cleanup().unwrap();
+    assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+
+/// The services of `ns` that iceoryx2 lists: name, and whether it is an event service.
+fn listed_services(ns: &Namespace) -> Vec<(String, bool)> {
+    let mut found = Vec::new();
+    ipc::Service::list(&ns.config(), |service| {
+        let details = &service.static_details;
+        let event = matches!(details.messaging_pattern(), MessagingPattern::Event(_));
+        found.push((details.name().to_string(), event));
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    found
+}
+
+#[test]
+fn the_doorbells_are_files_not_iceoryx2_services() {
+    let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
+    {
+        let bus = Bus::open(&ns, "test", Limits::for_n(3)).unwrap();
+        let services = bus.create_all().unwrap();
+        // Both ends of both doorbells, opened as the plant, the agents and the supervisor do.
+        let state_bell = bus.doorbell(&bus.state_ready_service().unwrap()).unwrap();
+        let _state_waiter = bus
+            .waiter(&services.state_ready, WaitPolicy::default())
+            .unwrap();
+        let command_bell = bus.doorbell(&services.command_ready).unwrap();
+        let _command_waiter = bus
+            .waiter(&bus.command_ready_service().unwrap(), WaitPolicy::default())
+            .unwrap();
+        state_bell.ring().unwrap();
+        command_bell.ring_as(2).unwrap();
+
+        let listed = listed_services(&ns);
+        assert!(
+            listed.iter().any(|(name, _)| name == STATE),
+            "the run's services are listed: {listed:?}"
+        );
+        for (name, event) in &listed {
+            assert!(!event, "{name} is an event service");
+            assert!(
+                name != STATE_READY.as_str() && name != COMMAND_READY.as_str(),
+                "{name} is an iceoryx2 service"
+            );
+        }
+        let leftovers = ns.leftovers();
+        for doorbell in [STATE_READY, COMMAND_READY] {
+            let file = wire::wake::doorbell_path(&ns, doorbell.as_str());
+            assert!(leftovers.contains(&file), "{file:?} in {leftovers:?}");
+        }
+    }
     ns.cleanup().unwrap();
     assert_eq!(ns.leftovers(), Vec::<std::path::PathBuf>::new());
 }

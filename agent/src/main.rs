@@ -53,7 +53,7 @@ struct Args {
 const EXIT_BAD_INPUT: u8 = 2;
 
 /// The environment variable that carries the incarnation's token.
-const TOKEN_VAR: &str = "FORMATION_TOKEN";
+use wire::env::TOKEN_VAR;
 
 /// The number in environment variable `var`: 0 when unset, an error when it is not one.
 fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {

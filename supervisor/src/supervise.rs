@@ -65,7 +65,7 @@ const CLEAN_PERIOD: Duration = Duration::from_secs(1);
 /// ...and at most this share of the time goes into it (listing nodes costs ~10 ms at n = 64).
 const CLEAN_DUTY: u32 = 50;
 /// The environment variable that gives an agent its token.
-const TOKEN_VAR: &str = "FORMATION_TOKEN";
+use wire::env::TOKEN_VAR;
 
 /// What the supervisor saw of the state.
 struct Watch {

@@ -23,7 +23,7 @@ use thiserror::Error;
 use crate::namespace::Namespace;
 
 /// The environment variable that selects the placement.
-pub const ENV: &str = "FORMATION_CPU_PIN";
+pub const ENV: &str = crate::env::CPU_PIN_VAR;
 
 /// Which process of the run is being placed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -37,13 +37,10 @@ use crate::names::{EPOCH_KEY, state_header_key, state_point_key};
 use crate::payload::{Command, PlantEpoch, StateHeader, StatePoint};
 
 // Where callers have always found the boards' names.
+pub use crate::env::INCARNATION_VAR;
 pub use crate::names::{
     COMMAND_KEY, COMMANDS, PLANT_EPOCH, STATE_BOARD, command_board_name, state_board_name,
 };
-
-/// The environment variable that gives an agent its incarnation (0 when unset): the board it
-/// writes.
-pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
 
 pub type Board = blackboard::PortFactory<ipc::Service, u32>;
 pub type CommandBoard = Board;

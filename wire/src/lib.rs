@@ -4,6 +4,7 @@
 //! each uses only modules listed before it.
 //!
 //! - [`names`]: every service, board, entry key, doorbell and file name of a run;
+//! - [`env`](mod@env): every environment variable the runtime reads;
 //! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
 //! - [`error`]: the errors of opening a port, sending and receiving;
 //! - [`clock`]: the system-wide monotonic clock used for timestamps across processes;
@@ -12,7 +13,7 @@
 //! - [`limits`]: service limits sized from `n`;
 //! - [`namespace`]: the per-run iceoryx2 namespace (a config prefix), so parallel runs never see
 //!   each other, and the cleanup that removes every shared-memory file a run left;
-//! - [`affinity`]: optional CPU pinning of the run's processes (`FORMATION_CPU_PIN`);
+//! - [`affinity`]: optional CPU pinning of the run's processes ([`env::CPU_PIN_VAR`]);
 //! - [`boards`]: the blackboards the tick's state and commands travel on;
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
 //!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
@@ -32,6 +33,7 @@
 pub mod affinity;
 pub mod boards;
 pub mod clock;
+pub mod env;
 pub mod error;
 pub mod futex;
 pub mod limits;
@@ -52,7 +54,8 @@ pub use payload::{
 pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
-/// Sets iceoryx2's log level to `Warn`, unless `IOX2_LOG_LEVEL` says otherwise.
+/// Sets iceoryx2's log level to `Warn`, unless [`env::LOG_LEVEL_VAR`] (`IOX2_LOG_LEVEL`) says
+/// otherwise.
 ///
 /// iceoryx2 logs at `Info` by default, which is noise for a user of the runtime.
 pub fn init_logging() {

@@ -10,7 +10,8 @@ use anyhow::Result;
 use formation::{AgentLaw, Vector2};
 use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
 use wire::{
-    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, Wait, WaitPolicy, Waiter,
+    Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, StateRead, Wait,
+    WaitPolicy, Waiter,
 };
 
 /// Until the first state arrives, a hello goes out this often.
@@ -26,6 +27,9 @@ struct StateView {
     board: Option<(u32, StateBoardReader)>,
     /// Agents whose positions are read: this agent, then its neighbours.
     watched: Vec<usize>,
+    /// Reads that found the positions overwritten while they were read ([`StateRead::Torn`]):
+    /// each lost this agent a state (it answers the next one).
+    torn_reads: u64,
 }
 
 impl StateView {
@@ -49,7 +53,14 @@ impl StateView {
         let Some((_, reader)) = &self.board else {
             return Ok(None);
         };
-        Ok(reader.read(out).filter(|h| last != Some((h.epoch, h.tick))))
+        Ok(match reader.read(out) {
+            StateRead::State(header) => Some(header).filter(|h| last != Some((h.epoch, h.tick))),
+            StateRead::Empty => None,
+            StateRead::Torn => {
+                self.torn_reads += 1;
+                None
+            }
+        })
     }
 }
 
@@ -95,6 +106,7 @@ pub fn run(
             epochs: bus.epoch_reader(&bus.epoch_board()?)?,
             board: None,
             watched,
+            torn_reads: 0,
         },
         state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
         commands,
@@ -103,7 +115,16 @@ pub fn run(
         last: None,
         bus,
     };
-    agent.run()
+    let outcome = agent.run();
+    let torn = agent.state.torn_reads;
+    if torn > 0 {
+        eprintln!(
+            "warning: agent {}: skipped {torn} state(s) whose positions the plant overwrote \
+             while they were read",
+            agent.law.id() + 1
+        );
+    }
+    outcome
 }
 
 impl Agent {

@@ -135,7 +135,7 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
             "agent: read the state board (header, own and 2 neighbours)",
             time(reps, || {
                 let t = Instant::now();
-                let got = board_reader.read(&mut out[..watched.len()]);
+                let got = board_reader.read(&mut out[..watched.len()]).state();
                 let ns = since(t);
                 anyhow::ensure!(got.is_some(), "no state");
                 Ok(ns)

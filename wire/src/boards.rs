@@ -171,6 +171,30 @@ impl std::fmt::Debug for StateBoardWriter {
     }
 }
 
+/// What a read of a state board found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StateRead {
+    /// The newest state's header; the positions read are all of its tick.
+    State(StateHeader),
+    /// The plant has written no state to this board yet.
+    Empty,
+    /// The plant overwrote the positions [`StateBoardReader::ATTEMPTS`] times in a row while
+    /// they were read: no consistent state this time. The plant was writing a newer tick, whose
+    /// header and doorbell ring follow (unless it died half-way through); the state being read
+    /// is lost to this reader.
+    Torn,
+}
+
+impl StateRead {
+    /// The header of the state read, if one was.
+    pub fn state(self) -> Option<StateHeader> {
+        match self {
+            Self::State(header) => Some(header),
+            Self::Empty | Self::Torn => None,
+        }
+    }
+}
+
 /// A reading end of a state board: the header and the positions of a few agents.
 pub struct StateBoardReader {
     points: Vec<EntryHandle<ipc::Service, u32, StatePoint>>,
@@ -180,7 +204,7 @@ pub struct StateBoardReader {
 
 impl StateBoardReader {
     /// Tries this often to read a tick's positions while the plant overwrites them.
-    const ATTEMPTS: usize = 64;
+    pub const ATTEMPTS: usize = 64;
 
     /// A reader of the state board `board` of `n` agents, for the positions of agents `agents`
     /// (0-based) only.
@@ -204,13 +228,15 @@ impl StateBoardReader {
     }
 
     /// The newest state: its header, and into `out` the positions of the agents this reader
-    /// was made for, all of that tick. `None` before the first state, or if the plant
-    /// overwrote the positions `ATTEMPTS` times while they were read.
-    pub fn read(&self, out: &mut [[f64; 2]]) -> Option<StateHeader> {
+    /// was made for, all of that tick ([`StateRead::State`]); [`StateRead::Empty`] before the
+    /// first state; [`StateRead::Torn`] if the plant overwrote the positions
+    /// [`Self::ATTEMPTS`] times while they were read (then `out` holds positions of mixed
+    /// ticks).
+    pub fn read(&self, out: &mut [[f64; 2]]) -> StateRead {
         for _ in 0..Self::ATTEMPTS {
             let header = self.header();
             if header.n == 0 {
-                return None;
+                return StateRead::Empty;
             }
             let mut same = true;
             for (slot, entry) in out.iter_mut().zip(&self.points) {
@@ -219,10 +245,10 @@ impl StateBoardReader {
                 *slot = point.p;
             }
             if same {
-                return Some(header);
+                return StateRead::State(header);
             }
         }
-        None
+        StateRead::Torn
     }
 }
 
@@ -386,4 +412,147 @@ fn reader_entry<T: Copy + ZeroCopySend>(
     reader
         .entry::<T>(&key)
         .map_err(|e| OpenError::new(board.name().to_string(), e))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    use iceoryx2::node::NodeBuilder;
+    use iceoryx2::prelude::SignalHandlingMode;
+
+    use super::*;
+    use crate::namespace::Namespace;
+
+    /// A node in a namespace of its own, cleaned when the test ends (declare it first).
+    struct TestNode {
+        node: Option<Node<ipc::Service>>,
+        namespace: Namespace,
+    }
+
+    fn node_in(namespace: &Namespace) -> Node<ipc::Service> {
+        NodeBuilder::new()
+            .config(&namespace.config())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap()
+    }
+
+    impl TestNode {
+        fn new() -> Self {
+            let namespace = Namespace::unique();
+            Self {
+                node: Some(node_in(&namespace)),
+                namespace,
+            }
+        }
+
+        fn node(&self) -> &Node<ipc::Service> {
+            self.node.as_ref().unwrap()
+        }
+    }
+
+    impl Drop for TestNode {
+        fn drop(&mut self) {
+            self.node.take();
+            self.namespace.cleanup().ok();
+        }
+    }
+
+    fn header(tick: u64, n: usize) -> StateHeader {
+        StateHeader {
+            tick,
+            t: tick as f64 * 0.01,
+            n: n as u32,
+            ..StateHeader::default()
+        }
+    }
+
+    /// The positions of tick `tick`: agent `i` at `(tick, i)`, so a reader can tell which tick
+    /// each position it copied belongs to.
+    fn positions(tick: u64, n: usize) -> Vec<f64> {
+        (0..n).flat_map(|i| [tick as f64, i as f64]).collect()
+    }
+
+    #[test]
+    fn a_half_written_tick_reads_as_torn_not_as_nothing() {
+        let n = 4;
+        let test = TestNode::new();
+        let limits = Limits::for_n(n);
+        let board = state_board(test.node(), &limits, 0).unwrap();
+        let writer = StateBoardWriter::new(&board, n).unwrap();
+        let reader = StateBoardReader::new(&board, &[2, 1, 3], n).unwrap();
+        let own_only = StateBoardReader::new(&board, &[0], n).unwrap();
+        let mut out = [[0.0; 2]; 3];
+
+        assert_eq!(reader.read(&mut out), StateRead::Empty);
+
+        writer.write(header(1, n), &positions(1, n));
+        assert_eq!(reader.read(&mut out), StateRead::State(header(1, n)));
+        assert_eq!(out, [[1.0, 2.0], [1.0, 1.0], [1.0, 3.0]]);
+
+        // The plant is half-way through tick 2: agent 3's position is written, the header is
+        // not yet.
+        writer.points[3].update_with_copy(StatePoint {
+            tick: 2,
+            epoch: 0,
+            reserved: 0,
+            p: [2.0, 3.0],
+        });
+        assert_eq!(reader.read(&mut out), StateRead::Torn);
+        assert_eq!(reader.read(&mut out).state(), None);
+        // A reader that does not watch agent 3 still reads tick 1 whole.
+        let mut own = [[0.0; 2]; 1];
+        assert_eq!(own_only.read(&mut own), StateRead::State(header(1, n)));
+        assert_eq!(own, [[1.0, 0.0]]);
+
+        writer.write(header(2, n), &positions(2, n));
+        assert_eq!(reader.read(&mut out).state(), Some(header(2, n)));
+        assert_eq!(out, [[2.0, 2.0], [2.0, 1.0], [2.0, 3.0]]);
+    }
+
+    #[test]
+    fn a_reader_racing_the_writer_never_mixes_ticks() {
+        let n = 64;
+        // Distinct ticks the reader must see while the writer writes.
+        let wanted = 1000;
+        let test = TestNode::new();
+        let limits = Limits::for_n(n);
+        let board = state_board(test.node(), &limits, 0).unwrap();
+        // The first and the last position: the writer writes them furthest apart.
+        let reader = StateBoardReader::new(&board, &[0, n - 1], n).unwrap();
+        let done = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            // The plant: a node of its own (ports stay on the thread that made them).
+            let plant = s.spawn(|| {
+                let node = node_in(&test.namespace);
+                let board = state_board(&node, &limits, 0).unwrap();
+                let writer = StateBoardWriter::new(&board, n).unwrap();
+                let mut tick = 0;
+                while !done.load(Ordering::Relaxed) {
+                    tick += 1;
+                    writer.write(header(tick, n), &positions(tick, n));
+                }
+            });
+            let mut out = [[0.0; 2]; 2];
+            let (mut last, mut seen) = (0, 0);
+            // Until the reader saw `wanted` ticks, or the writer failed.
+            while seen < wanted && !plant.is_finished() {
+                // Empty before the first write, torn at times; a state is always whole.
+                if let StateRead::State(h) = reader.read(&mut out) {
+                    let tick = h.tick as f64;
+                    let whole = out == [[tick, 0.0], [tick, (n - 1) as f64]];
+                    if !whole {
+                        done.store(true, Ordering::Relaxed);
+                    }
+                    assert!(whole, "tick {} read with positions {out:?}", h.tick);
+                    if h.tick > last {
+                        (last, seen) = (h.tick, seen + 1);
+                    }
+                }
+            }
+            done.store(true, Ordering::Relaxed);
+            assert_eq!(seen, wanted, "the writer stopped early");
+        });
+    }
 }

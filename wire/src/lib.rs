@@ -44,6 +44,7 @@ pub mod services;
 pub mod signals;
 pub mod wake;
 
+pub use boards::StateRead;
 pub use error::{OpenError, ReceiveError, SendError};
 pub use limits::Limits;
 pub use names::DoorbellName;

@@ -18,7 +18,7 @@ mod step;
 use std::process::ExitCode;
 
 use formation::{Mode, Scenario};
-use wire::boards::INCARNATION_VAR;
+use wire::env::{INCARNATION_VAR, TOKEN_VAR};
 use wire::{Namespace, WaitPolicy};
 
 /// One agent process of a formation run.
@@ -49,8 +49,6 @@ pub struct Args {
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
-/// The environment variable that carries the incarnation's token.
-const TOKEN_VAR: &str = "FORMATION_TOKEN";
 
 /// The number in environment variable `var`: 0 when unset, an error when it is not one.
 fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {

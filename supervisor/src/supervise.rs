@@ -47,9 +47,10 @@ use crate::faults::{self, Chaos, FaultKind, Plan};
 use crate::run::{Live, RunArgs};
 use crate::run_children::{Binaries, Children, Role};
 use crate::run_log::Recorder;
-use crate::run_report::{
+use crate::run_report::TimingStats;
+use supervisor::report::{
     AgentReport, FaultEvent, FaultReport, Percentiles, RecoveryStats, Report, SymmetryReport,
-    TheoryReport, TimingReport, TimingStats,
+    TheoryReport, TimingReport,
 };
 
 /// How long a stopped plant may take to publish its final state before it is killed.

@@ -1,0 +1,379 @@
+//! The report of `supervisor run`: one JSON object (`--json`) or a readable summary. Its keys
+//! are a contract for users' scripts; programs that read a run's report (the benchmark) use
+//! these types.
+
+use std::collections::BTreeMap;
+
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+
+/// Percentiles of one measured duration, microseconds (`null` when nothing was measured).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct Percentiles {
+    pub p50: Option<f64>,
+    pub p99: Option<f64>,
+    pub p999: Option<f64>,
+    pub max: Option<f64>,
+    /// Number of values measured.
+    pub count: u64,
+}
+
+impl Percentiles {
+    pub fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        let us = |ns: u64| Some(ns as f64 / 1000.0);
+        Self {
+            p50: us(h.value_at_quantile(0.5)),
+            p99: us(h.value_at_quantile(0.99)),
+            p999: us(h.value_at_quantile(0.999)),
+            max: us(h.max()),
+            count: h.len(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct SymmetryReport {
+    pub edge_max: f64,
+    pub self_max: f64,
+    pub cnv_full: f64,
+    /// Final `cnv_full` over the initial one.
+    pub cnv_reduction: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TheoryReport {
+    pub null_dim: usize,
+    pub lambda_min: f64,
+    pub lambda_max: f64,
+    pub dt_max: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingReport {
+    /// State published -> last command in.
+    pub cycle_us: Percentiles,
+    /// |tick period - nominal period| (realtime: 1/rate_hz; lockstep: the mean period).
+    pub period_jitter_us: Percentiles,
+    /// State published -> one agent's command in, over all agents and ticks.
+    pub command_latency_us: Percentiles,
+    /// Ticks in which some agent's command was missing, stale or rejected (its u = 0).
+    pub degraded_ticks: u64,
+    /// Realtime: ticks whose commands were not all in before the next tick.
+    pub deadline_misses: u64,
+    /// Realtime: per-agent uses of a command older than max_command_age_ms (or of none).
+    pub stale_commands: u64,
+    /// Wall time from the first tick's telemetry to the end, seconds.
+    pub wall_s: f64,
+    pub ticks_per_s: f64,
+    /// Telemetry records the supervisor missed (the figures above are then a sample).
+    pub telemetry_lost: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentReport {
+    /// 1-based label.
+    pub id: usize,
+    /// The current (last) process of the agent; 0 if none was started.
+    pub pid: u32,
+    pub restarts: u32,
+    /// Velocity commands the plant took from this agent.
+    pub commands: u64,
+    /// The ticks in which the plant held this agent still (u = 0), as inclusive ranges
+    /// `[first, last]`: down, missing, stale or rejected. A trajectory recomputed with `u = 0`
+    /// on exactly these ticks is the run's.
+    pub held: Vec<[u64; 2]>,
+    /// Ticks in `held`.
+    pub held_ticks: u64,
+}
+
+/// One process lost, and what the supervisor did about it.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultEvent {
+    /// Seconds since the supervisor started the run.
+    pub time_s: f64,
+    /// The newest tick the supervisor had seen.
+    pub tick: u64,
+    /// 1-based agent, `null` for the plant.
+    pub agent: Option<usize>,
+    /// `killed` (--kill), `chaos` (--chaos-kill-every), `hung` (alive but silent for
+    /// agent_timeout_ms; SIGKILLed), `never-connected` (no hello within startup_timeout_ms;
+    /// SIGKILLed), `exited` (died on its own), `plant-killed` (--kill-plant), `plant-died`.
+    pub cause: &'static str,
+    /// The fault was injected (--kill, --hang, --chaos-kill-every, --kill-plant).
+    pub injected: bool,
+    pub pid: u32,
+    /// How the process ended, e.g. `signal: 9 (SIGKILL)`.
+    pub exit: String,
+    /// A new process was started for it.
+    pub restarted: bool,
+    pub new_pid: Option<u32>,
+    /// The tick of the new agent's first accepted command, or the new plant's first tick (the
+    /// tick it resumed at).
+    pub recovered_tick: Option<u64>,
+    /// Fault (the kill, or the exit seen) -> the new agent's first accepted command, or the
+    /// new plant's first state published; milliseconds. `null` when it never recovered.
+    pub recovery_ms: Option<f64>,
+    #[serde(skip)]
+    pub fault_ns: u64,
+}
+
+/// Percentiles of recovery times, milliseconds.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct RecoveryStats {
+    pub count: usize,
+    pub p50: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
+}
+
+impl RecoveryStats {
+    /// Nearest-rank percentiles of the values.
+    pub fn of(mut values: Vec<f64>) -> Self {
+        values.retain(|v| v.is_finite());
+        values.sort_by(f64::total_cmp);
+        let rank = |q: f64| -> Option<f64> {
+            let len = values.len();
+            if len == 0 {
+                return None;
+            }
+            let i = ((q * len as f64).ceil() as usize).clamp(1, len) - 1;
+            values.get(i).copied()
+        };
+        Self {
+            count: values.len(),
+            p50: rank(0.5),
+            p99: rank(0.99),
+            max: values.last().copied(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FaultReport {
+    /// Processes the supervisor SIGKILLed (injected faults, hung or never-connected agents).
+    pub killed: u64,
+    /// Processes started again (agents and plant).
+    pub restarted: u64,
+    /// Messages the plant refused, all causes.
+    pub rejected_commands: u64,
+    /// The same per cause: unknown_agent, wrong_token, wrong_publisher, wrong_epoch,
+    /// wrong_tick, duplicate, non_finite, too_fast.
+    pub rejected_by_cause: BTreeMap<&'static str, u64>,
+    pub plant_restarts: u64,
+    /// Agents SIGSTOPped by --hang.
+    pub hung_injected: u64,
+    /// Chaos draws that found their agent already down (nobody was killed).
+    pub chaos_skipped: u64,
+    /// Agent recovery times (fault -> first accepted command of the new process).
+    pub recovery_ms: RecoveryStats,
+    pub events: Vec<FaultEvent>,
+}
+
+/// The report of `supervisor run`; its keys are a contract for users' scripts.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub n: usize,
+    pub law: String,
+    pub mode: String,
+    /// Ticks done (the final state is `p(ticks * dt)`).
+    pub ticks: u64,
+    pub t: f64,
+    /// True when the run was stopped (Ctrl-C, SIGTERM) before its last tick.
+    pub stopped: bool,
+    pub namespace: String,
+    pub final_positions: Vec<[f64; 2]>,
+    pub steady_state: Option<Vec<[f64; 2]>>,
+    /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
+    /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
+    pub reference: Option<crate::trajlog::ReferenceRecord>,
+    pub symmetry: SymmetryReport,
+    pub theory: TheoryReport,
+    pub timing: TimingReport,
+    pub agents: Vec<AgentReport>,
+    pub faults: FaultReport,
+}
+
+fn fmt_us(v: Option<f64>) -> String {
+    match v {
+        Some(us) if us >= 1000.0 => format!("{:.2} ms", us / 1000.0),
+        Some(us) => format!("{us:.1} us"),
+        None => "-".into(),
+    }
+}
+
+fn fmt_ms(v: Option<f64>) -> String {
+    v.map_or("-".into(), |ms| format!("{ms:.1} ms"))
+}
+
+fn line(p: &Percentiles) -> String {
+    format!(
+        "p50 {}  p99 {}  p99.9 {}  max {}",
+        fmt_us(p.p50),
+        fmt_us(p.p99),
+        fmt_us(p.p999),
+        fmt_us(p.max)
+    )
+}
+
+impl Report {
+    /// The readable summary, for a terminal.
+    pub fn print_summary(&self) {
+        let r = self;
+        let t = &r.timing;
+        println!(
+            "C_{}v, {} law, {} agents, {}: {} ticks to t = {:.3} s{}",
+            r.n,
+            r.law,
+            r.n,
+            r.mode,
+            r.ticks,
+            r.t,
+            if r.stopped { " (stopped early)" } else { "" }
+        );
+        println!(
+            "wall        {:.3} s, {:.0} ticks/s",
+            t.wall_s, t.ticks_per_s
+        );
+        println!(
+            "symmetry    cnv_full {:.3e} ({:.3e} of the initial)  edge_max {:.3e}  self_max {:.3e}",
+            r.symmetry.cnv_full, r.symmetry.cnv_reduction, r.symmetry.edge_max, r.symmetry.self_max
+        );
+        if let Some(reference) = &r.reference {
+            println!(
+                "reference   r = [{:.6}, {:.6}]  theta {:.6}  s {:.6}   (symmetry in its moving frame)",
+                reference.r[0], reference.r[1], reference.theta, reference.s
+            );
+        }
+        println!(
+            "theory      null_dim {}  lambda_min {:.6}  lambda_max {:.6}  dt_max {:.6}",
+            r.theory.null_dim, r.theory.lambda_min, r.theory.lambda_max, r.theory.dt_max
+        );
+        println!("cycle       {}", line(&t.cycle_us));
+        println!("jitter      {}", line(&t.period_jitter_us));
+        println!("latency     {}", line(&t.command_latency_us));
+        println!(
+            "degraded    {} ticks, {} deadline misses, {} stale commands, {} rejected",
+            t.degraded_ticks, t.deadline_misses, t.stale_commands, r.faults.rejected_commands
+        );
+        let (lo, hi) = r.agents.iter().fold((u64::MAX, 0), |(lo, hi), a| {
+            (lo.min(a.commands), hi.max(a.commands))
+        });
+        println!(
+            "agents      {} processes, {}..{} commands each",
+            r.agents.len(),
+            if r.agents.is_empty() { 0 } else { lo },
+            hi
+        );
+        let f = &r.faults;
+        if !f.events.is_empty() || f.rejected_commands > 0 {
+            let rejected: Vec<String> = f
+                .rejected_by_cause
+                .iter()
+                .filter(|(_, v)| **v > 0)
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect();
+            println!(
+                "faults      {} events, {} killed, {} restarted ({} plant), recovery p50 {} p99 {}{}",
+                f.events.len(),
+                f.killed,
+                f.restarted,
+                f.plant_restarts,
+                fmt_ms(f.recovery_ms.p50),
+                fmt_ms(f.recovery_ms.p99),
+                if rejected.is_empty() {
+                    String::new()
+                } else {
+                    format!("; rejected: {}", rejected.join(", "))
+                }
+            );
+            for e in f.events.iter().take(20) {
+                let who = e
+                    .agent
+                    .map_or("plant".to_string(), |a| format!("agent {a}"));
+                println!(
+                    "  {:>9.3} s  tick {:>8}  {:<9} {:<16} pid {:>7} -> {:<7}  recovered {}",
+                    e.time_s,
+                    e.tick,
+                    who,
+                    e.cause,
+                    e.pid,
+                    e.new_pid.map_or("-".to_string(), |p| p.to_string()),
+                    match (e.recovered_tick, e.recovery_ms) {
+                        (Some(k), Some(ms)) => format!("at tick {k} after {ms:.1} ms"),
+                        _ => "no".to_string(),
+                    }
+                );
+            }
+            if f.events.len() > 20 {
+                println!("  ... {} more in --json", f.events.len() - 20);
+            }
+        }
+        if t.telemetry_lost > 0 {
+            println!(
+                "note        {} telemetry records were missed; timing is a sample",
+                t.telemetry_lost
+            );
+        }
+        if r.n <= 16 {
+            println!(
+                "final positions{}",
+                if r.steady_state.is_some() {
+                    "              steady state"
+                } else {
+                    ""
+                }
+            );
+            for (i, p) in r.final_positions.iter().enumerate() {
+                match r.steady_state.as_ref().and_then(|s| s.get(i)) {
+                    Some(q) => println!(
+                        "  {:>4}  {:>12.6} {:>12.6}   {:>12.6} {:>12.6}",
+                        i + 1,
+                        p[0],
+                        p[1],
+                        q[0],
+                        q[1]
+                    ),
+                    None => println!("  {:>4}  {:>12.6} {:>12.6}", i + 1, p[0], p[1]),
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_are_microseconds_and_come_back_from_json() {
+        let mut h = Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3).unwrap();
+        assert_eq!(Percentiles::of(&h), Percentiles::default());
+        for ns in [1_000, 2_000, 3_000, 1_000_000] {
+            h.record(ns).unwrap();
+        }
+        let p = Percentiles::of(&h);
+        assert_eq!(p.count, 4);
+        assert!((p.p50.unwrap() - 2.0).abs() < 0.01, "{p:?}");
+        assert!((p.max.unwrap() - 1000.0).abs() < 1.0, "{p:?}");
+        let json = serde_json::to_string(&p).unwrap();
+        assert_eq!(serde_json::from_str::<Percentiles>(&json).unwrap(), p);
+        let empty: Percentiles =
+            serde_json::from_str(r#"{"p50":null,"p99":null,"p999":null,"max":null,"count":0}"#)
+                .unwrap();
+        assert_eq!(empty, Percentiles::default());
+    }
+
+    #[test]
+    fn recovery_percentiles_are_nearest_rank_and_skip_non_finite_values() {
+        let r = RecoveryStats::of(vec![30.0, f64::NAN, 10.0, 20.0]);
+        assert_eq!(r.count, 3);
+        assert_eq!(r.p50, Some(20.0));
+        assert_eq!(r.p99, Some(30.0));
+        assert_eq!(r.max, Some(30.0));
+        let none = RecoveryStats::of(Vec::new());
+        assert_eq!((none.count, none.p50, none.max), (0, None, None));
+    }
+}

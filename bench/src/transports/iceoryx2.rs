@@ -25,6 +25,7 @@ use std::time::{Duration, Instant};
 
 use formation::{Mode as RunMode, Scenario};
 use hdrhistogram::Histogram;
+use serde::Deserialize as _;
 use wire::affinity::Role;
 
 use crate::children::Children;
@@ -466,16 +467,18 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let out = std::fs::read(&report.0).map_err(|e| RunError::io(name, "read the report", e))?;
     let v: serde_json::Value = serde_json::from_slice(&out).map_err(|e| fail(e.into()))?;
     let timing = &v["timing"];
+    // The supervisor reports microseconds, `null` for nothing measured.
     let reported = |key: &str| -> Figures {
-        let p = &timing[key];
-        let ns = |q: &str| p[q].as_f64().map_or(0.0, |us| us * 1e3);
-        match p["count"].as_u64() {
-            Some(c) if c > 0 => Figures::Reported(Percentiles {
-                p50: ns("p50"),
-                p99: ns("p99"),
-                p999: ns("p999"),
-                max: ns("max"),
-            }),
+        match supervisor::report::Percentiles::deserialize(&timing[key]) {
+            Ok(p) if p.count > 0 => {
+                let ns = |us: Option<f64>| us.map_or(0.0, |us| us * 1e3);
+                Figures::Reported(Percentiles {
+                    p50: ns(p.p50),
+                    p99: ns(p.p99),
+                    p999: ns(p.p999),
+                    max: ns(p.max),
+                })
+            }
             _ => Figures::empty(),
         }
     };

@@ -5,9 +5,79 @@ use hdrhistogram::{CreationError, Histogram};
 use wire::payload::RejectCause;
 use wire::{AgentTelemetry, TelemetryHeader};
 
+/// The longest duration a histogram holds (longer ones count as this long), ns: one hour.
+const HIGHEST_NS: u64 = 3_600_000_000_000;
+
 /// A histogram of nanoseconds, 1 ns .. 1 hour, 3 significant digits.
 fn histogram() -> Result<Histogram<u64>, CreationError> {
-    Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
+    Histogram::new_with_bounds(1, HIGHEST_NS, 3)
+}
+
+/// `|period - reference|` in ns as the jitter histogram takes it (at least 1).
+fn deviation_ns(period_ns: u64, reference_ns: f64) -> u64 {
+    ((period_ns as f64 - reference_ns).abs().round() as u64).max(1)
+}
+
+/// The tick periods, kept as their jitter needs them, in memory that does not grow with the run.
+#[derive(Debug)]
+enum Periods {
+    /// Realtime: the nominal period is known, each period's jitter is recorded as it comes.
+    Nominal {
+        nominal_ns: f64,
+        jitter: Histogram<u64>,
+    },
+    /// Lockstep: the jitter is against the mean period, known only at the end. The periods are
+    /// kept in a histogram one digit finer than the jitter's (a period is then known within
+    /// 1/20000 of itself, so its deviation from the mean within that too), and their exact sum.
+    Mean {
+        periods: Histogram<u64>,
+        sum_ns: f64,
+    },
+}
+
+impl Periods {
+    fn new(nominal_ns: Option<f64>) -> Result<Self, CreationError> {
+        Ok(match nominal_ns {
+            Some(nominal_ns) => Self::Nominal {
+                nominal_ns,
+                jitter: histogram()?,
+            },
+            None => Self::Mean {
+                periods: Histogram::new_with_bounds(1, HIGHEST_NS, 4)?,
+                sum_ns: 0.0,
+            },
+        })
+    }
+
+    fn record(&mut self, period_ns: u64) {
+        match self {
+            Self::Nominal { nominal_ns, jitter } => {
+                jitter.saturating_record(deviation_ns(period_ns, *nominal_ns));
+            }
+            Self::Mean { periods, sum_ns } => {
+                periods.saturating_record(period_ns);
+                *sum_ns += period_ns as f64;
+            }
+        }
+    }
+
+    fn jitter(&self) -> Result<Histogram<u64>, CreationError> {
+        match self {
+            Self::Nominal { jitter, .. } => Ok(jitter.clone()),
+            Self::Mean { periods, sum_ns } => {
+                let mut h = histogram()?;
+                if periods.is_empty() {
+                    return Ok(h);
+                }
+                let mean = sum_ns / periods.len() as f64;
+                for v in periods.iter_recorded() {
+                    let period = periods.median_equivalent(v.value_iterated_to());
+                    h.saturating_record_n(deviation_ns(period, mean), v.count_at_value());
+                }
+                Ok(h)
+            }
+        }
+    }
 }
 
 /// The plant's telemetry, accumulated record by record.
@@ -22,8 +92,8 @@ pub struct TimingStats {
     n: usize,
     pub cycle: Histogram<u64>,
     pub latency: Histogram<u64>,
-    /// Every tick period, ns (jitter needs their mean, known only at the end).
-    pub periods: Vec<u64>,
+    /// The tick periods, for their jitter.
+    periods: Periods,
     /// The newest committed header.
     pub last: Option<TelemetryHeader>,
     /// Per agent: velocity commands the plants accepted (committed ticks; summed by
@@ -91,12 +161,14 @@ impl Totals {
 }
 
 impl TimingStats {
-    pub fn new(n: usize) -> Result<Self, CreationError> {
+    /// Statistics of `n` agents; the period jitter is against `nominal_period_ns` (realtime)
+    /// or, without one, against the mean period (lockstep).
+    pub fn new(n: usize, nominal_period_ns: Option<f64>) -> Result<Self, CreationError> {
         Ok(Self {
             n,
             cycle: histogram()?,
             latency: histogram()?,
-            periods: Vec::new(),
+            periods: Periods::new(nominal_period_ns)?,
             last: None,
             commands: vec![0; n],
             held: vec![Vec::new(); n],
@@ -185,7 +257,7 @@ impl TimingStats {
             self.cycle.saturating_record(header.cycle_ns.max(1));
         }
         if header.period_ns != TelemetryHeader::NONE {
-            self.periods.push(header.period_ns);
+            self.periods.record(header.period_ns);
         }
         if header.is_degraded() {
             self.degraded_ticks += 1;
@@ -207,17 +279,8 @@ impl TimingStats {
     }
 
     /// |period - nominal|: the nominal period in realtime, the mean period in lockstep.
-    pub fn jitter(&self, nominal_ns: Option<f64>) -> Result<Histogram<u64>, CreationError> {
-        let mut h = histogram()?;
-        if self.periods.is_empty() {
-            return Ok(h);
-        }
-        let mean = self.periods.iter().map(|&p| p as f64).sum::<f64>() / self.periods.len() as f64;
-        let reference = nominal_ns.unwrap_or(mean);
-        for &p in &self.periods {
-            h.saturating_record(((p as f64 - reference).abs().round() as u64).max(1));
-        }
-        Ok(h)
+    pub fn jitter(&self) -> Result<Histogram<u64>, CreationError> {
+        self.periods.jitter()
     }
 
     /// The running p99 of the cycle time, microseconds.
@@ -233,7 +296,7 @@ mod tests {
 
     #[test]
     fn records_count_lost_ticks_and_keep_totals() {
-        let mut s = TimingStats::new(2).unwrap();
+        let mut s = TimingStats::new(2, None).unwrap();
         let agents = [
             AgentTelemetry {
                 latency_ns: 5_000,
@@ -264,7 +327,12 @@ mod tests {
         assert_eq!(s.cycle.len(), 2);
         assert_eq!(s.latency.len(), 2);
         assert_eq!(s.commands, vec![1, 0]);
-        assert_eq!(s.periods, vec![20_000]);
+        let jitter = s.jitter().unwrap();
+        assert_eq!(
+            (jitter.len(), jitter.max()),
+            (1, 1),
+            "one period, the mean itself"
+        );
         assert_eq!(s.held, vec![vec![], vec![[0, 0], [3, 3]]]);
         let p = Percentiles::of(&s.cycle);
         assert!((p.p50.unwrap() - 10.0).abs() < 0.1);
@@ -281,7 +349,7 @@ mod tests {
 
     #[test]
     fn a_resumed_tick_counts_once_and_totals_add_up_over_plants() {
-        let mut s = TimingStats::new(1).unwrap();
+        let mut s = TimingStats::new(1, None).unwrap();
         let used = AgentTelemetry::USED;
         let held = AgentTelemetry::HELD_DOWN;
         let mut h = TelemetryHeader::default();
@@ -314,13 +382,79 @@ mod tests {
         assert_eq!(s.rejected[RejectCause::WrongToken as usize], 3);
     }
 
+    /// A stats object that saw ticks with these periods.
+    fn with_periods(nominal_ns: Option<f64>, periods: &[u64]) -> TimingStats {
+        let mut s = TimingStats::new(0, nominal_ns).unwrap();
+        let mut h = TelemetryHeader::default();
+        for (k, &p) in periods.iter().enumerate() {
+            h.tick = k as u64;
+            h.period_ns = p;
+            s.record(&h, &[]);
+        }
+        s.flush();
+        s
+    }
+
+    /// The jitter as it was computed from every period kept.
+    fn exact_jitter(nominal_ns: Option<f64>, periods: &[u64]) -> Histogram<u64> {
+        let mean = periods.iter().map(|&p| p as f64).sum::<f64>() / periods.len() as f64;
+        let reference = nominal_ns.unwrap_or(mean);
+        let mut h = histogram().unwrap();
+        for &p in periods {
+            h.saturating_record(deviation_ns(p, reference));
+        }
+        h
+    }
+
     #[test]
     fn jitter_is_measured_against_the_nominal_or_the_mean() {
-        let mut s = TimingStats::new(0).unwrap();
-        s.periods = vec![900, 1100];
-        assert_eq!(s.jitter(None).unwrap().max(), 100);
-        assert!(s.jitter(Some(1000.0)).unwrap().max() >= 100);
-        let h = s.jitter(Some(800.0)).unwrap();
-        assert!(h.value_at_quantile(1.0) >= 300);
+        assert_eq!(
+            with_periods(None, &[900, 1100]).jitter().unwrap().max(),
+            100
+        );
+        let h = with_periods(Some(1000.0), &[900, 1100, 1000])
+            .jitter()
+            .unwrap();
+        assert_eq!((h.len(), h.max(), h.min()), (3, 100, 1));
+        let h = with_periods(Some(800.0), &[900, 1100]).jitter().unwrap();
+        assert_eq!((h.min(), h.max()), (100, 300));
+        assert!(with_periods(None, &[]).jitter().unwrap().is_empty());
+    }
+
+    /// Lockstep periods of a slow machine: about 60 us with a few ms-long outliers. The jitter
+    /// from the histogram of periods is the one from every period kept, within the precision of
+    /// the histograms: a period is known within 1/32768 of itself, a jitter value within 1/1024.
+    #[test]
+    fn jitter_about_the_mean_matches_the_one_of_every_period() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let periods: Vec<u64> = (0..100_000)
+            .map(|k| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let base = 55_000 + x % 10_000;
+                if k % 997 == 0 { base * 80 } else { base }
+            })
+            .collect();
+        let got = with_periods(None, &periods).jitter().unwrap();
+        let want = exact_jitter(None, &periods);
+        assert_eq!(got.len(), want.len());
+        let mean = periods.iter().sum::<u64>() as f64 / periods.len() as f64;
+        for q in [0.0, 0.5, 0.9, 0.99, 0.999, 1.0] {
+            let (g, w) = (
+                got.value_at_quantile(q) as f64,
+                want.value_at_quantile(q) as f64,
+            );
+            // A jitter of w is a period of at most mean + w, rounded to 1 ns.
+            let period_error = (mean + w) / 32768.0 + 1.0;
+            assert!(
+                (g - w).abs() <= w / 1024.0 + period_error,
+                "quantile {q}: {g} against {w}"
+            );
+        }
+        // Realtime jitter is recorded as it comes: exactly the same.
+        let got = with_periods(Some(60_000.0), &periods).jitter().unwrap();
+        let want = exact_jitter(Some(60_000.0), &periods);
+        assert_eq!(got, want);
     }
 }

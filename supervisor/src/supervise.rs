@@ -265,7 +265,10 @@ pub fn supervise(
             final_seen: false,
             stopped: false,
         },
-        stats: TimingStats::new(n)?,
+        stats: TimingStats::new(
+            n,
+            (setup.scenario.mode == Mode::Realtime).then(|| 1e9 / setup.scenario.rate_hz),
+        )?,
         recorder,
         roster_version: 0,
         roster_dirty: false,
@@ -1023,8 +1026,7 @@ impl Supervisor<'_> {
         let steady_state = analysis::steady_state(f, &setup.initial)
             .map(|(p, _)| p.iter().map(|v| [v.x, v.y]).collect());
         let last = stats.last.unwrap_or_default();
-        let nominal_ns = (s.mode == Mode::Realtime).then(|| 1e9 / s.rate_hz);
-        let jitter = stats.jitter(nominal_ns)?;
+        let jitter = stats.jitter()?;
         let ticks = watch.tick;
         let wall_s = match stats.first_published_ns {
             Some(first) if last.published_ns > first => (last.published_ns - first) as f64 / 1e9,

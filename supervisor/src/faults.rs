@@ -131,16 +131,6 @@ pub fn token() -> u64 {
     t
 }
 
-/// `restart_backoff_ms * 2^restarts`, at most `restart_backoff_max_ms`.
-pub fn backoff(setup: &Setup, restarts: u32) -> Duration {
-    let s = &setup.scenario;
-    let ms = s
-        .restart_backoff_ms
-        .saturating_mul(1u64.checked_shl(restarts).unwrap_or(u64::MAX))
-        .min(s.restart_backoff_max_ms);
-    Duration::from_millis(ms)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,14 +173,6 @@ mod tests {
         assert_eq!(a, draw());
         assert!(a.iter().all(|&i| i < 6));
         assert!(a.iter().any(|&i| i != a[0]), "{a:?}");
-    }
-
-    #[test]
-    fn backoff_doubles_up_to_the_cap() {
-        let s = setup("restart_backoff_ms = 20\nrestart_backoff_max_ms = 100\n");
-        let ms: Vec<u128> = (0..5).map(|r| backoff(&s, r).as_millis()).collect();
-        assert_eq!(ms, vec![20, 40, 80, 100, 100]);
-        assert_eq!(backoff(&s, 200).as_millis(), 100);
     }
 
     #[test]

@@ -29,7 +29,7 @@ use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
-use formation::{Mode, RestartPolicy, Setup, Vector2, analysis};
+use formation::{Mode, Setup, Vector2, analysis};
 use supervisor::trajlog::LogMeter;
 use wire::boards::{EpochWriter, INCARNATION_VAR};
 use wire::payload::PlantEpoch;
@@ -44,6 +44,22 @@ use wire::{
 };
 
 use crate::faults::{self, Chaos, FaultKind, Plan};
+
+mod liveness;
+mod restart;
+use liveness::{Liveness, Sighting, Silence, Timeouts, Verdict};
+use restart::{Ending, Restarts};
+
+/// How a process that the supervisor reaped ended, for the restart policy.
+fn ending(status: ExitStatus, killed: bool) -> Ending {
+    if killed {
+        Ending::Killed
+    } else if status.success() {
+        Ending::Success
+    } else {
+        Ending::Failure
+    }
+}
 use crate::run::{Live, RunArgs};
 use crate::run_children::{Binaries, Children, Role};
 use crate::run_log::Recorder;
@@ -111,17 +127,10 @@ struct AgentSlot {
     pid: Option<u32>,
     /// The newest process ever started.
     last_pid: u32,
-    restarts: u32,
-    /// Restarts in a row that did not stay up: the exponent of the backoff.
-    failures: u32,
-    /// When the current incarnation's first command was accepted.
-    recovered_at: Option<Instant>,
-    spawned_ns: u64,
-    /// The plant has registered this incarnation.
-    connected: bool,
-    /// Plant clock: when its command was last used (or it connected, or the plant started).
-    progress_ns: u64,
-    restart_at: Option<Instant>,
+    /// Restarts, and when the current incarnation's first command was accepted.
+    restarts: Restarts,
+    /// Started, connected, silent or dead, from the plant's telemetry.
+    liveness: Liveness,
     /// The event waiting for this agent's recovery.
     open_event: Option<usize>,
     /// SIGSTOPped by `--hang`.
@@ -133,8 +142,7 @@ struct AgentSlot {
 struct PlantSlot {
     epoch: u32,
     pid: Option<u32>,
-    restarts: u32,
-    restart_at: Option<Instant>,
+    restarts: Restarts,
     open_event: Option<usize>,
     kill: Option<KillCause>,
     exit: Option<ExitStatus>,
@@ -224,13 +232,8 @@ pub fn supervise(
             status: RosterEntry::UP,
             pid: None,
             last_pid: 0,
-            restarts: 0,
-            failures: 0,
-            recovered_at: None,
-            spawned_ns: 0,
-            connected: false,
-            progress_ns: 0,
-            restart_at: None,
+            restarts: Restarts::new(),
+            liveness: Liveness::new(),
             open_event: None,
             stopped: false,
             kill: None,
@@ -474,7 +477,7 @@ impl Supervisor<'_> {
         // Silence while no plant ran is not an agent's fault.
         let now = Self::now_ns();
         for a in &mut self.agents {
-            a.progress_ns = a.progress_ns.max(now);
+            a.liveness.plant_started(now);
         }
         Ok(())
     }
@@ -500,10 +503,8 @@ impl Supervisor<'_> {
         let a = &mut self.agents[i];
         a.pid = Some(pid);
         a.last_pid = pid;
-        a.spawned_ns = now;
-        a.progress_ns = now;
-        a.connected = false;
-        a.recovered_at = None;
+        a.liveness.started(now);
+        a.restarts.started();
         self.roster_dirty = true;
         Ok(pid)
     }
@@ -578,51 +579,39 @@ impl Supervisor<'_> {
             return;
         }
         let s = &self.setup.scenario;
-        let agent_timeout_ns = s.agent_timeout_ms.saturating_mul(1_000_000);
-        let startup_timeout_ns = s.startup_timeout_ms.saturating_mul(1_000_000);
+        let timeouts = Timeouts::from_ms(s.startup_timeout_ms, s.agent_timeout_ms);
         let mut to_kill = Vec::new();
         for (i, a) in agents.iter().enumerate() {
             let Some(slot) = self.agents.get_mut(i) else {
                 break;
             };
-            if slot.pid.is_none() || slot.kill.is_some() {
-                continue;
-            }
-            let registered = a.incarnation == slot.incarnation;
-            if registered && !slot.connected {
-                slot.connected = true;
-                slot.progress_ns = slot.progress_ns.max(h.sent_ns);
-            }
-            let used = !h.is_startup() && registered && a.status == AgentTelemetry::USED;
-            if used {
-                slot.progress_ns = h.sent_ns;
-                if slot.recovered_at.is_none() {
-                    slot.recovered_at = Some(Instant::now());
+            let seen = Sighting::of(h, a, slot.incarnation);
+            match slot.liveness.observe(&timeouts, &seen) {
+                Verdict::Nothing => {}
+                Verdict::Working => {
+                    slot.restarts.working(Self::now_ns());
+                    if slot.status == RosterEntry::STARTING {
+                        slot.status = RosterEntry::UP;
+                        self.roster_dirty = true;
+                    }
+                    if let Some(e) = slot.open_event.take()
+                        && let Some(ev) = self.events.get_mut(e)
+                    {
+                        let latency = if a.latency_ns == AgentTelemetry::NONE {
+                            0
+                        } else {
+                            u64::from(a.latency_ns)
+                        };
+                        let accepted_ns = h.published_ns.saturating_add(latency);
+                        ev.recovered_tick = Some(h.tick);
+                        ev.recovery_ms = Some(accepted_ns.saturating_sub(ev.fault_ns) as f64 / 1e6);
+                    }
                 }
-                if slot.status == RosterEntry::STARTING {
-                    slot.status = RosterEntry::UP;
-                    self.roster_dirty = true;
+                Verdict::Silent(why) => {
+                    // A hang the scenario injected is found like any other.
+                    let injected = why == Silence::Hung && slot.stopped;
+                    to_kill.push((i, why.cause(), injected));
                 }
-                if let Some(e) = slot.open_event.take()
-                    && let Some(ev) = self.events.get_mut(e)
-                {
-                    let latency = if a.latency_ns == AgentTelemetry::NONE {
-                        0
-                    } else {
-                        u64::from(a.latency_ns)
-                    };
-                    let accepted_ns = h.published_ns.saturating_add(latency);
-                    ev.recovered_tick = Some(h.tick);
-                    ev.recovery_ms = Some(accepted_ns.saturating_sub(ev.fault_ns) as f64 / 1e6);
-                }
-            } else if !slot.connected {
-                if h.sent_ns > slot.spawned_ns.saturating_add(startup_timeout_ns) {
-                    to_kill.push((i, "never-connected", false));
-                }
-            } else if !h.is_startup()
-                && h.sent_ns > slot.progress_ns.saturating_add(agent_timeout_ns)
-            {
-                to_kill.push((i, "hung", slot.stopped));
             }
         }
         for (i, cause, injected) in to_kill {
@@ -649,6 +638,7 @@ impl Supervisor<'_> {
             at_tick: self.watch.tick,
         });
         slot.status = RosterEntry::DOWN;
+        slot.liveness.ended();
         self.killed += 1;
         self.roster_dirty = true;
         true
@@ -717,11 +707,13 @@ impl Supervisor<'_> {
         Ok(())
     }
 
-    fn restart_wanted(&self, status: ExitStatus, killed: bool) -> bool {
-        match self.setup.scenario.restart {
-            RestartPolicy::Always => true,
-            RestartPolicy::OnFailure => killed || !status.success(),
-            RestartPolicy::Never => false,
+    fn restart_rules(&self) -> restart::Rules {
+        let s = &self.setup.scenario;
+        restart::Rules {
+            policy: s.restart,
+            max_restarts: s.max_restarts,
+            backoff_ms: s.restart_backoff_ms,
+            backoff_max_ms: s.restart_backoff_max_ms,
         }
     }
 
@@ -766,7 +758,7 @@ impl Supervisor<'_> {
         let kill = slot.kill.take();
         slot.pid = None;
         slot.status = RosterEntry::DOWN;
-        slot.connected = false;
+        slot.liveness.ended();
         slot.stopped = false;
         self.roster_dirty = true;
         self.clean_due = true;
@@ -784,9 +776,11 @@ impl Supervisor<'_> {
             at_ns: Self::now_ns(),
             at_tick: self.watch.tick,
         });
-        let restarts = self.agents[i].restarts;
-        let restart =
-            self.restart_wanted(status, killed) && restarts < self.setup.scenario.max_restarts;
+        let rules = self.restart_rules();
+        let restart = self.agents[i]
+            .restarts
+            .ended(&rules, ending(status, killed), Self::now_ns())
+            .restarts();
         if !killed {
             eprintln!(
                 "supervisor: agent {} (pid {pid}) exited before the end ({status}){}",
@@ -795,20 +789,7 @@ impl Supervisor<'_> {
             );
         }
         let e = self.event(Some(i), fault, pid, status, restart);
-        let stable = Duration::from_millis(self.setup.scenario.restart_backoff_max_ms);
-        let slot = &mut self.agents[i];
-        // The backoff grows while restarts fail in a row; an agent that ran well for the
-        // longest backoff starts over from the first delay.
-        if slot.recovered_at.is_some_and(|t| t.elapsed() >= stable) {
-            slot.failures = 0;
-        }
-        if restart {
-            slot.restart_at = Some(Instant::now() + faults::backoff(self.setup, slot.failures));
-            slot.failures = slot.failures.saturating_add(1);
-            slot.open_event = Some(e);
-        } else {
-            slot.open_event = None;
-        }
+        self.agents[i].open_event = restart.then_some(e);
         Ok(())
     }
 
@@ -845,8 +826,12 @@ impl Supervisor<'_> {
             r.rewind(resume)?;
         }
         self.clean_due = true;
-        let restart = self.restart_wanted(status, killed)
-            && self.plant.restarts < self.setup.scenario.max_restarts;
+        let rules = self.restart_rules();
+        let restart = self
+            .plant
+            .restarts
+            .ended(&rules, ending(status, killed), Self::now_ns())
+            .restarts();
         if !killed {
             eprintln!(
                 "supervisor: the plant (pid {pid}) died at tick {resume} ({status}){}",
@@ -855,20 +840,15 @@ impl Supervisor<'_> {
         }
         let e = self.event(None, fault, pid, status, restart);
         if restart {
-            self.plant.restart_at =
-                Some(Instant::now() + faults::backoff(self.setup, self.plant.restarts));
             self.plant.open_event = Some(e);
         } else {
             self.plant.exit = Some(status);
-            let policy = match self.setup.scenario.restart {
-                RestartPolicy::Always => "always",
-                RestartPolicy::OnFailure => "on-failure",
-                RestartPolicy::Never => "never",
-            };
             self.fatal = Some(format!(
                 "the plant died at tick {resume} ({status}) and is not restarted (restart = \
-                 {policy}, {} of max_restarts = {} done)",
-                self.plant.restarts, self.setup.scenario.max_restarts
+                 {}, {} of max_restarts = {} done)",
+                rules.policy_name(),
+                self.plant.restarts.done(),
+                rules.max_restarts
             ));
             self.done = true;
         }
@@ -877,14 +857,12 @@ impl Supervisor<'_> {
 
     /// Starts what is due for a restart.
     fn restart_due(&mut self) -> Result<()> {
-        let now = Instant::now();
-        if self.plant.restart_at.is_some_and(|t| now >= t) {
-            self.plant.restart_at = None;
+        let now = Self::now_ns();
+        if self.plant.restarts.take_due(now) {
             // The dead plant's ports are removed before its successor opens its own.
             self.clean_due = true;
             self.clean_dead_nodes();
             self.plant.epoch += 1;
-            self.plant.restarts += 1;
             self.restarted += 1;
             if self.roster_dirty {
                 self.publish_roster()?;
@@ -897,16 +875,14 @@ impl Supervisor<'_> {
             }
         }
         for i in 0..self.n {
-            if self.agents[i].restart_at.is_none_or(|t| now < t) {
+            if !self.agents[i].restarts.take_due(now) {
                 continue;
             }
             if self.clean_due {
                 self.clean_dead_nodes();
             }
             let slot = &mut self.agents[i];
-            slot.restart_at = None;
             slot.incarnation += 1;
-            slot.restarts += 1;
             slot.token = faults::token();
             slot.status = RosterEntry::STARTING;
             self.restarted += 1;
@@ -1041,7 +1017,7 @@ impl Supervisor<'_> {
                 AgentReport {
                     id: i + 1,
                     pid: a.last_pid,
-                    restarts: a.restarts,
+                    restarts: a.restarts.done(),
                     commands: stats.commands.get(i).copied().unwrap_or(0),
                     held_ticks: held.iter().map(|r| r[1] - r[0] + 1).sum(),
                     held,
@@ -1103,7 +1079,7 @@ impl Supervisor<'_> {
                 restarted: self.restarted,
                 rejected_commands: stats.rejected.iter().sum(),
                 rejected_by_cause,
-                plant_restarts: u64::from(self.plant.restarts),
+                plant_restarts: u64::from(self.plant.restarts.done()),
                 hung_injected: self.hung_injected,
                 chaos_skipped: self.chaos_skipped,
                 recovery_ms: recovery,

@@ -8,7 +8,7 @@
 
 use std::time::{Duration, Instant};
 
-use formation::Setup;
+use formation::TickFault;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -21,6 +21,24 @@ pub enum FaultKind {
     Hang(usize),
     /// SIGKILL the plant.
     KillPlant,
+}
+
+/// The faults a scenario injects: `kill`, `hang` and `kill_plant` at given ticks, and the chaos
+/// monkey.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults {
+    pub kills: Vec<TickFault>,
+    pub hangs: Vec<TickFault>,
+    /// The tick the plant is SIGKILLed at.
+    pub kill_plant: Option<u64>,
+    pub chaos: Option<ChaosSettings>,
+}
+
+/// `chaos_kill_every_ms` and `chaos_seed`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChaosSettings {
+    pub every: Duration,
+    pub seed: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,18 +55,18 @@ pub struct Plan {
 }
 
 impl Plan {
-    pub fn of(setup: &Setup) -> Self {
-        let mut faults: Vec<Scheduled> = setup
+    pub fn of(faults: &Faults) -> Self {
+        let mut faults: Vec<Scheduled> = faults
             .kills
             .iter()
             .map(|f| (f.tick, FaultKind::Kill(f.agent)))
             .chain(
-                setup
+                faults
                     .hangs
                     .iter()
                     .map(|f| (f.tick, FaultKind::Hang(f.agent))),
             )
-            .chain(setup.scenario.kill_plant.map(|t| (t, FaultKind::KillPlant)))
+            .chain(faults.kill_plant.map(|t| (t, FaultKind::KillPlant)))
             .map(|(tick, kind)| Scheduled {
                 tick,
                 kind,
@@ -89,14 +107,14 @@ pub struct Chaos {
 }
 
 impl Chaos {
-    pub fn of(setup: &Setup, start: Instant) -> Option<Self> {
-        let every = Duration::from_millis(setup.scenario.chaos_kill_every_ms?);
-        Some(Self {
-            every,
-            next: start + every,
-            rng: ChaCha8Rng::seed_from_u64(setup.scenario.chaos_seed),
-            n: setup.formation.n(),
-        })
+    /// The chaos monkey of a run of `n` agents that started at `start`.
+    pub fn new(settings: ChaosSettings, n: usize, start: Instant) -> Self {
+        Self {
+            every: settings.every,
+            next: start + settings.every,
+            rng: ChaCha8Rng::seed_from_u64(settings.seed),
+            n,
+        }
     }
 
     /// The next victim (0-based) once its time has come.
@@ -134,16 +152,16 @@ pub fn token() -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use formation::Scenario;
-
-    fn setup(toml: &str) -> Setup {
-        Scenario::from_toml(toml).unwrap().build().unwrap()
-    }
 
     #[test]
     fn plan_takes_faults_in_tick_order() {
-        let s = setup("kill = [\"2@30\", \"1@10\"]\nhang = [\"3@10\"]\nkill_plant = 20\n");
-        let mut plan = Plan::of(&s);
+        let at = |agent, tick| TickFault { agent, tick };
+        let mut plan = Plan::of(&Faults {
+            kills: vec![at(1, 30), at(0, 10)],
+            hangs: vec![at(2, 10)],
+            kill_plant: Some(20),
+            chaos: None,
+        });
         assert_eq!(plan.next_tick(), Some(10));
         assert_eq!(plan.take_due(9), vec![]);
         assert_eq!(
@@ -160,10 +178,13 @@ mod tests {
 
     #[test]
     fn chaos_victims_repeat_with_the_seed() {
-        let s = setup("chaos_kill_every_ms = 10\nchaos_seed = 42\n");
+        let settings = ChaosSettings {
+            every: Duration::from_millis(10),
+            seed: 42,
+        };
         let t0 = Instant::now();
         let draw = || {
-            let mut c = Chaos::of(&s, t0).unwrap();
+            let mut c = Chaos::new(settings, 6, t0);
             assert_eq!(c.due(t0), None);
             (1..=20)
                 .map(|k| c.due(t0 + Duration::from_millis(10 * k)).unwrap())

@@ -9,16 +9,20 @@
 //! SIGTERM) stops the run early: the plant publishes its final state and the report still
 //! comes.
 
+use std::io::IsTerminal as _;
 use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::{Context as _, Result};
 use clap::{Args, ValueEnum};
+use formation::Setup;
 use wire::{Namespace, signals};
 
 use crate::cli::ScenarioArgs;
+use crate::faults::{ChaosSettings, Faults};
 use crate::run_children::Binaries;
 use crate::run_log::Recorder;
-use crate::supervise::supervise;
+use crate::supervise::{ChildOptions, RestartRules, RunConfig, Timeouts, supervise};
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -72,6 +76,43 @@ pub enum Live {
 #[error("{0}")]
 pub struct BadInput(pub String);
 
+/// What the supervision loop needs of the scenario and the flags, in plain values: the one
+/// place that reads the scenario's runtime fields.
+fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
+    let s = &setup.scenario;
+    RunConfig {
+        mode: s.mode,
+        rate_hz: s.rate_hz,
+        steps: s.steps,
+        timeouts: Timeouts::from_ms(s.startup_timeout_ms, s.agent_timeout_ms),
+        restart: RestartRules {
+            policy: s.restart,
+            max_restarts: s.max_restarts,
+            backoff_ms: s.restart_backoff_ms,
+            backoff_max_ms: s.restart_backoff_max_ms,
+        },
+        faults: Faults {
+            kills: setup.kills.clone(),
+            hangs: setup.hangs.clone(),
+            kill_plant: s.kill_plant,
+            chaos: s.chaos_kill_every_ms.map(|ms| ChaosSettings {
+                every: Duration::from_millis(ms),
+                seed: s.chaos_seed,
+            }),
+        },
+        children: ChildOptions {
+            scenario: s.clone(),
+            poll_us: args.poll_us,
+            cycle_log: args.cycle_log.clone(),
+        },
+        live: match args.live {
+            Live::Always => true,
+            Live::Never => false,
+            Live::Auto => std::io::stderr().is_terminal(),
+        },
+    }
+}
+
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
     if let Some(out) = &args.plot {
@@ -99,15 +140,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
         );
     }
     signals::install_stop_handler()?;
-    let scenario_text = toml::to_string(&setup.scenario)
-        .context("cannot serialize the scenario for the children")?;
-
     let outcome = supervise(
-        args,
+        &config(args, &setup),
         &setup,
         &binaries,
         &namespace,
-        &scenario_text,
         recorder,
     );
     // Every port of the supervisor is gone by now; remove what the run left in shared memory.
@@ -142,30 +179,106 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use formation::Scenario;
+    use super::*;
+    use clap::Parser;
+    use formation::{Mode, RestartPolicy, TickFault};
 
-    /// The children get the scenario as TOML: it must come back exactly.
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        run: RunArgs,
+    }
+
+    fn config_of(flags: &[&str]) -> RunConfig {
+        let cli = Cli::try_parse_from(std::iter::once("run").chain(flags.iter().copied())).unwrap();
+        config(&cli.run, &cli.run.scenario.setup().unwrap())
+    }
+
     #[test]
-    fn scenarios_survive_the_trip_to_the_children() {
-        let mut s = Scenario {
-            n: 5,
-            dt: 0.1 / 3.0,
-            phi0: std::f64::consts::PI * 0.75,
-            initial: Some(vec![
-                [0.1, -1.0 / 3.0],
-                [1e-17, 2.5],
-                [-3.0, 4.0],
-                [5.0, 6.0],
-                [7.123456789012345, -8.0],
-            ]),
-            ..Scenario::default()
-        };
-        s.kill.push("2@10".into());
-        let text = toml::to_string(&s).unwrap();
-        let back = Scenario::from_toml(&text).unwrap();
-        assert_eq!(back, s);
-        let default = Scenario::default();
-        let back = Scenario::from_toml(&toml::to_string(&default).unwrap()).unwrap();
-        assert_eq!(back, default);
+    fn every_runtime_field_and_flag_reaches_the_loop() {
+        let c = config_of(&[
+            "--n",
+            "4",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "250",
+            "--steps",
+            "77",
+            "--agent-timeout-ms",
+            "30",
+            "--startup-timeout-ms",
+            "900",
+            "--restart",
+            "always",
+            "--max-restarts",
+            "5",
+            "--restart-backoff-ms",
+            "7",
+            "--restart-backoff-max-ms",
+            "70",
+            "--kill",
+            "2@10",
+            "--hang",
+            "4@20",
+            "--kill-plant",
+            "30",
+            "--chaos-kill-every",
+            "15",
+            "--chaos-seed",
+            "9",
+            "--poll-us",
+            "33",
+            "--cycle-log",
+            "/tmp/c.txt",
+            "--live",
+            "always",
+        ]);
+        assert_eq!((c.mode, c.rate_hz, c.steps), (Mode::Realtime, 250.0, 77));
+        assert_eq!(c.nominal_period_ns(), Some(4e6));
+        assert_eq!(
+            c.timeouts,
+            Timeouts {
+                startup_ns: 900_000_000,
+                hang_ns: 30_000_000
+            }
+        );
+        assert_eq!(
+            c.restart,
+            RestartRules {
+                policy: RestartPolicy::Always,
+                max_restarts: 5,
+                backoff_ms: 7,
+                backoff_max_ms: 70
+            }
+        );
+        let f = &c.faults;
+        assert_eq!(f.kills, [TickFault { agent: 1, tick: 10 }]);
+        assert_eq!(f.hangs, [TickFault { agent: 3, tick: 20 }]);
+        assert_eq!(f.kill_plant, Some(30));
+        assert_eq!(
+            f.chaos,
+            Some(ChaosSettings {
+                every: Duration::from_millis(15),
+                seed: 9
+            })
+        );
+        assert_eq!(c.children.poll_us, Some(33));
+        assert_eq!(
+            c.children.cycle_log.as_deref(),
+            Some(std::path::Path::new("/tmp/c.txt"))
+        );
+        assert_eq!(c.children.scenario.n, 4);
+        assert!(c.live);
+    }
+
+    #[test]
+    fn by_default_the_run_is_lockstep_without_faults() {
+        let c = config_of(&["--live", "never"]);
+        assert!(c.lockstep());
+        assert_eq!(c.nominal_period_ns(), None);
+        assert_eq!(c.faults, Faults::default());
+        assert_eq!(c.children.cycle_log, None);
+        assert!(!c.live);
     }
 }

@@ -1,0 +1,217 @@
+//! The command lines the plant and the agents are started with, and the scenario they are
+//! given on stdin.
+
+use std::path::Path;
+
+use formation::Scenario;
+use wire::boards::INCARNATION_VAR;
+
+/// The environment variable that gives an agent its token.
+const TOKEN_VAR: &str = "FORMATION_TOKEN";
+
+/// What every child of a run is started with.
+#[derive(Debug, Clone, Copy)]
+pub struct CommandLines<'a> {
+    /// The run's namespace.
+    pub namespace: &'a str,
+    pub poll_us: Option<u64>,
+    /// `--cycle-log` of the first plant.
+    pub cycle_log: Option<&'a Path>,
+    /// `--record-every` of every plant (with a trajectory log).
+    pub record_every: Option<u64>,
+}
+
+impl CommandLines<'_> {
+    fn common(&self) -> Vec<String> {
+        let mut args = vec![
+            "--namespace".to_string(),
+            self.namespace.to_string(),
+            "--scenario".to_string(),
+            "-".to_string(),
+        ];
+        if let Some(us) = self.poll_us {
+            args.extend(["--poll-us".to_string(), us.to_string()]);
+        }
+        args
+    }
+
+    /// The plant of `epoch`; a plant that replaces a dead one resumes at `resume_tick` (and
+    /// leaves the cycle log to the first plant).
+    pub fn plant(&self, epoch: u32, resume_tick: Option<u64>) -> Vec<String> {
+        let mut args = self.common();
+        args.extend(["--roster".to_string(), "--epoch".to_string()]);
+        args.push(epoch.to_string());
+        if let Some(path) = self.cycle_log
+            && resume_tick.is_none()
+        {
+            args.push("--cycle-log".to_string());
+            args.push(path.display().to_string());
+        }
+        if let Some(every) = self.record_every {
+            args.push("--record-every".to_string());
+            args.push(every.to_string());
+        }
+        if let Some(tick) = resume_tick {
+            args.push("--start-tick".to_string());
+            args.push(tick.to_string());
+        }
+        args
+    }
+
+    /// Agent `i` (0-based).
+    pub fn agent(&self, i: usize) -> Vec<String> {
+        let mut args = self.common();
+        args.extend(["--id".to_string(), (i + 1).to_string()]);
+        args
+    }
+}
+
+/// The environment of an agent incarnation: its token and its incarnation number.
+pub fn agent_env(token: u64, incarnation: u32) -> [(&'static str, String); 2] {
+    [
+        (TOKEN_VAR, token.to_string()),
+        (INCARNATION_VAR, incarnation.to_string()),
+    ]
+}
+
+/// The scenario as the children read it.
+pub fn scenario_text(scenario: &Scenario) -> Result<String, toml::ser::Error> {
+    toml::to_string(scenario)
+}
+
+/// The scenario of a plant that resumes from `positions` (`x_1, y_1, ...`), the last state
+/// seen of the plant it replaces.
+pub fn resumed_scenario_text(
+    scenario: &Scenario,
+    positions: &[f64],
+) -> Result<String, toml::ser::Error> {
+    let mut scenario = scenario.clone();
+    scenario.initial = Some(positions.chunks_exact(2).map(|xy| [xy[0], xy[1]]).collect());
+    scenario_text(&scenario)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lines(cycle_log: Option<&Path>, record_every: Option<u64>) -> CommandLines<'_> {
+        CommandLines {
+            namespace: "run1",
+            poll_us: Some(50),
+            cycle_log,
+            record_every,
+        }
+    }
+
+    #[test]
+    fn the_first_plant_writes_the_cycle_log_and_a_resumed_one_says_where_it_starts() {
+        let log = Path::new("/tmp/cycles.txt");
+        assert_eq!(
+            lines(Some(log), Some(10)).plant(0, None),
+            [
+                "--namespace",
+                "run1",
+                "--scenario",
+                "-",
+                "--poll-us",
+                "50",
+                "--roster",
+                "--epoch",
+                "0",
+                "--cycle-log",
+                "/tmp/cycles.txt",
+                "--record-every",
+                "10"
+            ]
+        );
+        assert_eq!(
+            lines(Some(log), Some(10)).plant(2, Some(345))[6..],
+            [
+                "--roster",
+                "--epoch",
+                "2",
+                "--record-every",
+                "10",
+                "--start-tick",
+                "345"
+            ]
+        );
+        let plain = CommandLines {
+            poll_us: None,
+            ..lines(None, None)
+        };
+        assert_eq!(
+            plain.plant(0, None),
+            [
+                "--namespace",
+                "run1",
+                "--scenario",
+                "-",
+                "--roster",
+                "--epoch",
+                "0"
+            ]
+        );
+    }
+
+    #[test]
+    fn agents_are_1_based_and_get_their_token_and_incarnation_from_the_environment() {
+        assert_eq!(
+            lines(None, None).agent(2),
+            [
+                "--namespace",
+                "run1",
+                "--scenario",
+                "-",
+                "--poll-us",
+                "50",
+                "--id",
+                "3"
+            ]
+        );
+        assert_eq!(
+            agent_env(42, 7),
+            [
+                ("FORMATION_TOKEN", "42".to_string()),
+                ("FORMATION_INCARNATION", "7".to_string())
+            ]
+        );
+    }
+
+    /// The children get the scenario as TOML: it must come back exactly, and a resumed plant's
+    /// only differs in its initial positions.
+    #[test]
+    fn scenarios_survive_the_trip_to_the_children() {
+        let mut s = Scenario {
+            n: 5,
+            dt: 0.1 / 3.0,
+            phi0: std::f64::consts::PI * 0.75,
+            initial: Some(vec![
+                [0.1, -1.0 / 3.0],
+                [1e-17, 2.5],
+                [-3.0, 4.0],
+                [5.0, 6.0],
+                [7.123456789012345, -8.0],
+            ]),
+            ..Scenario::default()
+        };
+        s.kill.push("2@10".into());
+        let back = Scenario::from_toml(&scenario_text(&s).unwrap()).unwrap();
+        assert_eq!(back, s);
+        let default = Scenario::default();
+        let back = Scenario::from_toml(&scenario_text(&default).unwrap()).unwrap();
+        assert_eq!(back, default);
+
+        let positions: Vec<f64> = (0..10).map(|k| f64::from(k) / 7.0).collect();
+        let resumed = Scenario::from_toml(&resumed_scenario_text(&s, &positions).unwrap()).unwrap();
+        let expected: Vec<[f64; 2]> = positions.chunks(2).map(|c| [c[0], c[1]]).collect();
+        assert_eq!(resumed.initial.as_deref(), Some(&expected[..]));
+        assert_eq!(
+            Scenario {
+                initial: s.initial.clone(),
+                ..resumed
+            },
+            s
+        );
+    }
+}

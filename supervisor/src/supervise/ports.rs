@@ -1,0 +1,85 @@
+//! The supervisor's ports on the run's bus: it creates every service of the run, reads the
+//! state, the telemetry and the trajectory records, and publishes the roster and the plant's
+//! epoch.
+
+use anyhow::Result;
+use wire::boards::EpochWriter;
+use wire::payload::{PlantEpoch, RosterEntry, RosterHeader};
+use wire::services::{
+    ROSTER, RecordSubscriber, RosterPublisher, Services, StateSubscriber, TelemetrySubscriber,
+};
+use wire::{Bus, Doorbell, Limits, Namespace, SendError};
+
+/// The supervisor's ports. Fields drop in order: the node last.
+pub struct Ports {
+    pub state: StateSubscriber,
+    pub telemetry: TelemetrySubscriber,
+    /// With a trajectory log only.
+    pub record: Option<RecordSubscriber>,
+    roster: RosterPublisher,
+    roster_version: u64,
+    command_bell: Doorbell,
+    /// Names the current plant epoch: which state board the agents read.
+    epoch: EpochWriter,
+    _services: Services,
+    _bus: Bus,
+}
+
+impl Ports {
+    /// Creates every service of a run of `n` agents in `namespace` and opens the ports.
+    pub fn open(namespace: &Namespace, n: usize, records: bool) -> Result<Self> {
+        let bus = Bus::open(namespace, "supervisor", Limits::for_n(n))?;
+        let services = bus.create_all()?;
+        Ok(Self {
+            state: bus.state_subscriber(&services.state)?,
+            telemetry: bus.telemetry_subscriber(&services.telemetry)?,
+            record: if records {
+                Some(bus.record_subscriber(&bus.record_service()?)?)
+            } else {
+                None
+            },
+            roster: bus.roster_publisher(&services.roster)?,
+            roster_version: 0,
+            command_bell: bus.doorbell(&services.command_ready)?,
+            epoch: bus.epoch_writer(&services.epoch)?,
+            _services: services,
+            _bus: bus,
+        })
+    }
+
+    /// Publishes a new version of the roster of `n` agents (`entry(i)` for agent `i`) and
+    /// rings the plant's doorbell; the plant stops after the tick `pause_at`.
+    pub fn publish_roster(
+        &mut self,
+        n: usize,
+        pause_at: u64,
+        entry: impl Fn(usize) -> RosterEntry,
+    ) -> Result<()> {
+        self.roster_version += 1;
+        let mut sample = self
+            .roster
+            .loan_slice_uninit(n)
+            .map_err(|e| SendError::new(ROSTER, e))?;
+        *sample.user_header_mut() = RosterHeader {
+            version: self.roster_version,
+            pause_at,
+            n: n as u32,
+            reserved: 0,
+        };
+        let sample = sample.write_from_fn(entry);
+        sample.send().map_err(|e| SendError::new(ROSTER, e))?;
+        self.command_bell.ring()?;
+        Ok(())
+    }
+
+    /// A (re)started plant gets the current roster as soon as it subscribes.
+    pub fn offer_roster(&self) -> Result<()> {
+        wire::services::offer_roster(&self.roster)?;
+        Ok(())
+    }
+
+    /// The agents follow the plant of `epoch` to its state board.
+    pub fn name_epoch(&mut self, epoch: u32) {
+        self.epoch.write(PlantEpoch { epoch, reserved: 0 });
+    }
+}

@@ -71,10 +71,11 @@ pub enum Live {
     Never,
 }
 
-/// Input the user can fix that is not a scenario field (exit code 2).
+/// Input the user can fix that is not a scenario field (exit code 2). It shows as the error it
+/// wraps, with that error's causes (the OS's reason, say).
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct BadInput(pub String);
+#[error(transparent)]
+pub struct BadInput(pub Box<dyn std::error::Error + Send + Sync>);
 
 /// What the supervision loop needs of the scenario and the flags, in plain values: the one
 /// place that reads the scenario's runtime fields.
@@ -116,16 +117,22 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
     if let Some(out) = &args.plot {
-        supervisor::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.to_string()))?;
+        supervisor::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
+    }
+    // The plant writes the cycle log; a path it cannot create is refused before it starts.
+    if let Some(path) = &args.cycle_log {
+        std::fs::File::create(path)
+            .with_context(|| format!("cannot create the cycle log {}", path.display()))
+            .map_err(|e| BadInput(e.into()))?;
     }
     // `--plot` without `--log` logs to a temporary file.
     let temporary_log = (args.plot.is_some() && args.log.is_none())
         .then(|| std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id())));
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
     let recorder = match log_path {
-        Some(path) => Some(
-            Recorder::create(path, &setup, args.log_every).map_err(|e| BadInput(e.to_string()))?,
-        ),
+        Some(path) => {
+            Some(Recorder::create(path, &setup, args.log_every).map_err(|e| BadInput(e.into()))?)
+        }
         None => None,
     };
     let binaries = Binaries::locate()?;
@@ -134,8 +141,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let swept = crate::sweep::sweep(&namespace);
     if swept.namespaces > 0 {
         eprintln!(
-            "supervisor: cleaned what {} crashed run(s) left in shared memory ({} dead nodes, {} \
-             files)",
+            "note: cleaned what {} crashed run(s) left in shared memory ({} dead nodes, {} files)",
             swept.namespaces, swept.dead_nodes, swept.files
         );
     }
@@ -149,7 +155,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     );
     // Every port of the supervisor is gone by now; remove what the run left in shared memory.
     if let Err(e) = namespace.cleanup() {
-        eprintln!("supervisor: warning: {e}");
+        eprintln!("warning: cannot remove the run's files from shared memory: {e}");
     }
     let report = outcome;
     let plotted = match (&report, &args.plot, log_path) {
@@ -171,7 +177,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(plotted) = plotted {
         plotted?;
         if let Some(out) = &args.plot {
-            eprintln!("supervisor: plot written to {}", out.display());
+            eprintln!("note: plot written to {}", out.display());
         }
     }
     Ok(())

@@ -99,7 +99,7 @@ pub fn sweep(keep: &Namespace) -> Swept {
                 swept.dead_nodes += report.dead_nodes;
                 swept.files += report.files_removed;
             }
-            Err(e) => eprintln!("supervisor: warning: cannot clean a crashed run's files: {e}"),
+            Err(e) => eprintln!("warning: cannot clean a crashed run's files: {e}"),
         }
     }
     swept

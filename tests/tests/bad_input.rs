@@ -38,6 +38,20 @@ fn a_bad_scenario_file_exits_2() {
     assert_refused(&["--scenario", "/no/such/file.toml"], "/no/such/file.toml");
 }
 
+/// An output file the run cannot create is refused before any process starts, with the OS's
+/// reason: `error: <what>: <why>`.
+#[test]
+fn output_files_that_cannot_be_created_exit_2_with_the_reason() {
+    let dir = TempDir::new("outputs");
+    let path = dir.path().join("no-such-dir").join("out.txt");
+    for flag in ["--log", "--cycle-log"] {
+        assert_refused(
+            &[flag, path.to_str().unwrap()],
+            "out.txt: No such file or directory",
+        );
+    }
+}
+
 /// With only the supervisor's executable in a directory, a valid scenario fails at the
 /// missing plant while an invalid one is refused first: validation comes before any process.
 #[test]

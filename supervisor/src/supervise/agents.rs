@@ -201,7 +201,7 @@ impl Supervisor<'_> {
             .restarts();
         if !killed {
             eprintln!(
-                "supervisor: agent {} (pid {pid}) exited before the end ({status}){}",
+                "warning: agent {} (pid {pid}) exited before the end: {status}{}",
                 i + 1,
                 if restart { "; restarting it" } else { "" }
             );
@@ -235,7 +235,7 @@ impl Supervisor<'_> {
                     }
                 }
                 Err(e) => {
-                    eprintln!("supervisor: cannot restart agent {}: {e:#}", i + 1);
+                    eprintln!("warning: cannot restart agent {}: {e:#}", i + 1);
                     self.agents[i].status = RosterEntry::DOWN;
                     self.agents[i].open_event = None;
                     self.roster_dirty = true;

@@ -59,7 +59,7 @@ impl DeadNodes {
             return;
         }
         if let Err(e) = namespace.clean_dead_nodes() {
-            eprintln!("supervisor: warning: {e}");
+            eprintln!("warning: cannot clean the run's dead nodes: {e}");
         }
         self.cleaned(started, Instant::now());
     }

@@ -418,7 +418,8 @@ impl Supervisor<'_> {
         if let Some(r) = self.recorder.take() {
             if r.lost > 0 {
                 eprintln!(
-                    "supervisor: warning: {} trajectory records were lost (the log has gaps)",
+                    "warning: the trajectory log has gaps: {} records never reached the \
+                     supervisor",
                     r.lost
                 );
             }
@@ -427,8 +428,8 @@ impl Supervisor<'_> {
         self.stats.flush();
         if self.stats.lost > 0 {
             eprintln!(
-                "supervisor: warning: {} telemetry records were missed: the held ticks and \
-                 timing in the report are incomplete",
+                "warning: the held ticks and timing in the report are incomplete: {} telemetry \
+                 records never reached the supervisor",
                 self.stats.lost
             );
         }

@@ -105,7 +105,7 @@ impl Supervisor<'_> {
             .restarts();
         if !killed {
             eprintln!(
-                "supervisor: the plant (pid {pid}) died at tick {resume} ({status}){}",
+                "warning: the plant (pid {pid}) died at tick {resume}: {status}{}",
                 if restart { "; restarting it" } else { "" }
             );
         }

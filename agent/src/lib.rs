@@ -49,7 +49,6 @@ pub struct Args {
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
-
 /// The number in environment variable `var`: 0 when unset, an error when it is not one.
 fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {
     match std::env::var(var) {

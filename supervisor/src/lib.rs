@@ -6,12 +6,14 @@
 //! The `plant` and `agent` crates keep thin binaries of their own for standalone use.
 //!
 //! The parts other crates and tests read too: the trajectory log format ([`trajlog`]), its
-//! pictures ([`plot`]), and [`main`] with its [`Cli`], which the bench embeds.
+//! pictures ([`plot`]), the report of a run and its JSON keys ([`report`]), and [`main`] with
+//! its [`Cli`], which the bench embeds.
 
 mod analyze;
 mod cli;
 mod faults;
 pub mod plot;
+pub mod report;
 mod run;
 mod run_children;
 mod run_log;

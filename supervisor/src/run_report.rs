@@ -1,42 +1,83 @@
-//! What a run measured, and the report: one JSON object (`--json`) or a readable summary.
-
-use std::collections::BTreeMap;
+//! What a run measured: the plant's telemetry accumulated into histograms and counters (the
+//! report's figures, see [`crate::report`]).
 
 use hdrhistogram::{CreationError, Histogram};
-use serde::Serialize;
 use wire::payload::RejectCause;
 use wire::{AgentTelemetry, TelemetryHeader};
 
-/// Percentiles of one measured duration, microseconds (`null` when nothing was measured).
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
-pub struct Percentiles {
-    pub p50: Option<f64>,
-    pub p99: Option<f64>,
-    pub p999: Option<f64>,
-    pub max: Option<f64>,
-    /// Number of values measured.
-    pub count: u64,
-}
-
-impl Percentiles {
-    pub fn of(h: &Histogram<u64>) -> Self {
-        if h.is_empty() {
-            return Self::default();
-        }
-        let us = |ns: u64| Some(ns as f64 / 1000.0);
-        Self {
-            p50: us(h.value_at_quantile(0.5)),
-            p99: us(h.value_at_quantile(0.99)),
-            p999: us(h.value_at_quantile(0.999)),
-            max: us(h.max()),
-            count: h.len(),
-        }
-    }
-}
+/// The longest duration a histogram holds (longer ones count as this long), ns: one hour.
+const HIGHEST_NS: u64 = 3_600_000_000_000;
 
 /// A histogram of nanoseconds, 1 ns .. 1 hour, 3 significant digits.
 fn histogram() -> Result<Histogram<u64>, CreationError> {
-    Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
+    Histogram::new_with_bounds(1, HIGHEST_NS, 3)
+}
+
+/// `|period - reference|` in ns as the jitter histogram takes it (at least 1).
+fn deviation_ns(period_ns: u64, reference_ns: f64) -> u64 {
+    ((period_ns as f64 - reference_ns).abs().round() as u64).max(1)
+}
+
+/// The tick periods, kept as their jitter needs them, in memory that does not grow with the run.
+#[derive(Debug)]
+enum Periods {
+    /// Realtime: the nominal period is known, each period's jitter is recorded as it comes.
+    Nominal {
+        nominal_ns: f64,
+        jitter: Histogram<u64>,
+    },
+    /// Lockstep: the jitter is against the mean period, known only at the end. The periods are
+    /// kept in a histogram one digit finer than the jitter's (a period is then known within
+    /// 1/20000 of itself, so its deviation from the mean within that too), and their exact sum.
+    Mean {
+        periods: Histogram<u64>,
+        sum_ns: f64,
+    },
+}
+
+impl Periods {
+    fn new(nominal_ns: Option<f64>) -> Result<Self, CreationError> {
+        Ok(match nominal_ns {
+            Some(nominal_ns) => Self::Nominal {
+                nominal_ns,
+                jitter: histogram()?,
+            },
+            None => Self::Mean {
+                periods: Histogram::new_with_bounds(1, HIGHEST_NS, 4)?,
+                sum_ns: 0.0,
+            },
+        })
+    }
+
+    fn record(&mut self, period_ns: u64) {
+        match self {
+            Self::Nominal { nominal_ns, jitter } => {
+                jitter.saturating_record(deviation_ns(period_ns, *nominal_ns));
+            }
+            Self::Mean { periods, sum_ns } => {
+                periods.saturating_record(period_ns);
+                *sum_ns += period_ns as f64;
+            }
+        }
+    }
+
+    fn jitter(&self) -> Result<Histogram<u64>, CreationError> {
+        match self {
+            Self::Nominal { jitter, .. } => Ok(jitter.clone()),
+            Self::Mean { periods, sum_ns } => {
+                let mut h = histogram()?;
+                if periods.is_empty() {
+                    return Ok(h);
+                }
+                let mean = sum_ns / periods.len() as f64;
+                for v in periods.iter_recorded() {
+                    let period = periods.median_equivalent(v.value_iterated_to());
+                    h.saturating_record_n(deviation_ns(period, mean), v.count_at_value());
+                }
+                Ok(h)
+            }
+        }
+    }
 }
 
 /// The plant's telemetry, accumulated record by record.
@@ -51,8 +92,8 @@ pub struct TimingStats {
     n: usize,
     pub cycle: Histogram<u64>,
     pub latency: Histogram<u64>,
-    /// Every tick period, ns (jitter needs their mean, known only at the end).
-    pub periods: Vec<u64>,
+    /// The tick periods, for their jitter.
+    periods: Periods,
     /// The newest committed header.
     pub last: Option<TelemetryHeader>,
     /// Per agent: velocity commands the plants accepted (committed ticks; summed by
@@ -120,12 +161,14 @@ impl Totals {
 }
 
 impl TimingStats {
-    pub fn new(n: usize) -> Result<Self, CreationError> {
+    /// Statistics of `n` agents; the period jitter is against `nominal_period_ns` (realtime)
+    /// or, without one, against the mean period (lockstep).
+    pub fn new(n: usize, nominal_period_ns: Option<f64>) -> Result<Self, CreationError> {
         Ok(Self {
             n,
             cycle: histogram()?,
             latency: histogram()?,
-            periods: Vec::new(),
+            periods: Periods::new(nominal_period_ns)?,
             last: None,
             commands: vec![0; n],
             held: vec![Vec::new(); n],
@@ -214,7 +257,7 @@ impl TimingStats {
             self.cycle.saturating_record(header.cycle_ns.max(1));
         }
         if header.period_ns != TelemetryHeader::NONE {
-            self.periods.push(header.period_ns);
+            self.periods.record(header.period_ns);
         }
         if header.is_degraded() {
             self.degraded_ticks += 1;
@@ -236,17 +279,8 @@ impl TimingStats {
     }
 
     /// |period - nominal|: the nominal period in realtime, the mean period in lockstep.
-    pub fn jitter(&self, nominal_ns: Option<f64>) -> Result<Histogram<u64>, CreationError> {
-        let mut h = histogram()?;
-        if self.periods.is_empty() {
-            return Ok(h);
-        }
-        let mean = self.periods.iter().map(|&p| p as f64).sum::<f64>() / self.periods.len() as f64;
-        let reference = nominal_ns.unwrap_or(mean);
-        for &p in &self.periods {
-            h.saturating_record(((p as f64 - reference).abs().round() as u64).max(1));
-        }
-        Ok(h)
+    pub fn jitter(&self) -> Result<Histogram<u64>, CreationError> {
+        self.periods.jitter()
     }
 
     /// The running p99 of the cycle time, microseconds.
@@ -255,322 +289,14 @@ impl TimingStats {
     }
 }
 
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct SymmetryReport {
-    pub edge_max: f64,
-    pub self_max: f64,
-    pub cnv_full: f64,
-    /// Final `cnv_full` over the initial one.
-    pub cnv_reduction: f64,
-}
-
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct TheoryReport {
-    pub null_dim: usize,
-    pub lambda_min: f64,
-    pub lambda_max: f64,
-    pub dt_max: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct TimingReport {
-    /// State published -> last command in.
-    pub cycle_us: Percentiles,
-    /// |tick period - nominal period| (realtime: 1/rate_hz; lockstep: the mean period).
-    pub period_jitter_us: Percentiles,
-    /// State published -> one agent's command in, over all agents and ticks.
-    pub command_latency_us: Percentiles,
-    /// Ticks in which some agent's command was missing, stale or rejected (its u = 0).
-    pub degraded_ticks: u64,
-    /// Realtime: ticks whose commands were not all in before the next tick.
-    pub deadline_misses: u64,
-    /// Realtime: per-agent uses of a command older than max_command_age_ms (or of none).
-    pub stale_commands: u64,
-    /// Wall time from the first tick's telemetry to the end, seconds.
-    pub wall_s: f64,
-    pub ticks_per_s: f64,
-    /// Telemetry records the supervisor missed (the figures above are then a sample).
-    pub telemetry_lost: u64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct AgentReport {
-    /// 1-based label.
-    pub id: usize,
-    /// The current (last) process of the agent; 0 if none was started.
-    pub pid: u32,
-    pub restarts: u32,
-    /// Velocity commands the plant took from this agent.
-    pub commands: u64,
-    /// The ticks in which the plant held this agent still (u = 0), as inclusive ranges
-    /// `[first, last]`: down, missing, stale or rejected. A trajectory recomputed with `u = 0`
-    /// on exactly these ticks is the run's.
-    pub held: Vec<[u64; 2]>,
-    /// Ticks in `held`.
-    pub held_ticks: u64,
-}
-
-/// One process lost, and what the supervisor did about it.
-#[derive(Debug, Clone, Serialize)]
-pub struct FaultEvent {
-    /// Seconds since the supervisor started the run.
-    pub time_s: f64,
-    /// The newest tick the supervisor had seen.
-    pub tick: u64,
-    /// 1-based agent, `null` for the plant.
-    pub agent: Option<usize>,
-    /// `killed` (--kill), `chaos` (--chaos-kill-every), `hung` (alive but silent for
-    /// agent_timeout_ms; SIGKILLed), `never-connected` (no hello within startup_timeout_ms;
-    /// SIGKILLed), `exited` (died on its own), `plant-killed` (--kill-plant), `plant-died`.
-    pub cause: &'static str,
-    /// The fault was injected (--kill, --hang, --chaos-kill-every, --kill-plant).
-    pub injected: bool,
-    pub pid: u32,
-    /// How the process ended, e.g. `signal: 9 (SIGKILL)`.
-    pub exit: String,
-    /// A new process was started for it.
-    pub restarted: bool,
-    pub new_pid: Option<u32>,
-    /// The tick of the new agent's first accepted command, or the new plant's first tick (the
-    /// tick it resumed at).
-    pub recovered_tick: Option<u64>,
-    /// Fault (the kill, or the exit seen) -> the new agent's first accepted command, or the
-    /// new plant's first state published; milliseconds. `null` when it never recovered.
-    pub recovery_ms: Option<f64>,
-    #[serde(skip)]
-    pub fault_ns: u64,
-}
-
-/// Percentiles of recovery times, milliseconds.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct RecoveryStats {
-    pub count: usize,
-    pub p50: Option<f64>,
-    pub p99: Option<f64>,
-    pub max: Option<f64>,
-}
-
-impl RecoveryStats {
-    /// Nearest-rank percentiles of the values.
-    pub fn of(mut values: Vec<f64>) -> Self {
-        values.retain(|v| v.is_finite());
-        values.sort_by(f64::total_cmp);
-        let rank = |q: f64| -> Option<f64> {
-            let len = values.len();
-            if len == 0 {
-                return None;
-            }
-            let i = ((q * len as f64).ceil() as usize).clamp(1, len) - 1;
-            values.get(i).copied()
-        };
-        Self {
-            count: values.len(),
-            p50: rank(0.5),
-            p99: rank(0.99),
-            max: values.last().copied(),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct FaultReport {
-    /// Processes the supervisor SIGKILLed (injected faults, hung or never-connected agents).
-    pub killed: u64,
-    /// Processes started again (agents and plant).
-    pub restarted: u64,
-    /// Messages the plant refused, all causes.
-    pub rejected_commands: u64,
-    /// The same per cause: unknown_agent, wrong_token, wrong_publisher, wrong_epoch,
-    /// wrong_tick, duplicate, non_finite, too_fast.
-    pub rejected_by_cause: BTreeMap<&'static str, u64>,
-    pub plant_restarts: u64,
-    /// Agents SIGSTOPped by --hang.
-    pub hung_injected: u64,
-    /// Chaos draws that found their agent already down (nobody was killed).
-    pub chaos_skipped: u64,
-    /// Agent recovery times (fault -> first accepted command of the new process).
-    pub recovery_ms: RecoveryStats,
-    pub events: Vec<FaultEvent>,
-}
-
-/// The report of `supervisor run`; its keys are a contract for users' scripts.
-#[derive(Debug, Clone, Serialize)]
-pub struct Report {
-    pub n: usize,
-    pub law: String,
-    pub mode: String,
-    /// Ticks done (the final state is `p(ticks * dt)`).
-    pub ticks: u64,
-    pub t: f64,
-    /// True when the run was stopped (Ctrl-C, SIGTERM) before its last tick.
-    pub stopped: bool,
-    pub namespace: String,
-    pub final_positions: Vec<[f64; 2]>,
-    pub steady_state: Option<Vec<[f64; 2]>>,
-    /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
-    /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
-    pub reference: Option<crate::trajlog::ReferenceRecord>,
-    pub symmetry: SymmetryReport,
-    pub theory: TheoryReport,
-    pub timing: TimingReport,
-    pub agents: Vec<AgentReport>,
-    pub faults: FaultReport,
-}
-
-fn fmt_us(v: Option<f64>) -> String {
-    match v {
-        Some(us) if us >= 1000.0 => format!("{:.2} ms", us / 1000.0),
-        Some(us) => format!("{us:.1} us"),
-        None => "-".into(),
-    }
-}
-
-fn fmt_ms(v: Option<f64>) -> String {
-    v.map_or("-".into(), |ms| format!("{ms:.1} ms"))
-}
-
-fn line(p: &Percentiles) -> String {
-    format!(
-        "p50 {}  p99 {}  p99.9 {}  max {}",
-        fmt_us(p.p50),
-        fmt_us(p.p99),
-        fmt_us(p.p999),
-        fmt_us(p.max)
-    )
-}
-
-impl Report {
-    /// The readable summary, for a terminal.
-    pub fn print_summary(&self) {
-        let r = self;
-        let t = &r.timing;
-        println!(
-            "C_{}v, {} law, {} agents, {}: {} ticks to t = {:.3} s{}",
-            r.n,
-            r.law,
-            r.n,
-            r.mode,
-            r.ticks,
-            r.t,
-            if r.stopped { " (stopped early)" } else { "" }
-        );
-        println!(
-            "wall        {:.3} s, {:.0} ticks/s",
-            t.wall_s, t.ticks_per_s
-        );
-        println!(
-            "symmetry    cnv_full {:.3e} ({:.3e} of the initial)  edge_max {:.3e}  self_max {:.3e}",
-            r.symmetry.cnv_full, r.symmetry.cnv_reduction, r.symmetry.edge_max, r.symmetry.self_max
-        );
-        if let Some(reference) = &r.reference {
-            println!(
-                "reference   r = [{:.6}, {:.6}]  theta {:.6}  s {:.6}   (symmetry in its moving frame)",
-                reference.r[0], reference.r[1], reference.theta, reference.s
-            );
-        }
-        println!(
-            "theory      null_dim {}  lambda_min {:.6}  lambda_max {:.6}  dt_max {:.6}",
-            r.theory.null_dim, r.theory.lambda_min, r.theory.lambda_max, r.theory.dt_max
-        );
-        println!("cycle       {}", line(&t.cycle_us));
-        println!("jitter      {}", line(&t.period_jitter_us));
-        println!("latency     {}", line(&t.command_latency_us));
-        println!(
-            "degraded    {} ticks, {} deadline misses, {} stale commands, {} rejected",
-            t.degraded_ticks, t.deadline_misses, t.stale_commands, r.faults.rejected_commands
-        );
-        let (lo, hi) = r.agents.iter().fold((u64::MAX, 0), |(lo, hi), a| {
-            (lo.min(a.commands), hi.max(a.commands))
-        });
-        println!(
-            "agents      {} processes, {}..{} commands each",
-            r.agents.len(),
-            if r.agents.is_empty() { 0 } else { lo },
-            hi
-        );
-        let f = &r.faults;
-        if !f.events.is_empty() || f.rejected_commands > 0 {
-            let rejected: Vec<String> = f
-                .rejected_by_cause
-                .iter()
-                .filter(|(_, v)| **v > 0)
-                .map(|(k, v)| format!("{k} {v}"))
-                .collect();
-            println!(
-                "faults      {} events, {} killed, {} restarted ({} plant), recovery p50 {} p99 {}{}",
-                f.events.len(),
-                f.killed,
-                f.restarted,
-                f.plant_restarts,
-                fmt_ms(f.recovery_ms.p50),
-                fmt_ms(f.recovery_ms.p99),
-                if rejected.is_empty() {
-                    String::new()
-                } else {
-                    format!("; rejected: {}", rejected.join(", "))
-                }
-            );
-            for e in f.events.iter().take(20) {
-                let who = e
-                    .agent
-                    .map_or("plant".to_string(), |a| format!("agent {a}"));
-                println!(
-                    "  {:>9.3} s  tick {:>8}  {:<9} {:<16} pid {:>7} -> {:<7}  recovered {}",
-                    e.time_s,
-                    e.tick,
-                    who,
-                    e.cause,
-                    e.pid,
-                    e.new_pid.map_or("-".to_string(), |p| p.to_string()),
-                    match (e.recovered_tick, e.recovery_ms) {
-                        (Some(k), Some(ms)) => format!("at tick {k} after {ms:.1} ms"),
-                        _ => "no".to_string(),
-                    }
-                );
-            }
-            if f.events.len() > 20 {
-                println!("  ... {} more in --json", f.events.len() - 20);
-            }
-        }
-        if t.telemetry_lost > 0 {
-            println!(
-                "note        {} telemetry records were missed; timing is a sample",
-                t.telemetry_lost
-            );
-        }
-        if r.n <= 16 {
-            println!(
-                "final positions{}",
-                if r.steady_state.is_some() {
-                    "              steady state"
-                } else {
-                    ""
-                }
-            );
-            for (i, p) in r.final_positions.iter().enumerate() {
-                match r.steady_state.as_ref().and_then(|s| s.get(i)) {
-                    Some(q) => println!(
-                        "  {:>4}  {:>12.6} {:>12.6}   {:>12.6} {:>12.6}",
-                        i + 1,
-                        p[0],
-                        p[1],
-                        q[0],
-                        q[1]
-                    ),
-                    None => println!("  {:>4}  {:>12.6} {:>12.6}", i + 1, p[0], p[1]),
-                }
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::report::Percentiles;
 
     #[test]
     fn records_count_lost_ticks_and_keep_totals() {
-        let mut s = TimingStats::new(2).unwrap();
+        let mut s = TimingStats::new(2, None).unwrap();
         let agents = [
             AgentTelemetry {
                 latency_ns: 5_000,
@@ -601,7 +327,12 @@ mod tests {
         assert_eq!(s.cycle.len(), 2);
         assert_eq!(s.latency.len(), 2);
         assert_eq!(s.commands, vec![1, 0]);
-        assert_eq!(s.periods, vec![20_000]);
+        let jitter = s.jitter().unwrap();
+        assert_eq!(
+            (jitter.len(), jitter.max()),
+            (1, 1),
+            "one period, the mean itself"
+        );
         assert_eq!(s.held, vec![vec![], vec![[0, 0], [3, 3]]]);
         let p = Percentiles::of(&s.cycle);
         assert!((p.p50.unwrap() - 10.0).abs() < 0.1);
@@ -618,7 +349,7 @@ mod tests {
 
     #[test]
     fn a_resumed_tick_counts_once_and_totals_add_up_over_plants() {
-        let mut s = TimingStats::new(1).unwrap();
+        let mut s = TimingStats::new(1, None).unwrap();
         let used = AgentTelemetry::USED;
         let held = AgentTelemetry::HELD_DOWN;
         let mut h = TelemetryHeader::default();
@@ -651,13 +382,79 @@ mod tests {
         assert_eq!(s.rejected[RejectCause::WrongToken as usize], 3);
     }
 
+    /// A stats object that saw ticks with these periods.
+    fn with_periods(nominal_ns: Option<f64>, periods: &[u64]) -> TimingStats {
+        let mut s = TimingStats::new(0, nominal_ns).unwrap();
+        let mut h = TelemetryHeader::default();
+        for (k, &p) in periods.iter().enumerate() {
+            h.tick = k as u64;
+            h.period_ns = p;
+            s.record(&h, &[]);
+        }
+        s.flush();
+        s
+    }
+
+    /// The jitter as it was computed from every period kept.
+    fn exact_jitter(nominal_ns: Option<f64>, periods: &[u64]) -> Histogram<u64> {
+        let mean = periods.iter().map(|&p| p as f64).sum::<f64>() / periods.len() as f64;
+        let reference = nominal_ns.unwrap_or(mean);
+        let mut h = histogram().unwrap();
+        for &p in periods {
+            h.saturating_record(deviation_ns(p, reference));
+        }
+        h
+    }
+
     #[test]
     fn jitter_is_measured_against_the_nominal_or_the_mean() {
-        let mut s = TimingStats::new(0).unwrap();
-        s.periods = vec![900, 1100];
-        assert_eq!(s.jitter(None).unwrap().max(), 100);
-        assert!(s.jitter(Some(1000.0)).unwrap().max() >= 100);
-        let h = s.jitter(Some(800.0)).unwrap();
-        assert!(h.value_at_quantile(1.0) >= 300);
+        assert_eq!(
+            with_periods(None, &[900, 1100]).jitter().unwrap().max(),
+            100
+        );
+        let h = with_periods(Some(1000.0), &[900, 1100, 1000])
+            .jitter()
+            .unwrap();
+        assert_eq!((h.len(), h.max(), h.min()), (3, 100, 1));
+        let h = with_periods(Some(800.0), &[900, 1100]).jitter().unwrap();
+        assert_eq!((h.min(), h.max()), (100, 300));
+        assert!(with_periods(None, &[]).jitter().unwrap().is_empty());
+    }
+
+    /// Lockstep periods of a slow machine: about 60 us with a few ms-long outliers. The jitter
+    /// from the histogram of periods is the one from every period kept, within the precision of
+    /// the histograms: a period is known within 1/32768 of itself, a jitter value within 1/1024.
+    #[test]
+    fn jitter_about_the_mean_matches_the_one_of_every_period() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let periods: Vec<u64> = (0..100_000)
+            .map(|k| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let base = 55_000 + x % 10_000;
+                if k % 997 == 0 { base * 80 } else { base }
+            })
+            .collect();
+        let got = with_periods(None, &periods).jitter().unwrap();
+        let want = exact_jitter(None, &periods);
+        assert_eq!(got.len(), want.len());
+        let mean = periods.iter().sum::<u64>() as f64 / periods.len() as f64;
+        for q in [0.0, 0.5, 0.9, 0.99, 0.999, 1.0] {
+            let (g, w) = (
+                got.value_at_quantile(q) as f64,
+                want.value_at_quantile(q) as f64,
+            );
+            // A jitter of w is a period of at most mean + w, rounded to 1 ns.
+            let period_error = (mean + w) / 32768.0 + 1.0;
+            assert!(
+                (g - w).abs() <= w / 1024.0 + period_error,
+                "quantile {q}: {g} against {w}"
+            );
+        }
+        // Realtime jitter is recorded as it comes: exactly the same.
+        let got = with_periods(Some(60_000.0), &periods).jitter().unwrap();
+        let want = exact_jitter(Some(60_000.0), &periods);
+        assert_eq!(got, want);
     }
 }

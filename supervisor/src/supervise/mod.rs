@@ -1,0 +1,458 @@
+//! The supervision loop of `supervisor run`: start the plant and the agents, watch them, inject
+//! the scenario's faults, replace what dies, and collect what the report needs.
+//!
+//! Every few milliseconds the supervisor drains the plant's telemetry, the state and the
+//! trajectory records, reaps children that exited (`try_wait`) and decides:
+//!
+//! - **An agent died** (killed, crashed, or exited before the end): the roster marks it down at
+//!   once, so the plant holds it still without waiting for it; its dead node's resources are
+//!   removed; it is restarted as [`restart`] decides, with a new incarnation and a new token.
+//! - **An agent is hung** (connected, but no command of it used for `agent_timeout_ms`) or
+//!   **never connected** (not registered `startup_timeout_ms` after its start), as
+//!   [`liveness`] judges from the plant's records: it is SIGKILLed and then handled as dead.
+//! - **The plant died**: what it sent is drained, the last state it published (tick and
+//!   positions) is kept, and a new plant is started with a higher epoch that resumes at that
+//!   tick; the agents answer it by themselves. The record of the resumed tick is taken from the
+//!   new plant only, so the telemetry and the trajectory log have every tick once.
+//! - Right after a death, and about once a second, the namespace's dead nodes (processes it did
+//!   not start, too) are cleaned ([`cleanup`]).
+//!
+//! Every event goes into the fault log ([`events`]) with its time, tick, cause and recovery time
+//! (until the new agent's first accepted command, or the new plant's first state). At the end
+//! the report is made of what was collected ([`facts`]).
+//!
+//! The loop is told what to run by a [`RunConfig`] of plain values; agents and plant are
+//! handled in [`agents`] and [`plant`], their command lines are [`command_line`]'s.
+
+mod agents;
+mod cleanup;
+mod command_line;
+mod config;
+mod events;
+mod facts;
+mod live;
+mod liveness;
+mod plant;
+mod ports;
+mod restart;
+mod watch;
+
+use std::process::ExitStatus;
+use std::time::{Duration, Instant};
+
+use crate::report::Report;
+use anyhow::{Context as _, Result, bail};
+use formation::Setup;
+use wire::payload::{RosterEntry, RosterHeader};
+use wire::services::{STATE, TELEMETRY};
+use wire::{AgentTelemetry, Namespace, ReceiveError, clock, signals};
+
+pub use config::{ChildOptions, RunConfig};
+pub use liveness::Timeouts;
+pub use restart::Rules as RestartRules;
+
+use crate::faults::{Chaos, FaultKind, Plan};
+use crate::run_children::{Binaries, Children, Role};
+use crate::run_log::Recorder;
+use crate::run_report::TimingStats;
+use agents::AgentSlot;
+use cleanup::DeadNodes;
+use command_line::CommandLines;
+use events::{EventId, Fault, FaultLog};
+use facts::{AgentFacts, Facts};
+use live::LiveLine;
+use plant::PlantSlot;
+use ports::Ports;
+use restart::Ending;
+use watch::Watch;
+
+/// How long a stopped plant may take to publish its final state before it is killed.
+const PLANT_STOP_GRACE: Duration = Duration::from_secs(5);
+/// How long children may take to exit on their own at the end, and again after SIGTERM.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
+/// The supervisor's loop period (telemetry and state are drained this often).
+const LOOP_PERIOD: Duration = Duration::from_millis(2);
+
+/// Now on the clock every process of the run shares.
+fn now_ns() -> u64 {
+    clock::monotonic_ns()
+}
+
+/// How a process that the supervisor reaped ended, for the restart policy.
+fn ending(status: ExitStatus, killed: bool) -> Ending {
+    if killed {
+        Ending::Killed
+    } else if status.success() {
+        Ending::Success
+    } else {
+        Ending::Failure
+    }
+}
+
+struct Supervisor<'a> {
+    config: &'a RunConfig,
+    setup: &'a Setup,
+    binaries: &'a Binaries,
+    namespace: &'a Namespace,
+    /// The scenario as every child reads it on stdin.
+    scenario_text: String,
+    n: usize,
+    start: Instant,
+    ports: Ports,
+    children: Children,
+    agents: Vec<AgentSlot>,
+    plant: PlantSlot,
+    plan: Plan,
+    chaos: Option<Chaos>,
+    faults: FaultLog,
+    watch: Watch,
+    stats: TimingStats,
+    recorder: Option<Recorder>,
+    live: Option<LiveLine>,
+    roster_dirty: bool,
+    dead_nodes: DeadNodes,
+    /// The final state was seen or a stop was requested: no more faults or restarts.
+    ending: bool,
+    stop_sent: Option<Instant>,
+    /// The run is over (the plant is gone for good).
+    done: bool,
+    /// Why the run failed, if it did.
+    fatal: Option<String>,
+    telemetry_scratch: Vec<AgentTelemetry>,
+}
+
+/// Runs the children and builds the report. Every child is reaped before this returns.
+pub fn supervise(
+    config: &RunConfig,
+    setup: &Setup,
+    binaries: &Binaries,
+    namespace: &Namespace,
+    recorder: Option<Recorder>,
+) -> Result<Report> {
+    let n = setup.formation.n();
+    let scenario_text = command_line::scenario_text(&config.children.scenario)
+        .context("cannot serialize the scenario for the children")?;
+    let ports = Ports::open(namespace, n, recorder.is_some())?;
+    let start = Instant::now();
+    let mut sup = Supervisor {
+        config,
+        setup,
+        binaries,
+        namespace,
+        scenario_text,
+        n,
+        start,
+        ports,
+        children: Children::default(),
+        agents: (0..n).map(|_| AgentSlot::new()).collect(),
+        plant: PlantSlot::default(),
+        plan: Plan::of(&config.faults),
+        chaos: config.faults.chaos.map(|c| Chaos::new(c, n, start)),
+        faults: FaultLog::default(),
+        watch: Watch::new(&setup.initial),
+        stats: TimingStats::new(n, config.nominal_period_ns())?,
+        recorder,
+        live: config.live.then(|| LiveLine::new(&setup.formation)),
+        roster_dirty: false,
+        dead_nodes: DeadNodes::new(start),
+        ending: false,
+        stop_sent: None,
+        done: false,
+        fatal: None,
+        telemetry_scratch: Vec::with_capacity(n),
+    };
+    let outcome = sup.run();
+    // Whatever happened, no child outlives the run.
+    sup.children.shutdown(EXIT_GRACE);
+    outcome?;
+    sup.finish()
+}
+
+impl Supervisor<'_> {
+    fn command_lines(&self) -> CommandLines<'_> {
+        CommandLines {
+            namespace: self.namespace.name(),
+            poll_us: self.config.children.poll_us,
+            cycle_log: self.config.children.cycle_log.as_deref(),
+            record_every: self.recorder.as_ref().map(Recorder::every),
+        }
+    }
+
+    fn run(&mut self) -> Result<()> {
+        // The plant learns every token before any agent can send one.
+        self.publish_roster()?;
+        self.spawn_plant()?;
+        for i in 0..self.n {
+            self.spawn_agent(i)?;
+        }
+        self.publish_roster()?;
+
+        let child_poll = LOOP_PERIOD.max(Duration::from_micros(20) * self.n as u32);
+        let mut last_child_poll = Instant::now();
+        while !self.done {
+            self.drain()?;
+            if last_child_poll.elapsed() >= child_poll {
+                last_child_poll = Instant::now();
+                self.poll_children()?;
+            }
+            if self.done {
+                break;
+            }
+            if !self.ending {
+                self.inject();
+                let now = now_ns();
+                self.restart_plant(now)?;
+                self.restart_agents(now)?;
+            }
+            self.handle_stop();
+            if self.roster_dirty {
+                self.publish_roster()?;
+            }
+            self.ports.offer_roster()?;
+            self.dead_nodes.clean(self.namespace);
+            self.draw_live_line();
+            if !self.done {
+                std::thread::sleep(LOOP_PERIOD);
+            }
+        }
+        if let Some(live) = &self.live {
+            live.clear();
+        }
+        // Take what the last plant left in the buffers.
+        self.drain()?;
+        Ok(())
+    }
+
+    fn draw_live_line(&mut self) {
+        let now = Instant::now();
+        let Some(live) = self.live.as_mut().filter(|l| l.due(now)) else {
+            return;
+        };
+        let status = live::Status {
+            tick: self.watch.tick,
+            steps: self.config.steps,
+            t: self.watch.t,
+            cnv_full: f64::NAN,
+            cycle_p99_us: self.stats.cycle_p99_us(),
+            agents_alive: self.children.agents_alive(),
+            n: self.n,
+            faults: self.faults.events().len(),
+            restarts: self.faults.restarted,
+        };
+        live.draw(now, status, &self.watch.points());
+    }
+
+    /// Lockstep: the tick the plant stops at next (the next scheduled fault).
+    fn pause_at(&self) -> u64 {
+        if self.config.lockstep() && !self.ending {
+            self.plan.next_tick().unwrap_or(RosterHeader::NO_PAUSE)
+        } else {
+            RosterHeader::NO_PAUSE
+        }
+    }
+
+    /// Publishes the roster and rings the plant's doorbell.
+    fn publish_roster(&mut self) -> Result<()> {
+        let pause_at = self.pause_at();
+        let agents = &self.agents;
+        self.ports.publish_roster(self.n, pause_at, |i| {
+            agents
+                .get(i)
+                .map_or(RosterEntry::default(), AgentSlot::roster_entry)
+        })?;
+        self.roster_dirty = false;
+        Ok(())
+    }
+
+    /// Drains the telemetry (liveness and statistics), the state and the trajectory records.
+    fn drain(&mut self) -> Result<()> {
+        while let Some(sample) = self
+            .ports
+            .telemetry
+            .receive()
+            .map_err(|e| ReceiveError::new(TELEMETRY, e))?
+        {
+            let header = *sample.user_header();
+            let mut agents = std::mem::take(&mut self.telemetry_scratch);
+            agents.clear();
+            agents.extend_from_slice(sample.payload());
+            drop(sample);
+            if header.epoch == self.plant.epoch && agents.len() == self.n {
+                if !header.is_startup()
+                    && let Some(e) = self.plant.open_event.take()
+                {
+                    // The new plant's first tick: its state was published at published_ns.
+                    self.faults.recovered(e, header.tick, header.published_ns);
+                }
+                self.observe(&header, &agents);
+                self.stats.record(&header, &agents);
+            }
+            self.telemetry_scratch = agents;
+        }
+        self.drain_state()?;
+        if let (Some(r), Some(sub)) = (&mut self.recorder, &self.ports.record) {
+            r.drain(sub)?;
+        }
+        Ok(())
+    }
+
+    fn drain_state(&mut self) -> Result<()> {
+        while let Some(sample) = self
+            .ports
+            .state
+            .receive()
+            .map_err(|e| ReceiveError::new(STATE, e))?
+        {
+            if self
+                .watch
+                .take(sample.user_header(), sample.payload(), self.plant.epoch)
+            {
+                self.ending = true;
+            }
+        }
+        Ok(())
+    }
+
+    /// The scenario's faults whose tick has come, and the chaos monkey.
+    fn inject(&mut self) {
+        if let Some(t) = self.plan.next_tick() {
+            // Lockstep: the plant stops after publishing the state of tick t (pause_at).
+            let plant_there =
+                self.plant.pid.is_some() && self.watch.epoch == Some(self.plant.epoch);
+            if plant_there && self.watch.tick >= t {
+                for fault in self.plan.take_due(self.watch.tick) {
+                    match fault {
+                        FaultKind::Kill(i) => {
+                            self.kill_agent(i, "killed", true);
+                        }
+                        FaultKind::Hang(i) => self.hang_agent(i),
+                        FaultKind::KillPlant => self.kill_plant(),
+                    }
+                }
+                // Let the plant go on (to the next fault's tick).
+                self.roster_dirty = true;
+            }
+        }
+        if let Some(victim) = self.chaos.as_mut().and_then(|c| c.due(Instant::now()))
+            && !self.kill_agent(victim, "chaos", true)
+        {
+            self.faults.chaos_skipped += 1;
+        }
+    }
+
+    fn poll_children(&mut self) -> Result<()> {
+        for (role, pid, status) in self.children.poll() {
+            match role {
+                Role::Plant => self.plant_exited(pid, status)?,
+                Role::Agent(i) => self.agent_exited(i, pid, status)?,
+            }
+        }
+        Ok(())
+    }
+
+    /// Logs the loss of agent `agent`'s process (the plant's for `None`).
+    fn lost(
+        &mut self,
+        agent: Option<usize>,
+        fault: Fault,
+        pid: u32,
+        status: ExitStatus,
+        restarted: bool,
+    ) -> EventId {
+        let time_s = self.start.elapsed().as_secs_f64();
+        self.faults
+            .lost(time_s, agent, fault, pid, status.to_string(), restarted)
+    }
+
+    /// A fault that is not the supervisor's doing, seen now.
+    fn fault_now(&self, cause: &'static str) -> Fault {
+        Fault {
+            cause,
+            injected: false,
+            at_ns: now_ns(),
+            at_tick: self.watch.tick,
+        }
+    }
+
+    /// Ctrl-C or SIGTERM: the plant is asked to publish its final state; nothing is restarted.
+    fn handle_stop(&mut self) {
+        if signals::stop_requested() && self.stop_sent.is_none() {
+            self.stop_sent = Some(Instant::now());
+            self.ending = true;
+            self.roster_dirty = true;
+            match self.plant.pid {
+                Some(_) => self.children.signal(Role::Plant, libc::SIGTERM),
+                // No plant to stop (it was between restarts): the run ends here.
+                None => self.done = true,
+            }
+        }
+        if self
+            .stop_sent
+            .is_some_and(|t| t.elapsed() > PLANT_STOP_GRACE)
+        {
+            self.children.signal(Role::Plant, libc::SIGKILL);
+        }
+    }
+
+    fn finish(mut self) -> Result<Report> {
+        let watch = &self.watch;
+        if !watch.final_seen && self.stop_sent.is_some() && !watch.seen {
+            bail!("stopped before the first tick");
+        }
+        if let Some(fatal) = self.fatal.take() {
+            bail!(fatal);
+        }
+        let stopped_without_final = !watch.final_seen && self.stop_sent.is_some();
+        if !stopped_without_final {
+            let status = self
+                .plant
+                .exit
+                .context("the plant's exit status is unknown")?;
+            if !status.success() || !watch.final_seen {
+                bail!(
+                    "the plant ended without its final state ({status}); last tick seen: {}",
+                    watch.tick
+                );
+            }
+        }
+        if let Some(r) = self.recorder.take() {
+            if r.lost > 0 {
+                eprintln!(
+                    "warning: the trajectory log has gaps: {} records never reached the \
+                     supervisor",
+                    r.lost
+                );
+            }
+            r.finish()?;
+        }
+        self.stats.flush();
+        if self.stats.lost > 0 {
+            eprintln!(
+                "warning: the held ticks and timing in the report are incomplete: {} telemetry \
+                 records never reached the supervisor",
+                self.stats.lost
+            );
+        }
+        let facts = Facts {
+            setup: self.setup,
+            mode: self.config.mode,
+            namespace: self.namespace.name(),
+            tick: self.watch.tick,
+            t: self.watch.t,
+            positions: self.watch.points(),
+            stopped: self.watch.stopped || stopped_without_final,
+            stats: &self.stats,
+            agents: self
+                .agents
+                .iter()
+                .map(|a| AgentFacts {
+                    pid: a.last_pid,
+                    restarts: a.restarts.done(),
+                })
+                .collect(),
+            faults: &self.faults,
+            plant_restarts: self.plant.restarts.done(),
+        };
+        Ok(facts.report()?)
+    }
+}

@@ -1,0 +1,31 @@
+//! The runtime's one door to the operating system (Linux).
+//!
+//! Every `libc` call and every `unsafe` block of the workspace is here, behind safe functions;
+//! the other crates deny `unsafe_code` (a workspace lint) and do not depend on `libc`. Each
+//! module is one capability:
+//!
+//! - [`shm`]: a file mapped `MAP_SHARED`, typed as a value made of atomics ([`shm::Shared`]);
+//! - [`futex`]: `FUTEX_WAIT` / `FUTEX_WAKE` on a word other processes map too;
+//! - [`affinity`]: the CPUs a thread may run on, and pinning it to one;
+//! - [`clock`]: the system-wide monotonic clock, comparable between processes;
+//! - [`signal`]: signals as a stop flag, and sending a signal to a process;
+//! - [`process`]: children that die with their parent, whether a process exists, reaping,
+//!   timer slack, the CPU time of reaped children;
+//! - [`proc`]: what `/proc` says of a process (its state, parent, children, CPU time, whether
+//!   it blocks in a futex);
+//! - [`net`]: the socket option `std` does not offer.
+//!
+//! Fallible operations return a small error enum each, with the OS error as its source.
+
+#![allow(unsafe_code)]
+
+pub mod affinity;
+pub mod clock;
+pub mod futex;
+pub mod net;
+pub mod proc;
+pub mod process;
+pub mod shm;
+pub mod signal;
+
+pub use signal::Signal;

@@ -1,0 +1,202 @@
+//! What `/proc` says of a process: its state and parent, its children, the CPU time its threads
+//! were given, and whether one of them blocks in a futex wait.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use thiserror::Error;
+
+/// `/proc` could not be read or did not parse.
+#[derive(Debug, Error)]
+pub enum ProcError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot parse {path}")]
+    Parse { path: PathBuf },
+}
+
+/// The first fields of `/proc/PID/stat`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Stat {
+    pub pid: u32,
+    pub ppid: u32,
+    /// The command name (at most 15 bytes).
+    pub comm: String,
+    /// `R` running, `S` sleeping, `D` waiting on I/O, `T` stopped, `Z` zombie (exited, not
+    /// reaped), ...
+    pub state: char,
+}
+
+impl Stat {
+    /// Exited, not yet reaped by its parent.
+    pub fn is_zombie(&self) -> bool {
+        self.state == 'Z'
+    }
+}
+
+fn read(path: &Path) -> Result<String, ProcError> {
+    std::fs::read_to_string(path).map_err(|source| ProcError::Read {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Parses a `stat` line: `pid (comm) state ppid ...`; the command name may hold spaces and
+/// parentheses, so it ends at the last `)`.
+fn parse_stat(text: &str) -> Option<Stat> {
+    let open = text.find('(')?;
+    let close = text.rfind(')')?;
+    let pid = text.get(..open)?.trim().parse().ok()?;
+    let comm = text.get(open + 1..close)?.to_string();
+    let mut rest = text.get(close + 1..)?.split_whitespace();
+    let state = rest.next()?.chars().next()?;
+    let ppid = rest.next()?.parse().ok()?;
+    Some(Stat {
+        pid,
+        ppid,
+        comm,
+        state,
+    })
+}
+
+/// `/proc/PID/stat` of process `pid`.
+pub fn stat(pid: u32) -> Result<Stat, ProcError> {
+    let path = PathBuf::from(format!("/proc/{pid}/stat"));
+    parse_stat(&read(&path)?).ok_or(ProcError::Parse { path })
+}
+
+/// The children of `pid`, zombies (exited, not yet reaped) included. Processes that exit while
+/// `/proc` is read are left out.
+pub fn children_of(pid: u32) -> Result<Vec<Stat>, ProcError> {
+    let entries = std::fs::read_dir("/proc").map_err(|source| ProcError::Read {
+        path: PathBuf::from("/proc"),
+        source,
+    })?;
+    Ok(entries
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|p| stat(p).ok())
+        .filter(|s| s.ppid == pid)
+        .collect())
+}
+
+/// CPU time the scheduler has given the threads of `pid` (the first field of
+/// `/proc/PID/task/TID/schedstat`, ns); zero for a process that is gone.
+pub fn cpu_time(pid: u32) -> Duration {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Duration::ZERO;
+    };
+    let ns: u64 = tasks
+        .flatten()
+        .filter_map(|task| {
+            let text = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
+            text.split_whitespace().next()?.parse::<u64>().ok()
+        })
+        .sum();
+    Duration::from_nanos(ns)
+}
+
+/// True if a thread of `pid` blocks in a shared `FUTEX_WAIT` ([`crate::futex::wait`]; `std`'s
+/// locks and parking use private futexes, so in a Rust process this is a wait on a word shared
+/// with other processes), from `/proc/PID/task/TID/syscall`: the system call a blocked thread
+/// is in and its arguments. Reading it needs the right to trace `pid` (one's own children).
+pub fn blocked_in_shared_futex_wait(pid: u32) -> Result<bool, ProcError> {
+    let dir = PathBuf::from(format!("/proc/{pid}/task"));
+    let tasks = std::fs::read_dir(&dir).map_err(|source| ProcError::Read {
+        path: dir.clone(),
+        source,
+    })?;
+    for task in tasks.flatten() {
+        let text = read(&task.path().join("syscall"))?;
+        if is_shared_futex_wait(&text) {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// `nr arg0 arg1 ...` (hex arguments) of a thread in a system call; `running` or `-1 ...`
+/// otherwise.
+fn is_shared_futex_wait(syscall: &str) -> bool {
+    let mut fields = syscall.split_whitespace();
+    let nr = fields.next().and_then(|n| n.parse::<i64>().ok());
+    // The first argument is the word's address, the second the operation.
+    let op = fields
+        .nth(1)
+        .and_then(|s| s.strip_prefix("0x"))
+        .and_then(|h| u64::from_str_radix(h, 16).ok());
+    nr == Some(libc::SYS_futex) && op == Some(libc::FUTEX_WAIT as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stat_line_parses_with_any_command_name() {
+        let s = parse_stat("42 (a (b) c) S 7 42 42 0 -1").unwrap();
+        assert_eq!(
+            s,
+            Stat {
+                pid: 42,
+                ppid: 7,
+                comm: "a (b) c".into(),
+                state: 'S'
+            }
+        );
+        assert_eq!(parse_stat("42 (x"), None);
+        assert_eq!(parse_stat(""), None);
+    }
+
+    #[test]
+    fn this_process_is_a_child_of_its_parent_and_has_used_the_cpu() {
+        let me = std::process::id();
+        let parent = std::os::unix::process::parent_id();
+        let mine = stat(me).unwrap();
+        assert_eq!((mine.pid, mine.ppid), (me, parent));
+        assert!(!mine.is_zombie());
+        assert!(children_of(parent).unwrap().iter().any(|s| s.pid == me));
+        assert!(cpu_time(me) > Duration::ZERO);
+        assert_eq!(cpu_time(u32::MAX), Duration::ZERO);
+        assert!(matches!(stat(u32::MAX), Err(ProcError::Read { .. })));
+    }
+
+    #[test]
+    fn only_a_shared_wait_counts() {
+        let nr = libc::SYS_futex;
+        let line = |op: i32| format!("{nr} 0x7f00 0x{op:x} 0x5 0x0 0x0 0x0 0x7ffc 0x7f12");
+        assert!(is_shared_futex_wait(&line(libc::FUTEX_WAIT)));
+        assert!(!is_shared_futex_wait(&line(libc::FUTEX_WAKE)));
+        assert!(!is_shared_futex_wait(&line(
+            libc::FUTEX_WAIT_BITSET | libc::FUTEX_PRIVATE_FLAG
+        )));
+        assert!(!is_shared_futex_wait(&format!("{} 0x7f00 0x0", nr + 1)));
+        assert!(!is_shared_futex_wait("running"));
+        assert!(!is_shared_futex_wait("-1 0x7ffc 0x7f12"));
+    }
+
+    #[test]
+    fn a_thread_blocked_on_a_word_is_seen() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicU32, Ordering};
+        let word = Arc::new(AtomicU32::new(0));
+        let me = std::process::id();
+        let sleeper = {
+            let word = word.clone();
+            std::thread::spawn(move || {
+                while word.load(Ordering::SeqCst) == 0 {
+                    crate::futex::wait(&word, 0, Duration::from_secs(30));
+                }
+            })
+        };
+        while !blocked_in_shared_futex_wait(me).unwrap() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        word.store(1, Ordering::SeqCst);
+        crate::futex::wake(&word, i32::MAX);
+        sleeper.join().unwrap();
+    }
+}

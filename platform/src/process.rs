@@ -1,0 +1,224 @@
+//! Processes: children that die with their parent, whether a process exists, reaping by pid,
+//! the CPU time of reaped children, and the calling thread's timer slack.
+
+use std::io;
+use std::os::unix::process::CommandExt as _;
+use std::process::Command;
+use std::time::Duration;
+
+use thiserror::Error;
+
+use crate::affinity::{AffinityError, CpuSet};
+use crate::signal::Signal;
+
+/// True if process `pid` exists, also when it is not this process's to signal; false for 0
+/// and pids past `i32::MAX`, which name no single process.
+pub fn exists(pid: u32) -> bool {
+    let Ok(target) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    if target == 0 {
+        return false;
+    }
+    // SAFETY: kill with signal 0 sends nothing; it only checks that the process exists and
+    // may be signalled, and touches no memory of this process.
+    let r = unsafe { libc::kill(target, 0) };
+    r == 0 || io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
+/// Makes the child that `command` spawns receive `signal` when the thread that spawns it
+/// exits (`PR_SET_PDEATHSIG`: the spawning *thread*, so spawn from one that lives as long as
+/// the children should), and refuse to start (the spawn fails with `ESRCH`) if this process is
+/// gone by the time the request takes effect. With `cpu`, the child also runs on that CPU only
+/// from its first instruction. Both survive `exec`.
+///
+/// Between fork and exec the child makes these system calls and nothing else: it allocates
+/// nothing (what it needs is built here, before the fork).
+pub fn die_with_parent(
+    command: &mut Command,
+    signal: Signal,
+    cpu: Option<usize>,
+) -> Result<&mut Command, AffinityError> {
+    let parent = std::process::id();
+    let set = cpu.map(CpuSet::single).transpose()?;
+    let number = libc::c_ulong::try_from(signal.number()).unwrap_or(libc::SIGKILL as _);
+    // SAFETY: the closure runs in the forked child before exec. It calls only prctl, getppid
+    // and sched_setaffinity, which are async-signal-safe system calls, reads only values moved
+    // into it before the fork, and builds its errors from an errno (no allocation).
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, number, 0, 0, 0) != 0 {
+                return Err(io::Error::last_os_error());
+            }
+            // The parent died before the request took effect: the child was reparented and
+            // would never get the signal, so it must not start at all.
+            if u32::try_from(libc::getppid()) != Ok(parent) {
+                return Err(io::Error::from_raw_os_error(libc::ESRCH));
+            }
+            if let Some(set) = &set
+                && !set.apply_raw()
+            {
+                return Err(io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    Ok(command)
+}
+
+/// The calling process could not be tied to its parent.
+#[derive(Debug, Error)]
+pub enum DeathSignalError {
+    #[error("cannot ask for a signal when the parent exits: {0}")]
+    Request(#[source] io::Error),
+    #[error("the parent process {expected} is gone (the parent is now {actual})")]
+    ParentGone { expected: u32, actual: u32 },
+}
+
+/// Asks the kernel to send `signal` to the calling process when its parent (the thread that
+/// spawned it) exits; an error if the parent is no longer `expected_parent` (it is gone
+/// already, and the signal would never come).
+pub fn set_death_signal(expected_parent: u32, signal: Signal) -> Result<(), DeathSignalError> {
+    let number = libc::c_ulong::try_from(signal.number()).unwrap_or(libc::SIGKILL as _);
+    // SAFETY: PR_SET_PDEATHSIG takes a signal number and changes only this process's
+    // attribute; no memory is passed.
+    if unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, number, 0, 0, 0) } != 0 {
+        return Err(DeathSignalError::Request(io::Error::last_os_error()));
+    }
+    let actual = std::os::unix::process::parent_id();
+    if actual == expected_parent {
+        Ok(())
+    } else {
+        Err(DeathSignalError::ParentGone {
+            expected: expected_parent,
+            actual,
+        })
+    }
+}
+
+/// A child could not be waited for.
+#[derive(Debug, Error)]
+#[error("cannot wait for process {pid}: {source}")]
+pub struct WaitError {
+    pub pid: u32,
+    pub source: io::Error,
+}
+
+/// Waits for child `pid` to exit and reaps it, for a child known only by its pid (one that
+/// has a [`std::process::Child`] is reaped through it).
+pub fn wait_for(pid: u32) -> Result<(), WaitError> {
+    let err = |source| WaitError { pid, source };
+    let target = match libc::pid_t::try_from(pid) {
+        Ok(p) if p > 0 => p,
+        _ => return Err(err(io::Error::from_raw_os_error(libc::ECHILD))),
+    };
+    loop {
+        // SAFETY: waitpid with a null status pointer writes nothing; it only reaps `target`.
+        let r = unsafe { libc::waitpid(target, std::ptr::null_mut(), 0) };
+        if r == target {
+            return Ok(());
+        }
+        let e = io::Error::last_os_error();
+        if e.kind() != io::ErrorKind::Interrupted {
+            return Err(err(e));
+        }
+    }
+}
+
+/// The CPU time of reaped children could not be read.
+#[derive(Debug, Error)]
+#[error("cannot read the CPU time of reaped children: {0}")]
+pub struct UsageError(#[source] pub io::Error);
+
+/// CPU time (user + system) of the children this process reaped, and of those they reaped.
+pub fn children_cpu_time() -> Result<Duration, UsageError> {
+    // SAFETY: rusage is plain integers; all-zero is a valid value.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_CHILDREN is a valid `who`; the call writes only `ru`.
+    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } != 0 {
+        return Err(UsageError(io::Error::last_os_error()));
+    }
+    let time = |t: libc::timeval| {
+        Duration::from_secs(u64::try_from(t.tv_sec).unwrap_or(0))
+            + Duration::from_micros(u64::try_from(t.tv_usec).unwrap_or(0))
+    };
+    Ok(time(ru.ru_utime) + time(ru.ru_stime))
+}
+
+/// The timer slack could not be set.
+#[derive(Debug, Error)]
+#[error("cannot set the timer slack: {0}")]
+pub struct TimerSlackError(#[source] pub io::Error);
+
+/// Sets the calling thread's timer slack to 1 ns (the least), so that its timed waits end
+/// when asked rather than up to 50 us (the default slack) later.
+pub fn precise_timers() -> Result<(), TimerSlackError> {
+    // SAFETY: PR_SET_TIMERSLACK takes a value and changes only the calling thread's slack.
+    if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0 {
+        Ok(())
+    } else {
+        Err(TimerSlackError(io::Error::last_os_error()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn this_process_exists_and_no_pid_past_the_limit_does() {
+        assert!(exists(std::process::id()));
+        assert!(!exists(0));
+        assert!(!exists(u32::MAX));
+        // Above the largest pid_max (2^22).
+        assert!(!exists((1 << 22) + 1));
+    }
+
+    #[test]
+    fn a_child_tied_to_its_parent_starts_pinned_and_is_reaped_by_pid() {
+        let cpu = *crate::affinity::allowed_cpus().unwrap().last().unwrap();
+        let mut command = Command::new("sh");
+        command.args(["-c", "grep Cpus_allowed_list /proc/self/status"]);
+        let output = die_with_parent(&mut command, Signal::Kill, Some(cpu))
+            .unwrap()
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{output:?}");
+        let text = String::from_utf8_lossy(&output.stdout);
+        assert_eq!(text.split_whitespace().last(), Some(&*cpu.to_string()));
+
+        let child = die_with_parent(Command::new("sleep").arg("30"), Signal::Kill, None)
+            .unwrap()
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        // The child stays unreaped (its `Child` is not waited for): the pid is still ours.
+        crate::signal::send(pid, Signal::Kill).unwrap();
+        wait_for(pid).unwrap();
+        let again = wait_for(pid).unwrap_err();
+        assert_eq!(
+            again.source.raw_os_error(),
+            Some(libc::ECHILD),
+            "reaped already"
+        );
+        drop(child);
+    }
+
+    #[test]
+    fn a_child_that_cannot_be_pinned_does_not_start() {
+        let mut command = Command::new("true");
+        let err = die_with_parent(&mut command, Signal::Kill, Some(CpuSet::MAX));
+        assert!(matches!(err, Err(AffinityError::OutOfRange { .. })));
+    }
+
+    #[test]
+    fn reaped_children_have_used_cpu_time_and_timers_can_be_precise() {
+        let before = children_cpu_time().unwrap();
+        let status = Command::new("sh")
+            .args(["-c", "i=0; while [ $i -lt 20000 ]; do i=$((i+1)); done"])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        assert!(children_cpu_time().unwrap() > before);
+        precise_timers().unwrap();
+    }
+}

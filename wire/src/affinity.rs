@@ -16,8 +16,6 @@
 //! processes cannot move away from a CPU that something else keeps busy). If the system refuses
 //! the affinity, the process runs unpinned.
 
-use std::io;
-
 use thiserror::Error;
 
 use crate::namespace::Namespace;
@@ -92,39 +90,9 @@ pub fn offset_of(namespace: &Namespace) -> usize {
     (hash % 4096) as usize
 }
 
-/// The CPUs this process may run on, in increasing order.
-pub fn allowed_cpus() -> io::Result<Vec<usize>> {
-    // SAFETY: a zeroed cpu_set_t is an empty set; sched_getaffinity writes at most its size.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    // SAFETY: pid 0 is the calling thread; the pointer and size describe `set`.
-    let rc = unsafe { libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) };
-    if rc != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    let max = 8 * size_of::<libc::cpu_set_t>();
-    // SAFETY: CPU_ISSET only reads `set`, for indices below its capacity.
-    Ok((0..max)
-        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
-        .collect())
-}
-
-/// Pins the calling thread (and the threads it starts later) to `cpu`.
-pub fn pin_to(cpu: usize) -> io::Result<()> {
-    if cpu >= 8 * size_of::<libc::cpu_set_t>() {
-        return Err(io::Error::from(io::ErrorKind::InvalidInput));
-    }
-    // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET adds one CPU below its capacity.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    // SAFETY: as above.
-    unsafe { libc::CPU_SET(cpu, &mut set) };
-    // SAFETY: pid 0 is the calling thread; the pointer and size describe `set`.
-    let rc = unsafe { libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
-    }
-}
+/// The CPUs the calling thread may run on, and pinning it (and the threads it starts later) to
+/// one of them.
+pub use platform::affinity::{AffinityError, allowed_cpus, pin_to};
 
 /// Places the calling process, as `role` of a run in `namespace`, as `FORMATION_CPU_PIN` asks;
 /// returns the CPU it was pinned to (`None`: not pinned: `off`, a single CPU, or the system

@@ -1,31 +1,5 @@
 //! The system-wide monotonic clock, comparable between processes on one machine.
 
-/// Nanoseconds of `CLOCK_MONOTONIC`. Every process on the machine reads the same clock, so a
-/// timestamp written by one process can be subtracted from one read by another.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn never_goes_backwards() {
-        let a = monotonic_ns();
-        let b = monotonic_ns();
-        assert!(a > 0);
-        assert!(b >= a);
-    }
-}
+/// Nanoseconds of `CLOCK_MONOTONIC`: a timestamp written by one process can be subtracted from
+/// one read by another.
+pub use platform::clock::monotonic_ns;

@@ -355,16 +355,20 @@ mod tests {
 
     #[test]
     fn type_names_are_stable() {
-        // SAFETY: type_name only returns the string given in #[type_name].
-        unsafe {
-            assert_eq!(StateHeader::type_name(), "formation.StateHeader");
-            assert_eq!(Command::type_name(), "formation.Command");
-            assert_eq!(TelemetryHeader::type_name(), "formation.TelemetryHeader");
-            assert_eq!(AgentTelemetry::type_name(), "formation.AgentTelemetry");
-            assert_eq!(RecordHeader::type_name(), "formation.RecordHeader");
-            assert_eq!(RosterHeader::type_name(), "formation.RosterHeader");
-            assert_eq!(RosterEntry::type_name(), "formation.RosterEntry");
+        use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
+        // The name iceoryx2 gives the type in a service's configuration.
+        fn name<T: ZeroCopySend>() -> String {
+            TypeDetail::new::<T>(TypeVariant::FixedSize)
+                .type_name()
+                .to_string()
         }
+        assert_eq!(name::<StateHeader>(), "formation.StateHeader");
+        assert_eq!(name::<Command>(), "formation.Command");
+        assert_eq!(name::<TelemetryHeader>(), "formation.TelemetryHeader");
+        assert_eq!(name::<AgentTelemetry>(), "formation.AgentTelemetry");
+        assert_eq!(name::<RecordHeader>(), "formation.RecordHeader");
+        assert_eq!(name::<RosterHeader>(), "formation.RosterHeader");
+        assert_eq!(name::<RosterEntry>(), "formation.RosterEntry");
     }
 
     #[test]

@@ -7,7 +7,8 @@
 //! the data itself stays on iceoryx2 (zero-copy samples).
 //!
 //! - [`Doorbell::ring`] (after every send) bumps the word `seq`, and issues one `FUTEX_WAKE`
-//!   for all sleepers only if some waiter announced that it sleeps.
+//!   for all sleepers only if some waiter announced that it sleeps (a ring with no sleeper is
+//!   one atomic increment and one load).
 //! - [`Waiter::wait`] checks the data once, then polls the word cooperatively (a load, then
 //!   `sched_yield`) for [`WaitPolicy::poll`] and checks the data again only when the word moved;
 //!   then it blocks in `FUTEX_WAIT` in slices of at most [`WaitPolicy::block`], checking the data
@@ -18,6 +19,16 @@
 //! `sleepers`, re-reads `seq` (both sequentially consistent; the ringer bumps `seq` before it
 //! reads `sleepers`) and blocks only while `seq` still holds the value read before its last
 //! check: either the ringer sees the sleeper and wakes it, or the sleeper sees the new `seq`.
+//!
+//! A waiter that is killed (SIGKILL) or stopped (SIGSTOP) while it blocks never takes itself off
+//! `sleepers`, and every later ring would make a `FUTEX_WAKE` for no one. So the count has an
+//! epoch: a ring whose wake-up woke no one while the count said some sleep starts a new epoch
+//! with nobody in it, and a waiter takes itself off only the count of the epoch it joined.
+//! Forgetting a live waiter that is about to block (counted, not yet queued in the kernel) does
+//! not lose its wake-up: the ringer that starts an epoch then bumps `seq` again and wakes all,
+//! so such a waiter is either queued by then (woken) or finds `seq` moved (it does not block);
+//! it counts itself in the new epoch on its next round. The next rings find nobody: no syscall.
+//!
 //! A timed-out slice is known from the futex call's own result, and the data is checked after
 //! it anyway; [`Wait::TimedOut`] is returned only after a last check past the deadline.
 //! SIGINT/SIGTERM interrupt a blocked wait (`EINTR`, see [`crate::signals`]) and end it.
@@ -39,10 +50,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use platform::shm::{CacheLine, SharedMap};
 use thiserror::Error;
 
 use crate::clock;
-use crate::futex::{self, MapError, SharedPage, Woke};
+use crate::futex::{self, MapError, Woke};
 use crate::namespace::Namespace;
 use crate::services::ReceiveError;
 use crate::signals;
@@ -51,17 +63,54 @@ use crate::signals;
 const SHM_DIR: &str = "/dev/shm";
 /// File-name suffix of a doorbell.
 const SUFFIX: &str = ".doorbell";
-/// Word index of `seq` in the doorbell page (its own cache line).
-const SEQ: usize = 0;
-/// Word index of `sleepers` (its own cache line).
-const SLEEPERS: usize = 16;
-/// The "who rang" bits of [`Doorbell::ring_as`]: ringer `i` sets bit `i % 32` of word
-/// `RINGERS[i / 32]`; the first 15 words share `seq`'s cache line (a ringer's two atomic
-/// operations then take one line transfer), the others follow `sleepers`' line.
-const RINGER_WORDS: usize = 15 + (futex::PAGE / 4 - 32);
+/// Ringer words on `seq`'s cache line.
+const RINGERS_HEAD: usize = 15;
+/// Ringer words after the line of `sleepers`, to the end of the page.
+const RINGERS_TAIL: usize = (futex::PAGE - 128) / 4;
+/// The "who rang" bits of [`Doorbell::ring_as`]: ringer `i` sets bit `i % 32` of ringer word
+/// `i / 32`.
+const RINGER_WORDS: usize = RINGERS_HEAD + RINGERS_TAIL;
 
-fn ringer_word(w: usize) -> usize {
-    if w < 15 { 1 + w } else { 32 + (w - 15) }
+platform::shared_struct! {
+    /// The words of one doorbell: one page of its file.
+    struct BellWords {
+        /// Bumped once per ring: the futex word waiters block on.
+        seq: AtomicU32,
+        /// The first ringer words, on `seq`'s cache line (a ringer's two atomic operations
+        /// then take one line transfer).
+        ringers_head: [AtomicU32; RINGERS_HEAD],
+        /// The waiters blocked (or about to block) on `seq`, with the count's epoch (see
+        /// `sleeper_word`), on a line of its own.
+        sleepers: CacheLine<AtomicU64>,
+        /// The other ringer words.
+        ringers_tail: [AtomicU32; RINGERS_TAIL],
+    }
+}
+
+const _: () = assert!(size_of::<BellWords>() == futex::PAGE);
+
+/// The `sleepers` word: how many waiters are counted as blocked on `seq` (low 32 bits) and the
+/// epoch of that count (high 32 bits); see the module's documentation.
+mod sleeper_word {
+    /// Waiters counted in the word's epoch.
+    pub fn count(word: u64) -> u32 {
+        word as u32
+    }
+
+    fn epoch(word: u64) -> u32 {
+        (word >> 32) as u32
+    }
+
+    /// A new epoch, with nobody counted in it.
+    pub fn next_epoch(word: u64) -> u64 {
+        u64::from(epoch(word).wrapping_add(1)) << 32
+    }
+
+    /// The word once a waiter that joined it when it was `joined` (the value its increment
+    /// returned) leaves; `None` if a new epoch has forgotten that waiter already.
+    pub fn leave(now: u64, joined: u64) -> Option<u64> {
+        (epoch(now) == epoch(joined) && count(now) > 0).then(|| now - 1)
+    }
 }
 
 /// Most ringers [`Doorbell::ring_as`] tells apart; others ring as [`Doorbell::ring`] does.
@@ -181,33 +230,37 @@ pub fn doorbell_path(namespace: &Namespace, service: &str) -> PathBuf {
 /// The shared words of one doorbell.
 #[derive(Debug)]
 struct Bell {
-    page: SharedPage,
+    page: SharedMap<BellWords>,
 }
 
 impl Bell {
     fn open(namespace: &Namespace, service: &str) -> Result<Self, DoorbellError> {
-        let page = SharedPage::open(&doorbell_path(namespace, service)).map_err(|source| {
-            DoorbellError {
-                service: service.to_string(),
-                source,
-            }
-        })?;
+        let page =
+            SharedMap::open_or_create(&doorbell_path(namespace, service)).map_err(|source| {
+                DoorbellError {
+                    service: service.to_string(),
+                    source,
+                }
+            })?;
         Ok(Self { page })
     }
 
     /// Bumped once per ring.
     fn seq(&self) -> &AtomicU32 {
-        self.page.word(SEQ)
+        &self.page.seq
     }
 
-    /// Waiters that are blocked (or about to block) on `seq`.
-    fn sleepers(&self) -> &AtomicU32 {
-        self.page.word(SLEEPERS)
+    /// Waiters that are blocked (or about to block) on `seq`, and the count's epoch.
+    fn sleepers(&self) -> &AtomicU64 {
+        &self.page.sleepers
     }
 
-    /// Word `w` of the ringer bits.
+    /// Word `w` (`< RINGER_WORDS`) of the ringer bits.
     fn ringers(&self, w: usize) -> &AtomicU32 {
-        self.page.word(ringer_word(w))
+        match w.checked_sub(RINGERS_HEAD) {
+            None => &self.page.ringers_head[w],
+            Some(t) => &self.page.ringers_tail[t],
+        }
     }
 }
 
@@ -375,7 +428,7 @@ impl Waiter {
                 }
             }
             turns = turns.saturating_add(1);
-            futex::yield_now();
+            std::thread::yield_now();
         }
         // Block, in slices; the data is checked after each.
         match self.sleep(&mut seen, deadline, false, &mut run_check)? {
@@ -409,7 +462,7 @@ impl Waiter {
                 }
                 slice = slice.min(until - t);
             }
-            sleepers.fetch_add(1, Ordering::SeqCst);
+            let joined = sleepers.fetch_add(1, Ordering::SeqCst);
             let now = seq.load(Ordering::SeqCst);
             if now == *seen {
                 // Ends at a ring, a signal or the slice's end; the data is checked in every case
@@ -418,7 +471,12 @@ impl Waiter {
                     self.timed_out.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            sleepers.fetch_sub(1, Ordering::SeqCst);
+            // Off the count, unless a ring has forgotten this waiter already.
+            sleepers
+                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |word| {
+                    sleeper_word::leave(word, joined)
+                })
+                .ok();
             let now = seq.load(Ordering::Acquire);
             if early && now == *seen {
                 continue;
@@ -501,7 +559,7 @@ impl Waiter {
             if left > spin {
                 std::thread::sleep((left - spin).min(Duration::from_millis(10)));
             } else {
-                futex::yield_now();
+                std::thread::yield_now();
             }
         }
     }
@@ -511,6 +569,8 @@ impl Waiter {
 #[derive(Debug)]
 pub struct Doorbell {
     bell: Bell,
+    /// `FUTEX_WAKE` calls made by this doorbell's rings.
+    wake_calls: AtomicU64,
 }
 
 impl Doorbell {
@@ -518,7 +578,14 @@ impl Doorbell {
     pub fn open(namespace: &Namespace, service: &str) -> Result<Self, DoorbellError> {
         Ok(Self {
             bell: Bell::open(namespace, service)?,
+            wake_calls: AtomicU64::new(0),
         })
+    }
+
+    /// How many `FUTEX_WAKE` system calls the rings of this doorbell have made (a ring that
+    /// finds no sleeper makes none).
+    pub fn wake_calls(&self) -> u64 {
+        self.wake_calls.load(Ordering::Relaxed)
     }
 
     /// [`Doorbell::ring`] that also says who rings: ringer `i` (`< MAX_RINGERS`) sets its bit
@@ -535,12 +602,43 @@ impl Doorbell {
 
     /// Wakes the waiters (call it after every send): one atomic increment, and one
     /// `FUTEX_WAKE` for all of them if some sleep. Returns how many sleepers woke.
+    ///
+    /// If the wake-up woke no one although some were counted, they are dead or stopped (or
+    /// about to block): the count starts a new epoch without them, and one more bump and
+    /// `FUTEX_WAKE` make sure none of them still blocks unwoken (see the module's
+    /// documentation).
     pub fn ring(&self) -> Result<usize, RingError> {
         self.bell.seq().fetch_add(1, Ordering::SeqCst);
-        if self.bell.sleepers().load(Ordering::SeqCst) == 0 {
-            return Ok(0);
+        Ok(self.wake_sleepers())
+    }
+
+    /// A ring after its bump of `seq`: wakes the counted sleepers, and forgets them if none
+    /// was queued. Returns how many woke.
+    #[inline]
+    fn wake_sleepers(&self) -> usize {
+        let (seq, sleepers) = (self.bell.seq(), self.bell.sleepers());
+        if sleeper_word::count(sleepers.load(Ordering::SeqCst)) == 0 {
+            return 0;
         }
-        Ok(futex::wake(self.bell.seq(), i32::MAX))
+        let woke = self.wake_all();
+        if woke > 0 {
+            return woke;
+        }
+        let forgot = sleepers.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |word| {
+            (sleeper_word::count(word) > 0).then(|| sleeper_word::next_epoch(word))
+        });
+        if forgot.is_err() {
+            // Nobody counted any more (they left, or another ring forgot them).
+            return 0;
+        }
+        seq.fetch_add(1, Ordering::SeqCst);
+        self.wake_all()
+    }
+
+    /// One `FUTEX_WAKE` of every waiter blocked on `seq`; how many woke.
+    fn wake_all(&self) -> usize {
+        self.wake_calls.fetch_add(1, Ordering::Relaxed);
+        futex::wake(self.bell.seq(), i32::MAX)
     }
 }
 
@@ -623,7 +721,7 @@ mod tests {
             std::thread::spawn(move || {
                 let bell = Doorbell::open(&ns, "svc").unwrap();
                 // Once the waiter announced that it sleeps: the data, then the ring.
-                while bell.bell.sleepers().load(Ordering::SeqCst) == 0 {
+                while sleeper_word::count(bell.bell.sleepers().load(Ordering::SeqCst)) == 0 {
                     std::thread::sleep(Duration::from_millis(1));
                 }
                 flag.store(true, Ordering::SeqCst);
@@ -735,6 +833,124 @@ mod tests {
         assert_eq!(
             bell.bell.seq().load(Ordering::SeqCst),
             before.wrapping_add(1)
+        );
+    }
+
+    #[test]
+    fn a_waiter_leaves_only_the_count_of_the_epoch_it_joined() {
+        // Three counted before it joined, in epoch 0.
+        let joined = 3;
+        assert_eq!(sleeper_word::leave(joined + 1, joined), Some(joined));
+        let next = sleeper_word::next_epoch(joined + 1);
+        assert_eq!(sleeper_word::count(next), 0);
+        assert_eq!(sleeper_word::leave(next, joined), None, "forgotten already");
+        assert_eq!(
+            sleeper_word::leave(next + 1, joined),
+            None,
+            "nor does it leave a count it is not in"
+        );
+        assert_eq!(sleeper_word::leave(next + 1, next), Some(next));
+        assert_eq!(
+            sleeper_word::leave(0, 0),
+            None,
+            "a count never goes below zero"
+        );
+        assert_eq!(sleeper_word::next_epoch(u64::MAX), 0, "epochs wrap");
+    }
+
+    #[test]
+    fn a_waiter_forgotten_on_its_way_to_sleep_does_not_stay_asleep() {
+        // The interleaving that could lose a wake-up: a ring bumps `seq`; the waiter reads it,
+        // finds nothing and counts itself as a sleeper; only then does the ring read the
+        // count, wake no one (the waiter is not queued yet) and forget it. The waiter then
+        // blocks on the value it read, and a next ring, seeing nobody counted, would not wake
+        // it: so the forgetting ring must have moved `seq` again.
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        let bell = Doorbell::open(&ns, "svc").unwrap();
+        let waiter = Waiter::open(&ns, "svc", WaitPolicy::default()).unwrap();
+        let (seq, sleepers) = (waiter.bell.seq(), waiter.bell.sleepers());
+        bell.bell.seq().fetch_add(1, Ordering::SeqCst);
+        let seen = seq.load(Ordering::SeqCst);
+        let joined = sleepers.fetch_add(1, Ordering::SeqCst);
+        assert_eq!(bell.wake_sleepers(), 0);
+        assert_eq!(
+            sleeper_word::count(sleepers.load(Ordering::SeqCst)),
+            0,
+            "forgotten"
+        );
+        assert_eq!(
+            futex::wait(seq, seen, Duration::from_secs(30)),
+            Woke::Recheck,
+            "the waiter does not block on a value no ring will move"
+        );
+        assert_eq!(
+            sleeper_word::leave(sleepers.load(Ordering::SeqCst), joined),
+            None,
+            "and it leaves no count"
+        );
+    }
+
+    #[test]
+    fn forgetting_sleepers_never_costs_a_live_waiter_its_wake_up() {
+        let ns = Namespace::unique();
+        let _clean = Clean(ns.clone());
+        // No polling and one long slice: a lost wake-up would let a slice run out.
+        let policy = WaitPolicy {
+            poll: Duration::ZERO,
+            block: Duration::from_secs(30),
+            lead: Duration::ZERO,
+        };
+        let waiter = Waiter::open(&ns, "svc", policy).unwrap();
+        const ROUNDS: u32 = 2000;
+        let sent = Arc::new(AtomicU32::new(0));
+        let seen = Arc::new(AtomicU32::new(0));
+        let ringer = {
+            let (ns, sent, seen) = (ns.clone(), sent.clone(), seen.clone());
+            std::thread::spawn(move || {
+                let bell = Doorbell::open(&ns, "svc").unwrap();
+                let counted = || sleeper_word::count(bell.bell.sleepers().load(Ordering::SeqCst));
+                for i in 1..=ROUNDS {
+                    // Ring as the waiter counts itself (often before it is queued), and every
+                    // third round with a waiter that died while it slept (counted, never
+                    // queued): rings that find no one queued forget the count, the live
+                    // waiter with it.
+                    while counted() == 0 {
+                        std::thread::yield_now();
+                    }
+                    if i % 3 == 0 {
+                        bell.bell.sleepers().fetch_add(1, Ordering::SeqCst);
+                    }
+                    sent.store(i, Ordering::SeqCst);
+                    bell.ring().unwrap();
+                    while seen.load(Ordering::SeqCst) < i {
+                        std::thread::yield_now();
+                    }
+                }
+                bell
+            })
+        };
+        let mut got = 0;
+        while got < ROUNDS {
+            let end = waiter
+                .wait_new(None, || {
+                    let i = sent.load(Ordering::SeqCst);
+                    Ok((i > got).then_some(i))
+                })
+                .unwrap();
+            let Wait::Ready(i) = end else {
+                panic!("{end:?}")
+            };
+            got = i;
+            seen.store(i, Ordering::SeqCst);
+        }
+        let bell = ringer.join().unwrap();
+        assert_eq!(waiter.timed_out_slices(), 0, "every ring ended a sleep");
+        // Whatever is still counted is dead: one ring forgets it.
+        bell.ring().unwrap();
+        assert_eq!(
+            sleeper_word::count(bell.bell.sleepers().load(Ordering::SeqCst)),
+            0
         );
     }
 }

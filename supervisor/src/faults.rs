@@ -9,7 +9,7 @@
 use std::time::{Duration, Instant};
 
 use formation::Setup;
-use rand::{RngExt as _, SeedableRng as _};
+use rand::{RngExt as _, SeedableRng as _, TryRng as _};
 use rand_chacha::ChaCha8Rng;
 
 /// What a scheduled fault does.
@@ -115,16 +115,11 @@ impl Chaos {
 /// A fresh random token for an agent incarnation (never 0, which an agent started without one
 /// sends).
 pub fn token() -> u64 {
-    let mut bytes = [0u8; 8];
-    // SAFETY: the buffer is valid and writable for its length.
-    let got = unsafe { libc::getrandom(bytes.as_mut_ptr().cast(), bytes.len(), 0) };
-    let mut t = if got == bytes.len() as isize {
-        u64::from_ne_bytes(bytes)
-    } else {
-        // getrandom cannot fail on Linux >= 3.17 with a small buffer; fall back to the clock.
+    let mut t = rand::rngs::SysRng.try_next_u64().unwrap_or_else(|_| {
+        // The OS's generator cannot fail on Linux >= 3.17; fall back to the clock.
         wire::clock::monotonic_ns().wrapping_mul(0x9e37_79b9_7f4a_7c15)
             ^ u64::from(std::process::id())
-    };
+    });
     if t == 0 {
         t = 1;
     }

@@ -13,6 +13,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
+use platform::Signal;
 
 /// The plant and agent executables, found next to the supervisor's own.
 #[derive(Debug, Clone)]
@@ -84,7 +85,6 @@ fn spawn(
     env: &[(&str, String)],
     stdin_text: &str,
 ) -> Result<Child> {
-    let parent = std::process::id();
     let stdout_to_stderr = std::io::stderr()
         .as_fd()
         .try_clone_to_owned()
@@ -97,20 +97,9 @@ fn spawn(
         .stdout(Stdio::from(stdout_to_stderr))
         .stderr(Stdio::inherit())
         .process_group(0);
-    // SAFETY: the closure runs between fork and exec and calls only async-signal-safe
-    // functions (prctl, getppid).
-    unsafe {
-        command.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            // The supervisor died before prctl took effect: do not start at all.
-            if libc::getppid() as u32 != parent {
-                return Err(std::io::Error::other("the supervisor is gone"));
-            }
-            Ok(())
-        });
-    }
+    // SIGKILL when the supervisor's main thread (which spawns every child) ends; a child whose
+    // supervisor is gone before that took effect does not start.
+    platform::process::die_with_parent(&mut command, Signal::Kill, None)?;
     let mut child = command
         .spawn()
         .with_context(|| format!("cannot start {}", program.display()))?;
@@ -121,12 +110,10 @@ fn spawn(
     Ok(child)
 }
 
-fn signal(pid: u32, signal: libc::c_int) {
-    // SAFETY: kill has no memory effects; the pid is our own unreaped child, so it cannot have
-    // been reused.
-    unsafe {
-        libc::kill(pid as libc::pid_t, signal);
-    }
+/// Sends `signal` to `pid`, which must be an unreaped child (so that it cannot have been
+/// reused); a child that has just exited cannot be signalled, and that is no error.
+fn signal(pid: u32, signal: Signal) {
+    platform::signal::send(pid, signal).ok();
 }
 
 impl Children {
@@ -164,7 +151,7 @@ impl Children {
 
     /// Sends `sig` to `pid` if it is one of the children and not yet reaped (so the pid cannot
     /// have been reused); false otherwise.
-    pub fn signal_pid(&self, pid: u32, sig: libc::c_int) -> bool {
+    pub fn signal_pid(&self, pid: u32, sig: Signal) -> bool {
         let ours = self.is_running(pid);
         if ours {
             signal(pid, sig);
@@ -188,7 +175,7 @@ impl Children {
             .count()
     }
 
-    pub fn signal(&self, role: Role, sig: libc::c_int) {
+    pub fn signal(&self, role: Role, sig: Signal) {
         if let Some(c) = self.get(role).filter(|c| c.exit.is_none()) {
             signal(c.pid, sig);
         }
@@ -201,12 +188,12 @@ impl Children {
     /// Waits up to `grace` for every child to exit on its own, then sends SIGTERM and waits
     /// up to `grace` again, then SIGKILLs and reaps what is left.
     pub fn shutdown(&mut self, grace: Duration) {
-        for sig in [None, Some(libc::SIGTERM), Some(libc::SIGKILL)] {
+        for sig in [None, Some(Signal::Term), Some(Signal::Kill)] {
             if let Some(sig) = sig {
                 for c in self.list.iter().filter(|c| c.exit.is_none()) {
                     signal(c.pid, sig);
                     // A stopped (hung) child handles SIGTERM only once it runs again.
-                    signal(c.pid, libc::SIGCONT);
+                    signal(c.pid, Signal::Cont);
                 }
             }
             let deadline = Instant::now() + grace;

@@ -635,7 +635,7 @@ impl Supervisor<'_> {
         let Some(pid) = slot.pid else {
             return false;
         };
-        if slot.kill.is_some() || !self.children.signal_pid(pid, libc::SIGKILL) {
+        if slot.kill.is_some() || !self.children.signal_pid(pid, platform::Signal::Kill) {
             return false;
         }
         slot.kill = Some(KillCause {
@@ -681,7 +681,7 @@ impl Supervisor<'_> {
         if let Some(slot) = self.agents.get_mut(i)
             && let Some(pid) = slot.pid
             && slot.kill.is_none()
-            && self.children.signal_pid(pid, libc::SIGSTOP)
+            && self.children.signal_pid(pid, platform::Signal::Stop)
         {
             slot.stopped = true;
             self.hung_injected += 1;
@@ -691,7 +691,7 @@ impl Supervisor<'_> {
     fn kill_plant(&mut self) {
         if let Some(pid) = self.plant.pid
             && self.plant.kill.is_none()
-            && self.children.signal_pid(pid, libc::SIGKILL)
+            && self.children.signal_pid(pid, platform::Signal::Kill)
         {
             self.plant.kill = Some(KillCause {
                 cause: "plant-killed",
@@ -934,7 +934,7 @@ impl Supervisor<'_> {
             self.ending = true;
             self.roster_dirty = true;
             match self.plant.pid {
-                Some(_) => self.children.signal(Role::Plant, libc::SIGTERM),
+                Some(_) => self.children.signal(Role::Plant, platform::Signal::Term),
                 // No plant to stop (it was between restarts): the run ends here.
                 None => self.done = true,
             }
@@ -943,7 +943,7 @@ impl Supervisor<'_> {
             .stop_sent
             .is_some_and(|t| t.elapsed() > PLANT_STOP_GRACE)
         {
-            self.children.signal(Role::Plant, libc::SIGKILL);
+            self.children.signal(Role::Plant, platform::Signal::Kill);
         }
     }
 

@@ -61,10 +61,7 @@ fn process_exists(pid: i32) -> bool {
     if pid <= 0 {
         return true;
     }
-    // SAFETY: signal 0 only checks for existence and permission.
-    let r = unsafe { libc::kill(pid, 0) };
-    let exists = r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
-    exists
+    u32::try_from(pid).is_ok_and(platform::process::exists)
         && std::fs::read(format!("/proc/{pid}/cmdline")).map_or(true, |cmdline| !cmdline.is_empty())
 }
 

@@ -4,17 +4,20 @@
 //! error anywhere in a run leaves no process behind.
 
 use std::ffi::OsString;
-use std::os::unix::process::CommandExt as _;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use platform::Signal;
+use platform::affinity::AffinityError;
 use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum ChildError {
     #[error("cannot start {exe}: {source}")]
     Spawn { exe: String, source: std::io::Error },
+    #[error("cannot start {exe} pinned: {source}")]
+    Pin { exe: String, source: AffinityError },
     #[error("agent process {pid} did not exit within {timeout:?}; killed")]
     Stuck { pid: u32, timeout: Duration },
     #[error("agent process {pid} failed: {status}")]
@@ -27,7 +30,7 @@ pub enum ChildError {
 #[derive(Debug)]
 pub struct Children {
     kids: Vec<Child>,
-    death_signal: libc::c_int,
+    death_signal: Signal,
     env: Vec<(OsString, OsString)>,
 }
 
@@ -40,12 +43,12 @@ impl Default for Children {
 impl Children {
     /// Children that get SIGKILL if the bench dies.
     pub fn new() -> Self {
-        Self::with_death_signal(libc::SIGKILL)
+        Self::with_death_signal(Signal::Kill)
     }
 
     /// Children that get `signal` if the bench dies (SIGTERM for processes that clean up
     /// after themselves).
-    pub fn with_death_signal(signal: libc::c_int) -> Self {
+    pub fn with_death_signal(signal: Signal) -> Self {
         Self {
             kids: Vec::new(),
             death_signal: signal,
@@ -107,32 +110,14 @@ impl Children {
         S: Into<OsString>,
     {
         let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-        let signal = self.death_signal as libc::c_ulong;
-        // Built before the fork: the child only makes system calls.
-        // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET adds one CPU below its capacity.
-        let set = cpu
-            .filter(|&c| c < 8 * size_of::<libc::cpu_set_t>())
-            .map(|c| unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(c, &mut set);
-                set
-            });
         let mut command = Command::new(exe);
-        // SAFETY: the closure runs in the forked child before exec and calls only prctl and
-        // sched_setaffinity, which are async-signal-safe system calls. The death signal
-        // survives exec and fires when the spawning thread (the bench's main thread) exits;
-        // the CPU set survives exec.
-        unsafe {
-            command.pre_exec(move || {
-                libc::prctl(libc::PR_SET_PDEATHSIG, signal, 0, 0, 0);
-                if let Some(set) = &set
-                    && libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), set) != 0
-                {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
+        // The death signal fires when the spawning thread (the bench's main thread) exits.
+        platform::process::die_with_parent(&mut command, self.death_signal, cpu).map_err(
+            |source| ChildError::Pin {
+                exe: exe.display().to_string(),
+                source,
+            },
+        )?;
         let child = command
             .envs(self.env.iter().map(|(k, v)| (k, v)))
             .args(&args)
@@ -174,10 +159,9 @@ impl Children {
     pub fn terminate(&mut self) {
         for child in &mut self.kids {
             if matches!(child.try_wait(), Ok(None)) {
-                // SAFETY: kill with a pid of our own unreaped child and a valid signal.
-                unsafe {
-                    libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-                }
+                // Our own unreaped child: the pid cannot have been reused. One that has just
+                // exited cannot be signalled, and needs not be.
+                platform::signal::send(child.id(), Signal::Term).ok();
             }
         }
     }

@@ -189,7 +189,7 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
             "sched_yield (nothing else runnable here)",
             time(reps, || {
                 let t = Instant::now();
-                wire::futex::yield_now();
+                std::thread::yield_now();
                 Ok(since(t))
             })?,
         );

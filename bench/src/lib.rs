@@ -1,8 +1,8 @@
 //! Lockstep cycle latency of the runtime, measured in the same invocation as the designs one
 //! would use instead and as the machine's floor.
 //!
-//! Layers: [`shm`] and [`children`] are the platform parts (futex words in shared memory,
-//! agent processes that are always reaped); [`protocol`] is the concept (one protocol, the
+//! Layers: [`shm`] and [`children`] are the bench's side of the platform (its shared-memory
+//! files, agent processes that are always reaped; the system calls are [`platform`]'s); [`protocol`] is the concept (one protocol, the
 //! [`protocol::Transport`] trait, the shared plant loop); [`transports`] are its
 //! implementations; [`suite`] runs them in interleaved rounds; [`report`] and [`plot`] turn the
 //! results into tables, JSON and SVG.

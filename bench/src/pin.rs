@@ -4,8 +4,7 @@
 //! `(i + 1) mod m`-th), so that the runtime is compared with baselines placed alike;
 //! `--no-pin` leaves every transport to the scheduler.
 
-use std::io;
-
+use platform::affinity::{AffinityError, CpuSet};
 use wire::affinity::{Role, spread_cpu};
 
 use crate::protocol::Spec;
@@ -19,22 +18,16 @@ pub fn cpu(spec: &Spec, role: Role) -> Option<usize> {
 
 /// Pins the calling thread to `cpu` (if any) until dropped; then its former CPU set is back.
 pub struct ThreadPin {
-    previous: Option<libc::cpu_set_t>,
+    previous: Option<CpuSet>,
 }
 
 impl ThreadPin {
-    pub fn new(cpu: Option<usize>) -> io::Result<Self> {
+    pub fn new(cpu: Option<usize>) -> Result<Self, AffinityError> {
         let Some(cpu) = cpu else {
             return Ok(Self { previous: None });
         };
-        // SAFETY: a zeroed cpu_set_t is an empty set; sched_getaffinity writes at most its size
-        // for the calling thread (pid 0).
-        let mut previous: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        let rc = unsafe { libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut previous) };
-        if rc != 0 {
-            return Err(io::Error::last_os_error());
-        }
-        wire::affinity::pin_to(cpu)?;
+        let previous = CpuSet::of_this_thread()?;
+        platform::affinity::pin_to(cpu)?;
         Ok(Self {
             previous: Some(previous),
         })
@@ -44,10 +37,8 @@ impl ThreadPin {
 impl Drop for ThreadPin {
     fn drop(&mut self) {
         if let Some(previous) = &self.previous {
-            // SAFETY: restores a set read from this thread; pid 0 is the calling thread.
-            unsafe {
-                libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), previous);
-            }
+            // A set this thread had: it can only fail if the CPUs went offline since.
+            previous.apply_to_this_thread().ok();
         }
     }
 }

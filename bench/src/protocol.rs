@@ -323,25 +323,13 @@ pub fn record(h: &mut Histogram<u64>, d: Duration) {
     h.saturating_record(ns.max(1));
 }
 
-/// CPU time the scheduler has given this process and the processes `pids` (all their threads),
-/// from `/proc/PID/task/TID/schedstat` (nanoseconds); processes that are gone count 0.
+/// CPU time the scheduler has given this process and the processes `pids` (all their threads,
+/// see [`platform::proc::cpu_time`]); processes that are gone count 0.
 pub fn cpu_time(pids: &[u32]) -> Duration {
-    let mut ns: u64 = 0;
-    let own = std::process::id();
-    for pid in std::iter::once(&own).chain(pids) {
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
-            continue;
-        };
-        for task in tasks.flatten() {
-            let stat = std::fs::read_to_string(task.path().join("schedstat")).unwrap_or_default();
-            ns += stat
-                .split_whitespace()
-                .next()
-                .and_then(|v| v.parse::<u64>().ok())
-                .unwrap_or(0);
-        }
-    }
-    Duration::from_nanos(ns)
+    std::iter::once(std::process::id())
+        .chain(pids.iter().copied())
+        .map(platform::proc::cpu_time)
+        .sum()
 }
 
 /// Runs `spec` over `link`: the plant loop of every in-bench transport.
@@ -561,6 +549,6 @@ pub fn sleep_until(due: Instant) {
         std::thread::sleep(due - now - SCHEDULE_SPIN);
     }
     while Instant::now() < due {
-        crate::shm::yield_now();
+        std::thread::yield_now();
     }
 }

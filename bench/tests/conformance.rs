@@ -45,32 +45,13 @@ fn own_files() -> Vec<String> {
         .collect()
 }
 
-/// Live (not yet reaped) children of this process.
+/// Children of this process not yet reaped (zombies too).
 fn children() -> Vec<u32> {
-    let me = std::process::id();
-    let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for entry in dir.flatten() {
-        let Some(pid) = entry
-            .file_name()
-            .to_str()
-            .and_then(|s| s.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
-        // Fields after the command name (which is in parentheses): state, ppid, ...
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(me) {
-            out.push(pid);
-        }
-    }
-    out
+    platform::proc::children_of(std::process::id())
+        .expect("/proc lists the processes")
+        .into_iter()
+        .map(|child| child.pid)
+        .collect()
 }
 
 fn lockstep_matches_euler(t: &dyn Transport, n: usize) {

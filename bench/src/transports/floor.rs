@@ -19,8 +19,10 @@ use std::time::{Duration, Instant};
 use crate::children::Children;
 use crate::pin;
 use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
-use crate::shm::{self, SharedMap, Wake, futex_wait, futex_wake, yield_now};
+use crate::shm::{self, CacheLine, SharedMap, Wake, futex_wait, futex_wake};
+use anyhow::Context as _;
 use formation::Vector2;
+use platform::Signal;
 use wire::affinity::Role;
 
 /// Most agents one mapping has answer slots for.
@@ -29,36 +31,28 @@ pub const MAX_AGENTS: usize = 1024;
 const SAFETY_WAIT: Duration = Duration::from_millis(100);
 
 /// One atomic word on its own cache line.
-#[repr(C, align(64))]
-#[derive(Default)]
-pub struct Padded(pub AtomicU32);
+pub type Padded = CacheLine<AtomicU32>;
 
-impl std::ops::Deref for Padded {
-    type Target = AtomicU32;
-    fn deref(&self) -> &AtomicU32 {
-        &self.0
+platform::shared_struct! {
+    /// The shared mapping. All-zero is the initial state.
+    pub struct FloorShm {
+        /// Tick word: the plant bumps it once per tick; agents wait on it.
+        seq: Padded,
+        /// Agents that announced they are about to block on `seq`.
+        agent_sleepers: Padded,
+        /// Answers, all ticks together; only grows.
+        done: Padded,
+        /// 1 while the plant blocks (or is about to) on `done`.
+        plant_sleeping: Padded,
+        /// Set to make agents exit.
+        quit: Padded,
+        /// Agents that have mapped the file and are waiting for ticks.
+        attached: Padded,
+        /// 1 in realtime mode: every answer wakes a sleeping plant.
+        realtime: Padded,
+        /// `answered[i]`: the `seq` agent `i` last answered.
+        answered: [Padded; MAX_AGENTS],
     }
-}
-
-/// The shared mapping. All-zero is the initial state.
-#[repr(C)]
-pub struct FloorShm {
-    /// Tick word: the plant bumps it once per tick; agents wait on it.
-    seq: Padded,
-    /// Agents that announced they are about to block on `seq`.
-    agent_sleepers: Padded,
-    /// Answers, all ticks together; only grows.
-    done: Padded,
-    /// 1 while the plant blocks (or is about to) on `done`.
-    plant_sleeping: Padded,
-    /// Set to make agents exit.
-    quit: Padded,
-    /// Agents that have mapped the file and are waiting for ticks.
-    attached: Padded,
-    /// 1 in realtime mode: every answer wakes a sleeping plant.
-    realtime: Padded,
-    /// `answered[i]`: the `seq` agent `i` last answered.
-    answered: [Padded; MAX_AGENTS],
 }
 
 /// The `floor` (poll, then block) or `floor-block` (block only) transport.
@@ -88,7 +82,7 @@ impl Transport for Floor {
             Duration::ZERO
         };
         let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
-            .map_err(|e| RunError::io(name, "pin the plant", e))?;
+            .map_err(|e| RunError::failed(name, e))?;
         let map = SharedMap::<FloorShm>::create(shm::unique_path("floor"))
             .map_err(|e| RunError::failed(name, e))?;
         let realtime = matches!(spec.mode, protocol::Mode::Realtime { .. });
@@ -205,7 +199,7 @@ impl Link for FloorLink {
         let poll_until = Instant::now() + self.poll;
         let mut complete_now = complete(self);
         while !complete_now && Instant::now() < poll_until {
-            yield_now();
+            std::thread::yield_now();
             complete_now = complete(self);
         }
         while !complete_now {
@@ -266,7 +260,7 @@ pub fn agent(args: &AgentArgs<'_>) -> anyhow::Result<()> {
         args.id,
         args.n
     );
-    anyhow::ensure!(shm::die_with_parent(args.parent), "the plant is gone");
+    platform::process::set_death_signal(args.parent, Signal::Kill).context("the plant is gone")?;
     let m = SharedMap::<FloorShm>::open(args.shm)?;
     let n = args.n as u32;
     let poll = Duration::from_micros(args.poll_us);
@@ -306,7 +300,7 @@ fn wait_for_change(
     if !poll.is_zero() {
         let until = Instant::now() + poll;
         loop {
-            yield_now();
+            std::thread::yield_now();
             let v = word.load(Ordering::Acquire);
             if v != seen {
                 return Ok(v);
@@ -329,8 +323,7 @@ fn wait_for_change(
         if v != seen {
             return Ok(v);
         }
-        // SAFETY: getppid has no preconditions.
-        if woke == Wake::TimedOut && unsafe { libc::getppid() } as u32 != parent {
+        if woke == Wake::TimedOut && std::os::unix::process::parent_id() != parent {
             anyhow::bail!("the plant is gone");
         }
     }

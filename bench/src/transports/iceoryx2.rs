@@ -25,6 +25,7 @@ use std::time::{Duration, Instant};
 
 use formation::{Mode as RunMode, Scenario};
 use hdrhistogram::Histogram;
+use platform::Signal;
 use wire::affinity::Role;
 
 use crate::children::Children;
@@ -92,8 +93,8 @@ pub fn clean_stale_namespaces() -> usize {
             // iceoryx2 files of a namespace start with `fm_<name>_`.
             let name = file.strip_prefix("fm_")?.split('_').next()?.to_string();
             let pid_hex = name.strip_prefix(NAMESPACE_PREFIX)?.split('n').next()?;
-            let pid = i32::from_str_radix(pid_hex, 16).ok()?;
-            (!crate::shm::process_exists(pid)).then_some(name)
+            let pid = u32::from_str_radix(pid_hex, 16).ok()?;
+            (!platform::process::exists(pid)).then_some(name)
         })
         .collect();
     names.sort();
@@ -216,7 +217,7 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let bus = wire::Bus::open(&ns, "bench", wire::Limits::for_n(spec.n))
         .and_then(|bus| Ok((bus.create_all()?, bus)))
         .map_err(|e| fail(e.into()))?;
-    let mut kids = Children::with_death_signal(libc::SIGTERM);
+    let mut kids = Children::with_death_signal(Signal::Term);
     // The bench places the processes itself (pinned at spawn, or not at all).
     kids.set_env(wire::affinity::ENV, "off");
     let started = (|| -> Result<(), RunError> {
@@ -411,9 +412,10 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     }
     let report = TempFile::new("report.json");
     let stdout = File::create(&report.0).map_err(|e| RunError::io(name, "create the report", e))?;
-    let cpu0 = rusage_children();
+    // CPU time of what this process reaped (and they reaped), to subtract.
+    let cpu0 = platform::process::children_cpu_time().unwrap_or_default();
     let started = Instant::now();
-    let mut kids = Children::with_death_signal(libc::SIGTERM);
+    let mut kids = Children::with_death_signal(Signal::Term);
     // The supervisor's children inherit it: pinned, they place themselves as the runtime
     // does by default (a build of the runtime that does not pin runs unpinned).
     kids.set_env(
@@ -443,15 +445,25 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         }
         if family.len() < spec.n + 2 {
             family = supervisor.clone();
-            family.extend(supervisor.iter().flat_map(|&p| children_of(p)));
-        } else if family.iter().all(|&p| alive(p)) {
+            family.extend(
+                supervisor
+                    .iter()
+                    .flat_map(|&p| platform::proc::children_of(p).unwrap_or_default())
+                    .map(|child| child.pid),
+            );
+        } else if family
+            .iter()
+            .all(|&p| platform::proc::stat(p).is_ok_and(|s| !s.is_zombie()))
+        {
             samples.push((Instant::now(), protocol::cpu_time(&family)));
         }
         std::thread::sleep(Duration::from_millis(50));
     };
     let reaped = kids.wait_all(Duration::from_secs(15));
     let wall = started.elapsed();
-    let cpu_whole_run = rusage_children().saturating_sub(cpu0);
+    let cpu_whole_run = platform::process::children_cpu_time()
+        .unwrap_or_default()
+        .saturating_sub(cpu0);
     // The supervisor cleans its namespace; this only catches what a crash left.
     ns.cleanup().ok();
     let Some(status) = status else {
@@ -523,46 +535,6 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
             deadline_misses: misses,
         }),
     })
-}
-
-/// Live children of `pid` (from `/proc/*/stat`).
-fn children_of(pid: u32) -> Vec<u32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return Vec::new();
-    };
-    dir.flatten()
-        .filter_map(|e| {
-            let child = e.file_name().to_str()?.parse::<u32>().ok()?;
-            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
-            // After the command name (in parentheses): state, then the parent's pid.
-            let ppid = stat.rsplit_once(')')?.1.split_whitespace().nth(1)?;
-            (ppid.parse::<u32>().ok()? == pid).then_some(child)
-        })
-        .collect()
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| {
-            s.rsplit_once(')')
-                .and_then(|(_, rest)| rest.split_whitespace().next())
-                .is_some_and(|state| state != "Z")
-        })
-        .unwrap_or(false)
-}
-
-/// CPU time (user + system) of the reaped children of this process, and theirs.
-fn rusage_children() -> Duration {
-    // SAFETY: getrusage writes into a zeroed rusage we own.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: as above; RUSAGE_CHILDREN is a valid `who`.
-    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } != 0 {
-        return Duration::ZERO;
-    }
-    let tv = |t: libc::timeval| {
-        Duration::from_secs(t.tv_sec.max(0) as u64) + Duration::from_micros(t.tv_usec.max(0) as u64)
-    };
-    tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
 #[cfg(test)]

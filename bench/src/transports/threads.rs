@@ -48,7 +48,7 @@ impl Transport for Threads {
 
     fn run(&self, spec: &Spec) -> Result<Run, RunError> {
         let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
-            .map_err(|e| RunError::io(NAME, "pin the plant", e))?;
+            .map_err(|e| RunError::failed(NAME, e))?;
         let (formation, initial) =
             protocol::workload(spec.n).map_err(|e| RunError::failed(NAME, e))?;
         let (answer_tx, answers) = channel::bounded::<Answer>(spec.n);

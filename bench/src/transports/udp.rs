@@ -9,13 +9,14 @@
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
+use anyhow::Context as _;
 use formation::Vector2;
+use platform::Signal;
 use wire::affinity::Role;
 
 use crate::children::Children;
 use crate::pin;
 use crate::protocol::{self, Command, Link, Run, RunError, Spec, Transport};
-use crate::shm;
 
 const NAME: &str = "udp";
 const COMMAND_LEN: usize = 32;
@@ -51,7 +52,8 @@ impl Transport for Udp {
             let what = what.to_string();
             move |e| RunError::io(NAME, what, e)
         };
-        let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant)).map_err(io("pin the plant"))?;
+        let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
+            .map_err(|e| RunError::failed(NAME, e))?;
         let socket = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).map_err(io("bind"))?;
         let port = socket.local_addr().map_err(io("local address"))?.port();
         socket
@@ -59,7 +61,8 @@ impl Transport for Udp {
             .map_err(io("read timeout"))?;
         // All n answers of a tick must fit the receive buffer (about 1 KiB of kernel memory
         // each, whatever their size); the default holds about 200.
-        receive_buffer(&socket, (spec.n * 2048).max(1 << 18)).map_err(io("receive buffer"))?;
+        platform::net::set_receive_buffer(&socket, (spec.n * 2048).max(1 << 18))
+            .map_err(|e| RunError::failed(NAME, e))?;
         let mut kids = Children::new();
         let parent = std::process::id().to_string();
         for i in 0..spec.n {
@@ -112,26 +115,6 @@ impl Transport for Udp {
             timeout: Some(Duration::from_millis(100)),
         };
         protocol::drive(NAME, Box::new(link), spec, true)
-    }
-}
-
-fn receive_buffer(socket: &UdpSocket, bytes: usize) -> std::io::Result<()> {
-    use std::os::fd::AsRawFd as _;
-    let value = libc::c_int::try_from(bytes).unwrap_or(libc::c_int::MAX);
-    // SAFETY: setsockopt on an open socket with a pointer to a c_int and its size.
-    let rc = unsafe {
-        libc::setsockopt(
-            socket.as_raw_fd(),
-            libc::SOL_SOCKET,
-            libc::SO_RCVBUF,
-            (&value as *const libc::c_int).cast(),
-            size_of::<libc::c_int>() as libc::socklen_t,
-        )
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
     }
 }
 
@@ -261,7 +244,7 @@ impl Link for UdpLink {
 /// the command of the agent's law, until a one-byte datagram or the plant's exit.
 pub fn agent(port: u16, id: usize, n: usize, parent: u32) -> anyhow::Result<()> {
     anyhow::ensure!(id < n, "agent id {id} out of range for n = {n}");
-    anyhow::ensure!(shm::die_with_parent(parent), "the plant is gone");
+    platform::process::set_death_signal(parent, Signal::Kill).context("the plant is gone")?;
     let (formation, _) = protocol::workload(n)?;
     let law = formation.agent_law(id);
     let neighbors = law.neighbors().to_vec();

@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use platform::Signal;
 pub use wire::Namespace;
 
 /// The directory holding the workspace's binaries for this test build.
@@ -157,12 +158,9 @@ impl Drop for KillOnPanic {
         if !self.armed {
             return;
         }
-        let pid = self.pid as libc::pid_t;
-        // SAFETY: kill and waitpid have no memory effects; the pid is this test's unreaped child.
-        unsafe {
-            libc::kill(pid, libc::SIGKILL);
-            libc::waitpid(pid, std::ptr::null_mut(), 0);
-        }
+        // The pid is this test's unreaped child: it cannot have been reused.
+        platform::signal::send(self.pid, Signal::Kill).ok();
+        platform::process::wait_for(self.pid).ok();
         // Its children get SIGTERM from the kernel; give them a moment, then clean.
         for _ in 0..200 {
             if self.namespace.cleanup().is_ok() {
@@ -174,47 +172,14 @@ impl Drop for KillOnPanic {
 }
 
 /// One entry of `/proc/PID/stat`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Proc {
-    pub pid: u32,
-    pub ppid: u32,
-    pub comm: String,
-    pub state: char,
-}
-
-fn read_stat(path: &Path) -> Option<Proc> {
-    let text = std::fs::read_to_string(path).ok()?;
-    // pid (comm) state ppid ...; comm may contain spaces and parentheses.
-    let open = text.find('(')?;
-    let close = text.rfind(')')?;
-    let pid = text[..open].trim().parse().ok()?;
-    let comm = text[open + 1..close].to_string();
-    let mut rest = text[close + 1..].split_whitespace();
-    let state = rest.next()?.chars().next()?;
-    let ppid = rest.next()?.parse().ok()?;
-    Some(Proc {
-        pid,
-        ppid,
-        comm,
-        state,
-    })
-}
+pub use platform::proc::Stat as Proc;
 
 /// The live (non-zombie) children of `pid`.
 pub fn children_of(pid: u32) -> Vec<Proc> {
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return Vec::new();
-    };
-    entries
-        .flatten()
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .bytes()
-                .all(|b| b.is_ascii_digit())
-        })
-        .filter_map(|e| read_stat(&e.path().join("stat")))
-        .filter(|p| p.ppid == pid && p.state != 'Z')
+    platform::proc::children_of(pid)
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|p| !p.is_zombie())
         .collect()
 }
 
@@ -229,13 +194,13 @@ pub fn catches_stop_signals(pid: u32) -> bool {
         .find_map(|l| l.strip_prefix("SigCgt:"))
         .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
         .unwrap_or(0);
-    let bit = |sig: i32| 1u64 << (sig - 1);
-    mask & bit(libc::SIGINT) != 0 && mask & bit(libc::SIGTERM) != 0
+    let bit = |sig: Signal| 1u64 << (sig.number() - 1);
+    mask & bit(Signal::Int) != 0 && mask & bit(Signal::Term) != 0
 }
 
 /// True while process `pid` exists and is not a zombie.
 pub fn alive(pid: u32) -> bool {
-    read_stat(&PathBuf::from(format!("/proc/{pid}/stat"))).is_some_and(|p| p.state != 'Z')
+    platform::proc::stat(pid).is_ok_and(|p| !p.is_zombie())
 }
 
 /// A scratch directory removed on drop.

@@ -321,11 +321,8 @@ fn wait_for_children(supervisor: u32, n: usize) -> Vec<u32> {
 }
 
 fn sigint_and_wait(child: std::process::Child) -> Output {
-    // SAFETY: kill has no memory effects; the pid is this test's unreaped child.
-    assert_eq!(
-        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) },
-        0
-    );
+    // The pid is this test's unreaped child: it cannot have been reused.
+    platform::signal::send(child.id(), platform::Signal::Int).unwrap();
     child.wait_with_output().unwrap()
 }
 

@@ -163,11 +163,8 @@ fn ctrl_c_stops_the_run_and_still_reports() {
         }
     }
     std::thread::sleep(Duration::from_millis(100));
-    // SAFETY: kill has no memory effects; the pid is our unreaped child.
-    assert_eq!(
-        unsafe { libc::kill(supervisor_pid as libc::pid_t, libc::SIGINT) },
-        0
-    );
+    // The pid is our unreaped child: it cannot have been reused.
+    platform::signal::send(supervisor_pid, platform::Signal::Int).unwrap();
     let output = child.wait_with_output().unwrap();
     guard.disarm();
     let done = parse_report(output);

@@ -172,7 +172,7 @@ pub struct StateBoardReader {
 
 impl StateBoardReader {
     /// Tries this often to read a tick's positions while the plant overwrites them.
-    const ATTEMPTS: usize = 64;
+    pub const ATTEMPTS: usize = 64;
 
     /// The newest header (all zero, `n == 0`, before the plant's first state).
     pub fn header(&self) -> StateHeader {

@@ -143,7 +143,7 @@ impl Supervisor<'_> {
         let Some(pid) = slot.pid else {
             return false;
         };
-        if slot.kill.is_some() || !self.children.signal_pid(pid, libc::SIGKILL) {
+        if slot.kill.is_some() || !self.children.signal_pid(pid, platform::Signal::Kill) {
             return false;
         }
         slot.kill = Some(Fault {
@@ -164,7 +164,7 @@ impl Supervisor<'_> {
         if let Some(slot) = self.agents.get_mut(i)
             && let Some(pid) = slot.pid
             && slot.kill.is_none()
-            && self.children.signal_pid(pid, libc::SIGSTOP)
+            && self.children.signal_pid(pid, platform::Signal::Stop)
         {
             slot.stopped = true;
             self.faults.hung_injected += 1;

@@ -381,7 +381,7 @@ impl Supervisor<'_> {
             self.ending = true;
             self.roster_dirty = true;
             match self.plant.pid {
-                Some(_) => self.children.signal(Role::Plant, libc::SIGTERM),
+                Some(_) => self.children.signal(Role::Plant, platform::Signal::Term),
                 // No plant to stop (it was between restarts): the run ends here.
                 None => self.done = true,
             }
@@ -390,7 +390,7 @@ impl Supervisor<'_> {
             .stop_sent
             .is_some_and(|t| t.elapsed() > PLANT_STOP_GRACE)
         {
-            self.children.signal(Role::Plant, libc::SIGKILL);
+            self.children.signal(Role::Plant, platform::Signal::Kill);
         }
     }
 

@@ -61,7 +61,7 @@ impl Supervisor<'_> {
     pub(super) fn kill_plant(&mut self) {
         if let Some(pid) = self.plant.pid
             && self.plant.kill.is_none()
-            && self.children.signal_pid(pid, libc::SIGKILL)
+            && self.children.signal_pid(pid, platform::Signal::Kill)
         {
             self.plant.kill = Some(Fault {
                 cause: "plant-killed",

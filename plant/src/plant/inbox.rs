@@ -1,0 +1,155 @@
+//! What the plant reads: the supervisor's roster and each agent's command board, read when
+//! the agent rings the command doorbell.
+
+use std::time::Instant;
+
+use wire::boards::{COMMANDS, CommandReader};
+use wire::services::{ROSTER, RosterSubscriber};
+use wire::{Bus, Command, OpenError, ReceiveError, Waiter};
+
+use super::swarm::Swarm;
+
+/// The command board of an agent's current incarnation (see [`wire::services`]).
+struct Board {
+    reader: CommandReader,
+    incarnation: u32,
+    /// `(token, seq)` of the last message read from it.
+    read: (u64, u64),
+}
+
+impl Board {
+    fn open(bus: &Bus, i: usize, incarnation: u32) -> Result<CommandReader, OpenError> {
+        bus.command_reader(&bus.command_board(i, incarnation)?)
+    }
+
+    /// The message on the board, if it was not read before.
+    fn take_new(&mut self) -> Option<Command> {
+        let cmd = self.reader.read();
+        if cmd.seq == 0 || (cmd.token, cmd.seq) == self.read {
+            return None;
+        }
+        self.read = (cmd.token, cmd.seq);
+        Some(cmd)
+    }
+
+    /// Sets the read mark of a board just opened: a restarted plant (epoch > 0) takes what is
+    /// on it as read, since it was written to its predecessor (an agent that started since
+    /// says hello again); a first plant takes it (the hellos of agents that started before it).
+    fn mark_unread(&mut self, epoch: u32) {
+        self.read = if epoch == 0 {
+            (0, 0)
+        } else {
+            let cmd = self.reader.read();
+            (cmd.token, cmd.seq)
+        };
+    }
+}
+
+pub(super) struct Inbox {
+    /// Agent `i`'s board is `boards[i]`.
+    boards: Vec<Board>,
+    /// The roster the boards' incarnations are from.
+    boards_roster: Option<u64>,
+    /// The epoch of this plant, which says how it reads a board it opens.
+    epoch: u32,
+    /// `None`: no roster is obeyed.
+    roster: Option<RosterSubscriber>,
+}
+
+impl Inbox {
+    /// The boards of every agent's first incarnation, for a plant of `epoch`; no roster yet.
+    pub fn open(bus: &Bus, n: usize, epoch: u32) -> Result<Self, OpenError> {
+        let boards = (0..n)
+            .map(|i| {
+                Ok(Board {
+                    reader: Board::open(bus, i, 0)?,
+                    incarnation: 0,
+                    read: (0, 0),
+                })
+            })
+            .collect::<Result<_, OpenError>>()?;
+        Ok(Self {
+            boards,
+            boards_roster: None,
+            epoch,
+            roster: None,
+        })
+    }
+
+    /// Obeys the supervisor's roster, as `subscriber` receives it.
+    pub fn obey(&mut self, subscriber: RosterSubscriber) {
+        self.roster = Some(subscriber);
+    }
+
+    pub fn obeys_roster(&self) -> bool {
+        self.roster.is_some()
+    }
+
+    /// Sets every board's read mark, as [`Board::mark_unread`] says.
+    pub fn mark_boards(&mut self) {
+        for board in &mut self.boards {
+            board.mark_unread(self.epoch);
+        }
+    }
+
+    /// Takes every queued roster.
+    pub fn drain_roster(&self, swarm: &mut Swarm) -> Result<(), ReceiveError> {
+        let Some(roster) = &self.roster else {
+            return Ok(());
+        };
+        while let Some(sample) = roster.receive().map_err(|e| ReceiveError::new(ROSTER, e))? {
+            swarm.apply_roster(sample.user_header(), sample.payload());
+        }
+        Ok(())
+    }
+
+    /// Drains the roster, then reads the board of every agent that has not answered tick `k`
+    /// and takes each new message; true once every expected agent has answered.
+    pub fn drain(
+        &mut self,
+        bus: &Bus,
+        waiter: &Waiter,
+        swarm: &mut Swarm,
+        k: u64,
+    ) -> Result<bool, ReceiveError> {
+        self.drain_roster(swarm)?;
+        if self.boards_roster != swarm.roster.version {
+            self.follow_roster(bus, swarm)?;
+        }
+        let now = Instant::now();
+        let boards = &mut self.boards;
+        // The boards of the agents that rang since the last check; a ring that names nobody
+        // (a roster, or none at all: a deadline, the end of the poll) reads every board that
+        // has not answered.
+        let named = waiter.take_ringers(swarm.n(), |i| {
+            if let Some(cmd) = boards[i].take_new() {
+                swarm.handle(&cmd, i, k, now);
+            }
+        });
+        if named == 0 {
+            for (i, board) in boards.iter_mut().enumerate() {
+                if !swarm.slots.get(i).tick.answered
+                    && let Some(cmd) = board.take_new()
+                {
+                    swarm.handle(&cmd, i, k, now);
+                }
+            }
+        }
+        Ok(swarm.all_answered())
+    }
+
+    /// A roster names each agent's incarnation, and so the board to read.
+    fn follow_roster(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {
+        for (i, (board, slot)) in self.boards.iter_mut().zip(swarm.slots.iter()).enumerate() {
+            let incarnation = slot.roster.incarnation;
+            if board.incarnation != incarnation {
+                board.reader =
+                    Board::open(bus, i, incarnation).map_err(|e| ReceiveError::new(COMMANDS, e))?;
+                board.incarnation = incarnation;
+                board.mark_unread(self.epoch);
+            }
+        }
+        self.boards_roster = swarm.roster.version;
+        Ok(())
+    }
+}

@@ -1,0 +1,89 @@
+//! Realtime: ticks on a fixed schedule; each agent's newest command is used while it is fresh.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use wire::{Wait, Waiter};
+
+use super::Plant;
+
+/// Publish instants of this many recent ticks are kept to age commands.
+const PUBLISH_RING: usize = 4096;
+
+/// The plant sleeps until this long before a tick, then yields until it is due. It must wake
+/// before the agents do ([`wire::WaitPolicy::PACED_LEAD`] before the tick): a plant woken among
+/// dozens of polling agents waited up to 3 ms for the core.
+const SCHEDULE_SPIN: Duration = Duration::from_micros(300);
+
+/// When each of the last [`PUBLISH_RING`] ticks was published.
+struct Published {
+    at: Vec<(u64, Instant)>,
+}
+
+impl Published {
+    fn new(start: Instant) -> Self {
+        Self {
+            at: vec![(u64::MAX, start); PUBLISH_RING],
+        }
+    }
+
+    fn stamp(&mut self, k: u64, published: Instant) {
+        self.at[(k as usize) % PUBLISH_RING] = (k, published);
+    }
+
+    /// Whether a command answering tick `tick` is at most `max_age` old at `now` (counted from
+    /// the tick's publication; a tick too old to be remembered is not fresh).
+    fn fresh(&self, tick: u64, now: Instant, max_age: Duration) -> bool {
+        let (at_tick, at) = self.at[(tick as usize) % PUBLISH_RING];
+        at_tick == tick && now.duration_since(at) <= max_age
+    }
+}
+
+impl Plant {
+    /// Ticks on a fixed schedule `start + k * period`; each agent's newest command is used
+    /// unless it is older than `max_command_age` (then its `u` is 0).
+    /// Returns the number of ticks done.
+    pub(super) fn run_realtime(&mut self) -> Result<u64> {
+        let start = Instant::now();
+        let first = self.start_tick;
+        let mut published_at = Published::new(start);
+        if first < self.steps {
+            self.outbox.observe(&self.swarm, first, 0)?;
+        }
+        for k in first..self.steps {
+            let scheduled = start + self.period.mul_f64((k - first) as f64);
+            let next = start + self.period.mul_f64((k - first + 1) as f64);
+            let published = self.begin_tick(k, 0)?;
+            if !self.pause_if_asked(k)? {
+                return Ok(k);
+            }
+            let late = published.saturating_duration_since(scheduled);
+            published_at.stamp(k, published);
+            match self.collect(k, next)? {
+                Wait::Stopped => return Ok(k),
+                Wait::Ready(()) => {
+                    if Waiter::sleep_until(next, SCHEDULE_SPIN) == Wait::Stopped {
+                        return Ok(k);
+                    }
+                }
+                Wait::TimedOut => {}
+            }
+            // The tick is due: the last commands, then the step with each agent's newest one.
+            let swarm = &mut self.swarm;
+            self.inbox.drain(&self.bus, &self.waiter, swarm, k)?;
+            let cycle = swarm.cycle_ns();
+            if !swarm.all_answered() {
+                swarm.totals.deadline_misses += 1;
+            }
+            let now = Instant::now();
+            let max_age = self.max_command_age;
+            let stale = swarm.choose(|slot| {
+                let (tick, u) = slot.latest?;
+                published_at.fresh(tick, now, max_age).then_some(u)
+            });
+            swarm.totals.stale += stale as u64;
+            self.end_tick(k, published, cycle, late.as_nanos() as u64)?;
+        }
+        Ok(self.steps)
+    }
+}

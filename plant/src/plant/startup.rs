@@ -1,0 +1,80 @@
+//! Before the first tick: the supervisor's first roster and the agents' hellos. A restarted
+//! plant skips the hellos: its agents are running and answer its first state, at the tick
+//! where its predecessor stopped.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use wire::{TelemetryHeader, Wait};
+
+use super::Plant;
+use super::publish::TickTimes;
+
+/// While it waits for its agents before the first tick, the plant says so this often.
+const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);
+
+impl Plant {
+    /// Makes ready for the first tick; false on a stop. `resumed`: this plant takes over a
+    /// run (a higher epoch, or a start tick past 0).
+    pub(super) fn start(&mut self, resumed: bool) -> Result<bool> {
+        self.inbox.mark_boards();
+        Ok(self.await_roster()? && (resumed || self.await_agents()?))
+    }
+
+    /// With a roster: waits for the supervisor's first roster; false on a stop.
+    fn await_roster(&mut self) -> Result<bool> {
+        if !self.inbox.obeys_roster() {
+            return Ok(true);
+        }
+        let deadline = Instant::now() + self.startup_timeout;
+        let (inbox, swarm) = (&self.inbox, &mut self.swarm);
+        let outcome = self.waiter.wait(Some(deadline), || {
+            inbox.drain_roster(swarm)?;
+            Ok(swarm.roster.version.map(|_| ()))
+        })?;
+        match outcome {
+            Wait::Ready(()) => Ok(true),
+            Wait::Stopped => Ok(false),
+            Wait::TimedOut => anyhow::bail!(
+                "no roster from the supervisor within {} ms",
+                self.startup_timeout.as_millis()
+            ),
+        }
+    }
+
+    /// Waits until every agent has said hello (or the startup deadline); false on a stop.
+    /// Meanwhile a startup record goes out every few milliseconds, so that the supervisor
+    /// sees who is connected.
+    fn await_agents(&mut self) -> Result<bool> {
+        let start = Instant::now();
+        let deadline = start + self.startup_timeout;
+        let k = self.start_tick;
+        loop {
+            let (inbox, swarm, waiter, bus) =
+                (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);
+            let slice = (Instant::now() + STARTUP_HEARTBEAT).min(deadline);
+            let outcome = waiter.wait(Some(slice), || {
+                inbox.drain(bus, waiter, swarm, k)?;
+                Ok(swarm.all_connected().then_some(()))
+            })?;
+            match outcome {
+                Wait::Ready(()) => return Ok(true),
+                Wait::Stopped => return Ok(false),
+                Wait::TimedOut if Instant::now() < deadline => {
+                    let times = TickTimes::unmeasured(start);
+                    self.outbox
+                        .telemetry(swarm, k, times, TelemetryHeader::STARTUP)?;
+                }
+                Wait::TimedOut => {
+                    eprintln!(
+                        "plant: only {} of {} agents connected within {} ms; starting without the others",
+                        swarm.slots.connected(),
+                        swarm.n(),
+                        self.startup_timeout.as_millis()
+                    );
+                    return Ok(true);
+                }
+            }
+        }
+    }
+}

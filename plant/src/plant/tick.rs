@@ -1,0 +1,92 @@
+//! The parts of a tick that both loops share: its start, the supervisor's pause, the wait for
+//! the agents' commands, its end, and the final state.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use wire::{RecordHeader, StateHeader, TelemetryHeader, Wait};
+
+use super::Plant;
+use super::publish::TickTimes;
+
+impl Plant {
+    /// Tick `k` begins: nobody has answered it yet, and its state goes out to the agents.
+    /// Returns the publish instant.
+    pub(super) fn begin_tick(&mut self, k: u64, flags: u32) -> Result<Instant> {
+        self.swarm.begin_tick();
+        let published = self.outbox.state(&self.swarm, k, flags)?;
+        self.swarm.published_at = published;
+        Ok(published)
+    }
+
+    /// Lockstep, if the roster asks: after publishing the state of tick `k`, waits until the
+    /// roster no longer pauses at `k` (the supervisor injects the faults of tick `k`
+    /// meanwhile). False on a stop.
+    pub(super) fn pause_if_asked(&mut self, k: u64) -> Result<bool> {
+        if self.swarm.roster.pause_at != k {
+            return Ok(true);
+        }
+        let (inbox, swarm) = (&self.inbox, &mut self.swarm);
+        let outcome = self.waiter.wait(None, || {
+            inbox.drain_roster(swarm)?;
+            Ok((swarm.roster.pause_at != k).then_some(()))
+        })?;
+        Ok(outcome != Wait::Stopped)
+    }
+
+    /// Takes the agents' commands for tick `k` until every expected agent has answered,
+    /// `deadline` passes or a stop is asked.
+    pub(super) fn collect(&mut self, k: u64, deadline: Instant) -> Result<Wait<()>> {
+        let (inbox, swarm, waiter, bus) =
+            (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);
+        let outcome = waiter.wait_new(Some(deadline), || {
+            Ok(inbox.drain(bus, waiter, swarm, k)?.then_some(()))
+        })?;
+        Ok(outcome)
+    }
+
+    /// The end of tick `k`, its commands chosen: the trajectory record (if one is due), the
+    /// step, the telemetry record and the cycle-log line.
+    pub(super) fn end_tick(
+        &mut self,
+        k: u64,
+        published: Instant,
+        cycle_ns: u64,
+        late_ns: u64,
+    ) -> Result<()> {
+        let period_ns = self.last_published.map_or(TelemetryHeader::NONE, |prev| {
+            published.duration_since(prev).as_nanos() as u64
+        });
+        self.last_published = Some(published);
+        if self.outbox.record_due(k) {
+            self.outbox.record(&self.swarm, k, cycle_ns, period_ns, 0)?;
+        }
+        self.swarm.integrate();
+        if k + 1 < self.steps {
+            self.outbox.observe(&self.swarm, k + 1, 0)?;
+        }
+        let times = TickTimes {
+            published,
+            cycle_ns,
+            period_ns,
+            late_ns,
+        };
+        self.outbox.telemetry(&self.swarm, k, times, 0)?;
+        self.outbox.log_cycle(cycle_ns)
+    }
+
+    /// The last state (agents exit on it), the last trajectory and telemetry records.
+    pub(super) fn publish_final(&mut self, ticks: u64, stopped: bool) -> Result<()> {
+        let flags = StateHeader::FINAL | if stopped { StateHeader::STOPPED } else { 0 };
+        if self.outbox.record_every.is_some() {
+            let none = TelemetryHeader::NONE;
+            self.outbox
+                .record(&self.swarm, ticks, none, none, RecordHeader::FINAL)?;
+        }
+        let published = self.begin_tick(ticks, flags)?;
+        self.outbox.observe(&self.swarm, ticks, flags)?;
+        let times = TickTimes::unmeasured(published);
+        self.outbox
+            .telemetry(&self.swarm, ticks, times, TelemetryHeader::FINAL)
+    }
+}

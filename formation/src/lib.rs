@@ -3,7 +3,7 @@
 //! The mathematics of the runtime, with no IPC: the reference polygon and C_nv
 //! ([`geometry`], [`group`]), the interaction tree ([`tree`]), the control laws as per-agent
 //! local rules ([`law`]), the theory of each law ([`analysis`]), symmetry residuals
-//! ([`metrics`]), the maneuver reference ([`reference`]) and the scenario file ([`scenario`]).
+//! ([`metrics`]), the maneuver reference ([`mod@reference`]) and the scenario file ([`scenario`]).
 //!
 //! Labels are 0-based in code and 1-based in scenarios and reports.
 

@@ -181,7 +181,7 @@ impl StateBoardReader {
 
     /// The newest state: its header, and into `out` the positions of the agents this reader
     /// was made for, all of that tick. `None` before the first state, or if the plant
-    /// overwrote the positions [`Self::ATTEMPTS`] times while they were read.
+    /// overwrote the positions on each of its 64 attempts to read them.
     pub fn read(&self, out: &mut [[f64; 2]]) -> Option<StateHeader> {
         for _ in 0..Self::ATTEMPTS {
             let header = self.header();

@@ -42,7 +42,7 @@ impl StateHeader {
     }
 }
 
-/// One agent's position on a state board (see [`crate::services::state_board_name`]), stamped
+/// One agent's position on a state board (see [`crate::boards::state_board_name`]), stamped
 /// with the tick and epoch it belongs to, so that a reader can tell a tick's positions from
 /// the next one's that the plant is writing.
 #[repr(C)]
@@ -56,7 +56,7 @@ pub struct StatePoint {
     pub p: [f64; 2],
 }
 
-/// The current plant epoch, on the epoch board (see [`crate::services::PLANT_EPOCH`]).
+/// The current plant epoch, on the epoch board (see [`crate::boards::PLANT_EPOCH`]).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("formation.PlantEpoch")]
@@ -75,7 +75,7 @@ pub enum CommandKind {
 }
 
 /// An agent's message to the plant, written to the agent's command board (see
-/// [`crate::services::command_board_name`]): the board holds the newest message only, and
+/// [`crate::boards::command_board_name`]): the board holds the newest message only, and
 /// `seq` tells a new message from one already read.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]

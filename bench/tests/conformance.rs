@@ -73,15 +73,25 @@ fn children() -> Vec<u32> {
     out
 }
 
+/// Every run this suite asks for is one the transport can do: a transport that cannot run
+/// (the runtime's `plant`, `agent` or `supervisor` binary missing, e.g. after `cargo test -p
+/// bench` alone) fails the suite instead of passing it untested.
+#[track_caller]
+fn assert_available(t: &dyn Transport, s: &Spec) {
+    if let Some(reason) = t.unavailable(s) {
+        panic!(
+            "the {} transport cannot run n = {} ({:?}): {reason}; build the runtime first \
+             (cargo build --release --workspace)",
+            t.name(),
+            s.n,
+            s.mode
+        );
+    }
+}
+
 fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
     let s = spec(n, 60, 15, Mode::Lockstep);
-    if let Some(reason) = t.unavailable(&s) {
-        // Only the runtime's binaries can be missing (`cargo test -p bench` does not build
-        // them; `cargo build --release -p plant -p agent` does).
-        assert_eq!(t.name(), "iceoryx2", "{reason}");
-        eprintln!("skipped: {reason}");
-        return;
-    }
+    assert_available(t, &s);
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run.ticks, 60);
     assert_eq!(run.cycle.len(), 60, "one cycle time per recorded tick");
@@ -119,11 +129,7 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
 
 fn realtime_runs(t: &dyn Transport, n: usize) {
     let s = spec(n, 40, 5, Mode::Realtime { rate_hz: 500.0 });
-    if let Some(reason) = t.unavailable(&s) {
-        assert_eq!(t.name(), "iceoryx2", "{reason}");
-        eprintln!("skipped: {reason}");
-        return;
-    }
+    assert_available(t, &s);
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     let rt = run.realtime.expect("realtime figures");
     match &rt.period_jitter {
@@ -205,11 +211,7 @@ fn pinned_runs_and_a_second_build_of_the_runtime() {
         // `--pin` (with one CPU there is nothing to spread) and `--before-dir` (the same build).
         s.pin = (cpus.len() > 1).then(|| cpus.clone());
         s.before_dir = Some(s.runtime_dir.clone());
-        if let Some(reason) = t.unavailable(&s) {
-            assert!(name.starts_with("iceoryx2"), "{reason}");
-            eprintln!("skipped: {reason}");
-            continue;
-        }
+        assert_available(t.as_ref(), &s);
         let run = t.run(&s).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(run.ticks, 30, "{name}");
         assert_eq!(run.answers, 5 * s.total_ticks(), "{name}");

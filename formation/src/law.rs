@@ -191,6 +191,19 @@ impl Formation {
 
     /// Forward Euler `p += dt * u(t_k, p)` for `steps` steps from `p0`, with `t_k = k dt`.
     pub fn euler(&self, p0: &[Vector2<f64>], dt: f64, steps: u64) -> Vec<Vector2<f64>> {
+        self.euler_with(p0, dt, steps, |_, _| false)
+    }
+
+    /// [`Formation::euler`] with agents held still: agent `i` (0-based) has `u_i = 0` in step
+    /// `k` whenever `held(k, i)`. This is what a runtime computes when an agent's command is
+    /// missing; the held agent's step still adds `dt * 0`, as such a runtime's step does.
+    pub fn euler_with(
+        &self,
+        p0: &[Vector2<f64>],
+        dt: f64,
+        steps: u64,
+        mut held: impl FnMut(u64, usize) -> bool,
+    ) -> Vec<Vector2<f64>> {
         let laws = self.agent_laws();
         let mut p = p0.to_vec();
         let mut u = vec![Vector2::zeros(); p.len()];
@@ -198,6 +211,10 @@ impl Formation {
         for k in 0..steps {
             let t = k as f64 * dt;
             for (law, u_i) in laws.iter().zip(u.iter_mut()) {
+                if held(k, law.id()) {
+                    *u_i = Vector2::zeros();
+                    continue;
+                }
                 for (slot, &j) in nbr.iter_mut().zip(law.neighbors()) {
                     *slot = p[j];
                 }

@@ -212,6 +212,41 @@ fn forward_euler_converges_to_the_closed_form() {
 }
 
 #[test]
+fn euler_with_holds_is_euler_with_zero_commands_on_the_held_steps() {
+    let f = build(6, Law::Augmented, 2, (6, 1), Orientation::Ccw);
+    let p0 = random_positions(6, 11, 3.0);
+    let dt = 0.05;
+    let bits = |p: &[Vector2<f64>]| -> Vec<[u64; 2]> {
+        p.iter().map(|v| [v.x.to_bits(), v.y.to_bits()]).collect()
+    };
+    // Nobody held: the plain scheme, bit for bit.
+    assert_eq!(
+        bits(&f.euler_with(&p0, dt, 300, |_, _| false)),
+        bits(&f.euler(&p0, dt, 300))
+    );
+    // Agent 4 held from step 100 on: it stops where the plain scheme had it at step 100, and
+    // the others go on without it (they end elsewhere than in the plain run).
+    let at_100 = f.euler(&p0, dt, 100);
+    let held = f.euler_with(&p0, dt, 300, |k, i| i == 3 && k >= 100);
+    let plain = f.euler(&p0, dt, 300);
+    assert_eq!(held[3], at_100[3]);
+    assert_ne!(held[3], plain[3]);
+    for i in [0, 1, 2, 4, 5] {
+        assert_ne!(held[i], plain[i], "agent {} feels the held one", i + 1);
+    }
+    // Everyone held on every step: nobody moves.
+    assert_eq!(f.euler_with(&p0, dt, 50, |_, _| true), p0);
+    // The question is asked once per step and agent, in step order.
+    let mut asked = Vec::new();
+    f.euler_with(&p0, dt, 3, |k, i| {
+        asked.push((k, i));
+        false
+    });
+    let expected: Vec<(u64, usize)> = (0..3).flat_map(|k| (0..6).map(move |i| (k, i))).collect();
+    assert_eq!(asked, expected);
+}
+
+#[test]
 fn odd_n_reflections_fix_a_vertex_and_still_reach_cnv() {
     for n in [3, 5, 7, 9, 11] {
         let f = build(n, Law::Augmented, 0, (n, 1), Orientation::Ccw);

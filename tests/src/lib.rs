@@ -8,10 +8,33 @@
 //!
 //! Every run gets its own namespace ([`wire::Namespace::unique`]), so tests run in parallel.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::time::{Duration, Instant};
 
+use formation::{Scenario, Setup, Vector2};
 pub use wire::Namespace;
+
+/// How long a test waits for something that must happen (a process to appear or die, a tick
+/// to come): only a hang reaches it, however slow or loaded the machine.
+pub const HANG_GUARD: Duration = Duration::from_secs(120);
+
+/// Polls `probe` every few milliseconds until it yields a value; panics naming `what` if it
+/// has not after [`HANG_GUARD`].
+pub fn wait_for<T>(what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + HANG_GUARD;
+    loop {
+        if let Some(v) = probe() {
+            return v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "waited {HANG_GUARD:?} in vain: {what}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
 
 /// The directory holding the workspace's binaries for this test build.
 pub fn bin_dir() -> PathBuf {
@@ -33,26 +56,34 @@ pub fn supervisor() -> Command {
     Command::new(bin_dir().join("supervisor"))
 }
 
-/// `supervisor run --json --namespace NS` plus `args`: generous timeouts so that a slow machine
-/// never degrades a lockstep tick.
-pub fn run_command(namespace: &Namespace, args: &[&str]) -> Command {
-    let mut c = supervisor();
-    c.args([
-        "run",
-        "--json",
-        "--live",
-        "never",
-        "--namespace",
-        namespace.name(),
-    ])
-    .args([
-        "--agent-timeout-ms",
-        "60000",
-        "--startup-timeout-ms",
-        "60000",
-    ])
-    .args(args);
+/// Timeouts no loaded machine reaches: no healthy agent is ever held or replaced.
+pub const PATIENT: [&str; 4] = [
+    "--agent-timeout-ms",
+    "60000",
+    "--startup-timeout-ms",
+    "60000",
+];
+
+/// `EXE run --json --live never [--namespace NS]` with exactly `args`: for runs that set their
+/// own timeouts, let the supervisor pick its namespace, or run another copy of the supervisor.
+pub fn run_command_at(exe: &Path, namespace: Option<&Namespace>, args: &[&str]) -> Command {
+    let mut c = Command::new(exe);
+    c.args(["run", "--json", "--live", "never"]);
+    if let Some(ns) = namespace {
+        c.args(["--namespace", ns.name()]);
+    }
+    c.args(args);
     c
+}
+
+/// `supervisor run --json --namespace NS` with [`PATIENT`] timeouts (a slow machine never
+/// degrades a lockstep tick) plus `args`.
+pub fn run_command(namespace: &Namespace, args: &[&str]) -> Command {
+    run_command_at(
+        &bin_dir().join("supervisor"),
+        Some(namespace),
+        &[&PATIENT[..], args].concat(),
+    )
 }
 
 /// The report of a finished run.
@@ -163,7 +194,7 @@ impl Drop for KillOnPanic {
             libc::kill(pid, libc::SIGKILL);
             libc::waitpid(pid, std::ptr::null_mut(), 0);
         }
-        // Its children get SIGTERM from the kernel; give them a moment, then clean.
+        // Its children get SIGKILL from the kernel; give them a moment, then clean.
         for _ in 0..200 {
             if self.namespace.cleanup().is_ok() {
                 return;
@@ -180,6 +211,42 @@ pub struct Proc {
     pub ppid: u32,
     pub comm: String,
     pub state: char,
+    /// When the process started (clock ticks since boot): with the pid, it names one process
+    /// even after the pid is reused.
+    pub start: u64,
+}
+
+impl Proc {
+    /// True once this process is gone from the process table: it exited and was reaped (a
+    /// zombie is still there). A later process with the same pid is another one.
+    pub fn is_gone(&self) -> bool {
+        self.now().is_none()
+    }
+
+    /// True once this process has exited, reaped or not (a zombie).
+    pub fn is_dead(&self) -> bool {
+        self.now().is_none_or(|now| now.state == 'Z')
+    }
+
+    /// This process as it is now, if it is still in the process table.
+    fn now(&self) -> Option<Proc> {
+        read_stat(&PathBuf::from(format!("/proc/{}/stat", self.pid)))
+            .filter(|now| now.start == self.start)
+    }
+
+    /// What the process is in a run: `plant` or `agent`, from its command line (its
+    /// executable's name, or its first argument when a multi-call executable runs the role).
+    pub fn role(&self) -> Option<&'static str> {
+        let args = cmdline(self.pid);
+        let program = args
+            .first()
+            .and_then(|a| Path::new(a).file_name())
+            .and_then(|f| f.to_str());
+        [program, args.get(1).map(String::as_str)]
+            .into_iter()
+            .flatten()
+            .find_map(|a| ["plant", "agent"].into_iter().find(|role| *role == a))
+    }
 }
 
 fn read_stat(path: &Path) -> Option<Proc> {
@@ -189,19 +256,34 @@ fn read_stat(path: &Path) -> Option<Proc> {
     let close = text.rfind(')')?;
     let pid = text[..open].trim().parse().ok()?;
     let comm = text[open + 1..close].to_string();
-    let mut rest = text[close + 1..].split_whitespace();
-    let state = rest.next()?.chars().next()?;
-    let ppid = rest.next()?.parse().ok()?;
+    let fields: Vec<&str> = text[close + 1..].split_whitespace().collect();
+    // After the comm: state (field 3 of proc(5)), ppid (4), ..., starttime (22).
+    let state = fields.first()?.chars().next()?;
+    let ppid = fields.get(1)?.parse().ok()?;
+    let start = fields.get(19)?.parse().ok()?;
     Some(Proc {
         pid,
         ppid,
         comm,
         state,
+        start,
     })
 }
 
-/// The live (non-zombie) children of `pid`.
-pub fn children_of(pid: u32) -> Vec<Proc> {
+/// The arguments of process `pid` (empty for a zombie or a process that is gone).
+fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|raw| {
+            raw.split(|&b| b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Every process in `/proc`.
+fn processes() -> Vec<Proc> {
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return Vec::new();
     };
@@ -214,8 +296,97 @@ pub fn children_of(pid: u32) -> Vec<Proc> {
                 .all(|b| b.is_ascii_digit())
         })
         .filter_map(|e| read_stat(&e.path().join("stat")))
+        .collect()
+}
+
+/// The live (non-zombie) children of `pid`.
+pub fn children_of(pid: u32) -> Vec<Proc> {
+    processes()
+        .into_iter()
         .filter(|p| p.ppid == pid && p.state != 'Z')
         .collect()
+}
+
+/// The live processes of a run: those whose command line names `namespace`
+/// (`--namespace NAME`), whoever started them and whatever their pid.
+pub fn processes_in(namespace: &Namespace) -> Vec<Proc> {
+    processes()
+        .into_iter()
+        .filter(|p| p.state != 'Z')
+        .filter(|p| {
+            cmdline(p.pid)
+                .windows(2)
+                .any(|w| w[0] == "--namespace" && w[1] == namespace.name())
+        })
+        .collect()
+}
+
+/// The processes of a run, seen as children of its supervisor.
+#[derive(Debug, Clone)]
+pub struct RunProcesses {
+    pub plant: Proc,
+    pub agents: Vec<Proc>,
+}
+
+impl RunProcesses {
+    /// The agents' pids.
+    pub fn agent_pids(&self) -> BTreeSet<u32> {
+        self.agents.iter().map(|p| p.pid).collect()
+    }
+
+    /// The plant and every agent.
+    pub fn all(&self) -> impl Iterator<Item = &Proc> {
+        std::iter::once(&self.plant).chain(&self.agents)
+    }
+}
+
+/// Waits until `supervisor` has the plant and `n` agents as live children.
+pub fn wait_for_children(supervisor: u32, n: usize) -> RunProcesses {
+    wait_for(
+        &format!("the plant and {n} agents as children of supervisor {supervisor}"),
+        || {
+            let mut plants = Vec::new();
+            let mut agents = Vec::new();
+            for p in children_of(supervisor) {
+                match p.role() {
+                    Some("plant") => plants.push(p),
+                    Some("agent") => agents.push(p),
+                    _ => {}
+                }
+            }
+            (plants.len() == 1 && agents.len() == n).then(|| RunProcesses {
+                plant: plants.remove(0),
+                agents,
+            })
+        },
+    )
+}
+
+/// Asserts that every one of `procs` has exited and been reaped: what a supervisor that ended
+/// must have done with its children.
+pub fn assert_reaped<'a>(procs: impl IntoIterator<Item = &'a Proc>) {
+    let left: Vec<&Proc> = procs.into_iter().filter(|p| !p.is_gone()).collect();
+    assert_eq!(
+        left,
+        Vec::<&Proc>::new(),
+        "children outlived their run or were not reaped"
+    );
+}
+
+/// Waits until every one of `procs` has exited (the processes of a supervisor that was killed:
+/// who reaps them is up to the system); panics naming those left after [`HANG_GUARD`].
+pub fn wait_until_dead<'a>(procs: impl IntoIterator<Item = &'a Proc>) {
+    let procs: Vec<&Proc> = procs.into_iter().collect();
+    let left = || -> Vec<&Proc> { procs.iter().copied().filter(|p| !p.is_dead()).collect() };
+    let deadline = Instant::now() + HANG_GUARD;
+    while !left().is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(
+        left(),
+        Vec::<&Proc>::new(),
+        "processes outlived their supervisor"
+    );
 }
 
 /// True once process `pid` catches SIGINT and SIGTERM (its stop handler is installed), from the
@@ -356,4 +527,55 @@ pub fn assert_bitwise_equal(got: &[[f64; 2]], expected: &[formation::Vector2<f64
             e.y
         );
     }
+}
+
+/// The setup of a scenario that is the defaults plus the `--n`, `--steps` and `--seed` flags
+/// among `args` (the other flags do not change what the plant computes).
+pub fn setup_of_flags(args: &[&str]) -> Setup {
+    let mut s = Scenario::default();
+    for pair in args.windows(2) {
+        let [flag, value] = pair else { continue };
+        let number = || -> u64 {
+            value
+                .parse()
+                .unwrap_or_else(|e| panic!("{flag} {value}: {e}"))
+        };
+        match *flag {
+            "--steps" => s.steps = number(),
+            "--n" => s.n = number() as usize,
+            "--seed" => s.seed = number(),
+            _ => {}
+        }
+    }
+    s.build().expect("the test's scenario is valid")
+}
+
+/// Per agent, the ticks a run's report says it was held still (inclusive ranges).
+pub fn held(report: &serde_json::Value) -> Vec<Vec<[u64; 2]>> {
+    report["agents"]
+        .as_array()
+        .expect("the report lists its agents")
+        .iter()
+        .map(|a| {
+            a["held"]
+                .as_array()
+                .expect("every agent lists its held ticks")
+                .iter()
+                .map(|r| {
+                    let tick = |i: usize| r[i].as_u64().expect("a held range is two ticks");
+                    [tick(0), tick(1)]
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Forward Euler of `setup` for `steps` ticks with agent `i` held still (u = 0) on the ticks of
+/// `held[i]`: the positions a run with these holds ends at, bit for bit.
+pub fn euler_with_held(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
+    setup
+        .formation
+        .euler_with(&setup.initial, setup.scenario.dt, steps, |k, i| {
+            held[i].iter().any(|r| r[0] <= k && k <= r[1])
+        })
 }

@@ -1,136 +1,267 @@
-//! The runtime as processes: one OS process per agent while the run goes, none left after it,
-//! nothing of the run's namespace left in shared memory; realtime runs fill the timing section;
+//! The runtime as processes: one OS process per agent while the run goes, every child reaped
+//! after it, no process and nothing of the run's namespace left in shared memory; the report's
+//! counts agree with n, the ticks and each other, and its figures with the formation's own;
 //! n = 64 runs in lockstep; Ctrl-C still yields a report.
 
 use std::collections::BTreeSet;
 use std::process::Stdio;
-use std::time::{Duration, Instant};
 
 use e2e::{
-    KillOnPanic, Namespace, alive, catches_stop_signals, children_of, leftovers, parse_report, run,
-    run_command,
+    KillOnPanic, Namespace, Proc, assert_reaped, catches_stop_signals, held, leftovers,
+    parse_report, points, processes_in, run, run_command, setup_of_flags, wait_for,
+    wait_for_children, wait_until_dead,
 };
+use formation::{SymmetryMeter, Vector2};
+use serde_json::Value;
+use wire::{Bus, Limits};
 
-/// Watches the supervisor's children until the plant and `n` agents are all there.
-fn wait_for_children(supervisor: u32, n: usize) -> (BTreeSet<u32>, Option<u32>) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let kids = children_of(supervisor);
-        let agents: BTreeSet<u32> = kids
-            .iter()
-            .filter(|p| p.comm == "agent")
-            .map(|p| p.pid)
-            .collect();
-        let plant = kids.iter().find(|p| p.comm == "plant").map(|p| p.pid);
-        if agents.len() == n && plant.is_some() {
-            return (agents, plant);
+fn nothing_left(ns: &Namespace) {
+    assert_eq!(processes_in(ns), Vec::<Proc>::new(), "processes of the run");
+    assert_eq!(leftovers(ns), Vec::<std::path::PathBuf>::new());
+}
+
+fn u(v: &Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
+}
+
+/// A filled percentile block: `count` values, ordered percentiles.
+fn percentiles(p: &Value, what: &str) -> u64 {
+    let at = |key: &str| {
+        p[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{what}.{key} is not filled: {p}"))
+    };
+    let (p50, p99, p999, max) = (at("p50"), at("p99"), at("p999"), at("max"));
+    assert!(
+        0.0 <= p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{what}: {p}"
+    );
+    u(&p["count"])
+}
+
+/// The agents' entries: labels 1..=n in order, at most one command per tick (and one for the
+/// tick a stop interrupted), each `held` list ordered, disjoint, inside `0..ticks` and adding
+/// up to `held_ticks`. Returns the ticks in which someone was held.
+fn check_agents(r: &Value, n: usize) -> BTreeSet<u64> {
+    let ticks = u(&r["ticks"]);
+    let interrupted = u64::from(r["stopped"] == true);
+    let agents = r["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), n);
+    let mut someone_held = BTreeSet::new();
+    for (i, (a, ranges)) in agents.iter().zip(held(r)).enumerate() {
+        assert_eq!(u(&a["id"]), i as u64 + 1, "{a}");
+        assert!(u(&a["commands"]) <= ticks + interrupted, "{a}");
+        let mut next = 0;
+        for [first, last] in &ranges {
+            assert!(next <= *first && first <= last && *last < ticks, "{a}");
+            next = last + 2; // adjacent ranges would have been one
+            someone_held.extend(*first..=*last);
         }
-        assert!(
-            Instant::now() < deadline,
-            "never saw the plant and {n} agents as children of the supervisor: {kids:?}"
-        );
-        std::thread::sleep(Duration::from_millis(5));
+        let held_ticks: u64 = ranges.iter().map(|[f, l]| l - f + 1).sum();
+        assert_eq!(u(&a["held_ticks"]), held_ticks, "{a}");
+    }
+    someone_held
+}
+
+/// No fault happened: nobody killed, restarted or refused.
+fn check_no_faults(r: &Value) {
+    let f = &r["faults"];
+    for key in [
+        "killed",
+        "restarted",
+        "rejected_commands",
+        "plant_restarts",
+        "hung_injected",
+    ] {
+        assert_eq!(u(&f[key]), 0, "{key}: {f}");
+    }
+    assert_eq!(f["events"].as_array().map(Vec::len), Some(0), "{f}");
+    for a in r["agents"].as_array().unwrap() {
+        assert_eq!(u(&a["restarts"]), 0, "{a}");
     }
 }
 
-fn assert_filled(p: &serde_json::Value, what: &str) {
-    for key in ["p50", "p99", "p999", "max"] {
-        assert!(
-            p[key].as_f64().is_some_and(|v| v >= 0.0),
-            "timing {what}.{key} is not filled: {p}"
-        );
-    }
-    assert!(p["count"].as_u64().is_some_and(|c| c > 0), "{what}: {p}");
+/// The theory and symmetry sections are the formation's figures for the run's scenario and
+/// its final positions, to the bit.
+fn check_figures(r: &Value, args: &[&str]) {
+    let setup = setup_of_flags(args);
+    let s = &setup.spectrum;
+    let theory = &r["theory"];
+    assert_eq!(u(&theory["null_dim"]), s.null_dim as u64, "{theory}");
+    assert_eq!(
+        theory["lambda_min"].as_f64(),
+        Some(s.lambda_min),
+        "{theory}"
+    );
+    assert_eq!(
+        theory["lambda_max"].as_f64(),
+        Some(s.lambda_max),
+        "{theory}"
+    );
+    assert_eq!(theory["dt_max"].as_f64(), Some(s.dt_max()), "{theory}");
+
+    let last: Vec<Vector2<f64>> = points(&r["final_positions"])
+        .iter()
+        .map(|p| Vector2::new(p[0], p[1]))
+        .collect();
+    assert_eq!(last.len(), setup.formation.n());
+    let meter = SymmetryMeter::new(&setup.formation);
+    let end = meter.measure(&last);
+    let start = meter.measure(&setup.initial);
+    let sym = &r["symmetry"];
+    assert_eq!(sym["edge_max"].as_f64(), Some(end.edge_max), "{sym}");
+    assert_eq!(sym["self_max"].as_f64(), Some(end.self_max), "{sym}");
+    assert_eq!(sym["cnv_full"].as_f64(), Some(end.cnv_full), "{sym}");
+    assert_eq!(
+        sym["cnv_reduction"].as_f64(),
+        Some(end.cnv_full / start.cnv_full),
+        "{sym}"
+    );
 }
 
 #[test]
 fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
     let ns = Namespace::unique();
-    let n = 8;
-    let child = run_command(
-        &ns,
-        &[
-            "--n",
-            "8",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "150",
-        ],
-    )
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+    let (n, steps) = (8, 150);
+    let args = [
+        "--n",
+        "8",
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "100",
+        "--steps",
+        "150",
+    ];
+    let child = run_command(&ns, &args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let supervisor_pid = child.id();
     let mut guard = KillOnPanic::new(supervisor_pid, &ns);
-    let (agents, plant) = wait_for_children(supervisor_pid, n);
+    let processes = wait_for_children(supervisor_pid, n);
     let output = child.wait_with_output().unwrap();
     guard.disarm();
     let done = parse_report(output);
     let r = &done.report;
 
-    // The processes the report names are the ones that ran as children.
-    let reported: BTreeSet<u32> = r["agents"]
+    // One OS process per agent: n processes at once, none of them the plant or the supervisor,
+    // and they are the ones the report names.
+    let agents = processes.agent_pids();
+    assert_eq!(agents.len(), n);
+    assert!(!agents.contains(&processes.plant.pid));
+    assert!(!agents.contains(&supervisor_pid));
+    let reported: Vec<u32> = r["agents"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|a| a["pid"].as_u64().unwrap() as u32)
+        .map(|a| u(&a["pid"]) as u32)
         .collect();
-    assert_eq!(reported, agents);
-    assert!(!agents.contains(&supervisor_pid));
-    // Every child is gone (reaped, not a zombie), nothing of the namespace remains.
-    for pid in agents.iter().chain(plant.iter()) {
-        assert!(!alive(*pid), "child {pid} outlived the run");
-    }
-    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+    assert_eq!(reported.iter().copied().collect::<BTreeSet<u32>>(), agents);
+    assert_eq!(reported.len(), n);
+    // The supervisor reaped every child before it exited; nothing of the run is left.
+    assert_reaped(processes.all());
+    nothing_left(&ns);
 
     assert_eq!(r["mode"], "realtime");
-    assert_eq!(r["ticks"].as_u64(), Some(150));
+    assert_eq!(u(&r["n"]), n as u64);
+    assert_eq!(u(&r["ticks"]), steps);
+    assert_eq!(r["stopped"], false);
+    assert_eq!(r["t"].as_f64(), Some(steps as f64 * 0.05));
+    check_no_faults(r);
+    let someone_held = check_agents(r, n);
+
+    // The timing counts, whatever the machine's speed: every tick's commands were either all
+    // in before the next tick (it has a cycle time) or not (a deadline miss); every tick but
+    // the first has a period; a tick without a miss has a latency from every agent, and only
+    // commands that came in their own tick have one.
     let t = &r["timing"];
-    assert_filled(&t["cycle_us"], "cycle_us");
-    assert_filled(&t["period_jitter_us"], "period_jitter_us");
-    assert_filled(&t["command_latency_us"], "command_latency_us");
-    for key in ["degraded_ticks", "deadline_misses"] {
-        assert!(t[key].as_u64().is_some(), "{key}: {t}");
-    }
-    for key in ["killed", "restarted", "rejected_commands"] {
-        assert!(r["faults"][key].as_u64().is_some(), "{key}: {r}");
-    }
-    for key in ["null_dim", "lambda_min", "lambda_max", "dt_max"] {
-        assert!(r["theory"][key].is_number(), "{key}: {r}");
-    }
-    for key in ["edge_max", "self_max", "cnv_full", "cnv_reduction"] {
-        assert!(r["symmetry"][key].is_number(), "{key}: {r}");
-    }
+    assert_eq!(u(&t["telemetry_lost"]), 0, "{t}");
+    let misses = u(&t["deadline_misses"]);
+    assert_eq!(
+        percentiles(&t["cycle_us"], "cycle_us") + misses,
+        steps,
+        "{t}"
+    );
+    assert_eq!(
+        percentiles(&t["period_jitter_us"], "period_jitter_us"),
+        steps - 1
+    );
+    let latencies = percentiles(&t["command_latency_us"], "command_latency_us");
+    let per_agent: Vec<u64> = r["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| u(&a["commands"]))
+        .collect();
+    // Each agent answered (in 150 ticks, however late).
+    assert!(per_agent.iter().all(|&c| c > 0), "{per_agent:?}");
+    let commands: u64 = per_agent.iter().sum();
+    assert!(
+        n as u64 * (steps - misses) <= latencies && latencies <= commands,
+        "latencies {latencies}, commands {commands}, misses {misses}: {t}"
+    );
+    // A tick is degraded when some agent was held (had no fresh command); each held agent in a
+    // tick is one stale command.
+    assert_eq!(u(&t["degraded_ticks"]), someone_held.len() as u64, "{t}");
+    let held_ticks: u64 = r["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| u(&a["held_ticks"]))
+        .sum();
+    assert_eq!(u(&t["stale_commands"]), held_ticks, "{t}");
+    assert!(t["wall_s"].as_f64().is_some_and(|s| s > 0.0), "{t}");
+
+    check_figures(r, &args);
 }
 
 #[test]
 fn lockstep_n64_completes() {
     let ns = Namespace::unique();
-    let steps = 40;
-    let done = run(&ns, &["--n", "64", "--steps", "40"]);
+    let (n, steps) = (64, 40);
+    let args = ["--n", "64", "--steps", "40"];
+    let done = run(&ns, &args);
     let r = &done.report;
-    assert_eq!(r["n"].as_u64(), Some(64));
-    assert_eq!(r["ticks"].as_u64(), Some(steps));
-    assert_eq!(r["timing"]["degraded_ticks"].as_u64(), Some(0), "{r}");
+    nothing_left(&ns);
+    assert_eq!(r["mode"], "lockstep");
+    assert_eq!(u(&r["n"]), n as u64);
+    assert_eq!(u(&r["ticks"]), steps);
+    check_no_faults(r);
+    // With timeouts no machine reaches, lockstep waits for every agent in every tick: each
+    // tick is complete, each agent answered each tick once, nobody was held.
+    let someone_held = check_agents(r, n);
+    assert!(someone_held.is_empty(), "{someone_held:?}");
     let agents = r["agents"].as_array().unwrap();
-    assert_eq!(agents.len(), 64);
-    let pids: BTreeSet<u64> = agents.iter().map(|a| a["pid"].as_u64().unwrap()).collect();
-    assert_eq!(pids.len(), 64, "one process per agent");
     for a in agents {
-        assert_eq!(a["commands"].as_u64(), Some(steps), "{a}");
-        assert!(!alive(a["pid"].as_u64().unwrap() as u32));
+        assert_eq!(u(&a["commands"]), steps, "{a}");
     }
-    assert_eq!(r["final_positions"].as_array().unwrap().len(), 64);
-    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+    let pids: BTreeSet<u64> = agents.iter().map(|a| u(&a["pid"])).collect();
+    assert_eq!(pids.len(), n, "one process per agent");
+    let t = &r["timing"];
+    assert_eq!(u(&t["telemetry_lost"]), 0, "{t}");
+    assert_eq!(u(&t["degraded_ticks"]), 0, "{t}");
+    assert_eq!(percentiles(&t["cycle_us"], "cycle_us"), steps);
+    assert_eq!(
+        percentiles(&t["command_latency_us"], "command_latency_us"),
+        n as u64 * steps
+    );
+    // The positions are forward Euler of the law, bit for bit.
+    let setup = setup_of_flags(&args);
+    e2e::assert_bitwise_equal(
+        &points(&r["final_positions"]),
+        &setup
+            .formation
+            .euler(&setup.initial, setup.scenario.dt, steps),
+    );
+    check_figures(r, &args);
 }
 
 #[test]
 fn ctrl_c_stops_the_run_and_still_reports() {
     let ns = Namespace::unique();
+    let steps = 100_000;
     let child = run_command(
         &ns,
         &[
@@ -150,19 +281,25 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     .unwrap();
     let supervisor_pid = child.id();
     let mut guard = KillOnPanic::new(supervisor_pid, &ns);
-    let (agents, plant) = wait_for_children(supervisor_pid, 4);
-    // Stop once every child handles a stop request (and the run has ticked a little).
-    let deadline = Instant::now() + Duration::from_secs(60);
-    for pid in agents.iter().chain(plant.iter()) {
-        while !catches_stop_signals(*pid) {
-            assert!(
-                Instant::now() < deadline,
-                "child {pid} never installed its handler"
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        }
+    let processes = wait_for_children(supervisor_pid, 4);
+    // Stop once every child handles a stop request and the run has done some ticks.
+    for p in processes.all() {
+        wait_for(&format!("child {} to install its handler", p.pid), || {
+            catches_stop_signals(p.pid).then_some(())
+        });
     }
-    std::thread::sleep(Duration::from_millis(100));
+    let ticked = 10;
+    {
+        let bus = Bus::open(&ns, "observer", Limits::for_n(4)).unwrap();
+        let state = bus.state_subscriber(&bus.state_service().unwrap()).unwrap();
+        wait_for(&format!("the run to reach tick {ticked}"), || {
+            let mut newest = None;
+            while let Some(s) = state.receive().unwrap() {
+                newest = Some(s.user_header().tick);
+            }
+            newest.filter(|&k| k >= ticked)
+        });
+    }
     // SAFETY: kill has no memory effects; the pid is our unreaped child.
     assert_eq!(
         unsafe { libc::kill(supervisor_pid as libc::pid_t, libc::SIGINT) },
@@ -172,17 +309,15 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     guard.disarm();
     let done = parse_report(output);
     let r = &done.report;
+    assert_reaped(processes.all());
+    nothing_left(&ns);
+
     assert_eq!(r["stopped"], true, "{r}");
-    let ticks = r["ticks"].as_u64().unwrap();
-    assert!(ticks < 3000, "{ticks}");
-    assert!(
-        (r["t"].as_f64().unwrap() - ticks as f64 * 0.05).abs() < 1e-9,
-        "{r}"
-    );
-    for pid in agents.iter().chain(plant.iter()) {
-        assert!(!alive(*pid), "child {pid} outlived the run");
-    }
-    assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+    let ticks = u(&r["ticks"]);
+    assert!(ticked <= ticks && ticks < steps, "{ticks}");
+    assert_eq!(r["t"].as_f64(), Some(ticks as f64 * 0.05), "{r}");
+    check_no_faults(r);
+    check_agents(r, 4);
 }
 
 /// Children die with a supervisor that is killed, and the namespace cleanup removes what the
@@ -208,20 +343,12 @@ fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
     .spawn()
     .unwrap();
     let mut guard = KillOnPanic::new(child.id(), &ns);
-    let (agents, plant) = wait_for_children(child.id(), 4);
+    let processes = wait_for_children(child.id(), 4);
     child.kill().unwrap();
     child.wait().unwrap();
     guard.disarm();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    for pid in agents.iter().chain(plant.iter()) {
-        while alive(*pid) {
-            assert!(
-                Instant::now() < deadline,
-                "child {pid} outlived its supervisor"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
+    wait_until_dead(processes.all());
+    assert_eq!(processes_in(&ns), Vec::<Proc>::new());
     assert!(
         !leftovers(&ns).is_empty(),
         "a killed supervisor leaves its node"

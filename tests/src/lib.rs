@@ -271,7 +271,7 @@ fn read_stat(path: &Path) -> Option<Proc> {
 }
 
 /// The arguments of process `pid` (empty for a zombie or a process that is gone).
-fn cmdline(pid: u32) -> Vec<String> {
+pub fn cmdline(pid: u32) -> Vec<String> {
     std::fs::read(format!("/proc/{pid}/cmdline"))
         .map(|raw| {
             raw.split(|&b| b == 0)

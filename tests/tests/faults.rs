@@ -8,112 +8,26 @@
 
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
 
 use e2e::{
-    Finished, KillOnPanic, Namespace, TempDir, alive, assert_bitwise_equal as assert_close,
-    bin_dir, children_of, leftovers, parse_report, points, supervisor,
+    KillOnPanic, Namespace, PATIENT, Proc, TempDir, assert_bitwise_equal as assert_close, bin_dir,
+    cmdline, euler_with_held, held, leftovers, parse_report, points, processes_in, run,
+    run_command, run_command_at, setup_of_flags as setup_of, wait_for, wait_for_children,
+    wait_until_dead,
 };
-use formation::{Scenario, Setup, Vector2};
 use serde_json::Value;
 use wire::boards::BoardWriterError;
 use wire::payload::RosterEntry;
 use wire::{Bus, Limits};
 
-/// `supervisor run --json` in `namespace` with exactly `args` (no default timeouts).
-fn run_command(namespace: Option<&Namespace>, args: &[&str]) -> Command {
-    let mut c = supervisor();
-    c.args(["run", "--json", "--live", "never"]);
-    if let Some(ns) = namespace {
-        c.args(["--namespace", ns.name()]);
-    }
-    c.args(args);
-    c
-}
-
-fn run(namespace: &Namespace, args: &[&str]) -> Finished {
-    parse_report(
-        run_command(Some(namespace), args)
-            .output()
-            .expect("the supervisor starts"),
-    )
-}
-
-/// Timeouts no loaded machine reaches: no healthy agent is ever held or replaced.
-const PATIENT: [&str; 4] = [
-    "--agent-timeout-ms",
-    "60000",
-    "--startup-timeout-ms",
-    "60000",
-];
-
-fn setup_of(args: &[&str]) -> Setup {
-    // The tests' scenarios are the defaults plus a few fields given as flags.
-    let mut s = Scenario::default();
-    for pair in args.chunks(2) {
-        if let [flag, value] = pair {
-            match *flag {
-                "--steps" => s.steps = value.parse().unwrap(),
-                "--n" => s.n = value.parse().unwrap(),
-                "--seed" => s.seed = value.parse().unwrap(),
-                _ => {}
-            }
-        }
-    }
-    s.build().unwrap()
-}
-
-/// Per agent, the ticks the report says it was held still (inclusive ranges).
-fn held(report: &Value) -> Vec<Vec<[u64; 2]>> {
-    report["agents"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| {
-            a["held"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|r| [r[0].as_u64().unwrap(), r[1].as_u64().unwrap()])
-                .collect()
-        })
-        .collect()
-}
-
-/// Forward Euler of the law, as the plant computes it, with agent `i` held still (u = 0) on
-/// the ticks of `held[i]`.
-fn euler_with_holds(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
-    let f = &setup.formation;
-    let dt = setup.scenario.dt;
-    let laws: Vec<_> = (0..f.n()).map(|i| f.agent_law(i)).collect();
-    let is_held = |i: usize, k: u64| held[i].iter().any(|r| r[0] <= k && k <= r[1]);
-    let mut p = setup.initial.clone();
-    let mut u = vec![Vector2::zeros(); p.len()];
-    let mut nbr = [Vector2::zeros(); 2];
-    for k in 0..steps {
-        let t = k as f64 * dt;
-        for (i, law) in laws.iter().enumerate() {
-            for (slot, &j) in nbr.iter_mut().zip(law.neighbors()) {
-                *slot = p[j];
-            }
-            u[i] = if is_held(i, k) {
-                Vector2::zeros()
-            } else {
-                law.command(t, p[i], &nbr[..law.neighbors().len()])
-            };
-        }
-        for (p_i, u_i) in p.iter_mut().zip(&u) {
-            *p_i += dt * u_i;
-        }
-    }
-    p
-}
-
 fn events(report: &Value) -> Vec<Value> {
     report["faults"]["events"].as_array().unwrap().clone()
 }
 
+/// Nothing of the run is left: no process in its namespace (every incarnation, also those the
+/// report names only by pid), no file in shared memory.
 fn no_leftovers(ns: &Namespace) {
+    assert_eq!(processes_in(ns), Vec::<Proc>::new());
     assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
 }
 
@@ -123,7 +37,7 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
     // The fault-free run reaches cnv_reduction 1e-6 after ~4000 ticks; a killed agent is held
     // for as many ticks as its restart takes, so leave plenty after the faults.
     let args = ["--steps", "100000", "--kill", "2@1000", "--kill", "5@2000"];
-    let done = run(&ns, &[&args[..], &PATIENT[..]].concat());
+    let done = run(&ns, &args);
     let r = &done.report;
     no_leftovers(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(100_000));
@@ -144,7 +58,6 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
         let old = ev["pid"].as_u64().unwrap();
         let new = ev["new_pid"].as_u64().unwrap();
         assert_ne!(old, new);
-        assert!(!alive(old as u32));
         assert!(
             ev["recovery_ms"].as_f64().is_some_and(|ms| ms > 0.0),
             "{ev}"
@@ -152,7 +65,6 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
         let a = &r["agents"][agent as usize - 1];
         assert_eq!(a["restarts"].as_u64(), Some(1), "{a}");
         assert_eq!(a["pid"].as_u64(), Some(new));
-        assert!(!alive(new as u32));
         // Held from the fault's tick until the new process's first accepted command.
         let recovered = ev["recovered_tick"].as_u64().unwrap();
         assert_eq!(held(r)[agent as usize - 1], vec![[tick, recovered - 1]]);
@@ -172,7 +84,7 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
     );
 
     let setup = setup_of(&args);
-    let expected = euler_with_holds(&setup, &held(r), 100_000);
+    let expected = euler_with_held(&setup, &held(r), 100_000);
     assert_close(&points(&r["final_positions"]), &expected);
 }
 
@@ -192,7 +104,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
         "--log-every",
         "1",
     ];
-    let done = run(&ns, &[&args[..], &PATIENT[..]].concat());
+    let done = run(&ns, &args);
     let r = &done.report;
     no_leftovers(&ns);
 
@@ -264,7 +176,12 @@ fn a_hung_agent_is_found_and_replaced() {
         "--startup-timeout-ms",
         "60000",
     ];
-    let done = run(&ns, &args);
+    let supervisor = bin_dir().join("supervisor");
+    let done = parse_report(
+        run_command_at(&supervisor, Some(&ns), &args)
+            .output()
+            .unwrap(),
+    );
     let r = &done.report;
     no_leftovers(&ns);
     assert_eq!(r["faults"]["hung_injected"].as_u64(), Some(1));
@@ -282,7 +199,6 @@ fn a_hung_agent_is_found_and_replaced() {
         "SIGKILLed: {ev}"
     );
     let old = ev["pid"].as_u64().unwrap() as u32;
-    assert!(!alive(old), "the stopped agent was killed and reaped");
     let a = &r["agents"][2];
     assert!(a["restarts"].as_u64().unwrap() >= 1, "{a}");
     assert_ne!(a["pid"].as_u64(), Some(u64::from(old)));
@@ -290,34 +206,8 @@ fn a_hung_agent_is_found_and_replaced() {
     assert_eq!(r["ticks"].as_u64(), Some(20_000));
 
     let setup = setup_of(&args);
-    let expected = euler_with_holds(&setup, &held(r), 20_000);
+    let expected = euler_with_held(&setup, &held(r), 20_000);
     assert_close(&points(&r["final_positions"]), &expected);
-}
-
-/// Waits until `supervisor` has the plant and `n` agents as children; returns the agents' pids.
-fn wait_for_children(supervisor: u32, n: usize) -> Vec<u32> {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let kids = children_of(supervisor);
-        let agents: Vec<u32> = kids
-            .iter()
-            .filter(|p| p.comm == "agent")
-            .map(|p| p.pid)
-            .collect();
-        let plant: Vec<u32> = kids
-            .iter()
-            .filter(|p| p.comm == "plant")
-            .map(|p| p.pid)
-            .collect();
-        if agents.len() == n && plant.len() == 1 {
-            return agents.into_iter().chain(plant).collect();
-        }
-        assert!(
-            Instant::now() < deadline,
-            "never saw the run's processes: {kids:?}"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
 }
 
 fn sigint_and_wait(child: std::process::Child) -> Output {
@@ -350,17 +240,17 @@ fn an_agent_that_never_connects_is_replaced() {
     .unwrap();
     use std::os::unix::fs::PermissionsExt as _;
     std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let output = Command::new(dir.path().join("supervisor"))
-        .args(["run", "--json", "--live", "never", "--namespace", ns.name()])
-        .args([
-            "--n",
-            "6",
-            "--steps",
-            "20000",
-            "--startup-timeout-ms",
-            "5000",
-        ])
-        .args(["--agent-timeout-ms", "60000"])
+    let args = [
+        "--n",
+        "6",
+        "--steps",
+        "20000",
+        "--startup-timeout-ms",
+        "5000",
+        "--agent-timeout-ms",
+        "60000",
+    ];
+    let output = run_command_at(&dir.path().join("supervisor"), Some(&ns), &args)
         .output()
         .unwrap();
     let done = parse_report(output);
@@ -374,10 +264,8 @@ fn an_agent_that_never_connects_is_replaced() {
     assert_eq!(ev["cause"], "never-connected");
     assert_eq!(ev["injected"], false);
     assert_eq!(ev["restarted"], true);
-    assert!(
-        !alive(ev["pid"].as_u64().unwrap() as u32),
-        "the sleeper was reaped"
-    );
+    let sleeper = ev["pid"].as_u64().unwrap() as u32;
+    assert_ne!(cmdline(sleeper), ["sleep", "600"], "the sleeper was killed");
     assert_eq!(r["agents"][2]["restarts"].as_u64(), Some(1));
     // Agent 3 was held from the first tick until its second incarnation answered; nobody else.
     let held = held(r);
@@ -388,15 +276,14 @@ fn an_agent_that_never_connects_is_replaced() {
             assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
         }
     }
-    let setup = setup_of(&["--n", "6", "--steps", "20000"]);
-    let expected = euler_with_holds(&setup, &held, 20_000);
+    let setup = setup_of(&args);
+    let expected = euler_with_held(&setup, &held, 20_000);
     assert_close(&points(&r["final_positions"]), &expected);
 }
 
 /// A run of 6 agents that lasts until it is stopped, with all its processes up.
 fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
-    let args = [&["--n", "6", "--steps", "1000000000"][..], &PATIENT[..]].concat();
-    let child = run_command(Some(ns), &args)
+    let child = run_command(ns, &["--n", "6", "--steps", "1000000000"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -481,9 +368,7 @@ fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
         let bell = bus.doorbell(&bus.command_ready_service().unwrap()).unwrap();
         let mut token = None;
         let mut ticks = Vec::new();
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while ticks.len() < 200 {
-            assert!(Instant::now() < deadline, "the run made no progress");
+        wait_for("200 ticks of the run, each answered by the rogue", || {
             while let Some(s) = roster.receive().unwrap() {
                 let e: &[RosterEntry] = s.payload();
                 token = Some(e[2].token);
@@ -507,8 +392,8 @@ fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
                     ticks.push(h.tick);
                 }
             }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+            (ticks.len() >= 200).then_some(())
+        });
     }
     stop_and_check_untouched(child, guard, &ns);
 }
@@ -530,7 +415,7 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     // The supervisor picks its own namespace: named after its pid, so that a later run can
     // tell that its owner is gone.
     let args = [&["--steps", "1000000000", "--n", "4"][..], &PATIENT[..]].concat();
-    let mut child = run_command(None, &args)
+    let mut child = run_command_at(&bin_dir().join("supervisor"), None, &args)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -539,32 +424,15 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     let placeholder = Namespace::unique();
     let mut guard = KillOnPanic::new(pid, &placeholder);
     let processes = wait_for_children(pid, 4);
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let crashed = loop {
-        if let Some(ns) = namespace_of(pid) {
-            break ns;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the run's namespace never showed"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let crashed = wait_for("the run's namespace in shared memory", || namespace_of(pid));
     child.kill().unwrap();
     child.wait().unwrap();
     guard.disarm();
 
-    // The kernel kills every child with the supervisor (PR_SET_PDEATHSIG): none is left after
-    // 2 s, even one that would not handle a signal.
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while processes.iter().any(|&p| alive(p)) && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let left: Vec<u32> = processes.iter().copied().filter(|&p| alive(p)).collect();
-    assert!(
-        left.is_empty(),
-        "processes of the run outlived it: {left:?}"
-    );
+    // The kernel kills every child with the supervisor (PR_SET_PDEATHSIG), even one that would
+    // not handle a signal: each dies, and nothing else runs in the run's namespace.
+    wait_until_dead(processes.all());
+    assert_eq!(processes_in(&crashed), Vec::<Proc>::new());
     assert!(
         !leftovers(&crashed).is_empty(),
         "a killed run leaves its files"
@@ -572,7 +440,7 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
 
     // The next run starts cleanly and removes what the crashed one left.
     let ns = Namespace::unique();
-    let done = run(&ns, &[&["--steps", "50"][..], &PATIENT[..]].concat());
+    let done = run(&ns, &["--steps", "50"]);
     assert_eq!(done.report["ticks"].as_u64(), Some(50));
     assert_eq!(leftovers(&crashed), Vec::<PathBuf>::new());
     no_leftovers(&ns);

@@ -1,0 +1,152 @@
+//! What a run must have computed, and the report's side to compare it with: the paper's test
+//! vectors, the scenario of a test's flags, forward Euler with the held ticks, and the report's
+//! positions and held ticks.
+
+use std::path::Path;
+
+use formation::{Scenario, Setup, Vector2};
+
+/// A paper test vector from `tests/data/`.
+pub fn case(file: &str) -> serde_json::Value {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(file);
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
+}
+
+/// The scenario TOML of a test vector (its conventions mapped to the scenario's fields).
+pub fn case_scenario(case: &serde_json::Value) -> String {
+    let num = |key: &str| {
+        case[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("case lacks {key}"))
+    };
+    let law = case["law"]
+        .as_str()
+        .expect("case has a law")
+        .replace('_', "-");
+    let orientation = match case["convention"]["orientation"].as_i64() {
+        Some(-1) => "cw",
+        _ => "ccw",
+    };
+    let mut toml = format!(
+        "n = {}\nlaw = \"{law}\"\nphi0 = {:?}\norientation = \"{orientation}\"\ndt = {:?}\nsteps = {}\n",
+        case["n"].as_u64().expect("case has n"),
+        case["convention"]["phi0"].as_f64().expect("case has phi0"),
+        num("dt"),
+        case["steps"].as_u64().expect("case has steps"),
+    );
+    if let Some(l) = case["leader"].as_u64() {
+        toml.push_str(&format!("leader = {l}\n"));
+    }
+    if let Some(e) = case["removed_edge"].as_array() {
+        let e: Vec<u64> = e.iter().filter_map(|v| v.as_u64()).collect();
+        toml.push_str(&format!("removed_edge = [{}, {}]\n", e[0], e[1]));
+    }
+    let points: Vec<String> = case["p0"]
+        .as_array()
+        .expect("case has p0")
+        .iter()
+        .map(|p| {
+            format!(
+                "[{:?}, {:?}]",
+                p[0].as_f64().unwrap(),
+                p[1].as_f64().unwrap()
+            )
+        })
+        .collect();
+    toml.push_str(&format!("initial = [{}]\n", points.join(", ")));
+    if let Some(anchor) = case["anchor"].as_str() {
+        toml.push_str(&format!("maneuver_anchor = \"{anchor}\"\n[reference]\n"));
+        for (key, value) in case["trajectory"]
+            .as_object()
+            .expect("a maneuver case has a trajectory")
+        {
+            toml.push_str(&format!("{key} = {value}\n"));
+        }
+    }
+    toml
+}
+
+/// `[[x, y], ...]` from JSON.
+pub fn points(v: &serde_json::Value) -> Vec<[f64; 2]> {
+    v.as_array()
+        .expect("an array of points")
+        .iter()
+        .map(|p| {
+            [
+                p[0].as_f64().expect("x is a number"),
+                p[1].as_f64().expect("y is a number"),
+            ]
+        })
+        .collect()
+}
+
+/// A run's positions equal recomputed ones bit for bit (the plant and a forward Euler loop do
+/// the same f64 operations; far inside the 1e-9 relative the contract asks).
+pub fn assert_bitwise_equal(got: &[[f64; 2]], expected: &[formation::Vector2<f64>]) {
+    assert_eq!(got.len(), expected.len());
+    for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+        assert_eq!(
+            (g[0].to_bits(), g[1].to_bits()),
+            (e.x.to_bits(), e.y.to_bits()),
+            "agent {}: run {g:?} vs Euler [{}, {}]",
+            i + 1,
+            e.x,
+            e.y
+        );
+    }
+}
+
+/// The setup of a scenario that is the defaults plus the `--n`, `--steps` and `--seed` flags
+/// among `args` (the other flags do not change what the plant computes).
+pub fn setup_of_flags(args: &[&str]) -> Setup {
+    let mut s = Scenario::default();
+    for pair in args.windows(2) {
+        let [flag, value] = pair else { continue };
+        let number = || -> u64 {
+            value
+                .parse()
+                .unwrap_or_else(|e| panic!("{flag} {value}: {e}"))
+        };
+        match *flag {
+            "--steps" => s.steps = number(),
+            "--n" => s.n = number() as usize,
+            "--seed" => s.seed = number(),
+            _ => {}
+        }
+    }
+    s.build().expect("the test's scenario is valid")
+}
+
+/// Per agent, the ticks a run's report says it was held still (inclusive ranges).
+pub fn held(report: &serde_json::Value) -> Vec<Vec<[u64; 2]>> {
+    report["agents"]
+        .as_array()
+        .expect("the report lists its agents")
+        .iter()
+        .map(|a| {
+            a["held"]
+                .as_array()
+                .expect("every agent lists its held ticks")
+                .iter()
+                .map(|r| {
+                    let tick = |i: usize| r[i].as_u64().expect("a held range is two ticks");
+                    [tick(0), tick(1)]
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Forward Euler of `setup` for `steps` ticks with agent `i` held still (u = 0) on the ticks of
+/// `held[i]`: the positions a run with these holds ends at, bit for bit.
+pub fn euler_with_held(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
+    setup
+        .formation
+        .euler_with(&setup.initial, setup.scenario.dt, steps, |k, i| {
+            held[i].iter().any(|r| r[0] <= k && k <= r[1])
+        })
+}

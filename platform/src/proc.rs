@@ -28,12 +28,31 @@ pub struct Stat {
     /// `R` running, `S` sleeping, `D` waiting on I/O, `T` stopped, `Z` zombie (exited, not
     /// reaped), ...
     pub state: char,
+    /// When the process started (clock ticks since boot): with the pid, it names one process
+    /// even after the pid is reused.
+    pub start: u64,
 }
 
 impl Stat {
     /// Exited, not yet reaped by its parent.
     pub fn is_zombie(&self) -> bool {
         self.state == 'Z'
+    }
+
+    /// True once this process is gone from the process table: it exited and was reaped (a
+    /// zombie is still there). A later process with the same pid is another one.
+    pub fn is_gone(&self) -> bool {
+        self.now().is_none()
+    }
+
+    /// True once this process has exited, reaped or not.
+    pub fn is_dead(&self) -> bool {
+        self.now().is_none_or(|now| now.is_zombie())
+    }
+
+    /// This very process as it is now, if it is still in the process table.
+    fn now(&self) -> Option<Stat> {
+        stat(self.pid).ok().filter(|now| now.start == self.start)
     }
 }
 
@@ -51,14 +70,17 @@ fn parse_stat(text: &str) -> Option<Stat> {
     let close = text.rfind(')')?;
     let pid = text.get(..open)?.trim().parse().ok()?;
     let comm = text.get(open + 1..close)?.to_string();
-    let mut rest = text.get(close + 1..)?.split_whitespace();
-    let state = rest.next()?.chars().next()?;
-    let ppid = rest.next()?.parse().ok()?;
+    let fields: Vec<&str> = text.get(close + 1..)?.split_whitespace().collect();
+    // After the name: state (field 3 of proc(5)), ppid (4), ..., starttime (22).
+    let state = fields.first()?.chars().next()?;
+    let ppid = fields.get(1)?.parse().ok()?;
+    let start = fields.get(19)?.parse().ok()?;
     Some(Stat {
         pid,
         ppid,
         comm,
         state,
+        start,
     })
 }
 
@@ -68,9 +90,9 @@ pub fn stat(pid: u32) -> Result<Stat, ProcError> {
     parse_stat(&read(&path)?).ok_or(ProcError::Parse { path })
 }
 
-/// The children of `pid`, zombies (exited, not yet reaped) included. Processes that exit while
-/// `/proc` is read are left out.
-pub fn children_of(pid: u32) -> Result<Vec<Stat>, ProcError> {
+/// Every process in `/proc`, zombies included. Processes that exit while `/proc` is read are
+/// left out.
+pub fn processes() -> Result<Vec<Stat>, ProcError> {
     let entries = std::fs::read_dir("/proc").map_err(|source| ProcError::Read {
         path: PathBuf::from("/proc"),
         source,
@@ -79,8 +101,24 @@ pub fn children_of(pid: u32) -> Result<Vec<Stat>, ProcError> {
         .flatten()
         .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
         .filter_map(|p| stat(p).ok())
-        .filter(|s| s.ppid == pid)
         .collect())
+}
+
+/// The children of `pid`, zombies (exited, not yet reaped) included.
+pub fn children_of(pid: u32) -> Result<Vec<Stat>, ProcError> {
+    Ok(processes()?.into_iter().filter(|s| s.ppid == pid).collect())
+}
+
+/// The arguments of process `pid` (empty for a zombie or a process that is gone).
+pub fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|raw| {
+            raw.split(|&b| b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// CPU time the scheduler has given the threads of `pid` (the first field of
@@ -137,22 +175,29 @@ mod tests {
 
     #[test]
     fn a_stat_line_parses_with_any_command_name() {
-        let s = parse_stat("42 (a (b) c) S 7 42 42 0 -1").unwrap();
+        let line = "42 (a (b) c) S 7 42 42 0 -1 4194560 100 0 0 0 1 2 0 0 20 0 1 0 123456 9 9";
+        let s = parse_stat(line).unwrap();
         assert_eq!(
             s,
             Stat {
                 pid: 42,
                 ppid: 7,
                 comm: "a (b) c".into(),
-                state: 'S'
+                state: 'S',
+                start: 123456,
             }
         );
+        // A line cut before the start time is no stat line.
+        assert_eq!(parse_stat("42 (a (b) c) S 7 42 42 0 -1"), None);
         assert_eq!(parse_stat("42 (x"), None);
         assert_eq!(parse_stat(""), None);
     }
 
     #[test]
     fn this_process_is_a_child_of_its_parent_and_has_used_the_cpu() {
+        let mine = stat(std::process::id()).unwrap();
+        assert!(!mine.is_gone() && !mine.is_dead());
+        assert!(!cmdline(mine.pid).is_empty());
         let me = std::process::id();
         let parent = std::os::unix::process::parent_id();
         let mine = stat(me).unwrap();

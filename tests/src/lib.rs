@@ -1,5 +1,6 @@
-//! Helpers of the end-to-end tests: find the real binaries, run the supervisor, look at
-//! processes in `/proc` and at the run's files in shared memory.
+//! Helpers of the end-to-end tests: find the real binaries, run the supervisor, wait for what
+//! must happen, look at the run's processes in `/proc` ([`procs`]) and its files in shared
+//! memory, and recompute what the run must have computed ([`recompute`]).
 //!
 //! The binaries are the ones cargo built for this test run: the test executable lives in
 //! `target/<profile>/deps/`, the binaries in `target/<profile>/`. `cargo test --workspace`
@@ -10,9 +11,40 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::time::{Duration, Instant};
 
 use platform::Signal;
+pub mod procs;
+pub mod recompute;
+
+pub use procs::{
+    Proc, RunProcesses, assert_reaped, children_of, cmdline, processes_in, wait_for_children,
+    wait_until_dead,
+};
+pub use recompute::{
+    assert_bitwise_equal, case, case_scenario, euler_with_held, held, points, setup_of_flags,
+};
 pub use wire::Namespace;
+
+/// How long a test waits for something that must happen (a process to appear or die, a tick
+/// to come): only a hang reaches it, however slow or loaded the machine.
+pub const HANG_GUARD: Duration = Duration::from_secs(120);
+
+/// Polls `probe` every few milliseconds until it yields a value; panics naming `what` if it
+/// has not after [`HANG_GUARD`].
+pub fn wait_for<T>(what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + HANG_GUARD;
+    loop {
+        if let Some(v) = probe() {
+            return v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "waited {HANG_GUARD:?} in vain: {what}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
 
 /// The directory holding the workspace's binaries for this test build.
 pub fn bin_dir() -> PathBuf {
@@ -34,26 +66,34 @@ pub fn supervisor() -> Command {
     Command::new(bin_dir().join("supervisor"))
 }
 
-/// `supervisor run --json --namespace NS` plus `args`: generous timeouts so that a slow machine
-/// never degrades a lockstep tick.
-pub fn run_command(namespace: &Namespace, args: &[&str]) -> Command {
-    let mut c = supervisor();
-    c.args([
-        "run",
-        "--json",
-        "--live",
-        "never",
-        "--namespace",
-        namespace.name(),
-    ])
-    .args([
-        "--agent-timeout-ms",
-        "60000",
-        "--startup-timeout-ms",
-        "60000",
-    ])
-    .args(args);
+/// Timeouts no loaded machine reaches: no healthy agent is ever held or replaced.
+pub const PATIENT: [&str; 4] = [
+    "--agent-timeout-ms",
+    "60000",
+    "--startup-timeout-ms",
+    "60000",
+];
+
+/// `EXE run --json --live never [--namespace NS]` with exactly `args`: for runs that set their
+/// own timeouts, let the supervisor pick its namespace, or run another copy of the supervisor.
+pub fn run_command_at(exe: &Path, namespace: Option<&Namespace>, args: &[&str]) -> Command {
+    let mut c = Command::new(exe);
+    c.args(["run", "--json", "--live", "never"]);
+    if let Some(ns) = namespace {
+        c.args(["--namespace", ns.name()]);
+    }
+    c.args(args);
     c
+}
+
+/// `supervisor run --json --namespace NS` with [`PATIENT`] timeouts (a slow machine never
+/// degrades a lockstep tick) plus `args`.
+pub fn run_command(namespace: &Namespace, args: &[&str]) -> Command {
+    run_command_at(
+        &bin_dir().join("supervisor"),
+        Some(namespace),
+        &[&PATIENT[..], args].concat(),
+    )
 }
 
 /// The report of a finished run.
@@ -171,18 +211,6 @@ impl Drop for KillOnPanic {
     }
 }
 
-/// One entry of `/proc/PID/stat`.
-pub use platform::proc::Stat as Proc;
-
-/// The live (non-zombie) children of `pid`.
-pub fn children_of(pid: u32) -> Vec<Proc> {
-    platform::proc::children_of(pid)
-        .unwrap_or_default()
-        .into_iter()
-        .filter(|p| !p.is_zombie())
-        .collect()
-}
-
 /// True once process `pid` catches SIGINT and SIGTERM (its stop handler is installed), from the
 /// `SigCgt` mask in `/proc/PID/status`.
 pub fn catches_stop_signals(pid: u32) -> bool {
@@ -196,11 +224,6 @@ pub fn catches_stop_signals(pid: u32) -> bool {
         .unwrap_or(0);
     let bit = |sig: Signal| 1u64 << (sig.number() - 1);
     mask & bit(Signal::Int) != 0 && mask & bit(Signal::Term) != 0
-}
-
-/// True while process `pid` exists and is not a zombie.
-pub fn alive(pid: u32) -> bool {
-    platform::proc::stat(pid).is_ok_and(|p| !p.is_zombie())
 }
 
 /// A scratch directory removed on drop.
@@ -226,99 +249,5 @@ impl TempDir {
 impl Drop for TempDir {
     fn drop(&mut self) {
         std::fs::remove_dir_all(&self.0).ok();
-    }
-}
-
-/// A paper test vector from `tests/data/`.
-pub fn case(file: &str) -> serde_json::Value {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("data")
-        .join(file);
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
-}
-
-/// The scenario TOML of a test vector (its conventions mapped to the scenario's fields).
-pub fn case_scenario(case: &serde_json::Value) -> String {
-    let num = |key: &str| {
-        case[key]
-            .as_f64()
-            .unwrap_or_else(|| panic!("case lacks {key}"))
-    };
-    let law = case["law"]
-        .as_str()
-        .expect("case has a law")
-        .replace('_', "-");
-    let orientation = match case["convention"]["orientation"].as_i64() {
-        Some(-1) => "cw",
-        _ => "ccw",
-    };
-    let mut toml = format!(
-        "n = {}\nlaw = \"{law}\"\nphi0 = {:?}\norientation = \"{orientation}\"\ndt = {:?}\nsteps = {}\n",
-        case["n"].as_u64().expect("case has n"),
-        case["convention"]["phi0"].as_f64().expect("case has phi0"),
-        num("dt"),
-        case["steps"].as_u64().expect("case has steps"),
-    );
-    if let Some(l) = case["leader"].as_u64() {
-        toml.push_str(&format!("leader = {l}\n"));
-    }
-    if let Some(e) = case["removed_edge"].as_array() {
-        let e: Vec<u64> = e.iter().filter_map(|v| v.as_u64()).collect();
-        toml.push_str(&format!("removed_edge = [{}, {}]\n", e[0], e[1]));
-    }
-    let points: Vec<String> = case["p0"]
-        .as_array()
-        .expect("case has p0")
-        .iter()
-        .map(|p| {
-            format!(
-                "[{:?}, {:?}]",
-                p[0].as_f64().unwrap(),
-                p[1].as_f64().unwrap()
-            )
-        })
-        .collect();
-    toml.push_str(&format!("initial = [{}]\n", points.join(", ")));
-    if let Some(anchor) = case["anchor"].as_str() {
-        toml.push_str(&format!("maneuver_anchor = \"{anchor}\"\n[reference]\n"));
-        for (key, value) in case["trajectory"]
-            .as_object()
-            .expect("a maneuver case has a trajectory")
-        {
-            toml.push_str(&format!("{key} = {value}\n"));
-        }
-    }
-    toml
-}
-
-/// `[[x, y], ...]` from JSON.
-pub fn points(v: &serde_json::Value) -> Vec<[f64; 2]> {
-    v.as_array()
-        .expect("an array of points")
-        .iter()
-        .map(|p| {
-            [
-                p[0].as_f64().expect("x is a number"),
-                p[1].as_f64().expect("y is a number"),
-            ]
-        })
-        .collect()
-}
-
-/// A run's positions equal recomputed ones bit for bit (the plant and a forward Euler loop do
-/// the same f64 operations; far inside the 1e-9 relative the contract asks).
-pub fn assert_bitwise_equal(got: &[[f64; 2]], expected: &[formation::Vector2<f64>]) {
-    assert_eq!(got.len(), expected.len());
-    for (i, (g, e)) in got.iter().zip(expected).enumerate() {
-        assert_eq!(
-            (g[0].to_bits(), g[1].to_bits()),
-            (e.x.to_bits(), e.y.to_bits()),
-            "agent {}: run {g:?} vs Euler [{}, {}]",
-            i + 1,
-            e.x,
-            e.y
-        );
     }
 }

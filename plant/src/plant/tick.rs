@@ -83,8 +83,11 @@ impl Plant {
             self.outbox
                 .record(&self.swarm, ticks, none, none, RecordHeader::FINAL)?;
         }
-        let published = self.begin_tick(ticks, flags)?;
+        // The observers' final sample first, as every tick's goes out before its board: an
+        // agent exits on the final state, and the supervisor, which reaps it, must have seen the
+        // end by then, or it takes the exit for a death.
         self.outbox.observe(&self.swarm, ticks, flags)?;
+        let published = self.begin_tick(ticks, flags)?;
         let times = TickTimes::unmeasured(published);
         self.outbox
             .telemetry(&self.swarm, ticks, times, TelemetryHeader::FINAL)

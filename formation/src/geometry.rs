@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
 /// Direction in which agents are numbered around the reference polygon.
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Orientation {

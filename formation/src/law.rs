@@ -13,6 +13,7 @@ use crate::reference::Reference;
 use crate::tree::InteractionTree;
 
 /// Which symmetry-forcing law the agents run.
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Law {
@@ -57,6 +58,7 @@ impl std::fmt::Display for Law {
 }
 
 /// How the leader's anchor enters the maneuvering law (see the README's erratum).
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum ManeuverAnchor {

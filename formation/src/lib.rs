@@ -3,8 +3,9 @@
 //! The mathematics of the runtime, with no IPC: the reference polygon and C_nv
 //! ([`geometry`], [`group`]), the interaction tree ([`tree`]), the control laws as per-agent
 //! local rules ([`law`]), the theory of each law ([`analysis`]), symmetry residuals
-//! ([`metrics`]), the maneuver reference ([`reference`](mod@reference)) and the scenario file
-//! ([`scenario`]).
+//! ([`metrics`]), the maneuver reference ([`reference`](mod@reference)) and the formation's spec as a scenario
+//! file writes it ([`spec`]). How a formation is run (processes, timing, supervision, faults) is
+//! the runtime's, not this crate's.
 //!
 //! Labels are 0-based in code and 1-based in scenarios and reports.
 
@@ -14,7 +15,7 @@ pub mod group;
 pub mod law;
 pub mod metrics;
 pub mod reference;
-pub mod scenario;
+pub mod spec;
 pub mod tree;
 
 pub use analysis::{Spectrum, spectrum, steady_state};
@@ -22,7 +23,7 @@ pub use geometry::{Orientation, Polygon};
 pub use law::{AgentLaw, Formation, Law, ManeuverAnchor};
 pub use metrics::{Symmetry, SymmetryMeter};
 pub use reference::{Reference, ReferenceState};
-pub use scenario::{Mode, RestartPolicy, Scenario, ScenarioError, Setup, TickFault};
+pub use spec::{FormationSetup, FormationSpec, SpecError};
 
 /// Re-exported so that users of the API need not depend on nalgebra's version themselves.
 pub use nalgebra::Vector2;

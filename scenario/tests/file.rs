@@ -1,6 +1,7 @@
 //! Scenario parsing and validation: every bad input is refused with the field named.
 
-use formation::{Law, Scenario, ScenarioError};
+use formation::{FormationSpec, Law};
+use scenario::{RunSpec, Scenario, ScenarioError};
 
 fn field_of(toml: &str) -> Option<&'static str> {
     match Scenario::from_toml(toml).and_then(|s| s.build()) {
@@ -17,7 +18,7 @@ fn defaults_are_the_paper_c6v_example() {
     assert_eq!(setup.formation.n(), 6);
     assert_eq!(setup.formation.law(), Law::Augmented);
     assert_eq!(setup.formation.leader(), 0);
-    assert_eq!(s.removed_edge(), [6, 1]);
+    assert_eq!(s.formation.removed_edge(), [6, 1]);
     assert_eq!(setup.initial.len(), 6);
     // Reproducible random initial positions within the spread.
     let again = Scenario::default().build().unwrap();
@@ -28,10 +29,13 @@ fn defaults_are_the_paper_c6v_example() {
             .iter()
             .all(|p| p.x.abs() <= 5.0 && p.y.abs() <= 5.0)
     );
-    let other_seed = Scenario {
-        seed: 2,
-        ..Scenario::default()
-    }
+    let other_seed = Scenario::new(
+        FormationSpec {
+            seed: 2,
+            ..FormationSpec::default()
+        },
+        RunSpec::default(),
+    )
     .build()
     .unwrap();
     assert_ne!(setup.initial, other_seed.initial);
@@ -83,6 +87,12 @@ fn bad_scenarios_name_their_field() {
         ("rate_hz = 0.0", "rate_hz"),
         ("agent_timeout_ms = 0", "agent_timeout_ms"),
         ("max_speed = -1.0", "max_speed"),
+        ("startup_timeout_ms = 0", "startup_timeout_ms"),
+        ("chaos_kill_every_ms = 0", "chaos_kill_every_ms"),
+        (
+            "restart_backoff_ms = 50\nrestart_backoff_max_ms = 10",
+            "restart_backoff_max_ms",
+        ),
         ("kill = [\"9@10\"]", "kill"),
         ("kill = [\"x@10\"]", "kill"),
         ("hang = [\"2\"]", "hang"),
@@ -120,6 +130,9 @@ fn unknown_keys_and_bad_types_are_refused() {
         "law = \"spiral\"",
         "orientation = \"up\"",
         "[reference]\nfoo = 1",
+        "mode = \"fast\"",
+        "restart = \"sometimes\"",
+        "kill_plant = -1",
     ] {
         match Scenario::from_toml(toml) {
             Err(ScenarioError::Parse { message, .. }) => assert!(!message.is_empty()),
@@ -134,12 +147,68 @@ fn unknown_keys_and_bad_types_are_refused() {
 fn odd_n_and_every_leader_build() {
     for n in [3, 5, 7, 1023] {
         for leader in [1, n / 2 + 1, n] {
-            let s = Scenario {
-                n,
-                leader,
-                ..Scenario::default()
-            };
+            let s = Scenario::new(
+                FormationSpec {
+                    n,
+                    leader,
+                    ..FormationSpec::default()
+                },
+                RunSpec::default(),
+            );
             assert!(s.build().is_ok(), "n={n} leader={leader}");
         }
     }
+}
+
+/// The scenario goes to the children as TOML: it must come back exactly, floats included.
+#[test]
+fn scenarios_survive_the_trip_to_the_children() {
+    let mut s = Scenario::new(
+        FormationSpec {
+            n: 5,
+            dt: 0.1 / 3.0,
+            phi0: std::f64::consts::PI * 0.75,
+            initial: Some(vec![
+                [0.1, -1.0 / 3.0],
+                [1e-17, 2.5],
+                [-3.0, 4.0],
+                [5.0, 6.0],
+                [7.123456789012345, -8.0],
+            ]),
+            removed_edge: Some([2, 3]),
+            ..FormationSpec::default()
+        },
+        RunSpec {
+            chaos_kill_every_ms: Some(250),
+            kill_plant: Some(40),
+            ..RunSpec::default()
+        },
+    );
+    s.run.kill.push("2@10".into());
+    s.formation.reference.v0 = [0.25, -1.0 / 7.0];
+    let text = s.to_toml().unwrap();
+    assert_eq!(Scenario::from_toml(&text).unwrap(), s, "{text}");
+    let default = Scenario::default();
+    assert_eq!(
+        Scenario::from_toml(&default.to_toml().unwrap()).unwrap(),
+        default
+    );
+}
+
+/// The formation's keys and the run's sit side by side in one table, as before they were
+/// two types: a scenario file of either kind of key reads the same.
+#[test]
+fn formation_and_run_keys_share_one_table() {
+    let s = Scenario::from_toml(
+        "n = 8\nmode = \"realtime\"\nrate_hz = 250.0\nkill = [\"3@7\"]\nrestart = \"never\"\n\
+         [reference]\nv0 = [1.0, 0.0]\n",
+    )
+    .unwrap();
+    assert_eq!(s.formation.n, 8);
+    assert_eq!(s.formation.reference.v0, [1.0, 0.0]);
+    assert_eq!(s.run.mode, scenario::Mode::Realtime);
+    assert_eq!(s.run.rate_hz, 250.0);
+    assert_eq!(s.run.restart, scenario::RestartPolicy::Never);
+    let setup = s.build().unwrap();
+    assert_eq!(setup.kills, vec![scenario::TickFault { agent: 2, tick: 7 }]);
 }

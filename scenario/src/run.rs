@@ -1,0 +1,205 @@
+//! How a formation is run: the plant's mode and timing, the supervision of the agents and the
+//! faults to inject. The formation itself is [`formation::FormationSpec`].
+
+use formation::SpecError;
+use formation::spec::positive;
+use serde::{Deserialize, Serialize};
+
+/// How the plant advances time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Tick `k + 1` starts when every live agent has answered tick `k` (or on timeout).
+    #[default]
+    Lockstep,
+    /// Fixed-rate ticks; each agent's latest fresh command is used.
+    Realtime,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        }
+    }
+}
+
+/// When the supervisor restarts an agent that died.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Restart whatever the exit.
+    Always,
+    /// Restart unless the agent exited with status 0.
+    #[default]
+    OnFailure,
+    /// Never restart.
+    Never,
+}
+
+/// How a formation is run, as a scenario file writes it (beside the formation's own fields).
+///
+/// As flags no field is required: a flag that is not given leaves the field as the file (or the
+/// default) has it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSpec {
+    /// lockstep (wait for every agent each tick) or realtime (fixed rate).
+    #[arg(long, required = false, value_enum, help_heading = "Runtime")]
+    pub mode: Mode,
+    /// Realtime tick rate, Hz.
+    #[arg(long, required = false, help_heading = "Runtime")]
+    pub rate_hz: f64,
+    /// Lockstep: how long the plant waits for an agent's command before holding it still. Also
+    /// the supervisor's limit for an agent that is alive but silent.
+    #[arg(long, required = false, help_heading = "Runtime")]
+    pub agent_timeout_ms: u64,
+    /// Realtime: commands older than this count as zero.
+    #[arg(long, required = false, help_heading = "Runtime")]
+    pub max_command_age_ms: f64,
+    /// Largest accepted speed |u_i|; faster commands are rejected.
+    #[arg(long, required = false, help_heading = "Runtime")]
+    pub max_speed: f64,
+
+    /// Which dead agents are restarted.
+    #[arg(long, required = false, value_enum, help_heading = "Supervision")]
+    pub restart: RestartPolicy,
+    /// Restarts allowed per agent.
+    #[arg(long, required = false, help_heading = "Supervision")]
+    pub max_restarts: u32,
+    /// First restart delay (doubles per restart of the same agent).
+    #[arg(long, required = false, help_heading = "Supervision")]
+    pub restart_backoff_ms: u64,
+    /// Cap of the restart delay.
+    #[arg(long, required = false, help_heading = "Supervision")]
+    pub restart_backoff_max_ms: u64,
+    /// An agent not connected this long after its start is replaced.
+    #[arg(long, required = false, help_heading = "Supervision")]
+    pub startup_timeout_ms: u64,
+
+    /// SIGKILL agent AGENT (1-based) at tick TICK; repeatable (flags add to the file's list).
+    #[arg(long, value_name = "AGENT@TICK", help_heading = "Fault injection")]
+    pub kill: Vec<String>,
+    /// SIGSTOP agent AGENT at tick TICK; repeatable (flags add to the file's list).
+    #[arg(long, value_name = "AGENT@TICK", help_heading = "Fault injection")]
+    pub hang: Vec<String>,
+    /// SIGKILL a random agent every MS milliseconds.
+    #[arg(
+        long = "chaos-kill-every",
+        value_name = "MS",
+        help_heading = "Fault injection"
+    )]
+    pub chaos_kill_every_ms: Option<u64>,
+    /// Seed of the chaos victim choice.
+    #[arg(
+        long,
+        required = false,
+        value_name = "S",
+        help_heading = "Fault injection"
+    )]
+    pub chaos_seed: u64,
+    /// SIGKILL the plant at tick TICK.
+    #[arg(long, value_name = "TICK", help_heading = "Fault injection")]
+    pub kill_plant: Option<u64>,
+}
+
+impl Default for RunSpec {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Lockstep,
+            rate_hz: 1000.0,
+            agent_timeout_ms: 1000,
+            max_command_age_ms: 50.0,
+            max_speed: 1e6,
+            restart: RestartPolicy::OnFailure,
+            max_restarts: 10,
+            restart_backoff_ms: 20,
+            restart_backoff_max_ms: 2000,
+            startup_timeout_ms: 5000,
+            kill: Vec::new(),
+            hang: Vec::new(),
+            chaos_kill_every_ms: None,
+            chaos_seed: 1,
+            kill_plant: None,
+        }
+    }
+}
+
+/// A fault scheduled for a given tick: `AGENT@TICK` with a 1-based agent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct TickFault {
+    /// 0-based agent.
+    pub agent: usize,
+    pub tick: u64,
+}
+
+impl TickFault {
+    /// Parses `AGENT@TICK` (1-based agent) for a swarm of `n`.
+    pub fn parse(text: &str, n: usize) -> Result<Self, String> {
+        let (a, t) = text
+            .split_once('@')
+            .ok_or_else(|| format!("`{text}` is not AGENT@TICK"))?;
+        let agent: usize = a
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{a}` in `{text}` is not an agent number"))?;
+        let tick: u64 = t
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{t}` in `{text}` is not a tick"))?;
+        if agent == 0 || agent > n {
+            return Err(format!("agent {agent} in `{text}` is outside 1..={n}"));
+        }
+        Ok(Self {
+            agent: agent - 1,
+            tick,
+        })
+    }
+}
+
+/// The faults of a validated run, per kind.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TickFaults {
+    pub kills: Vec<TickFault>,
+    pub hangs: Vec<TickFault>,
+}
+
+impl RunSpec {
+    /// Validates every field for a swarm of `n` agents; returns the parsed fault lists.
+    pub fn validate(&self, n: usize) -> Result<TickFaults, SpecError> {
+        positive("rate_hz", self.rate_hz)?;
+        positive("max_command_age_ms", self.max_command_age_ms)?;
+        positive("max_speed", self.max_speed)?;
+        let at_least_one = |field: &'static str, v: u64| {
+            if v == 0 {
+                Err(SpecError::invalid(field, "must be at least 1"))
+            } else {
+                Ok(())
+            }
+        };
+        at_least_one("agent_timeout_ms", self.agent_timeout_ms)?;
+        at_least_one("startup_timeout_ms", self.startup_timeout_ms)?;
+        if self.restart_backoff_max_ms < self.restart_backoff_ms {
+            return Err(SpecError::invalid(
+                "restart_backoff_max_ms",
+                format!(
+                    "must be >= restart_backoff_ms ({})",
+                    self.restart_backoff_ms
+                ),
+            ));
+        }
+        if let Some(every) = self.chaos_kill_every_ms {
+            at_least_one("chaos_kill_every_ms", every)?;
+        }
+        let parse = |field: &'static str, list: &[String]| {
+            list.iter()
+                .map(|s| TickFault::parse(s, n).map_err(|e| SpecError::invalid(field, e)))
+                .collect::<Result<Vec<_>, _>>()
+        };
+        Ok(TickFaults {
+            kills: parse("kill", &self.kill)?,
+            hangs: parse("hang", &self.hang)?,
+        })
+    }
+}

@@ -17,7 +17,7 @@ mod step;
 
 use std::process::ExitCode;
 
-use formation::{Mode, Scenario};
+use scenario::{Mode, Scenario};
 use wire::env::{INCARNATION_VAR, TOKEN_VAR};
 use wire::{Namespace, WaitPolicy};
 
@@ -96,7 +96,7 @@ pub fn main(args: Args) -> ExitCode {
         .poll_us
         .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us);
     // Realtime states come on the plant's schedule: sleep between them, wake before the next.
-    let wait = match setup.scenario.mode {
+    let wait = match setup.scenario.run.mode {
         Mode::Realtime => wait.paced(),
         Mode::Lockstep => wait,
     };

@@ -14,8 +14,8 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use formation::scenario::random_positions;
-use formation::{Formation, Law, Orientation, Polygon, Scenario, Vector2};
+use formation::spec::random_positions;
+use formation::{Formation, FormationSpec, Law, Orientation, Polygon, Vector2};
 use hdrhistogram::Histogram;
 use thiserror::Error;
 
@@ -290,14 +290,14 @@ impl Command {
 /// range) is built directly from the same parts.
 pub fn workload(n: usize) -> Result<(Formation, Vec<Vector2<f64>>), anyhow::Error> {
     if n >= 3 {
-        let setup = Scenario {
+        let setup = FormationSpec {
             n,
-            ..Scenario::default()
+            ..FormationSpec::default()
         }
         .build()?;
         Ok((setup.formation, setup.initial))
     } else if n == 2 {
-        let sc = Scenario::default();
+        let sc = FormationSpec::default();
         let tree = formation::tree::InteractionTree::without_edge(2, 2, 1)?;
         let polygon = Polygon {
             n,

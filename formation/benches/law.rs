@@ -5,14 +5,15 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use formation::analysis::{DenseSpectrum, q_matrix, spectrum, steady_state};
-use formation::{Law, Scenario, SymmetryMeter, Vector2};
+use formation::{FormationSetup, FormationSpec};
+use formation::{Law, SymmetryMeter, Vector2};
 
-fn setup(n: usize, law: Law) -> formation::Setup {
-    Scenario {
+fn setup(n: usize, law: Law) -> FormationSetup {
+    FormationSpec {
         n,
         law,
         leader: n / 2,
-        ..Scenario::default()
+        ..FormationSpec::default()
     }
     .build()
     .expect("valid scenario")
@@ -42,9 +43,7 @@ fn analysis(c: &mut Criterion) {
     g.bench_function("symmetry_cnv_full", |b| {
         b.iter(|| meter.measure(black_box(&s.initial)))
     });
-    g.bench_function("scenario_build", |b| {
-        b.iter(|| black_box(&s.scenario).build())
-    });
+    g.bench_function("scenario_build", |b| b.iter(|| black_box(&s.spec).build()));
     g.finish();
 
     let small = setup(128, Law::Augmented);

@@ -34,13 +34,22 @@ pub const N_RANGE: std::ops::RangeInclusive<usize> = 3..=1024;
 #[serde(deny_unknown_fields, default)]
 pub struct FormationSpec {
     /// Number of agents (3..=1024).
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub n: usize,
     /// Control law.
-    #[cfg_attr(feature = "cli", arg(long, required = false, value_enum, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, value_enum, help_heading = "Formation")
+    )]
     pub law: Law,
     /// Leader agent, 1-based (augmented and maneuver laws).
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub leader: usize,
     /// Cycle edge left out of the interaction tree, as `A,B` (1-based; default `n,1`).
     #[cfg_attr(
@@ -51,17 +60,31 @@ pub struct FormationSpec {
     /// Angle of vertex 1 of the reference polygon, radians.
     #[cfg_attr(
         feature = "cli",
-        arg(long, required = false, allow_negative_numbers = true, help_heading = "Formation")
+        arg(
+            long,
+            required = false,
+            allow_negative_numbers = true,
+            help_heading = "Formation"
+        )
     )]
     pub phi0: f64,
     /// Numbering direction of the agents around the polygon.
-    #[cfg_attr(feature = "cli", arg(long, required = false, value_enum, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, value_enum, help_heading = "Formation")
+    )]
     pub orientation: Orientation,
     /// Time step, seconds.
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub dt: f64,
     /// Number of ticks.
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub steps: u64,
     /// Accept a dt at or above the forward-Euler stability limit (it diverges there).
     #[cfg_attr(
@@ -81,13 +104,22 @@ pub struct FormationSpec {
     #[cfg_attr(feature = "cli", arg(skip))]
     pub initial: Option<Vec<[f64; 2]>>,
     /// Seed of the random initial positions (used when the scenario gives no `initial`).
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub seed: u64,
     /// Random initial positions are uniform in [-spread, spread]^2.
-    #[cfg_attr(feature = "cli", arg(long, required = false, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, help_heading = "Formation")
+    )]
     pub spread: f64,
     /// Maneuver law: how the leader's anchor turns with the formation.
-    #[cfg_attr(feature = "cli", arg(long, required = false, value_enum, help_heading = "Formation"))]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, value_enum, help_heading = "Formation")
+    )]
     pub maneuver_anchor: ManeuverAnchor,
     /// Maneuver law: the reference trajectory.
     #[cfg_attr(feature = "cli", arg(skip))]
@@ -173,10 +205,7 @@ pub fn positive(field: &'static str, v: f64) -> Result<(), SpecError> {
     if v > 0.0 {
         Ok(())
     } else {
-        Err(SpecError::invalid(
-            field,
-            format!("must be > 0, got {v}"),
-        ))
+        Err(SpecError::invalid(field, format!("must be > 0, got {v}")))
     }
 }
 

@@ -1,14 +1,15 @@
 //! The paper's examples, computed independently (`tests/data/*.json`), reproduced to 1e-9.
 
+use formation::FormationSpec;
 use formation::analysis::{q_matrix, steady_state};
-use formation::{Orientation, Scenario, SymmetryMeter, Vector2};
+use formation::{Orientation, SymmetryMeter, Vector2};
 use serde_json::Value;
 
 const TOL: f64 = 1e-9;
 
 struct Case {
     json: Value,
-    scenario: Scenario,
+    spec: FormationSpec,
 }
 
 fn load(name: &str) -> Case {
@@ -41,8 +42,9 @@ fn load(name: &str) -> Case {
             toml += &format!("{k} = {v}\n");
         }
     }
-    let scenario = Scenario::from_toml(&toml).unwrap_or_else(|e| panic!("{name}: {e}\n{toml}"));
-    Case { json, scenario }
+    let spec: FormationSpec =
+        toml::from_str(&toml).unwrap_or_else(|e| panic!("{name}: {e}\n{toml}"));
+    Case { json, spec }
 }
 
 fn scale(expected: &Value) -> f64 {
@@ -93,7 +95,7 @@ fn assert_matrix2(what: &str, got: &nalgebra::Matrix2<f64>, expected: &Value) {
 
 fn check_static_case(name: &str) {
     let case = load(name);
-    let setup = case.scenario.build().unwrap();
+    let setup = case.spec.build().unwrap();
     let f = &setup.formation;
     let exp = &case.json["expected"];
     let mats = &case.json["matrices"];
@@ -167,7 +169,7 @@ fn check_static_case(name: &str) {
         &exp["lambda_max"],
     );
     assert_eq!(
-        case.scenario.dt < setup.spectrum.dt_max(),
+        case.spec.dt < setup.spectrum.dt_max(),
         exp["euler_stable"].as_bool().unwrap(),
         "{name}: euler_stable"
     );
@@ -178,7 +180,7 @@ fn check_static_case(name: &str) {
         assert_close(&format!("{name}: alpha"), alpha.unwrap(), &exp["alpha_inf"]);
     }
 
-    let p_euler = f.euler(&setup.initial, case.scenario.dt, case.scenario.steps);
+    let p_euler = f.euler(&setup.initial, case.spec.dt, case.spec.steps);
     assert_points(&format!("{name}: p_euler"), &p_euler, &exp["p_euler"]);
 
     let sym = SymmetryMeter::new(f).measure(&p_euler);
@@ -227,11 +229,11 @@ fn paper_example_4_augmented() {
 fn paper_maneuver_with_rotated_anchor() {
     let name = "21_n4_maneuver_rotated.json";
     let case = load(name);
-    assert_eq!(case.scenario.orientation, Orientation::Cw);
-    let setup = case.scenario.build().unwrap();
+    assert_eq!(case.spec.orientation, Orientation::Cw);
+    let setup = case.spec.build().unwrap();
     let f = &setup.formation;
     let exp = &case.json["expected"];
-    let p_euler = f.euler(&setup.initial, case.scenario.dt, case.scenario.steps);
+    let p_euler = f.euler(&setup.initial, case.spec.dt, case.spec.steps);
     assert_points(&format!("{name}: p_euler"), &p_euler, &exp["p_euler"]);
 
     let chi0 = f.reference().at(0.0);
@@ -249,9 +251,7 @@ fn paper_maneuver_with_rotated_anchor() {
     );
 
     // The symmetry residual of the Euler result, in the moving frame.
-    let chi = f
-        .reference()
-        .at(case.scenario.dt * case.scenario.steps as f64);
+    let chi = f.reference().at(case.spec.dt * case.spec.steps as f64);
     let zeta: Vec<_> = p_euler
         .iter()
         .map(|p| chi.formation_from_world(*p))

@@ -1,8 +1,9 @@
 //! The maneuvering law: the reference in closed form, and convergence in the moving frame only
 //! with the anchor that turns with the formation.
 
+use formation::FormationSpec;
 use formation::reference::Segment;
-use formation::{ManeuverAnchor, Reference, Scenario, SymmetryMeter, Vector2};
+use formation::{ManeuverAnchor, Reference, SymmetryMeter, Vector2};
 
 fn paper_trajectory() -> Reference {
     Reference {
@@ -22,14 +23,14 @@ fn paper_trajectory() -> Reference {
 
 /// Relative C_nv residual of the moving-frame coordinates after `steps` Euler steps.
 fn zeta_residual(anchor: ManeuverAnchor, reference: Reference, dt: f64, t_end: f64) -> f64 {
-    let s = Scenario {
+    let s = FormationSpec {
         n: 4,
         law: formation::Law::Maneuver,
         maneuver_anchor: anchor,
         reference,
         dt,
         steps: (t_end / dt).round() as u64,
-        ..Scenario::default()
+        ..FormationSpec::default()
     };
     let setup = s.build().unwrap();
     let f = &setup.formation;

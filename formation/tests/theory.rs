@@ -4,7 +4,7 @@
 use std::f64::consts::PI;
 
 use formation::analysis::{DenseSpectrum, incidence_matrix, q_matrix, spectrum, steady_state};
-use formation::scenario::random_positions;
+use formation::spec::random_positions;
 use formation::tree::InteractionTree;
 use formation::{Formation, Law, Orientation, Polygon, SymmetryMeter, Vector2};
 use nalgebra::{DMatrix, DVector};

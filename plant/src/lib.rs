@@ -19,7 +19,7 @@ mod plant;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use formation::Scenario;
+use scenario::Scenario;
 use wire::{Namespace, WaitPolicy};
 
 /// The plant process of a formation run: owns the state, publishes it every tick and integrates

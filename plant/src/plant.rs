@@ -29,7 +29,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
-use formation::{Mode, Setup};
+use scenario::{Mode, Setup};
 use wire::{Bus, Limits, Namespace, WaitPolicy, Waiter};
 
 use inbox::Inbox;
@@ -106,12 +106,12 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             cycle_log,
         },
         waiter,
-        steps: s.steps,
-        start_tick: options.start_tick.min(s.steps),
-        agent_timeout: Duration::from_millis(s.agent_timeout_ms),
-        startup_timeout: Duration::from_millis(s.startup_timeout_ms),
-        period: Duration::from_secs_f64(1.0 / s.rate_hz),
-        max_command_age: Duration::from_secs_f64(s.max_command_age_ms / 1000.0),
+        steps: s.formation.steps,
+        start_tick: options.start_tick.min(s.formation.steps),
+        agent_timeout: Duration::from_millis(s.run.agent_timeout_ms),
+        startup_timeout: Duration::from_millis(s.run.startup_timeout_ms),
+        period: Duration::from_secs_f64(1.0 / s.run.rate_hz),
+        max_command_age: Duration::from_secs_f64(s.run.max_command_age_ms / 1000.0),
         last_published: None,
         bus,
     };

@@ -202,4 +202,3 @@ fn help_names_every_flag_under_its_heading() {
         assert!(help.contains(flag), "{flag} missing:\n{help}");
     }
 }
-

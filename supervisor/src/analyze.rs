@@ -1,10 +1,11 @@
 //! `supervisor analyze`: what the theory says of a scenario before it runs.
 
 use clap::Args;
-use formation::{Setup, analysis};
+use formation::analysis;
+use scenario::Setup;
 use serde::Serialize;
 
-use crate::cli::ScenarioArgs;
+use scenario::ScenarioArgs;
 
 #[derive(Debug, Args)]
 pub struct AnalyzeArgs {
@@ -44,19 +45,19 @@ impl Analysis {
             n: f.n(),
             law: f.law().name().to_string(),
             leader: f.law().is_anchored().then_some(f.leader() + 1),
-            removed_edge: s.removed_edge(),
+            removed_edge: s.formation.removed_edge(),
             links: f.tree().edges().len(),
             null_dim: setup.spectrum.null_dim,
             lambda_min: setup.spectrum.lambda_min,
             lambda_max: setup.spectrum.lambda_max,
             dt_max: setup.spectrum.dt_max(),
-            dt: s.dt,
+            dt: s.formation.dt,
             steady_state: limit
                 .as_ref()
                 .map(|(p, _)| p.iter().map(|v| [v.x, v.y]).collect()),
             alpha: limit.and_then(|(_, a)| a),
             time_to_1e6,
-            steps_to_1e6: time_to_1e6 / s.dt,
+            steps_to_1e6: time_to_1e6 / s.formation.dt,
         }
     }
 

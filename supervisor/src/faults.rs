@@ -8,9 +8,9 @@
 
 use std::time::{Duration, Instant};
 
-use formation::TickFault;
 use rand::{RngExt as _, SeedableRng as _, TryRng as _};
 use rand_chacha::ChaCha8Rng;
+use scenario::TickFault;
 
 /// What a scheduled fault does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

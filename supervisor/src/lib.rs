@@ -10,7 +10,6 @@
 //! its [`Cli`], which the bench embeds.
 
 mod analyze;
-mod cli;
 mod faults;
 pub mod plot;
 pub mod report;
@@ -25,7 +24,7 @@ pub mod trajlog;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use formation::ScenarioError;
+use scenario::ScenarioError;
 
 /// Symmetry-based formation control of a robot swarm, run as real OS processes over shared memory.
 #[derive(Debug, Parser)]

@@ -15,14 +15,14 @@ use std::time::Duration;
 
 use anyhow::{Context as _, Result};
 use clap::{Args, ValueEnum};
-use formation::Setup;
+use scenario::Setup;
 use wire::{Namespace, signals};
 
-use crate::cli::ScenarioArgs;
 use crate::faults::{ChaosSettings, Faults};
 use crate::run_children::Binaries;
 use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, RestartRules, RunConfig, Timeouts, supervise};
+use scenario::ScenarioArgs;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -82,23 +82,23 @@ pub struct BadInput(pub Box<dyn std::error::Error + Send + Sync>);
 fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
     let s = &setup.scenario;
     RunConfig {
-        mode: s.mode,
-        rate_hz: s.rate_hz,
-        steps: s.steps,
-        timeouts: Timeouts::from_ms(s.startup_timeout_ms, s.agent_timeout_ms),
+        mode: s.run.mode,
+        rate_hz: s.run.rate_hz,
+        steps: s.formation.steps,
+        timeouts: Timeouts::from_ms(s.run.startup_timeout_ms, s.run.agent_timeout_ms),
         restart: RestartRules {
-            policy: s.restart,
-            max_restarts: s.max_restarts,
-            backoff_ms: s.restart_backoff_ms,
-            backoff_max_ms: s.restart_backoff_max_ms,
+            policy: s.run.restart,
+            max_restarts: s.run.max_restarts,
+            backoff_ms: s.run.restart_backoff_ms,
+            backoff_max_ms: s.run.restart_backoff_max_ms,
         },
         faults: Faults {
             kills: setup.kills.clone(),
             hangs: setup.hangs.clone(),
-            kill_plant: s.kill_plant,
-            chaos: s.chaos_kill_every_ms.map(|ms| ChaosSettings {
+            kill_plant: s.run.kill_plant,
+            chaos: s.run.chaos_kill_every_ms.map(|ms| ChaosSettings {
                 every: Duration::from_millis(ms),
-                seed: s.chaos_seed,
+                seed: s.run.chaos_seed,
             }),
         },
         children: ChildOptions {
@@ -187,7 +187,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
 mod tests {
     use super::*;
     use clap::Parser;
-    use formation::{Mode, RestartPolicy, TickFault};
+    use scenario::{Mode, RestartPolicy, TickFault};
 
     #[derive(Parser)]
     struct Cli {
@@ -274,7 +274,7 @@ mod tests {
             c.children.cycle_log.as_deref(),
             Some(std::path::Path::new("/tmp/c.txt"))
         );
-        assert_eq!(c.children.scenario.n, 4);
+        assert_eq!(c.children.scenario.formation.n, 4);
         assert!(c.live);
     }
 

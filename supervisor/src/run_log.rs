@@ -9,7 +9,7 @@ use std::path::Path;
 
 use crate::trajlog::{LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog};
 use anyhow::Result;
-use formation::Setup;
+use scenario::Setup;
 use wire::services::{RECORD, RecordSubscriber};
 use wire::{ReceiveError, RecordHeader, TelemetryHeader};
 

@@ -27,9 +27,10 @@ use std::io::{BufRead as _, BufReader, BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
 use formation::{
-    Formation, Law, ManeuverAnchor, Mode, Orientation, Reference, ReferenceState, Setup, Symmetry,
+    Formation, Law, ManeuverAnchor, Orientation, Reference, ReferenceState, Symmetry,
     SymmetryMeter, Vector2,
 };
+use scenario::{Mode, Setup};
 use serde::{Deserialize, Deserializer, Serialize};
 use thiserror::Error;
 
@@ -78,19 +79,19 @@ impl LogHeader {
             n: f.n(),
             law: f.law(),
             leader: f.law().is_anchored().then_some(f.leader() + 1),
-            phi0: s.phi0,
-            orientation: s.orientation,
+            phi0: s.formation.phi0,
+            orientation: s.formation.orientation,
             tree: f
                 .tree()
                 .edges()
                 .iter()
                 .map(|e| [e.i + 1, e.j + 1])
                 .collect(),
-            dt: s.dt,
-            steps: s.steps,
+            dt: s.formation.dt,
+            steps: s.formation.steps,
             log_every,
             lambda_min: setup.spectrum.lambda_min,
-            mode: s.mode,
+            mode: s.run.mode,
             maneuver_anchor: maneuver.then_some(f.maneuver_anchor()),
             reference: maneuver.then(|| f.reference().clone()),
         }

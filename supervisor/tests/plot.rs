@@ -3,7 +3,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use formation::{Law, Reference, Scenario, Vector2};
+use formation::{FormationSpec, Law, Reference, Vector2};
+use scenario::{RunSpec, Scenario};
 use supervisor::plot::{ImageFormat, PlotError, plot_log};
 use supervisor::trajlog::{
     LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog, read_log,
@@ -26,14 +27,14 @@ fn simulate(scenario: &Scenario, log_every: u64, path: &Path) -> (LogHeader, Vec
     let laws = setup.formation.agent_laws();
     let mut meter = LogMeter::new(&setup.formation);
     let mut log = TrajectoryLog::create(path, &header).expect("create the log");
-    let dt = scenario.dt;
+    let dt = scenario.formation.dt;
     let mut p = setup.initial.clone();
     let mut u = vec![Vector2::zeros(); p.len()];
     let mut record = TickRecord::default();
     let mut written = Vec::new();
-    for k in 0..=scenario.steps {
+    for k in 0..=scenario.formation.steps {
         let t = k as f64 * dt;
-        let last = k == scenario.steps;
+        let last = k == scenario.formation.steps;
         if !last {
             for (law, u_i) in laws.iter().zip(u.iter_mut()) {
                 let nbr: Vec<_> = law.neighbors().iter().map(|&j| p[j]).collect();
@@ -60,23 +61,28 @@ fn simulate(scenario: &Scenario, log_every: u64, path: &Path) -> (LogHeader, Vec
         }
     }
     log.finish().expect("finish the log");
-    let euler = setup.formation.euler(&setup.initial, dt, scenario.steps);
+    let euler = setup
+        .formation
+        .euler(&setup.initial, dt, scenario.formation.steps);
     assert_eq!(p, euler, "the test's loop is the formation's Euler scheme");
     (header, written)
 }
 
 fn maneuver() -> Scenario {
-    Scenario {
-        law: Law::Maneuver,
-        steps: 2000,
-        reference: Reference {
-            v0: [0.25, 0.1],
-            omega0: 0.03,
-            alpha0: 0.002,
-            ..Reference::default()
+    Scenario::new(
+        FormationSpec {
+            law: Law::Maneuver,
+            steps: 2000,
+            reference: Reference {
+                v0: [0.25, 0.1],
+                omega0: 0.03,
+                alpha0: 0.002,
+                ..Reference::default()
+            },
+            ..FormationSpec::default()
         },
-        ..Scenario::default()
-    }
+        RunSpec::default(),
+    )
 }
 
 fn size(path: &Path) -> u64 {
@@ -125,9 +131,12 @@ fn a_maneuver_log_measures_in_the_moving_frame() {
     let (header, _) = simulate(&scenario, 20, &path);
     let read = read_log(&path).expect("read the log back");
     assert_eq!(read.header, header);
-    assert_eq!(header.reference.as_ref(), Some(&scenario.reference));
+    assert_eq!(
+        header.reference.as_ref(),
+        Some(&scenario.formation.reference)
+    );
     let last = read.ticks.last().expect("ticks");
-    let chi = scenario.reference.at(last.t);
+    let chi = scenario.formation.reference.at(last.t);
     let r = last.reference.expect("a maneuver logs its reference");
     assert_eq!(r.r, [chi.r.x, chi.r.y]);
     assert_eq!((r.theta, r.s), (chi.theta, chi.s));
@@ -146,11 +155,14 @@ fn plots_are_written_as_svg_and_png() {
         ("maneuver", maneuver(), 5),
         (
             "n64",
-            Scenario {
-                n: 64,
-                steps: 4000,
-                ..Scenario::default()
-            },
+            Scenario::new(
+                FormationSpec {
+                    n: 64,
+                    steps: 4000,
+                    ..FormationSpec::default()
+                },
+                RunSpec::default(),
+            ),
             20,
         ),
     ];
@@ -172,7 +184,7 @@ fn plots_are_written_as_svg_and_png() {
                 _ => {
                     let svg = String::from_utf8_lossy(&bytes);
                     assert!(svg.starts_with("<svg"));
-                    assert!(svg.contains(&format!("C{}v formation", scenario.n)));
+                    assert!(svg.contains(&format!("C{}v formation", scenario.formation.n)));
                     assert!(svg.contains("Symmetry error"));
                 }
             }
@@ -185,10 +197,13 @@ fn bad_logs_name_the_file_and_the_line() {
     let dir = scratch("bad");
     let good = dir.join("good.jsonl");
     simulate(
-        &Scenario {
-            steps: 40,
-            ..Scenario::default()
-        },
+        &Scenario::new(
+            FormationSpec {
+                steps: 40,
+                ..FormationSpec::default()
+            },
+            RunSpec::default(),
+        ),
         10,
         &good,
     );
@@ -339,10 +354,13 @@ fn the_plot_command_exits_2_on_bad_input() {
     let dir = scratch("cli");
     let log = dir.join("small.jsonl");
     simulate(
-        &Scenario {
-            steps: 100,
-            ..Scenario::default()
-        },
+        &Scenario::new(
+            FormationSpec {
+                steps: 100,
+                ..FormationSpec::default()
+            },
+            RunSpec::default(),
+        ),
         10,
         &log,
     );

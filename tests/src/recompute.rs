@@ -4,7 +4,8 @@
 
 use std::path::Path;
 
-use formation::{Scenario, Setup, Vector2};
+use formation::Vector2;
+use scenario::{Scenario, Setup};
 
 /// A paper test vector from `tests/data/`.
 pub fn case(file: &str) -> serde_json::Value {
@@ -112,9 +113,9 @@ pub fn setup_of_flags(args: &[&str]) -> Setup {
                 .unwrap_or_else(|e| panic!("{flag} {value}: {e}"))
         };
         match *flag {
-            "--steps" => s.steps = number(),
-            "--n" => s.n = number() as usize,
-            "--seed" => s.seed = number(),
+            "--steps" => s.formation.steps = number(),
+            "--n" => s.formation.n = number() as usize,
+            "--seed" => s.formation.seed = number(),
             _ => {}
         }
     }
@@ -144,9 +145,10 @@ pub fn held(report: &serde_json::Value) -> Vec<Vec<[u64; 2]>> {
 /// Forward Euler of `setup` for `steps` ticks with agent `i` held still (u = 0) on the ticks of
 /// `held[i]`: the positions a run with these holds ends at, bit for bit.
 pub fn euler_with_held(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
-    setup
-        .formation
-        .euler_with(&setup.initial, setup.scenario.dt, steps, |k, i| {
-            held[i].iter().any(|r| r[0] <= k && k <= r[1])
-        })
+    setup.formation.euler_with(
+        &setup.initial,
+        setup.scenario.formation.dt,
+        steps,
+        |k, i| held[i].iter().any(|r| r[0] <= k && k <= r[1]),
+    )
 }

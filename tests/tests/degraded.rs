@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use e2e::{
     CleanOnDrop, HANG_GUARD, Namespace, Proc, Reaper, TempDir, bin_dir, leftovers, processes_in,
 };
-use formation::{Scenario, Vector2};
+use formation::Vector2;
+use scenario::Scenario;
 use wire::payload::RejectCause;
 use wire::{AgentTelemetry, Bus, Limits, StateHeader, TelemetryHeader};
 
@@ -161,9 +162,10 @@ fn a_missing_agent_degrades_every_tick_and_stays_put() {
     assert!(header.is_final());
     assert_eq!(header.tick, steps);
     let held = |k: u64, i: usize| ticks[k as usize].1[i].held();
-    let expected = setup
-        .formation
-        .euler_with(&setup.initial, setup.scenario.dt, steps, held);
+    let expected =
+        setup
+            .formation
+            .euler_with(&setup.initial, setup.scenario.formation.dt, steps, held);
     let got: Vec<[f64; 2]> = p.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
     e2e::assert_bitwise_equal(&got, &expected);
     assert_eq!(expected[2], Vector2::new(-2.0, 0.5));

@@ -2,14 +2,16 @@
 //! positions equal `Formation::euler` computed in this process from the same scenario.
 
 use e2e::{Namespace, TempDir, leftovers, points, run};
-use formation::Scenario;
+use scenario::Scenario;
 
 fn check(scenario_toml: &str) {
     let scenario = Scenario::from_toml(scenario_toml).unwrap();
     let setup = scenario.build().unwrap();
-    let expected = setup
-        .formation
-        .euler(&setup.initial, scenario.dt, scenario.steps);
+    let expected = setup.formation.euler(
+        &setup.initial,
+        scenario.formation.dt,
+        scenario.formation.steps,
+    );
 
     let dir = TempDir::new("euler");
     let file = dir.path().join("scenario.toml");
@@ -17,7 +19,7 @@ fn check(scenario_toml: &str) {
     let ns = Namespace::unique();
     let done = run(&ns, &["--scenario", file.to_str().unwrap()]);
     let r = &done.report;
-    assert_eq!(r["ticks"].as_u64(), Some(scenario.steps));
+    assert_eq!(r["ticks"].as_u64(), Some(scenario.formation.steps));
     assert_eq!(r["timing"]["degraded_ticks"].as_u64(), Some(0), "{r}");
     e2e::assert_bitwise_equal(&points(&r["final_positions"]), &expected);
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());

@@ -136,7 +136,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     let setup = setup_of(&args);
     let expected = setup
         .formation
-        .euler(&setup.initial, setup.scenario.dt, 3000);
+        .euler(&setup.initial, setup.scenario.formation.dt, 3000);
     assert_close(&points(&r["final_positions"]), &expected);
 
     // The log has every tick once, and every step is one Euler step of the logged commands.
@@ -148,7 +148,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     let ticks: Vec<&Value> = lines[1..].iter().collect();
     let numbers: Vec<u64> = ticks.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
     assert_eq!(numbers, (0..=3000).collect::<Vec<u64>>());
-    let dt = setup.scenario.dt;
+    let dt = setup.scenario.formation.dt;
     for pair in ticks.windows(2) {
         let p = points(&pair[0]["positions"]);
         let u = points(&pair[0]["commands"]);
@@ -308,7 +308,7 @@ fn stop_and_check_untouched(child: std::process::Child, mut guard: KillOnPanic, 
     let setup = setup_of(&["--n", "6"]);
     let expected = setup
         .formation
-        .euler(&setup.initial, setup.scenario.dt, ticks);
+        .euler(&setup.initial, setup.scenario.formation.dt, ticks);
     assert_close(&points(&r["final_positions"]), &expected);
 }
 

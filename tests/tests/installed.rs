@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use e2e::{Namespace, TempDir, bin_dir, children_of, leftovers, points};
-use formation::Scenario;
+use scenario::Scenario;
 
 /// A copy of the supervisor alone in a directory of its own (under the build's target
 /// directory), made once: a copy written while another test thread forks could leave that
@@ -66,9 +66,11 @@ fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
 
     let scenario = Scenario::from_toml("n = 5\nsteps = 300\nseed = 4\n").unwrap();
     let setup = scenario.build().unwrap();
-    let expected = setup
-        .formation
-        .euler(&setup.initial, scenario.dt, scenario.steps);
+    let expected = setup.formation.euler(
+        &setup.initial,
+        scenario.formation.dt,
+        scenario.formation.steps,
+    );
     e2e::assert_bitwise_equal(&points(&r["final_positions"]), &expected);
     assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
 }

@@ -253,7 +253,7 @@ fn lockstep_n64_completes() {
         &points(&r["final_positions"]),
         &setup
             .formation
-            .euler(&setup.initial, setup.scenario.dt, steps),
+            .euler(&setup.initial, setup.scenario.formation.dt, steps),
     );
     check_figures(r, &args);
 }

@@ -23,9 +23,10 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use formation::{Mode as RunMode, Scenario};
+use formation::FormationSpec;
 use hdrhistogram::Histogram;
 use platform::Signal;
+use scenario::{Mode as RunMode, RunSpec, Scenario};
 use serde::Deserialize as _;
 use wire::affinity::Role;
 
@@ -193,18 +194,23 @@ impl Transport for Iceoryx2 {
 fn scenario(spec: &Spec) -> Scenario {
     let defaults = Scenario::default();
     let (mode, rate_hz) = match spec.mode {
-        Mode::Lockstep => (RunMode::Lockstep, defaults.rate_hz),
+        Mode::Lockstep => (RunMode::Lockstep, defaults.run.rate_hz),
         Mode::Realtime { rate_hz } => (RunMode::Realtime, rate_hz),
     };
-    Scenario {
-        n: spec.n,
-        steps: spec.total_ticks(),
-        mode,
-        rate_hz,
-        agent_timeout_ms: u64::try_from(spec.tick_timeout.as_millis()).unwrap_or(u64::MAX),
-        startup_timeout_ms: 20_000,
-        ..defaults
-    }
+    Scenario::new(
+        FormationSpec {
+            n: spec.n,
+            steps: spec.total_ticks(),
+            ..defaults.formation
+        },
+        RunSpec {
+            mode,
+            rate_hz,
+            agent_timeout_ms: u64::try_from(spec.tick_timeout.as_millis()).unwrap_or(u64::MAX),
+            startup_timeout_ms: 20_000,
+            ..defaults.run
+        },
+    )
 }
 
 /// One sample of the log's growth: when, how many complete lines, CPU so far.

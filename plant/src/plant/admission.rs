@@ -6,7 +6,7 @@
 //! checks: the kind and the agent, the sender (token, then board), the epoch, the tick, a
 //! repeat, the value.
 
-use formation::Mode;
+use scenario::Mode;
 use wire::payload::{RejectCause, RosterEntry};
 use wire::{Command, CommandKind};
 

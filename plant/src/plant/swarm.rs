@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use formation::Setup;
+use scenario::Setup;
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::{AgentTelemetry, Command, TelemetryHeader};
 
@@ -50,11 +50,11 @@ impl Swarm {
         Self {
             rules: Rules {
                 epoch,
-                mode: s.mode,
-                max_speed: s.max_speed,
+                mode: s.run.mode,
+                max_speed: s.run.max_speed,
                 roster_enforced,
             },
-            dt: s.dt,
+            dt: s.formation.dt,
             p: setup.initial.iter().flat_map(|p| [p.x, p.y]).collect(),
             roster: Roster {
                 version: None,
@@ -195,7 +195,7 @@ impl Swarm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use formation::Scenario;
+    use scenario::Scenario;
 
     fn swarm(mode: &str, roster: bool) -> Swarm {
         let setup = Scenario::from_toml(&format!("n = 3\nmode = \"{mode}\"\nmax_speed = 10.0\n"))

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use formation::Scenario;
+use scenario::Scenario;
 use wire::env::{INCARNATION_VAR, TOKEN_VAR};
 
 /// What every child of a run is started with.
@@ -83,7 +83,7 @@ pub fn resumed_scenario_text(
     positions: &[f64],
 ) -> Result<String, toml::ser::Error> {
     let mut scenario = scenario.clone();
-    scenario.initial = Some(positions.chunks_exact(2).map(|xy| [xy[0], xy[1]]).collect());
+    scenario.formation.initial = Some(positions.chunks_exact(2).map(|xy| [xy[0], xy[1]]).collect());
     scenario_text(&scenario)
 }
 
@@ -179,7 +179,8 @@ mod tests {
     /// only differs in its initial positions.
     #[test]
     fn scenarios_survive_the_trip_to_the_children() {
-        let mut s = Scenario {
+        let mut s = Scenario::default();
+        s.formation = formation::FormationSpec {
             n: 5,
             dt: 0.1 / 3.0,
             phi0: std::f64::consts::PI * 0.75,
@@ -190,9 +191,9 @@ mod tests {
                 [5.0, 6.0],
                 [7.123456789012345, -8.0],
             ]),
-            ..Scenario::default()
+            ..formation::FormationSpec::default()
         };
-        s.kill.push("2@10".into());
+        s.run.kill.push("2@10".into());
         let back = Scenario::from_toml(&scenario_text(&s).unwrap()).unwrap();
         assert_eq!(back, s);
         let default = Scenario::default();
@@ -202,13 +203,9 @@ mod tests {
         let positions: Vec<f64> = (0..10).map(|k| f64::from(k) / 7.0).collect();
         let resumed = Scenario::from_toml(&resumed_scenario_text(&s, &positions).unwrap()).unwrap();
         let expected: Vec<[f64; 2]> = positions.chunks(2).map(|c| [c[0], c[1]]).collect();
-        assert_eq!(resumed.initial.as_deref(), Some(&expected[..]));
-        assert_eq!(
-            Scenario {
-                initial: s.initial.clone(),
-                ..resumed
-            },
-            s
-        );
+        assert_eq!(resumed.formation.initial.as_deref(), Some(&expected[..]));
+        let mut restored = resumed;
+        restored.formation.initial = s.formation.initial.clone();
+        assert_eq!(restored, s);
     }
 }

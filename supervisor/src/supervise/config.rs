@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use formation::{Mode, Scenario};
+use scenario::{Mode, Scenario};
 
 use super::liveness::Timeouts;
 use super::restart::Rules;

@@ -6,8 +6,9 @@ use crate::report::{
     TimingReport,
 };
 use crate::trajlog::LogMeter;
-use formation::{Mode, Setup, Vector2, analysis};
+use formation::{Vector2, analysis};
 use hdrhistogram::CreationError;
+use scenario::{Mode, Setup};
 use wire::payload::RejectCause;
 
 use super::events::FaultLog;
@@ -145,7 +146,7 @@ impl Facts<'_> {
 mod tests {
     use super::*;
     use crate::supervise::events::Fault;
-    use formation::Scenario;
+    use scenario::Scenario;
     use wire::{AgentTelemetry, TelemetryHeader};
 
     /// Three agents, four ticks published 1 ms apart (each 20 us long): agent 2 held in
@@ -186,12 +187,9 @@ mod tests {
 
     #[test]
     fn the_report_says_what_was_collected() {
-        let setup = Scenario {
-            n: 3,
-            ..Scenario::default()
-        }
-        .build()
-        .unwrap();
+        let mut scenario = Scenario::default();
+        scenario.formation.n = 3;
+        let setup = scenario.build().unwrap();
         let stats = stats();
         let mut faults = FaultLog::default();
         faults.killed = 1;
@@ -211,7 +209,7 @@ mod tests {
             mode: Mode::Lockstep,
             namespace: "run7",
             tick: 4,
-            t: 4.0 * setup.scenario.dt,
+            t: 4.0 * setup.scenario.formation.dt,
             positions: setup.initial.clone(),
             stopped: false,
             stats: &stats,

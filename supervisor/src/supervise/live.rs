@@ -113,7 +113,7 @@ mod tests {
 
     #[test]
     fn the_line_is_redrawn_five_times_a_second() {
-        let setup = formation::Scenario::default().build().unwrap();
+        let setup = scenario::Scenario::default().build().unwrap();
         let mut live = LiveLine::new(&setup.formation);
         let t0 = Instant::now();
         assert!(live.due(t0));

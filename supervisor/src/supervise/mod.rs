@@ -42,7 +42,7 @@ use std::time::{Duration, Instant};
 
 use crate::report::Report;
 use anyhow::{Context as _, Result, bail};
-use formation::Setup;
+use scenario::Setup;
 use wire::payload::{RosterEntry, RosterHeader};
 use wire::services::{STATE, TELEMETRY};
 use wire::{AgentTelemetry, Namespace, ReceiveError, clock, signals};

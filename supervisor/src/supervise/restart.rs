@@ -13,7 +13,7 @@
 //!   first command was accepted) for `restart_backoff_max_ms` before it ended starts over from
 //!   the first delay. The plant is never told that it works, so its delay only grows.
 
-use formation::RestartPolicy;
+use scenario::RestartPolicy;
 
 /// How a process ended, as the restart policy sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -19,7 +19,7 @@ use scenario::Setup;
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
-use crate::run_children::Binaries;
+use crate::run_children::{Binaries, Program};
 use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, RestartRules, RunConfig, Timeouts, supervise};
 use scenario::ScenarioArgs;
@@ -62,6 +62,12 @@ pub struct RunArgs {
     /// The live status line on stderr: `auto` shows it when stderr is a terminal.
     #[arg(long, value_enum, default_value_t = Live::Auto, help_heading = "Run")]
     pub live: Live,
+    /// Start every agent as EXE instead of this executable's own agent, with the agent's flags
+    /// (`--id I --namespace NS --scenario -`, the scenario on stdin, FORMATION_TOKEN and
+    /// FORMATION_INCARNATION in the environment): a wrapper (perf, valgrind, a fault of your
+    /// own) that runs `supervisor agent "$@"`, or an agent of your own that keeps the contract.
+    #[arg(long, value_name = "EXE", help_heading = "Run")]
+    pub agent_exe: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -135,7 +141,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         None => None,
     };
-    let binaries = Binaries::own()?;
+    let mut binaries = Binaries::own()?;
+    if let Some(exe) = &args.agent_exe {
+        binaries.agent = Program::at(exe).map_err(|e| BadInput(e.into()))?;
+    }
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     wire::init_logging();
     let swept = crate::sweep::sweep(&namespace);

@@ -8,8 +8,9 @@
 use std::ffi::OsString;
 use std::io::Write as _;
 use std::os::fd::AsFd as _;
+use std::os::unix::fs::PermissionsExt as _;
 use std::os::unix::process::CommandExt as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
@@ -36,6 +37,23 @@ pub struct Program {
 pub struct Binaries {
     pub plant: Program,
     pub agent: Program,
+}
+
+impl Program {
+    /// The executable `exe` itself, with no leading arguments; refused unless it is an
+    /// executable file.
+    pub fn at(exe: &Path) -> Result<Self> {
+        let meta = std::fs::metadata(exe)
+            .with_context(|| format!("cannot use {} as an executable", exe.display()))?;
+        if !meta.is_file() || meta.permissions().mode() & 0o111 == 0 {
+            anyhow::bail!("{} is not an executable file", exe.display());
+        }
+        Ok(Self {
+            exe: exe.to_path_buf(),
+            name: exe.as_os_str().to_os_string(),
+            leading_args: Vec::new(),
+        })
+    }
 }
 
 impl Binaries {

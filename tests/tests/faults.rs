@@ -219,24 +219,22 @@ fn sigint_and_wait(child: std::process::Child) -> Output {
 #[test]
 fn an_agent_that_never_connects_is_replaced() {
     let ns = Namespace::unique();
-    // A copy of the runtime whose `agent` is a script: agent 3's first incarnation only sleeps
-    // (it never says hello), every other process is the real agent. The startup timeout is
-    // long enough for any healthy agent to connect on a loaded machine.
+    // Every agent goes through a wrapper (`--agent-exe`): agent 3's first incarnation only
+    // sleeps (it never says hello), every other process is the real agent. The startup timeout
+    // is long enough for any healthy agent to connect on a loaded machine.
     let dir = TempDir::new("neverconnects");
-    for name in ["supervisor", "plant"] {
-        std::fs::copy(bin_dir().join(name), dir.path().join(name)).unwrap();
-    }
     let agent = dir.path().join("agent");
     std::fs::write(
         &agent,
         format!(
-            "#!/bin/sh\ncase \" $* \" in *\" --id 3 \"*) [ \"$FORMATION_INCARNATION\" = 0 ] && exec sleep 600;; esac\nexec {} \"$@\"\n",
-            bin_dir().join("agent").display()
+            "#!/bin/sh\ncase \" $* \" in *\" --id 3 \"*) [ \"$FORMATION_INCARNATION\" = 0 ] && exec sleep 600;; esac\nexec {} agent \"$@\"\n",
+            bin_dir().join("supervisor").display()
         ),
     )
     .unwrap();
     use std::os::unix::fs::PermissionsExt as _;
     std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let agent_arg = agent.to_str().unwrap();
     let args = [
         "--n",
         "6",
@@ -246,8 +244,10 @@ fn an_agent_that_never_connects_is_replaced() {
         "5000",
         "--agent-timeout-ms",
         "60000",
+        "--agent-exe",
+        agent_arg,
     ];
-    let output = run_command_at(&dir.path().join("supervisor"), Some(&ns), &args)
+    let output = run_command_at(&bin_dir().join("supervisor"), Some(&ns), &args)
         .output()
         .unwrap();
     let done = parse_report(output);

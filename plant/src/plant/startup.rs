@@ -67,7 +67,7 @@ impl Plant {
                 }
                 Wait::TimedOut => {
                     eprintln!(
-                        "plant: only {} of {} agents connected within {} ms; starting without the others",
+                        "warning: plant: only {} of {} agents connected within {} ms; starting without the others",
                         swarm.slots.connected(),
                         swarm.n(),
                         self.startup_timeout.as_millis()

@@ -73,7 +73,7 @@ pub fn agent_env(token: u64, incarnation: u32) -> [(&'static str, String); 2] {
 
 /// The scenario as the children read it.
 pub fn scenario_text(scenario: &Scenario) -> Result<String, toml::ser::Error> {
-    toml::to_string(scenario)
+    scenario.to_toml()
 }
 
 /// The scenario of a plant that resumes from `positions` (`x_1, y_1, ...`), the last state
@@ -175,31 +175,13 @@ mod tests {
         );
     }
 
-    /// The children get the scenario as TOML: it must come back exactly, and a resumed plant's
-    /// only differs in its initial positions.
+    /// A resumed plant's scenario differs from the run's in its initial positions only (that
+    /// any scenario comes back exactly from its TOML is the scenario crate's test).
     #[test]
-    fn scenarios_survive_the_trip_to_the_children() {
+    fn a_resumed_plant_gets_the_last_positions_and_nothing_else() {
         let mut s = Scenario::default();
-        s.formation = formation::FormationSpec {
-            n: 5,
-            dt: 0.1 / 3.0,
-            phi0: std::f64::consts::PI * 0.75,
-            initial: Some(vec![
-                [0.1, -1.0 / 3.0],
-                [1e-17, 2.5],
-                [-3.0, 4.0],
-                [5.0, 6.0],
-                [7.123456789012345, -8.0],
-            ]),
-            ..formation::FormationSpec::default()
-        };
+        s.formation.n = 5;
         s.run.kill.push("2@10".into());
-        let back = Scenario::from_toml(&scenario_text(&s).unwrap()).unwrap();
-        assert_eq!(back, s);
-        let default = Scenario::default();
-        let back = Scenario::from_toml(&scenario_text(&default).unwrap()).unwrap();
-        assert_eq!(back, default);
-
         let positions: Vec<f64> = (0..10).map(|k| f64::from(k) / 7.0).collect();
         let resumed = Scenario::from_toml(&resumed_scenario_text(&s, &positions).unwrap()).unwrap();
         let expected: Vec<[f64; 2]> = positions.chunks(2).map(|c| [c[0], c[1]]).collect();

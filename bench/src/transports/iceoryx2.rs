@@ -37,8 +37,8 @@ use crate::protocol::{
 };
 use crate::runtime::{Process, Runtime};
 
-/// The `iceoryx2` transport: the runtime's binaries of [`Spec::runtime_dir`], or (`before`)
-/// those of [`Spec::before_dir`], to compare two builds of the runtime in one invocation.
+/// The `iceoryx2` transport: the runtime of [`Spec::runtime`], or (`before`) that of
+/// [`Spec::before`], to compare two builds of the runtime in one invocation.
 #[derive(Debug, Clone, Copy)]
 pub struct Iceoryx2 {
     pub before: bool,

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use formation::Vector2;
-use scenario::{Scenario, Setup};
+use scenario::{ScenarioArgs, Setup};
 
 /// A paper test vector from `tests/data/`.
 pub fn case(file: &str) -> serde_json::Value {
@@ -101,25 +101,32 @@ pub fn assert_bitwise_equal(got: &[[f64; 2]], expected: &[formation::Vector2<f64
     }
 }
 
-/// The setup of a scenario that is the defaults plus the `--n`, `--steps` and `--seed` flags
-/// among `args` (the other flags do not change what the plant computes).
+/// The setup of the scenario that the scenario flags among `args` make of the defaults, read
+/// as the supervisor reads them (its other flags do not change what the plant computes).
 pub fn setup_of_flags(args: &[&str]) -> Setup {
-    let mut s = Scenario::default();
-    for pair in args.windows(2) {
-        let [flag, value] = pair else { continue };
-        let number = || -> u64 {
-            value
-                .parse()
-                .unwrap_or_else(|e| panic!("{flag} {value}: {e}"))
-        };
-        match *flag {
-            "--steps" => s.formation.steps = number(),
-            "--n" => s.formation.n = number() as usize,
-            "--seed" => s.formation.seed = number(),
-            _ => {}
+    use clap::{Args as _, Command, FromArgMatches as _};
+    // Read with the supervisor's own scenario flags; the run's other flags are passed over.
+    let command = ScenarioArgs::augment_args(Command::new("run").no_binary_name(true));
+    let known: Vec<String> = command
+        .get_arguments()
+        .filter_map(|a| a.get_long().map(|l| format!("--{l}")))
+        .collect();
+    let mut scenario_args = Vec::new();
+    let mut rest = args.iter();
+    while let Some(&arg) = rest.next() {
+        if known.iter().any(|k| k == arg) {
+            scenario_args.push(arg);
+            // Every scenario flag but `--allow-unstable` takes a value.
+            if arg != "--allow-unstable" {
+                scenario_args.extend(rest.next());
+            }
         }
     }
-    s.build().expect("the test's scenario is valid")
+    let matches = command
+        .try_get_matches_from(scenario_args)
+        .unwrap_or_else(|e| panic!("the test's flags {args:?}: {e}"));
+    let flags = ScenarioArgs::from_arg_matches(&matches).expect("the test's flags parse");
+    flags.setup().expect("the test's scenario is valid")
 }
 
 /// Per agent, the ticks a run's report says it was held still (inclusive ranges).

@@ -90,7 +90,7 @@ pub fn run(
 ) -> Result<()> {
     let bus = Bus::open(
         namespace,
-        &format!("agent-{}", law.id() + 1),
+        &wire::names::agent_node_name(law.id()),
         Limits::for_n(n),
     )?;
     let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;

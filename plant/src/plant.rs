@@ -70,7 +70,7 @@ struct Plant {
 
 pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()> {
     let n = setup.formation.n();
-    let bus = Bus::open(namespace, "plant", Limits::for_n(n))?;
+    let bus = Bus::open(namespace, wire::names::PLANT_NODE, Limits::for_n(n))?;
     let state_service = bus.state_service()?;
     let telemetry_service = bus.telemetry_service()?;
     let state = bus.state_publisher(&state_service)?;

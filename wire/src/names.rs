@@ -85,6 +85,16 @@ pub const STATE_READY: DoorbellName = DoorbellName("formation/state-ready");
 /// Rung by an agent after each command, and by the supervisor after each roster.
 pub const COMMAND_READY: DoorbellName = DoorbellName("formation/command-ready");
 
+/// The iceoryx2 node name of the plant (what `iox2 node list` shows).
+pub const PLANT_NODE: &str = "plant";
+/// The iceoryx2 node name of the supervisor.
+pub const SUPERVISOR_NODE: &str = "supervisor";
+
+/// The iceoryx2 node name of agent `i` (0-based): `agent-<i + 1>`.
+pub fn agent_node_name(i: usize) -> String {
+    format!("agent-{}", i + 1)
+}
+
 /// Where the run's shared-memory files live: iceoryx2's and the doorbells.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -105,6 +115,14 @@ pub fn doorbell_file_name(prefix: &str, doorbell: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What `iox2 node list` shows of a run's processes.
+    #[test]
+    fn node_names_are_the_roles_with_1_based_agents() {
+        assert_eq!(agent_node_name(0), "agent-1");
+        assert_eq!(agent_node_name(1023), "agent-1024");
+        assert_eq!((PLANT_NODE, SUPERVISOR_NODE), ("plant", "supervisor"));
+    }
 
     #[test]
     fn board_names_carry_the_label_and_the_incarnation() {

@@ -28,7 +28,7 @@ pub struct Ports {
 impl Ports {
     /// Creates every service of a run of `n` agents in `namespace` and opens the ports.
     pub fn open(namespace: &Namespace, n: usize, records: bool) -> Result<Self> {
-        let bus = Bus::open(namespace, "supervisor", Limits::for_n(n))?;
+        let bus = Bus::open(namespace, wire::names::SUPERVISOR_NODE, Limits::for_n(n))?;
         let services = bus.create_all()?;
         Ok(Self {
             state: bus.state_subscriber(&services.state)?,

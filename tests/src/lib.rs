@@ -251,3 +251,20 @@ impl Drop for TempDir {
         std::fs::remove_dir_all(&self.0).ok();
     }
 }
+
+/// Waits until the run of `n` agents in `namespace` publishes a state past tick 0. Its plant
+/// ticks only once every agent it waits for has connected, so from then on each of them holds
+/// its command board.
+pub fn wait_until_ticking(namespace: &Namespace, n: usize) {
+    use wire::{Bus, Limits};
+    let bus = Bus::open(namespace, "watcher", Limits::for_n(n)).expect("join the run");
+    let service = bus.state_service().expect("the run's state service");
+    let state = bus.state_subscriber(&service).expect("a state subscriber");
+    wait_for("the run's plant to tick", || {
+        let mut ticking = false;
+        while let Some(s) = state.receive().expect("the run's state") {
+            ticking |= s.user_header().tick >= 1;
+        }
+        ticking.then_some(())
+    });
+}

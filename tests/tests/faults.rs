@@ -278,7 +278,8 @@ fn an_agent_that_never_connects_is_replaced() {
     assert_close(&points(&r["final_positions"]), &expected);
 }
 
-/// A run of 6 agents that lasts until it is stopped, with all its processes up.
+/// A run of 6 agents that lasts until it is stopped, with all its processes up and ticking (so
+/// every agent holds its command board before a test meddles with one).
 fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
     let child = run_command(ns, &["--n", "6", "--steps", "1000000000"])
         .stdout(Stdio::piped())
@@ -287,6 +288,7 @@ fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
         .unwrap();
     let guard = KillOnPanic::new(child.id(), ns);
     wait_for_children(child.id(), 6);
+    e2e::wait_until_ticking(ns, 6);
     (child, guard)
 }
 
@@ -320,17 +322,27 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
     std::fs::write(&scenario, "n = 6\n").unwrap();
     let (child, guard) = start_long_run(&ns);
     {
-        // A second `agent --id 3`, started by hand in the run's namespace: it gives up.
-        let second = Command::new(bin_dir().join("agent"))
-            .args(["--namespace", ns.name(), "--id", "3", "--scenario"])
-            .arg(&scenario)
-            .env_remove("FORMATION_TOKEN")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .output()
-            .unwrap();
-        assert!(!second.status.success());
-        let stderr = String::from_utf8_lossy(&second.stderr);
+        // A second `agent --id 3`, started by hand in the run's namespace: it gives up. (Killed
+        // and reaped by the guard if it does not: a hang here is a failure, not a stuck test.)
+        let mut second = e2e::Reaper::default();
+        second.0.push(
+            Command::new(bin_dir().join("agent"))
+                .args(["--namespace", ns.name(), "--id", "3", "--scenario"])
+                .arg(&scenario)
+                .env_remove("FORMATION_TOKEN")
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        );
+        let status = wait_for("the second agent 3 to give up", || {
+            second.0[0].try_wait().unwrap()
+        });
+        assert!(!status.success());
+        let mut stderr = String::new();
+        if let Some(mut err) = second.0[0].stderr.take() {
+            std::io::Read::read_to_string(&mut err, &mut stderr).unwrap();
+        }
         assert!(stderr.contains("has a writer already"), "{stderr}");
         // Nor can any other process write it while agent 3 lives.
         let bus = Bus::open(&ns, "intruder", Limits::for_n(6)).unwrap();

@@ -55,20 +55,25 @@ pub(super) struct Outbox {
     pub cycle_log: Option<BufWriter<File>>,
 }
 
+/// The header of the state of tick `k`, stamped now.
+fn state_header(swarm: &Swarm, k: u64, flags: u32) -> StateHeader {
+    StateHeader {
+        tick: k,
+        t: k as f64 * swarm.dt,
+        published_ns: clock::monotonic_ns(),
+        epoch: swarm.rules.epoch,
+        flags,
+        n: swarm.n() as u32,
+        reserved: 0,
+    }
+}
+
 impl Outbox {
     /// Publishes the state of tick `k` to the agents and rings the doorbell; returns the
     /// publish instant.
     pub fn state(&self, swarm: &Swarm, k: u64, flags: u32) -> Result<Instant> {
         let published = Instant::now();
-        let header = StateHeader {
-            tick: k,
-            t: k as f64 * swarm.dt,
-            published_ns: clock::monotonic_ns(),
-            epoch: swarm.rules.epoch,
-            flags,
-            n: swarm.n() as u32,
-            reserved: 0,
-        };
+        let header = state_header(swarm, k, flags);
         self.state_board.write(header, &swarm.p);
         self.state_bell.ring()?;
         Ok(published)
@@ -84,15 +89,7 @@ impl Outbox {
             .state
             .loan_slice_uninit(2 * swarm.n())
             .map_err(|e| SendError::new(STATE, e))?;
-        *sample.user_header_mut() = StateHeader {
-            tick: k,
-            t: k as f64 * swarm.dt,
-            published_ns: clock::monotonic_ns(),
-            epoch: swarm.rules.epoch,
-            flags,
-            n: swarm.n() as u32,
-            reserved: 0,
-        };
+        *sample.user_header_mut() = state_header(swarm, k, flags);
         let sample = sample.write_from_slice(&swarm.p);
         sample.send().map_err(|e| SendError::new(STATE, e))?;
         Ok(())

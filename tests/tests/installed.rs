@@ -33,6 +33,14 @@ fn run_alone(exe: &Path, args: &[&str]) -> Output {
         .expect("the supervisor starts")
 }
 
+fn assert_succeeded(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[test]
 fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
     let exe = installed();
@@ -131,11 +139,7 @@ fn analyze_and_plot_need_nothing_beside_it() {
     let dir = TempDir::new("installed-tools");
     let exe = installed();
     let out = run_alone(exe, &["analyze", "--n", "7", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let analysis: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert!(
         analysis["lambda_min"].as_f64().is_some_and(|l| l > 0.0),
@@ -159,11 +163,7 @@ fn analyze_and_plot_need_nothing_beside_it() {
             log.to_str().unwrap(),
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let out = run_alone(
         exe,
         &[
@@ -173,11 +173,7 @@ fn analyze_and_plot_need_nothing_beside_it() {
             svg.to_str().unwrap(),
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let picture = std::fs::read_to_string(&svg).expect("the plot exists");
     assert!(picture.starts_with("<svg"), "an SVG picture");
 }

@@ -60,17 +60,21 @@ fn the_waiter_learns_who_rang_once() {
     assert_eq!(waiter.bell.seq().load(Ordering::SeqCst), 9);
 }
 
+/// No polling and one long slice: a waiter blocks at once, and a lost wake-up would let its
+/// slice run out.
+fn block_at_once() -> WaitPolicy {
+    WaitPolicy {
+        poll: Duration::ZERO,
+        block: Duration::from_secs(30),
+        lead: Duration::ZERO,
+    }
+}
+
 #[test]
 fn a_ring_from_another_thread_ends_a_blocked_wait() {
     let ns = Namespace::unique();
     let _clean = Clean(ns.clone());
-    // No polling: the waiter blocks at once, in one slice that a lost wake-up would let
-    // run out.
-    let policy = WaitPolicy {
-        poll: Duration::ZERO,
-        block: Duration::from_secs(30),
-        lead: Duration::ZERO,
-    };
+    let policy = block_at_once();
     let waiter = Waiter::open(&ns, "svc", policy).unwrap();
     let flag = Arc::new(AtomicBool::new(false));
     let ringer = {
@@ -252,12 +256,7 @@ fn a_waiter_forgotten_on_its_way_to_sleep_does_not_stay_asleep() {
 fn forgetting_sleepers_never_costs_a_live_waiter_its_wake_up() {
     let ns = Namespace::unique();
     let _clean = Clean(ns.clone());
-    // No polling and one long slice: a lost wake-up would let a slice run out.
-    let policy = WaitPolicy {
-        poll: Duration::ZERO,
-        block: Duration::from_secs(30),
-        lead: Duration::ZERO,
-    };
+    let policy = block_at_once();
     let waiter = Waiter::open(&ns, "svc", policy).unwrap();
     const ROUNDS: u32 = 2000;
     let sent = Arc::new(AtomicU32::new(0));

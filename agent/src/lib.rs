@@ -105,6 +105,19 @@ pub fn main(args: Args) -> ExitCode {
         eprintln!("error: agent {}: {e}", args.id);
         return ExitCode::from(EXIT_BAD_INPUT);
     }
+    // With `sched_agents` the agents take the plant's realtime priority (after `paced`: the
+    // policy's lead is the realtime one).
+    let run = &setup.scenario.run;
+    let wait = match run.sched.fifo_priority().filter(|_| run.sched_agents) {
+        None => wait,
+        Some(priority) => {
+            if let Err(e) = platform::sched::enter_realtime(priority) {
+                eprintln!("error: agent {}: sched {}: {e}", args.id, run.sched);
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+            wait.under_fifo(true)
+        }
+    };
     match step::run(&args.namespace, n, law, wait, token, incarnation) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -26,10 +26,13 @@ formation law and answers; when all n commands are in the plant integrates p += 
 the next tick. The cycle time (state sent -> last command in) of every tick after a warm-up goes \
 into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
 Transports: iceoryx2 (the runtime's plant and agent binaries; iceoryx2-before: those of \
---before-dir, another build to compare with), udp (blocking loopback sockets, one \
-datagram each way, agents are processes), threads (agents are threads, crossbeam channels), floor \
-(no control law: n processes poll then block on one shared futex word, one wake for all, atomic \
-answers) and floor-block (the same without polling)."
+--before-dir, another build to compare with; iceoryx2-fifo: the runtime under SCHED_FIFO), udp \
+(blocking loopback sockets, one datagram each way, agents are processes), threads (agents are \
+threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
+futex word, one wake for all, atomic answers; the best of its variants floor-poll (--poll-us), \
+floor-poll-per-agent (10 us per agent) and floor-poll-runtime (the runtime's own policy)), \
+floor-block (the same without polling) and, in realtime mode, timer (the runtime's tick schedule \
+with no agents: the machine alone; timer-fifo: the same under SCHED_FIFO)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -76,14 +79,13 @@ enum Cmd {
 
 #[derive(Debug, Clone, Args)]
 struct Common {
-    /// Transports to run, comma-separated (iceoryx2, iceoryx2-before, udp, threads, floor,
-    /// floor-block).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "iceoryx2,udp,threads,floor,floor-block"
-    )]
-    transports: Vec<String>,
+    /// Transports to run, comma-separated: iceoryx2, iceoryx2-before, iceoryx2-fifo (the
+    /// runtime with --sched fifo --sched-agents), udp, threads, floor (its variants floor-poll,
+    /// floor-poll-per-agent and floor-poll-runtime, the best of which is reported as the
+    /// floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
+    /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].
+    #[arg(long, value_delimiter = ',')]
+    transports: Option<Vec<String>>,
     /// Rounds: each transport runs this many times, interleaved with the others; the ticks are
     /// split over the rounds.
     #[arg(long)]
@@ -91,7 +93,7 @@ struct Common {
     /// Ticks run and not recorded at the start of each round.
     #[arg(long)]
     warmup: Option<u64>,
-    /// Poll phase of the floor's poll-then-block waiting, microseconds.
+    /// Poll phase of the `floor-poll` variant of the floor, microseconds.
     #[arg(long, default_value_t = 50)]
     poll_us: u64,
     /// Poll phase passed to the runtime's plant and agents (--poll-us) [default: theirs].
@@ -244,21 +246,33 @@ fn check_n(n: usize) -> anyhow::Result<()> {
     }
 }
 
-/// The transports named on the command line, checked.
-fn pick(common: &Common) -> anyhow::Result<Vec<Box<dyn Transport>>> {
+/// The transports of lockstep runs when none are named.
+const LOCKSTEP_TRANSPORTS: &str = "iceoryx2,udp,threads,floor,floor-block";
+/// The transports of realtime runs when none are named.
+const REALTIME_TRANSPORTS: &str = "iceoryx2,udp,threads,floor,floor-block,timer";
+
+/// The transports named on the command line (or `default`), checked; `floor` stands for its
+/// variants.
+fn pick(common: &Common, default: &str) -> anyhow::Result<Vec<Box<dyn Transport>>> {
     let mut out: Vec<Box<dyn Transport>> = Vec::new();
-    for name in &common.transports {
+    let named: Vec<String> = match &common.transports {
+        Some(list) => list.clone(),
+        None => default.split(',').map(str::to_string).collect(),
+    };
+    for name in &named {
         let name = name.trim();
-        let t = transports::by_name(name).ok_or_else(|| {
-            usage(format!(
-                "--transports: unknown transport {name:?} (known: {})",
-                NAMES.join(", ")
-            ))
-        })?;
-        if out.iter().any(|x| x.name() == name) {
-            return Err(usage(format!("--transports: {name} named twice")));
+        for name in transports::expand(name) {
+            let t = transports::by_name(name).ok_or_else(|| {
+                usage(format!(
+                    "--transports: unknown transport {name:?} (known: {})",
+                    NAMES.join(", ")
+                ))
+            })?;
+            if out.iter().any(|x| x.name() == name) {
+                return Err(usage(format!("--transports: {name} named twice")));
+            }
+            out.push(t);
         }
-        out.push(t);
     }
     if out.is_empty() {
         return Err(usage("--transports: name at least one transport"));
@@ -392,7 +406,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
-    let ts = pick(&a.common)?;
+    let ts = pick(&a.common, LOCKSTEP_TRANSPORTS)?;
     let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
@@ -452,7 +466,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
-    let ts = pick(&a.common)?;
+    let ts = pick(&a.common, LOCKSTEP_TRANSPORTS)?;
     let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
@@ -517,7 +531,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         return Err(usage("--seconds must be a positive number"));
     }
     check_common(&a.common)?;
-    let ts = pick(&a.common)?;
+    let ts = pick(&a.common, REALTIME_TRANSPORTS)?;
     let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;

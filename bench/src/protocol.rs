@@ -18,6 +18,7 @@ use formation::spec::random_positions;
 use formation::{Formation, FormationSpec, Law, Orientation, Polygon, Vector2};
 use hdrhistogram::Histogram;
 use thiserror::Error;
+use wire::Schedule;
 
 /// Seed of the initial positions of every run (the scenario default).
 pub const SEED: u64 = 1;
@@ -215,6 +216,10 @@ pub trait Transport {
     fn supports_realtime(&self) -> bool {
         true
     }
+    /// True if the transport implements [`Mode::Lockstep`].
+    fn supports_lockstep(&self) -> bool {
+        true
+    }
     /// Why this transport cannot run `spec` here, if it cannot.
     fn unavailable(&self, _spec: &Spec) -> Option<String> {
         None
@@ -249,6 +254,12 @@ pub trait Link {
 
     /// Tells every agent to stop and reaps them.
     fn finish(self: Box<Self>) -> Result<(), RunError>;
+
+    /// How long before a realtime tick the plant spins ([`Schedule::spin`]): the runtime's
+    /// plant's.
+    fn schedule_spin(&self) -> Duration {
+        Schedule::SPIN
+    }
 }
 
 /// One agent's latest command as the plant holds it.
@@ -477,11 +488,12 @@ fn realtime(
     let mut misses = 0;
     // Publication time of each tick, indexed by tick; the run is short enough to keep them all.
     let mut published: Vec<Instant> = Vec::with_capacity(spec.total_ticks() as usize + 1);
-    let start = Instant::now() + period;
+    // The runtime's plant's schedule (sleep, wake early, spin), the same code.
+    let schedule = Schedule::new(Instant::now() + period, period).with_spin(link.schedule_spin());
     let mut watch = Stopwatch::start(link);
     for k in 0..spec.total_ticks() {
-        let due = start + period.mul_f64(k as f64);
-        sleep_until(due);
+        let due = schedule.due(k);
+        schedule.wait_until(due);
         let now = Instant::now();
         if k == spec.warmup {
             watch = Stopwatch::start(link);
@@ -508,7 +520,7 @@ fn realtime(
         let t = k as f64 * DT;
         published.push(now);
         link.publish(k, t, p)?;
-        let next_due = due + period;
+        let next_due = schedule.due(k + 1);
         let got = link.collect(k, commands, next_due)?;
         if recording {
             if got < spec.n {
@@ -535,20 +547,4 @@ fn realtime(
             deadline_misses: misses,
         }),
     })
-}
-
-/// How long before a tick is due the realtime plant stops sleeping and starts yielding (the
-/// runtime's plant does the same).
-pub const SCHEDULE_SPIN: Duration = Duration::from_micros(100);
-
-/// Waits until `due` (absolute, so that the schedule does not drift): sleeps until
-/// [`SCHEDULE_SPIN`] before it, then yields the core until it is due.
-pub fn sleep_until(due: Instant) {
-    let now = Instant::now();
-    if due > now + SCHEDULE_SPIN {
-        std::thread::sleep(due - now - SCHEDULE_SPIN);
-    }
-    while Instant::now() < due {
-        std::thread::yield_now();
-    }
 }

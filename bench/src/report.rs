@@ -4,6 +4,7 @@ use serde::Serialize;
 
 use crate::protocol::Figures;
 use crate::suite::{Measurement, Status, us};
+use crate::transports::floor;
 
 /// Ratio of a transport's percentiles to a reference transport's.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -51,7 +52,10 @@ pub struct Summary {
     /// CPU time of all the run's processes over wall time, percent (2 cores = 200 %).
     pub cpu_percent: Option<f64>,
     pub ratio_to_iceoryx2: Option<Ratio>,
+    /// Ratios to the `floor` row: the best floor variant.
     pub ratio_to_floor: Option<Ratio>,
+    /// On the `floor` row: which variant it is (the best of [`floor::VARIANTS`]).
+    pub floor_variant: Option<String>,
     pub realtime: Option<RealtimeSummary>,
 }
 
@@ -122,13 +126,27 @@ fn ratio(m: &Measurement, reference: Option<&Measurement>) -> Option<Ratio> {
     })
 }
 
-/// Summaries of `ms` (one invocation, one `n`), with ratios to `iceoryx2` and `floor` if those
-/// are among them.
+/// The best of the floor variants in `ms` (see [`floor::VARIANTS`]): the one whose cycle has
+/// the least geometric mean of p50 and p99 (the floor is the least one must pay, at the median
+/// and in the tail alike).
+pub fn best_floor(ms: &[Measurement]) -> Option<&Measurement> {
+    let score = |m: &Measurement| Some((q(m, 0.5)? * q(m, 0.99)?).sqrt());
+    ms.iter()
+        .filter(|m| floor::VARIANTS.contains(&m.transport) && m.status == Status::Ok)
+        .filter_map(|m| Some((score(m)?, m)))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, m)| m)
+}
+
+/// Summaries of `ms` (one invocation, one `n`), with ratios to `iceoryx2` and the floor if those
+/// are among them. The floor is a row of its own, `floor`, before its variants: the best of
+/// them ([`best_floor`]), named in [`Summary::floor_variant`].
 pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
     let find = |name: &str| ms.iter().find(|m| m.transport == name && m.has_data());
     let iox = find("iceoryx2");
-    let floor = find("floor");
-    ms.iter()
+    let floor = best_floor(ms);
+    let mut rows: Vec<Summary> = ms
+        .iter()
         .map(|m| {
             let (status, reason) = match &m.status {
                 Status::Ok => ("ok", None),
@@ -158,6 +176,7 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                     .map(|c| 100.0 * c.as_secs_f64() / secs),
                 ratio_to_iceoryx2: ratio(m, iox),
                 ratio_to_floor: ratio(m, floor),
+                floor_variant: None,
                 realtime: m.realtime.as_ref().map(|rt| {
                     let jitter = rt.period_jitter.percentiles();
                     RealtimeSummary {
@@ -177,7 +196,29 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                 }),
             }
         })
-        .collect()
+        .collect();
+    if let Some(best) = floor {
+        let at = rows
+            .iter()
+            .position(|r| floor::VARIANTS.contains(&r.transport.as_str()));
+        if let (Some(at), Some(row)) = (at, rows.iter().find(|r| r.transport == best.transport)) {
+            let row = Summary {
+                transport: "floor".into(),
+                floor_variant: Some(best.transport.to_string()),
+                ..row.clone()
+            };
+            rows.insert(at, row);
+        }
+    }
+    rows
+}
+
+/// The name of a row in a table: the floor with the variant it is.
+fn label(r: &Summary) -> String {
+    match &r.floor_variant {
+        Some(v) => format!("floor ({v})"),
+        None => r.transport.clone(),
+    }
 }
 
 /// A microsecond figure for a table: one decimal below 100 us.
@@ -226,7 +267,7 @@ pub fn latency_table(rows: &[Summary]) -> String {
         }
         s.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            r.transport,
+            label(r),
             fmt_us(r.p50_us),
             fmt_us(r.p99_us),
             fmt_us(r.p999_us),
@@ -262,9 +303,9 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
     for t in &runtimes {
         s.push_str(&format!(" {t} / floor p50, p99 |"));
     }
-    s.push_str(" udp / iceoryx2 p50 |\n|---:|");
+    s.push_str(" udp / iceoryx2 p50 | floor is |\n|---:|");
     s.push_str(&"---:|".repeat(names.len() + runtimes.len()));
-    s.push_str("---:|\n");
+    s.push_str("---:|---|\n");
     for (n, rows) in points {
         s.push_str(&format!("| {n} |"));
         for name in &names {
@@ -287,9 +328,11 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
             ));
         }
         let udp = rows.iter().find(|r| r.transport == "udp");
+        let variant = rows.iter().find_map(|r| r.floor_variant.as_deref());
         s.push_str(&format!(
-            " {} |\n",
-            fmt_ratio(udp.and_then(|r| r.ratio_to_iceoryx2).map(|r| r.p50))
+            " {} | {} |\n",
+            fmt_ratio(udp.and_then(|r| r.ratio_to_iceoryx2).map(|r| r.p50)),
+            variant.unwrap_or("-"),
         ));
     }
     s
@@ -315,7 +358,7 @@ pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
             let rt = r.realtime.as_ref();
             s.push_str(&format!(
                 "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
-                r.transport,
+                label(r),
                 fmt_us(rt.and_then(|x| x.period_jitter_p99_us)),
                 fmt_us(rt.and_then(|x| x.period_jitter_max_us)),
                 fmt_us(rt.and_then(|x| x.command_latency_p99_us)),

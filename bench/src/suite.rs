@@ -83,6 +83,8 @@ pub fn run_rounds(
             } else if matches!(spec.mode, protocol::Mode::Realtime { .. }) && !t.supports_realtime()
             {
                 m.status = Status::Unavailable("no realtime mode".into());
+            } else if spec.mode == protocol::Mode::Lockstep && !t.supports_lockstep() {
+                m.status = Status::Unavailable("realtime only".into());
             }
             m
         })

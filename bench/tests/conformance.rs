@@ -139,8 +139,12 @@ fn leaves_nothing_behind() {
 /// Runs serially: the checks for leftover children and files look at the whole process.
 fn conformance(t: &dyn Transport) {
     for n in [2, 5] {
-        if n < 3 && t.name() == "iceoryx2" {
+        if n < 3 && t.name().starts_with("iceoryx2") {
             continue; // the runtime starts at n = 3
+        }
+        if !t.supports_lockstep() {
+            assert!(t.unavailable(&spec(n, 1, 0, Mode::Lockstep)).is_some());
+            continue;
         }
         lockstep_matches_euler(t, n);
         leaves_nothing_behind();
@@ -165,15 +169,30 @@ macro_rules! conformance_for {
     };
 }
 
-conformance_for!(floor, "floor");
+conformance_for!(floor_poll, "floor-poll");
+conformance_for!(floor_poll_per_agent, "floor-poll-per-agent");
+conformance_for!(floor_poll_runtime, "floor-poll-runtime");
 conformance_for!(iceoryx2, "iceoryx2");
+conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
 conformance_for!(threads, "threads");
+conformance_for!(timer, "timer");
+conformance_for!(timer_fifo, "timer-fifo");
+
+/// Every transport name of the command line, each `floor` expanded.
+fn every_transport() -> Vec<&'static str> {
+    transports::NAMES
+        .into_iter()
+        .flat_map(transports::expand)
+        .collect()
+}
 
 #[test]
 fn every_name_is_a_transport() {
-    for name in transports::NAMES {
+    assert_eq!(transports::expand("floor"), transports::floor::VARIANTS);
+    assert!(transports::by_name("floor").is_none());
+    for name in every_transport() {
         assert_eq!(transports::by_name(name).map(|t| t.name()), Some(name));
     }
     assert!(transports::by_name("tcp").is_none());
@@ -183,8 +202,11 @@ fn every_name_is_a_transport() {
 fn pinned_runs_and_a_second_build_of_the_runtime() {
     let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cpus = wire::affinity::allowed_cpus().unwrap();
-    for name in transports::NAMES {
+    for name in every_transport() {
         let t = transports::by_name(name).expect("known transport");
+        if !t.supports_lockstep() {
+            continue;
+        }
         let mut s = spec(5, 30, 5, Mode::Lockstep);
         // `--pin` (with one CPU there is nothing to spread) and `--before-dir` (the same build).
         s.pin = (cpus.len() > 1).then(|| cpus.clone());

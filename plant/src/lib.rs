@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use scenario::Scenario;
-use wire::{Namespace, WaitPolicy};
+use wire::{Namespace, Schedule, WaitPolicy};
 
 /// The plant process of a formation run: owns the state, publishes it every tick and integrates
 /// the agents' commands (lockstep or realtime, as the scenario says).
@@ -84,12 +84,25 @@ pub fn main(args: Args) -> ExitCode {
         eprintln!("error: plant: {e}");
         return ExitCode::from(EXIT_BAD_INPUT);
     }
+    let wait = args.poll_us.map_or_else(
+        || WaitPolicy::for_agents(setup.formation.n()),
+        WaitPolicy::with_poll_us,
+    );
+    let run = &setup.scenario.run;
+    let (wait, schedule_spin) = match run.sched.fifo_priority() {
+        None => (wait, Schedule::SPIN),
+        Some(priority) => {
+            if let Err(e) = platform::sched::enter_realtime(priority) {
+                eprintln!("error: plant: sched {}: {e}", run.sched);
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+            (wait.under_fifo(run.sched_agents), Schedule::SPIN_FIFO)
+        }
+    };
     let options = plant::Options {
         epoch: args.epoch,
-        wait: args.poll_us.map_or_else(
-            || WaitPolicy::for_agents(setup.formation.n()),
-            WaitPolicy::with_poll_us,
-        ),
+        wait,
+        schedule_spin,
         cycle_log: args.cycle_log,
         record_every: args.record_every,
         roster: args.roster,

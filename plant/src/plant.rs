@@ -41,6 +41,9 @@ use swarm::Swarm;
 pub struct Options {
     pub epoch: u32,
     pub wait: WaitPolicy,
+    /// How long before a realtime tick the plant stops sleeping and spins
+    /// ([`wire::Schedule::spin`]).
+    pub schedule_spin: Duration,
     pub cycle_log: Option<PathBuf>,
     /// Publish a trajectory record every this many ticks (and of the final state).
     pub record_every: Option<u64>,
@@ -61,6 +64,7 @@ struct Plant {
     agent_timeout: Duration,
     startup_timeout: Duration,
     period: Duration,
+    schedule_spin: Duration,
     max_command_age: Duration,
     /// When the state of the last tick was published.
     last_published: Option<Instant>,
@@ -111,6 +115,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         agent_timeout: Duration::from_millis(s.run.agent_timeout_ms),
         startup_timeout: Duration::from_millis(s.run.startup_timeout_ms),
         period: Duration::from_secs_f64(1.0 / s.run.rate_hz),
+        schedule_spin: options.schedule_spin,
         max_command_age: Duration::from_secs_f64(s.run.max_command_age_ms / 1000.0),
         last_published: None,
         bus,

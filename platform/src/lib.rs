@@ -11,6 +11,7 @@
 //! - [`signal`]: signals as a stop flag, and sending a signal to a process;
 //! - [`process`]: children that die with their parent, whether a process exists, reaping,
 //!   timer slack, the CPU time of reaped children;
+//! - [`sched`]: `SCHED_FIFO`, locked memory, and children that may not use them;
 //! - [`proc`]: what `/proc` says of a process (its state, parent, children, CPU time, whether
 //!   it blocks in a futex);
 //! - [`net`]: the socket option `std` does not offer.
@@ -25,6 +26,7 @@ pub mod futex;
 pub mod net;
 pub mod proc;
 pub mod process;
+pub mod sched;
 pub mod shm;
 pub mod signal;
 

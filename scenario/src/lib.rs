@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use flags::ScenarioArgs;
-pub use run::{Mode, RestartPolicy, RunSpec, TickFault, TickFaults};
+pub use run::{Mode, RestartPolicy, RunSpec, Sched, TickFault, TickFaults};
 
 /// A scenario as written in TOML. Use [`Scenario::build`] to validate it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, clap::Args)]

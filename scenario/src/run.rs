@@ -61,6 +61,29 @@ pub struct RunSpec {
     /// Largest accepted speed |u_i|; faster commands are rejected.
     #[arg(long, required = false, help_heading = "Runtime")]
     pub max_speed: f64,
+    /// Scheduling of the plant: `other` (Linux's default) or `fifo[:PRIO]`, SCHED_FIFO at
+    /// priority PRIO (1..=99, default 49) with its memory locked (mlockall). Needs CAP_SYS_NICE
+    /// and CAP_IPC_LOCK (root) or the rlimits `ulimit -r` / `ulimit -l`; refused (exit 2)
+    /// where not permitted. The kernel's realtime throttling stays as it is.
+    #[arg(
+        long,
+        required = false,
+        value_name = "POLICY",
+        help_heading = "Runtime"
+    )]
+    #[serde(skip_serializing_if = "Sched::is_other")]
+    pub sched: Sched,
+    /// With `sched = fifo`, the agents run under SCHED_FIFO at the same priority too.
+    #[arg(
+        long,
+        required = false,
+        action = clap::ArgAction::Set,
+        num_args = 0,
+        default_missing_value = "true",
+        help_heading = "Runtime"
+    )]
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub sched_agents: bool,
 
     /// Which dead agents are restarted.
     #[arg(long, required = false, value_enum, help_heading = "Supervision")]
@@ -112,6 +135,8 @@ impl Default for RunSpec {
             agent_timeout_ms: 1000,
             max_command_age_ms: 50.0,
             max_speed: 1e6,
+            sched: Sched::Other,
+            sched_agents: false,
             restart: RestartPolicy::OnFailure,
             max_restarts: 10,
             restart_backoff_ms: 20,
@@ -189,6 +214,12 @@ impl RunSpec {
                 ),
             ));
         }
+        if self.sched_agents && self.sched.is_other() {
+            return Err(SpecError::invalid(
+                "sched_agents",
+                "needs `sched = \"fifo\"` (the agents take the plant's priority)",
+            ));
+        }
         if let Some(every) = self.chaos_kill_every_ms {
             at_least_one("chaos_kill_every_ms", every)?;
         }
@@ -201,5 +232,74 @@ impl RunSpec {
             kills: parse("kill", &self.kill)?,
             hangs: parse("hang", &self.hang)?,
         })
+    }
+}
+
+/// How the plant (and with `sched_agents` the agents) are scheduled: `other` (Linux's
+/// default, SCHED_OTHER) or `fifo[:PRIO]` (SCHED_FIFO at priority PRIO in 1..=99, default
+/// [`Sched::DEFAULT_FIFO_PRIORITY`], with memory locked).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum Sched {
+    #[default]
+    Other,
+    Fifo(u8),
+}
+
+impl Sched {
+    /// The priority of a plain `fifo`: mid-range, below the kernel's own realtime threads
+    /// (interrupt threads run at 50 on PREEMPT_RT kernels, watchdogs at 99).
+    pub const DEFAULT_FIFO_PRIORITY: u8 = 49;
+
+    pub fn is_other(&self) -> bool {
+        *self == Sched::Other
+    }
+
+    /// The SCHED_FIFO priority, if any.
+    pub fn fifo_priority(&self) -> Option<u8> {
+        match *self {
+            Sched::Other => None,
+            Sched::Fifo(p) => Some(p),
+        }
+    }
+}
+
+impl std::fmt::Display for Sched {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Sched::Other => f.write_str("other"),
+            Sched::Fifo(p) => write!(f, "fifo:{p}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Sched {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let bad = || format!("`{text}` is not `other`, `fifo` or `fifo:PRIO` with PRIO in 1..=99");
+        match text.trim().split_once(':') {
+            None if text.trim() == "other" => Ok(Sched::Other),
+            None if text.trim() == "fifo" => Ok(Sched::Fifo(Self::DEFAULT_FIFO_PRIORITY)),
+            Some(("fifo", prio)) => match prio.trim().parse::<u8>() {
+                Ok(p) if (1..=99).contains(&p) => Ok(Sched::Fifo(p)),
+                _ => Err(bad()),
+            },
+            _ => Err(bad()),
+        }
+    }
+}
+
+impl TryFrom<String> for Sched {
+    type Error = String;
+
+    fn try_from(text: String) -> Result<Self, Self::Error> {
+        text.parse()
+    }
+}
+
+impl From<Sched> for String {
+    fn from(s: Sched) -> Self {
+        s.to_string()
     }
 }

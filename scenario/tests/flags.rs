@@ -202,3 +202,48 @@ fn help_names_every_flag_under_its_heading() {
         assert!(help.contains(flag), "{flag} missing:\n{help}");
     }
 }
+
+#[test]
+fn sched_is_other_by_default_and_fifo_with_a_priority_on_request() {
+    use scenario::Sched;
+    assert_eq!(parse(&[]).run.sched, Sched::Other);
+    assert!(!parse(&[]).run.sched_agents);
+    assert_eq!(
+        parse(&["--sched", "fifo"]).run.sched,
+        Sched::Fifo(Sched::DEFAULT_FIFO_PRIORITY)
+    );
+    let s = parse(&["--sched", "fifo:80", "--sched-agents"]);
+    assert_eq!((s.run.sched, s.run.sched_agents), (Sched::Fifo(80), true));
+    let f = File::new("sched", "sched = \"fifo:7\"\nsched_agents = true\n");
+    let s = parse(&["--scenario", f.arg(), "--sched", "fifo:9"]);
+    assert_eq!((s.run.sched, s.run.sched_agents), (Sched::Fifo(9), true));
+    let s = parse(&["--scenario", f.arg()]);
+    assert_eq!((s.run.sched, s.run.sched_agents), (Sched::Fifo(7), true));
+    // A round trip through the TOML the supervisor hands its children.
+    let text = toml::to_string(&s).unwrap();
+    assert_eq!(Scenario::from_toml(&text).unwrap(), s);
+    // The default is not written: a build without the key reads the file alike.
+    assert!(
+        !toml::to_string(&Scenario::default())
+            .unwrap()
+            .contains("sched")
+    );
+}
+
+#[test]
+fn a_bad_sched_is_refused() {
+    for bad in [
+        "fifo:0", "fifo:100", "rr", "fifo:", "fifo:x", "FIFO", "other:3",
+    ] {
+        let e = Cli::try_parse_from(["run", "--sched", bad]).unwrap_err();
+        assert!(e.to_string().contains("fifo:PRIO"), "{bad}: {e}");
+        let toml = format!("sched = \"{bad}\"");
+        assert!(Scenario::from_toml(&toml).is_err(), "{bad} in a file");
+    }
+    let e = Cli::try_parse_from(["run", "--sched-agents"])
+        .unwrap()
+        .scenario
+        .setup()
+        .unwrap_err();
+    assert_eq!(e.field(), Some("sched_agents"), "{e}");
+}

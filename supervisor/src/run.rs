@@ -122,6 +122,12 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
+    // A realtime run that the machine does not permit is refused before any process starts.
+    let sched = setup.scenario.run.sched;
+    if let Some(priority) = sched.fifo_priority() {
+        platform::sched::check_realtime(priority)
+            .map_err(|e| BadInput(format!("sched {sched}: {e}").into()))?;
+    }
     if let Some(out) = &args.plot {
         crate::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
     }

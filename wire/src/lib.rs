@@ -17,6 +17,7 @@
 //! - [`boards`]: the blackboards the tick's state and commands travel on;
 //! - [`wake`]: how a process waits for the next message and how it wakes the waiters
 //!   (poll a shared futex word cooperatively, then block on it) behind one small abstraction;
+//! - [`schedule`]: the realtime tick schedule (sleep, wake early, spin) of the plant;
 //! - [`services`]: the bus on top, one process's node in the run and a typed constructor of
 //!   every port of the contract (publish-subscribe services, boards, doorbells).
 //!
@@ -40,6 +41,7 @@ pub mod limits;
 pub mod names;
 pub mod namespace;
 pub mod payload;
+pub mod schedule;
 pub mod services;
 pub mod signals;
 pub mod wake;
@@ -52,6 +54,7 @@ pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
 pub use payload::{
     AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
 };
+pub use schedule::Schedule;
 pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 

@@ -175,6 +175,38 @@ impl WaitPolicy {
         }
     }
 
+    /// Longest poll of a [`WaitPolicy::under_fifo`] waiter whose peers run under SCHED_FIFO too.
+    pub const FIFO_POLL: Duration = Duration::from_micros(50);
+    /// How long before a scheduled message a paced waiter under SCHED_FIFO wakes: a realtime
+    /// thread's timed wake-up is not queued behind ordinary processes, so it needs less lead
+    /// (it must stay below [`crate::Schedule::SPIN_FIFO`], when the publisher wakes).
+    pub const FIFO_PACED_LEAD: Duration = Duration::from_micros(50);
+
+    /// This policy for a waiter that runs under SCHED_FIFO (`peers_fifo`: so do the processes
+    /// whose messages it waits for and that share its CPUs).
+    ///
+    /// Under SCHED_FIFO `sched_yield` gives the core only to realtime threads of the same
+    /// priority: polling starves every ordinary process on that CPU, the peers too when they
+    /// are ordinary ones. So such a waiter polls at most [`WaitPolicy::FIFO_POLL`] when its
+    /// peers are realtime as well (they take turns as they would under SCHED_OTHER), not at
+    /// all when they are not (it blocks at once, and a realtime thread's wake-up is not queued
+    /// behind them), and a paced one wakes [`WaitPolicy::FIFO_PACED_LEAD`] before its message.
+    /// Every wait thus ends in a block, and what the kernel's realtime throttling leaves for
+    /// ordinary processes is not the only CPU time they get.
+    pub fn under_fifo(self, peers_fifo: bool) -> Self {
+        let poll = if peers_fifo {
+            self.poll.min(Self::FIFO_POLL)
+        } else {
+            Duration::ZERO
+        };
+        let lead = if self.lead.is_zero() {
+            Duration::ZERO
+        } else {
+            Self::FIFO_PACED_LEAD
+        };
+        Self { poll, lead, ..self }
+    }
+
     /// The default policy with `poll_us` microseconds of polling.
     pub fn with_poll_us(poll_us: u64) -> Self {
         Self {

@@ -7,11 +7,14 @@
 //! for the tick with `seq = s` is `n * s`, so a late increment can never be mistaken for the
 //! next tick's. The agent whose increment reaches the target wakes the plant if it sleeps.
 //!
-//! Waiting (agents and plant) first polls the word for `poll_us`, yielding the core between
-//! polls, then announces itself as a sleeper, re-checks the word and blocks in `FUTEX_WAIT`
-//! with a timeout as a safety net (a timeout is known only from the call's own result).
-//! `floor-block` is the same with no polling phase.
-
+//! Waiting (agents and plant) first polls the word, yielding the core between polls, then
+//! announces itself as a sleeper, re-checks the word and blocks in `FUTEX_WAIT` with a timeout
+//! as a safety net (a timeout is known only from the call's own result). How long it polls
+//! is the variant ([`PollRule`]): `floor-poll` for `--poll-us` (50 us by default),
+//! `floor-poll-per-agent` for 10 us per agent, `floor-poll-runtime` for the runtime's own
+//! policy ([`wire::WaitPolicy::for_agents`]: `max(200 us, 10 us x n)`). `floor` on the command
+//! line runs all of them ([`VARIANTS`]) and reports the best as the floor (see
+//! [`crate::report::summarize`]). `floor-block` is the same with no polling phase.
 use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -23,6 +26,7 @@ use crate::shm::{self, CacheLine, SharedMap, Wake, futex_wait, futex_wake};
 use anyhow::Context as _;
 use formation::Vector2;
 use platform::Signal;
+use wire::WaitPolicy;
 use wire::affinity::Role;
 
 /// Most agents one mapping has answer slots for.
@@ -55,15 +59,47 @@ platform::shared_struct! {
     }
 }
 
-/// The `floor` (poll, then block) or `floor-block` (block only) transport.
+/// How long a floor waiter polls before it blocks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PollRule {
+    /// `--poll-us` (the bench's `Spec::poll_us`).
+    Fixed,
+    /// 10 us per agent ([`wire::WaitPolicy::POLL_PER_AGENT`]).
+    PerAgent,
+    /// The runtime's own policy, [`wire::WaitPolicy::for_agents`].
+    Runtime,
+}
+
+impl PollRule {
+    /// The poll phase of a run of `spec`.
+    pub fn poll(self, spec: &Spec) -> Duration {
+        let n = u32::try_from(spec.n).unwrap_or(u32::MAX);
+        match self {
+            PollRule::Fixed => Duration::from_micros(spec.poll_us),
+            PollRule::PerAgent => WaitPolicy::POLL_PER_AGENT.saturating_mul(n),
+            PollRule::Runtime => WaitPolicy::for_agents(spec.n).poll,
+        }
+    }
+}
+
+/// The variants `floor` stands for on the command line, in report order.
+pub const VARIANTS: [&str; 3] = ["floor-poll", "floor-poll-per-agent", "floor-poll-runtime"];
+
+/// The `floor` variants (poll as [`PollRule`] says, then block) or `floor-block` (`None`:
+/// block at once).
 #[derive(Debug, Clone, Copy)]
 pub struct Floor {
-    pub poll: bool,
+    pub poll: Option<PollRule>,
 }
 
 impl Transport for Floor {
     fn name(&self) -> &'static str {
-        if self.poll { "floor" } else { "floor-block" }
+        match self.poll {
+            None => "floor-block",
+            Some(PollRule::Fixed) => VARIANTS[0],
+            Some(PollRule::PerAgent) => VARIANTS[1],
+            Some(PollRule::Runtime) => VARIANTS[2],
+        }
     }
 
     fn carries_law(&self) -> bool {
@@ -76,11 +112,7 @@ impl Transport for Floor {
 
     fn run(&self, spec: &Spec) -> Result<Run, RunError> {
         let name = self.name();
-        let poll = if self.poll {
-            Duration::from_micros(spec.poll_us)
-        } else {
-            Duration::ZERO
-        };
+        let poll = self.poll.map_or(Duration::ZERO, |rule| rule.poll(spec));
         let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
             .map_err(|e| RunError::failed(name, e))?;
         let map = SharedMap::<FloorShm>::create(shm::unique_path("floor"))
@@ -89,7 +121,7 @@ impl Transport for Floor {
         map.realtime.store(u32::from(realtime), Ordering::SeqCst);
         let mut kids = Children::new();
         let parent = std::process::id().to_string();
-        let poll_us = if self.poll { spec.poll_us } else { 0 };
+        let poll_us = u64::try_from(poll.as_micros()).unwrap_or(u64::MAX);
         for i in 0..spec.n {
             kids.spawn_on(
                 &spec.agent_exe,

@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 use formation::FormationSpec;
 use hdrhistogram::Histogram;
 use platform::Signal;
-use scenario::{Mode as RunMode, RunSpec, Scenario};
+use scenario::{Mode as RunMode, RunSpec, Scenario, Sched};
 use serde::Deserialize as _;
 use wire::affinity::Role;
 
@@ -38,10 +38,13 @@ use crate::protocol::{
 use crate::runtime::{Process, Runtime};
 
 /// The `iceoryx2` transport: the runtime of [`Spec::runtime`], or (`before`) that of
-/// [`Spec::before`], to compare two builds of the runtime in one invocation.
-#[derive(Debug, Clone, Copy)]
+/// [`Spec::before`], to compare two builds of the runtime in one invocation; `fifo`
+/// (`iceoryx2-fifo`): the runtime with `sched = "fifo"` and `sched_agents` (its plant and agents
+/// under SCHED_FIFO at [`Sched::DEFAULT_FIFO_PRIORITY`], memory locked).
+#[derive(Debug, Clone, Copy, Default)]
 pub struct Iceoryx2 {
     pub before: bool,
+    pub fifo: bool,
 }
 
 impl Iceoryx2 {
@@ -129,10 +132,10 @@ fn accepts(exe: &Path, lead: &[String], flag: &str) -> bool {
 
 impl Transport for Iceoryx2 {
     fn name(&self) -> &'static str {
-        if self.before {
-            "iceoryx2-before"
-        } else {
-            "iceoryx2"
+        match (self.before, self.fifo) {
+            (true, _) => "iceoryx2-before",
+            (false, true) => "iceoryx2-fifo",
+            (false, false) => "iceoryx2",
         }
     }
 
@@ -191,7 +194,7 @@ impl Transport for Iceoryx2 {
     }
 }
 
-fn scenario(spec: &Spec) -> Scenario {
+fn scenario(t: &Iceoryx2, spec: &Spec) -> Scenario {
     let defaults = Scenario::default();
     let (mode, rate_hz) = match spec.mode {
         Mode::Lockstep => (RunMode::Lockstep, defaults.run.rate_hz),
@@ -208,6 +211,12 @@ fn scenario(spec: &Spec) -> Scenario {
             rate_hz,
             agent_timeout_ms: u64::try_from(spec.tick_timeout.as_millis()).unwrap_or(u64::MAX),
             startup_timeout_ms: 20_000,
+            sched: if t.fifo {
+                Sched::Fifo(Sched::DEFAULT_FIFO_PRIORITY)
+            } else {
+                Sched::Other
+            },
+            sched_agents: t.fifo,
             ..defaults.run
         },
     )
@@ -225,7 +234,7 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let name = t.name();
     let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
-    let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
+    let toml = toml::to_string(&scenario(t, spec)).map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;
@@ -415,7 +424,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let name = t.name();
     let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
-    let toml = toml::to_string(&scenario(spec)).map_err(|e| fail(e.into()))?;
+    let toml = toml::to_string(&scenario(t, spec)).map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;

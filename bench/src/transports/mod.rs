@@ -3,29 +3,65 @@
 pub mod floor;
 pub mod iceoryx2;
 pub mod threads;
+pub mod timer;
 pub mod udp;
 
 use crate::protocol::Transport;
 
-/// Every transport, in report order.
-pub const NAMES: [&str; 6] = [
+/// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
+pub const NAMES: [&str; 12] = [
     "iceoryx2",
     "iceoryx2-before",
+    "iceoryx2-fifo",
     "udp",
     "threads",
     "floor",
+    "floor-poll",
+    "floor-poll-per-agent",
+    "floor-poll-runtime",
     "floor-block",
+    "timer",
+    "timer-fifo",
 ];
 
-/// The transport called `name` on the command line.
+/// The transports `name` stands for on the command line: `floor` for its variants, any other
+/// name for itself.
+pub fn expand(name: &str) -> Vec<&str> {
+    if name == "floor" {
+        floor::VARIANTS.to_vec()
+    } else {
+        vec![name]
+    }
+}
+
+/// The transport called `name` on the command line (`floor` is its variants, see
+/// [`floor::VARIANTS`]).
 pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
+    use floor::{Floor, PollRule};
     Some(match name {
-        "iceoryx2" => Box::new(iceoryx2::Iceoryx2 { before: false }),
-        "iceoryx2-before" => Box::new(iceoryx2::Iceoryx2 { before: true }),
+        "iceoryx2" => Box::new(iceoryx2::Iceoryx2::default()),
+        "iceoryx2-before" => Box::new(iceoryx2::Iceoryx2 {
+            before: true,
+            ..Default::default()
+        }),
+        "iceoryx2-fifo" => Box::new(iceoryx2::Iceoryx2 {
+            fifo: true,
+            ..Default::default()
+        }),
         "udp" => Box::new(udp::Udp),
         "threads" => Box::new(threads::Threads),
-        "floor" => Box::new(floor::Floor { poll: true }),
-        "floor-block" => Box::new(floor::Floor { poll: false }),
+        "floor-poll" => Box::new(Floor {
+            poll: Some(PollRule::Fixed),
+        }),
+        "floor-poll-per-agent" => Box::new(Floor {
+            poll: Some(PollRule::PerAgent),
+        }),
+        "floor-poll-runtime" => Box::new(Floor {
+            poll: Some(PollRule::Runtime),
+        }),
+        "floor-block" => Box::new(Floor { poll: None }),
+        "timer" => Box::new(timer::Timer { fifo: false }),
+        "timer-fifo" => Box::new(timer::Timer { fifo: true }),
         _ => return None,
     })
 }

@@ -3,17 +3,12 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use wire::{Wait, Waiter};
+use wire::{Schedule, Wait};
 
 use super::Plant;
 
 /// Publish instants of this many recent ticks are kept to age commands.
 const PUBLISH_RING: usize = 4096;
-
-/// The plant sleeps until this long before a tick, then yields until it is due. It must wake
-/// before the agents do ([`wire::WaitPolicy::PACED_LEAD`] before the tick): a plant woken among
-/// dozens of polling agents waited up to 3 ms for the core.
-const SCHEDULE_SPIN: Duration = Duration::from_micros(300);
 
 /// When each of the last [`PUBLISH_RING`] ticks was published.
 struct Published {
@@ -45,14 +40,15 @@ impl Plant {
     /// Returns the number of ticks done.
     pub(super) fn run_realtime(&mut self) -> Result<u64> {
         let start = Instant::now();
+        let schedule = Schedule::new(start, self.period).with_spin(self.schedule_spin);
         let first = self.start_tick;
         let mut published_at = Published::new(start);
         if first < self.steps {
             self.outbox.observe(&self.swarm, first, 0)?;
         }
         for k in first..self.steps {
-            let scheduled = start + self.period.mul_f64((k - first) as f64);
-            let next = start + self.period.mul_f64((k - first + 1) as f64);
+            let scheduled = schedule.due(k - first);
+            let next = schedule.due(k - first + 1);
             let published = self.begin_tick(k, 0)?;
             if !self.pause_if_asked(k)? {
                 return Ok(k);
@@ -62,7 +58,7 @@ impl Plant {
             match self.collect(k, next)? {
                 Wait::Stopped => return Ok(k),
                 Wait::Ready(()) => {
-                    if Waiter::sleep_until(next, SCHEDULE_SPIN) == Wait::Stopped {
+                    if schedule.wait_until(next) == Wait::Stopped {
                         return Ok(k);
                     }
                 }

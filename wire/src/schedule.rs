@@ -1,11 +1,12 @@
 //! The realtime tick schedule: tick `k` is due at `start + k * period`, and the process that
 //! keeps it (the plant, and the bench's `timer` transport, which is this schedule alone) sleeps
-//! until [`Schedule::spin`] before a tick, then yields the core until the tick is due.
+//! until [`Schedule::spin`] before a tick, then spins on the clock until the tick is due.
 //!
 //! Sleeping to the very instant does not work on these machines: a timed sleep ends 40-100 us
 //! late at the median and milliseconds late at its worst, and a process that wakes among
-//! dozens of polling ones waits for their turns first. Waking early and spinning (yielding, so
-//! that other processes on the core still run) trades CPU for punctuality.
+//! dozens of polling ones waits for their turns first. Waking early and spinning trades CPU
+//! for punctuality; the spin does not yield, since a yield on a loaded machine gives the core
+//! to a busy process for a whole time slice (see [`Waiter::sleep_until`]).
 
 use std::time::{Duration, Instant};
 
@@ -20,14 +21,14 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    /// How long before a tick the plant stops sleeping and yields until the tick is due. It
+    /// How long before a tick the plant stops sleeping and spins until the tick is due. It
     /// must wake before the agents do ([`crate::WaitPolicy::PACED_LEAD`] before the tick): a
     /// plant woken among dozens of polling agents waited up to 3 ms for the core.
     pub const SPIN: Duration = Duration::from_micros(300);
 
     /// [`Schedule::SPIN`] for a plant under SCHED_FIFO: its timed wake-up is not queued behind
-    /// ordinary processes, and its spinning starves them (yielding under SCHED_FIFO gives the
-    /// core only to realtime threads), so it wakes later. It must stay above
+    /// ordinary processes, and its spinning starves every other process of its CPU, so it
+    /// wakes later. It must stay above
     /// [`crate::WaitPolicy::FIFO_PACED_LEAD`], when realtime agents wake.
     pub const SPIN_FIFO: Duration = Duration::from_micros(100);
 
@@ -60,7 +61,7 @@ impl Schedule {
     }
 
     /// Waits until tick `k` is due: sleeps until [`Schedule::spin`] before it (with 1 ns timer
-    /// slack), then yields the core until it is due. [`Wait::Stopped`] if SIGINT or SIGTERM
+    /// slack), then spins until it is due. [`Wait::Stopped`] if SIGINT or SIGTERM
     /// came first.
     pub fn wait_for(&self, k: u64) -> Wait<()> {
         self.wait_until(self.due(k))

@@ -562,16 +562,24 @@ impl Waiter {
     }
 
     /// Blocks until `deadline` or a stop request, ignoring notifications (a schedule's sleep).
-    /// Sleeps until `spin` before the deadline, then yields the core until it is reached. The
-    /// first call sets the thread's timer slack to 1 ns (see [`Waiter::open`]).
+    /// Sleeps until `spin` before the deadline, then spins on the clock (without giving the
+    /// core away) until it is reached. The first call on a thread sets its timer slack to 1 ns
+    /// (see [`Waiter::open`]).
     ///
     /// Wake up before the processes that wait for what comes at the deadline: Linux (EEVDF)
     /// lets a process that wakes among many polling ones wait until they have had their share
     /// (measured: a plant woken 100 us before its tick, after 64 agents had started polling,
-    /// published it 1-3.3 ms late).
+    /// published it 1-3.3 ms late). Spinning without yielding keeps the core once it is had:
+    /// on a loaded machine a yield gives it to a busy process for a whole time slice
+    /// (measured with the bench's `timer` at 1 kHz beside two compilers: period jitter p99
+    /// 3.3-3.4 ms and 135-204 missed ticks in 2000 yielding, 0.1-0.5 ms and 6-12 spinning).
     pub fn sleep_until(deadline: Instant, spin: Duration) -> Wait<()> {
-        static PRECISE: std::sync::Once = std::sync::Once::new();
-        PRECISE.call_once(futex::precise_timers);
+        thread_local! {
+            static PRECISE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+        }
+        if !PRECISE.replace(true) {
+            futex::precise_timers();
+        }
         loop {
             if signals::stop_requested() {
                 return Wait::Stopped;
@@ -584,7 +592,7 @@ impl Waiter {
             if left > spin {
                 std::thread::sleep((left - spin).min(Duration::from_millis(10)));
             } else {
-                std::thread::yield_now();
+                std::hint::spin_loop();
             }
         }
     }

@@ -1,7 +1,7 @@
 //! `timer` and `timer-fifo`: the machine alone keeping the runtime's realtime schedule.
 //!
 //! The plant's schedule exactly as the runtime's plant keeps it ([`wire::Schedule`], the same
-//! code: sleep until the spin before a tick with 1 ns timer slack, then yield until it is due),
+//! code: sleep until the spin before a tick with 1 ns timer slack, then spin until it is due),
 //! with no agents, no control law and no boards: what a realtime table's period jitter, deadline
 //! misses and CPU are when nothing but the timer runs. A tick counts as missed only when the
 //! schedule woke after the next tick was already due. `timer-fifo` keeps it under SCHED_FIFO

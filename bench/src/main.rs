@@ -446,7 +446,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} recorded ticks per transport in {rounds} interleaved rounds, {} warm-up ticks per round, floor poll {} us.\n",
+            "{} recorded ticks per transport in {rounds} interleaved rounds, {} warm-up ticks per round; the floor is the best of its variants (geometric mean of p50 and p99), floor-poll polls {} us.\n",
             a.ticks, spec.warmup, spec.poll_us
         );
         print!("{}", report::latency_table(&rows));
@@ -506,7 +506,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} recorded ticks per transport and n in {rounds} interleaved rounds, {warmup} warm-up ticks per round, floor poll {} us.\n",
+            "{} recorded ticks per transport and n in {rounds} interleaved rounds, {warmup} warm-up ticks per round; the floor is the best of its variants (geometric mean of p50 and p99), floor-poll polls {} us.\n",
             a.ticks, a.common.poll_us
         );
         print!("{}", report::scale_table(&points));
@@ -576,7 +576,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} s recorded per transport, rate and n. Period jitter = |tick period - nominal period|; command latency = state published -> one agent's command in; command age = time of use - publication of the state the command answers (not reported by the runtime); a deadline miss = a tick whose commands were not all in when the next tick was due; CPU = all processes of the run (for iceoryx2 the supervisor too) over the recorded time, 2 cores = 200 %.\n",
+            "{} s recorded per transport, rate and n. Every transport's plant keeps the runtime's schedule (sleep, wake 300 us early, or 100 us under SCHED_FIFO, spin; timer: that alone). Period jitter = |tick period - nominal period|; command latency = state published -> one agent's command in; command age = time of use - publication of the state the command answers (not reported by the runtime); a deadline miss = a tick whose commands were not all in when the next tick was due; CPU = all processes of the run (for iceoryx2 the supervisor too) over the recorded time, 2 cores = 200 %.\n",
             a.seconds
         );
         print!("{}", report::realtime_table(&points));

@@ -373,3 +373,73 @@ pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol;
+
+    fn measured(transport: &'static str, cycles_us: &[u64]) -> Measurement {
+        let mut cycle = protocol::ns_histogram();
+        for &us in cycles_us {
+            cycle.record(us * 1000).unwrap();
+        }
+        Measurement {
+            transport,
+            carries_law: false,
+            n: 8,
+            status: Status::Ok,
+            ticks: cycles_us.len() as u64,
+            cycle,
+            wall: std::time::Duration::from_secs(1),
+            cpu: None,
+            rounds: 1,
+            round_quantiles: Vec::new(),
+            realtime: None,
+        }
+    }
+
+    #[test]
+    fn the_floor_is_the_best_variant_and_the_ratios_are_to_it() {
+        // 100 ticks each: p50 is the 50th, p99 the 99th.
+        let many = |low: u64, high: u64| -> Vec<u64> {
+            (0..100).map(|i| if i < 95 { low } else { high }).collect()
+        };
+        let ms = vec![
+            measured("iceoryx2", &many(12, 40)),
+            // Fast median, slow tail; slow median, fast tail; the middle one wins.
+            measured("floor-poll", &many(5, 400)),
+            measured("floor-poll-per-agent", &many(40, 41)),
+            measured("floor-poll-runtime", &many(8, 20)),
+            measured("floor-block", &many(1, 2)),
+        ];
+        assert_eq!(best_floor(&ms).unwrap().transport, "floor-poll-runtime");
+        let rows = summarize(&ms);
+        let names: Vec<&str> = rows.iter().map(|r| r.transport.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "iceoryx2",
+                "floor",
+                "floor-poll",
+                "floor-poll-per-agent",
+                "floor-poll-runtime",
+                "floor-block"
+            ]
+        );
+        let floor = &rows[1];
+        assert_eq!(floor.floor_variant.as_deref(), Some("floor-poll-runtime"));
+        assert_eq!(floor.p50_us, rows[4].p50_us);
+        let to_floor = rows[0].ratio_to_floor.unwrap();
+        assert!((to_floor.p50 - 1.5).abs() < 0.01, "{to_floor:?}");
+        assert!((to_floor.p99 - 2.0).abs() < 0.01, "{to_floor:?}");
+        assert!(label(floor).contains("floor-poll-runtime"));
+    }
+
+    #[test]
+    fn without_floor_variants_there_is_no_floor_row() {
+        let rows = summarize(&[measured("iceoryx2", &[10]), measured("floor-block", &[80])]);
+        assert_eq!(rows.len(), 2);
+        assert!(rows.iter().all(|r| r.ratio_to_floor.is_none()));
+    }
+}

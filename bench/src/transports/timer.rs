@@ -54,29 +54,31 @@ impl Transport for Timer {
                 reason,
             });
         }
-        let fifo = self.fifo;
-        // A thread of its own, placed as the runtime's plant, whose policy ends with it.
+        let keep = || -> Result<Run, RunError> {
+            let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
+                .map_err(|e| RunError::failed(name, e))?;
+            let spin = if self.fifo {
+                Schedule::SPIN_FIFO
+            } else {
+                Schedule::SPIN
+            };
+            protocol::drive(name, Box::new(TimerLink { n: spec.n, spin }), spec, false)
+        };
+        if !self.fifo {
+            // On the bench's own thread, as every in-bench transport's plant.
+            return keep();
+        }
+        // A thread of its own, whose policy ends with it.
         std::thread::scope(|s| {
             s.spawn(|| {
-                let _pin = pin::ThreadPin::new(pin::cpu(spec, Role::Plant))
-                    .map_err(|e| RunError::failed(name, e))?;
-                let spin = if fifo {
-                    let priority = Sched::DEFAULT_FIFO_PRIORITY;
-                    platform::sched::enter_realtime(priority).map_err(|e| {
-                        RunError::Unavailable {
-                            transport: name,
-                            reason: e.to_string(),
-                        }
-                    })?;
-                    Schedule::SPIN_FIFO
-                } else {
-                    Schedule::SPIN
-                };
-                let link = TimerLink { n: spec.n, spin };
-                let run = protocol::drive(name, Box::new(link), spec, false);
-                if fifo {
-                    platform::sched::unlock_memory();
-                }
+                platform::sched::enter_realtime(Sched::DEFAULT_FIFO_PRIORITY).map_err(|e| {
+                    RunError::Unavailable {
+                        transport: name,
+                        reason: e.to_string(),
+                    }
+                })?;
+                let run = keep();
+                platform::sched::unlock_memory();
                 run
             })
             .join()

@@ -446,7 +446,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} recorded ticks per transport in {rounds} interleaved rounds, {} warm-up ticks per round; the floor is the best of its variants (geometric mean of p50 and p99), floor-poll polls {} us.\n",
+            "{} recorded ticks per transport in {rounds} interleaved rounds, {} warm-up ticks per round; the floor is at each figure the best of its variants, floor-poll polls {} us.\n",
             a.ticks, spec.warmup, spec.poll_us
         );
         print!("{}", report::latency_table(&rows));
@@ -506,7 +506,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} recorded ticks per transport and n in {rounds} interleaved rounds, {warmup} warm-up ticks per round; the floor is the best of its variants (geometric mean of p50 and p99), floor-poll polls {} us.\n",
+            "{} recorded ticks per transport and n in {rounds} interleaved rounds, {warmup} warm-up ticks per round; the floor is at each figure the best of its variants, floor-poll polls {} us.\n",
             a.ticks, a.common.poll_us
         );
         print!("{}", report::scale_table(&points));

@@ -1,5 +1,7 @@
 //! Figures of a measurement, as serialisable summaries and markdown tables.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
 use crate::protocol::Figures;
@@ -52,10 +54,11 @@ pub struct Summary {
     /// CPU time of all the run's processes over wall time, percent (2 cores = 200 %).
     pub cpu_percent: Option<f64>,
     pub ratio_to_iceoryx2: Option<Ratio>,
-    /// Ratios to the `floor` row: the best floor variant.
+    /// Ratios to the `floor` row (the best of the floor's variants at each figure).
     pub ratio_to_floor: Option<Ratio>,
-    /// On the `floor` row: which variant it is (the best of [`floor::VARIANTS`]).
-    pub floor_variant: Option<String>,
+    /// On the `floor` row: which of [`floor::VARIANTS`] gave each figure (`p50`, `p99`, and in
+    /// realtime `period_jitter_p99`, `deadline_misses`, `cpu`).
+    pub floor_best: Option<BTreeMap<&'static str, String>>,
     pub realtime: Option<RealtimeSummary>,
 }
 
@@ -126,25 +129,12 @@ fn ratio(m: &Measurement, reference: Option<&Measurement>) -> Option<Ratio> {
     })
 }
 
-/// The best of the floor variants in `ms` (see [`floor::VARIANTS`]): the one whose cycle has
-/// the least geometric mean of p50 and p99 (the floor is the least one must pay, at the median
-/// and in the tail alike).
-pub fn best_floor(ms: &[Measurement]) -> Option<&Measurement> {
-    let score = |m: &Measurement| Some((q(m, 0.5)? * q(m, 0.99)?).sqrt());
-    ms.iter()
-        .filter(|m| floor::VARIANTS.contains(&m.transport) && m.status == Status::Ok)
-        .filter_map(|m| Some((score(m)?, m)))
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, m)| m)
-}
-
 /// Summaries of `ms` (one invocation, one `n`), with ratios to `iceoryx2` and the floor if those
-/// are among them. The floor is a row of its own, `floor`, before its variants: the best of
-/// them ([`best_floor`]), named in [`Summary::floor_variant`].
+/// are among them. The floor is a row of its own, `floor`, before its variants: at each figure
+/// the best of them ([`floor_row`]).
 pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
     let find = |name: &str| ms.iter().find(|m| m.transport == name && m.has_data());
     let iox = find("iceoryx2");
-    let floor = best_floor(ms);
     let mut rows: Vec<Summary> = ms
         .iter()
         .map(|m| {
@@ -175,8 +165,8 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                     .filter(|_| m.has_data() && secs > 0.0)
                     .map(|c| 100.0 * c.as_secs_f64() / secs),
                 ratio_to_iceoryx2: ratio(m, iox),
-                ratio_to_floor: ratio(m, floor),
-                floor_variant: None,
+                ratio_to_floor: None,
+                floor_best: None,
                 realtime: m.realtime.as_ref().map(|rt| {
                     let jitter = rt.period_jitter.percentiles();
                     RealtimeSummary {
@@ -197,26 +187,110 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
             }
         })
         .collect();
-    if let Some(best) = floor {
+    if let Some(floor) = floor_row(&rows) {
+        for r in &mut rows {
+            r.ratio_to_floor = match (r.p50_us, r.p99_us, floor.p50_us, floor.p99_us) {
+                (Some(a50), Some(a99), Some(b50), Some(b99)) if b50 > 0.0 && b99 > 0.0 => {
+                    Some(Ratio {
+                        p50: a50 / b50,
+                        p99: a99 / b99,
+                    })
+                }
+                _ => None,
+            };
+        }
         let at = rows
             .iter()
-            .position(|r| floor::VARIANTS.contains(&r.transport.as_str()));
-        if let (Some(at), Some(row)) = (at, rows.iter().find(|r| r.transport == best.transport)) {
-            let row = Summary {
-                transport: "floor".into(),
-                floor_variant: Some(best.transport.to_string()),
-                ..row.clone()
-            };
-            rows.insert(at, row);
-        }
+            .position(|r| floor::VARIANTS.contains(&r.transport.as_str()))
+            .unwrap_or(rows.len());
+        let ratio_to_floor = Some(Ratio { p50: 1.0, p99: 1.0 });
+        rows.insert(
+            at,
+            Summary {
+                ratio_to_floor,
+                ..floor
+            },
+        );
     }
     rows
 }
 
-/// The name of a row in a table: the floor with the variant it is.
+/// The `floor` row: at each figure the best (least; most ticks per second) of the floor's
+/// variants that ran ([`floor::VARIANTS`]), so that it is the limit at the median and in the
+/// tail alike (the variant that polls longest wins the median at large n and loses the tail
+/// on a loaded machine); [`Summary::floor_best`] says which variant gave which figure. `None`
+/// if no variant ran.
+pub fn floor_row(rows: &[Summary]) -> Option<Summary> {
+    let variants: Vec<&Summary> = rows
+        .iter()
+        .filter(|r| floor::VARIANTS.contains(&r.transport.as_str()) && r.status == "ok")
+        .filter(|r| r.p50_us.is_some())
+        .collect();
+    let mut best = BTreeMap::new();
+    // The variant with the least `figure`, noted under `key`.
+    let mut least = |key: &'static str, figure: &dyn Fn(&Summary) -> Option<f64>| {
+        let winner = variants
+            .iter()
+            .filter_map(|r| Some((figure(r)?, *r)))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, r)| r)?;
+        best.insert(key, winner.transport.clone());
+        Some(winner)
+    };
+    let p50 = least("p50", &|r| r.p50_us)?;
+    let p99 = least("p99", &|r| r.p99_us)?;
+    let mut row = Summary {
+        transport: "floor".into(),
+        p99_us: p99.p99_us,
+        p999_us: variants.iter().filter_map(|r| r.p999_us).reduce(f64::min),
+        max_us: variants.iter().filter_map(|r| r.max_us).reduce(f64::min),
+        mean_us: variants.iter().filter_map(|r| r.mean_us).reduce(f64::min),
+        round_p99_us: p99.round_p99_us.clone(),
+        ticks_per_s: variants
+            .iter()
+            .filter_map(|r| r.ticks_per_s)
+            .reduce(f64::max),
+        ..p50.clone()
+    };
+    if let Some(cpu) = least("cpu", &|r| r.cpu_percent) {
+        row.cpu_percent = cpu.cpu_percent;
+    }
+    if let Some(rt) = &mut row.realtime {
+        let jitter = |r: &Summary| r.realtime.as_ref().and_then(|x| x.period_jitter_p99_us);
+        if let Some(w) = least("period_jitter_p99", &jitter) {
+            rt.period_jitter_p99_us = jitter(w);
+        }
+        rt.period_jitter_max_us = variants
+            .iter()
+            .filter_map(|r| r.realtime.as_ref()?.period_jitter_max_us)
+            .reduce(f64::min);
+        let misses = |r: &Summary| r.realtime.as_ref().map(|x| x.deadline_misses as f64);
+        if let Some(w) = least("deadline_misses", &misses) {
+            rt.deadline_misses = w.realtime.as_ref().map_or(0, |x| x.deadline_misses);
+        }
+    }
+    row.floor_best = Some(best);
+    Some(row)
+}
+
+/// The name of a row in a table: the floor with the variants that gave its figures.
 fn label(r: &Summary) -> String {
-    match &r.floor_variant {
-        Some(v) => format!("floor ({v})"),
+    match &r.floor_best {
+        Some(best) => {
+            let short = |v: &str| v.strip_prefix("floor-").unwrap_or(v).to_string();
+            let mut keys = vec![("p50", "p50"), ("p99", "p99")];
+            if r.realtime.is_some() {
+                keys = vec![
+                    ("period_jitter_p99", "jitter"),
+                    ("deadline_misses", "misses"),
+                ];
+            }
+            let parts: Vec<String> = keys
+                .iter()
+                .filter_map(|(key, name)| Some(format!("{name} {}", short(best.get(key)?))))
+                .collect();
+            format!("floor ({})", parts.join(", "))
+        }
         None => r.transport.clone(),
     }
 }
@@ -328,11 +402,11 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
             ));
         }
         let udp = rows.iter().find(|r| r.transport == "udp");
-        let variant = rows.iter().find_map(|r| r.floor_variant.as_deref());
+        let floor = rows.iter().find(|r| r.floor_best.is_some());
         s.push_str(&format!(
             " {} | {} |\n",
             fmt_ratio(udp.and_then(|r| r.ratio_to_iceoryx2).map(|r| r.p50)),
-            variant.unwrap_or("-"),
+            floor.map_or_else(|| "-".into(), label),
         ));
     }
     s
@@ -400,20 +474,19 @@ mod tests {
     }
 
     #[test]
-    fn the_floor_is_the_best_variant_and_the_ratios_are_to_it() {
+    fn the_floor_is_the_best_variant_at_each_figure_and_the_ratios_are_to_it() {
         // 100 ticks each: p50 is the 50th, p99 the 99th.
         let many = |low: u64, high: u64| -> Vec<u64> {
             (0..100).map(|i| if i < 95 { low } else { high }).collect()
         };
         let ms = vec![
             measured("iceoryx2", &many(12, 40)),
-            // Fast median, slow tail; slow median, fast tail; the middle one wins.
-            measured("floor-poll", &many(5, 400)),
-            measured("floor-poll-per-agent", &many(40, 41)),
-            measured("floor-poll-runtime", &many(8, 20)),
+            // Fast median and slow tail, slow median and fast tail, middling both.
+            measured("floor-poll", &many(6, 400)),
+            measured("floor-poll-per-agent", &many(15, 18)),
+            measured("floor-poll-runtime", &many(8, 30)),
             measured("floor-block", &many(1, 2)),
         ];
-        assert_eq!(best_floor(&ms).unwrap().transport, "floor-poll-runtime");
         let rows = summarize(&ms);
         let names: Vec<&str> = rows.iter().map(|r| r.transport.as_str()).collect();
         assert_eq!(
@@ -428,12 +501,20 @@ mod tests {
             ]
         );
         let floor = &rows[1];
-        assert_eq!(floor.floor_variant.as_deref(), Some("floor-poll-runtime"));
-        assert_eq!(floor.p50_us, rows[4].p50_us);
+        let near = |v: Option<f64>, want: f64| (v.unwrap() - want).abs() < 0.05 * want;
+        assert!(
+            near(floor.p50_us, 6.0) && near(floor.p99_us, 18.0),
+            "{floor:?}"
+        );
+        let best = floor.floor_best.as_ref().unwrap();
+        assert_eq!(best["p50"], "floor-poll");
+        assert_eq!(best["p99"], "floor-poll-per-agent");
         let to_floor = rows[0].ratio_to_floor.unwrap();
-        assert!((to_floor.p50 - 1.5).abs() < 0.01, "{to_floor:?}");
-        assert!((to_floor.p99 - 2.0).abs() < 0.01, "{to_floor:?}");
-        assert!(label(floor).contains("floor-poll-runtime"));
+        assert!((to_floor.p50 - 2.0).abs() < 0.01, "{to_floor:?}");
+        assert!((to_floor.p99 - 40.0 / 18.0).abs() < 0.01, "{to_floor:?}");
+        assert_eq!(label(floor), "floor (p50 poll, p99 poll-per-agent)");
+        // floor-block is no variant: its faster figures do not make the floor.
+        assert!(rows[5].ratio_to_floor.unwrap().p50 < 1.0);
     }
 
     #[test]

@@ -43,6 +43,9 @@
 //! ringers (the plant, of the agents) reads only what the ones that rang wrote
 //! ([`Waiter::take_ringers`]) instead of looking at every one of them after each ring.
 //!
+//! Under SCHED_FIFO (`--sched fifo`) a yield gives the core only to realtime threads, so a
+//! realtime waiter polls briefly or not at all before it blocks ([`WaitPolicy::under_fifo`]).
+//!
 //! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`],
 //! [`Waiter::take_ringers`], [`Doorbell::ring`] and [`Doorbell::ring_as`].
 

@@ -194,8 +194,11 @@ impl WaitPolicy {
     /// peers are realtime as well (they take turns as they would under SCHED_OTHER), not at
     /// all when they are not (it blocks at once, and a realtime thread's wake-up is not queued
     /// behind them), and a paced one wakes [`WaitPolicy::FIFO_PACED_LEAD`] before its message.
-    /// Every wait thus ends in a block, and what the kernel's realtime throttling leaves for
-    /// ordinary processes is not the only CPU time they get.
+    /// A wait whose message does not come soon thus ends in a block (realtime mode: between
+    /// ticks the CPUs are free for ordinary processes); in lockstep the next message always
+    /// comes within the poll, so a realtime run keeps its CPUs and ordinary processes get what
+    /// the kernel's realtime throttling leaves them (`sched_rt_runtime_us`, 5 % by default).
+    /// An explicit poll (`--poll-us`) is capped alike.
     pub fn under_fifo(self, peers_fifo: bool) -> Self {
         let poll = if peers_fifo {
             self.poll.min(Self::FIFO_POLL)

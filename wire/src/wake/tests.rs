@@ -27,6 +27,24 @@ fn polling_grows_with_the_swarm() {
 }
 
 #[test]
+fn a_realtime_waiter_polls_briefly_among_realtime_peers_and_not_at_all_among_others() {
+    let lockstep = WaitPolicy::for_agents(64);
+    assert_eq!(lockstep.under_fifo(true).poll, WaitPolicy::FIFO_POLL);
+    assert_eq!(lockstep.under_fifo(true).lead, Duration::ZERO);
+    assert_eq!(lockstep.under_fifo(false).poll, Duration::ZERO);
+    assert_eq!(lockstep.under_fifo(true).block, lockstep.block);
+    // A shorter poll stays as it is; a paced waiter wakes closer to its message.
+    assert_eq!(
+        WaitPolicy::with_poll_us(20).under_fifo(true).poll,
+        Duration::from_micros(20)
+    );
+    let paced = lockstep.paced().under_fifo(true);
+    assert_eq!(paced.lead, WaitPolicy::FIFO_PACED_LEAD);
+    assert!(WaitPolicy::FIFO_PACED_LEAD < crate::Schedule::SPIN_FIFO);
+    assert!(WaitPolicy::PACED_LEAD < crate::Schedule::SPIN);
+}
+
+#[test]
 fn the_doorbell_is_a_file_of_the_namespace() {
     let ns = Namespace::unique();
     let _clean = Clean(ns.clone());

@@ -53,6 +53,11 @@ pub struct Args {
     /// record service (the supervisor writes them to its `--log`).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: Option<u64>,
+    /// Publish every tick's step (each agent's `u` as integrated, the tick it answered, why)
+    /// and the positions this plant starts from, on the step and trajectory record services
+    /// (the supervisor writes them to its `--record` file).
+    #[arg(long)]
+    pub record_steps: bool,
     /// Obey the supervisor's roster: wait for it at the start, wait only for agents it says are
     /// up, accept an agent's messages only with its incarnation's token.
     #[arg(long)]
@@ -92,6 +97,7 @@ pub fn main(args: Args) -> ExitCode {
         ),
         cycle_log: args.cycle_log,
         record_every: args.record_every,
+        record_steps: args.record_steps,
         roster: args.roster,
         start_tick: args.start_tick,
     };

@@ -44,6 +44,8 @@ pub struct Options {
     pub cycle_log: Option<PathBuf>,
     /// Publish a trajectory record every this many ticks (and of the final state).
     pub record_every: Option<u64>,
+    /// Publish every tick's step and the keyframe this plant starts from (a recording).
+    pub record_steps: bool,
     /// Obey the supervisor's roster (wait for it at the start).
     pub roster: bool,
     /// The first tick: a restarted plant resumes here, from the setup's initial positions.
@@ -79,9 +81,13 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     let mut inbox = Inbox::open(&bus, n, options.epoch)?;
     let waiter = bus.waiter(&bus.command_ready_service()?, options.wait)?;
     let telemetry = bus.telemetry_publisher(&telemetry_service)?;
-    let record = match options.record_every {
-        Some(_) => Some(bus.record_publisher(&bus.record_service()?)?),
-        None => None,
+    let record = match options.record_every.is_some() || options.record_steps {
+        true => Some(bus.record_publisher(&bus.record_service()?)?),
+        false => None,
+    };
+    let step = match options.record_steps {
+        true => Some(bus.step_publisher(&bus.step_service()?)?),
+        false => None,
     };
     if options.roster {
         inbox.obey(bus.roster_subscriber(&bus.roster_service()?)?);
@@ -103,6 +109,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             telemetry,
             record,
             record_every: options.record_every.filter(|&k| k > 0),
+            step,
             cycle_log,
         },
         waiter,

@@ -50,7 +50,8 @@ pub use limits::Limits;
 pub use names::DoorbellName;
 pub use namespace::{CleanupError, CleanupReport, Namespace, NamespaceError};
 pub use payload::{
-    AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, TelemetryHeader,
+    AgentTelemetry, Command, CommandKind, RecordHeader, StateHeader, StepEntry, StepHeader,
+    TelemetryHeader,
 };
 pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};

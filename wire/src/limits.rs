@@ -1,6 +1,6 @@
 //! Service limits sized from the number of agents.
 
-use crate::payload::{AgentTelemetry, RecordHeader, TelemetryHeader};
+use crate::payload::{AgentTelemetry, RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
 /// Service limits of a run of `n` agents.
 ///
@@ -29,6 +29,10 @@ pub struct Limits {
     /// per reader, 256..=8192 records, so that a log of every tick of a fast lockstep run has
     /// no gaps when the supervisor is held up for tens of milliseconds.
     pub record_buffer: usize,
+    /// Step records queued at a reader: about 4 MiB per reader, 256..=8192 records (a record
+    /// of every tick: the recording has no gap unless the supervisor is held up for longer
+    /// than the queue lasts, and then the gap is marked).
+    pub step_buffer: usize,
 }
 
 impl Limits {
@@ -46,6 +50,7 @@ impl Limits {
             state_buffer: 2,
             telemetry_buffer: Self::telemetry_buffer_for(n),
             record_buffer: Self::record_buffer_for(n),
+            step_buffer: Self::step_buffer_for(n),
         }
     }
 }
@@ -62,6 +67,11 @@ impl Limits {
     fn record_buffer_for(n: usize) -> usize {
         let record = size_of::<RecordHeader>() + 64 + 4 * n * size_of::<f64>();
         (Self::TELEMETRY_BYTES / record).clamp(256, 8192)
+    }
+
+    fn step_buffer_for(n: usize) -> usize {
+        let record = size_of::<StepHeader>() + 64 + n * size_of::<StepEntry>();
+        (2 * Self::TELEMETRY_BYTES / record).clamp(256, 8192)
     }
 }
 
@@ -81,5 +91,7 @@ mod tests {
         assert!(Limits::for_n(6).record_buffer > 4096);
         assert_eq!(Limits::for_n(1024).record_buffer, 256);
         assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
+        assert_eq!(Limits::for_n(8).step_buffer, 8192);
+        assert!(Limits::for_n(64).step_buffer > 1500);
     }
 }

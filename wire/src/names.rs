@@ -6,6 +6,7 @@
 //! | [`STATE`] | publish-subscribe service | plant -> supervisor, observers |
 //! | [`TELEMETRY`] | publish-subscribe service | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe service | plant -> supervisor (trajectory log) |
+//! | [`STEP`] | publish-subscribe service | plant -> supervisor (recording) |
 //! | [`ROSTER`] | publish-subscribe service | supervisor -> plant |
 //! | [`state_board_name`] | blackboard per plant epoch | plant -> agents |
 //! | [`command_board_name`] | blackboard per agent incarnation | agent -> plant |
@@ -22,6 +23,8 @@ pub const STATE: &str = "formation/state";
 pub const TELEMETRY: &str = "formation/telemetry";
 /// Every K-th tick's positions and commands, for the trajectory log.
 pub const RECORD: &str = "formation/record";
+/// Every tick's step (the `u` integrated and why), for the recording.
+pub const STEP: &str = "formation/step";
 /// The supervisor's roster: who is alive, with which token.
 pub const ROSTER: &str = "formation/roster";
 

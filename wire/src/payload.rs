@@ -246,18 +246,70 @@ pub struct RecordHeader {
     pub cycle_ns: u64,
     /// As in [`TelemetryHeader::period_ns`].
     pub period_ns: u64,
-    /// [`RecordHeader::FINAL`].
+    /// [`RecordHeader::FINAL`], [`RecordHeader::KEYFRAME`].
     pub flags: u32,
     pub n: u32,
+    /// The publishing plant's incarnation.
+    pub epoch: u32,
+    pub reserved: u32,
 }
 
 impl RecordHeader {
     /// The final state: no commands follow the positions.
     pub const FINAL: u32 = 1;
+    /// The positions a plant starts from, before its first tick (sent with `--record-steps`
+    /// only): no commands follow them, and the tick may be repeated by a regular record.
+    pub const KEYFRAME: u32 = 2;
 
     pub fn is_final(&self) -> bool {
         self.flags & Self::FINAL != 0
     }
+    pub fn is_keyframe(&self) -> bool {
+        self.flags & Self::KEYFRAME != 0
+    }
+}
+
+/// The user header of a step record: what the plant integrated in one tick, sent every tick
+/// with `--record-steps`, before the step, so that a plant killed after it has told what it
+/// did. The payload is a `[StepEntry]` slice of `n` entries.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.StepHeader")]
+pub struct StepHeader {
+    pub tick: u64,
+    /// When the state of `tick` was published ([`crate::clock::monotonic_ns`]).
+    pub published_ns: u64,
+    /// As in [`TelemetryHeader::cycle_ns`].
+    pub cycle_ns: u64,
+    /// As in [`TelemetryHeader::period_ns`].
+    pub period_ns: u64,
+    /// As in [`TelemetryHeader::late_ns`].
+    pub late_ns: u64,
+    /// The plant's incarnation.
+    pub epoch: u32,
+    pub n: u32,
+}
+
+/// One agent's part of a step record.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("formation.StepEntry")]
+pub struct StepEntry {
+    /// The `u_i` the plant integrated, exactly (0 when held).
+    pub u: [f64; 2],
+    /// The tick of the state the used command answered, or [`StepEntry::NO_TICK`] when held.
+    pub answered_tick: u64,
+    /// As in [`AgentTelemetry::latency_ns`].
+    pub latency_ns: u32,
+    /// As in [`AgentTelemetry::status`].
+    pub status: u32,
+    /// As in [`AgentTelemetry::incarnation`].
+    pub incarnation: u32,
+    pub reserved: u32,
+}
+
+impl StepEntry {
+    pub const NO_TICK: u64 = u64::MAX;
 }
 
 /// One agent's part of a telemetry record.
@@ -283,13 +335,15 @@ impl AgentTelemetry {
     pub const NONE: u32 = u32::MAX;
     /// The agent's command for this tick was used.
     pub const USED: u32 = 0;
-    /// Held still: the roster says the agent is down, or its new incarnation has not connected.
+    /// Held still: the roster says the agent is down.
     pub const HELD_DOWN: u32 = 1;
     /// Held still: lockstep, no command came within `agent_timeout_ms`; realtime, no command
     /// younger than `max_command_age_ms`.
     pub const HELD_MISSING: u32 = 2;
     /// Held still: its command for this tick was rejected (non-finite, too fast).
     pub const HELD_REJECTED: u32 = 3;
+    /// Held still: the roster says a new incarnation was started, and it has not connected.
+    pub const HELD_CONNECTING: u32 = 4;
 
     /// True if the agent's `u` was 0 in this tick because it had no usable command.
     pub fn held(&self) -> bool {
@@ -367,6 +421,8 @@ mod tests {
         assert_eq!(name::<TelemetryHeader>(), "formation.TelemetryHeader");
         assert_eq!(name::<AgentTelemetry>(), "formation.AgentTelemetry");
         assert_eq!(name::<RecordHeader>(), "formation.RecordHeader");
+        assert_eq!(name::<StepHeader>(), "formation.StepHeader");
+        assert_eq!(name::<StepEntry>(), "formation.StepEntry");
         assert_eq!(name::<RosterHeader>(), "formation.RosterHeader");
         assert_eq!(name::<RosterEntry>(), "formation.RosterEntry");
     }

@@ -11,6 +11,7 @@
 //! | [`COMMAND_READY`] | doorbell (no iceoryx2 service) | - | agents -> plant |
 //! | [`TELEMETRY`] | publish-subscribe | `[AgentTelemetry]` (n) + [`TelemetryHeader`] | plant -> supervisor |
 //! | [`RECORD`] | publish-subscribe | `[f64]` (4n) + [`RecordHeader`] | plant -> supervisor (trajectory log) |
+//! | [`STEP`] | publish-subscribe | `[StepEntry]` (n) + [`StepHeader`] | plant -> supervisor (recording) |
 //! | [`ROSTER`] | publish-subscribe | `[RosterEntry]` (n) + [`RosterHeader`] | supervisor -> plant |
 //!
 //! The roster says, per agent, whether a process runs for it and the token of its current
@@ -38,7 +39,8 @@ use crate::boards::{
 };
 use crate::namespace::Namespace;
 use crate::payload::{
-    AgentTelemetry, RecordHeader, RosterEntry, RosterHeader, StateHeader, TelemetryHeader,
+    AgentTelemetry, RecordHeader, RosterEntry, RosterHeader, StateHeader, StepEntry, StepHeader,
+    TelemetryHeader,
 };
 use crate::wake::{Doorbell, WaitPolicy, Waiter};
 
@@ -46,7 +48,7 @@ use crate::wake::{Doorbell, WaitPolicy, Waiter};
 pub use crate::error::{OpenError, ReceiveError, SendError};
 pub use crate::limits::Limits;
 pub use crate::names::{
-    COMMAND_READY, DoorbellName, RECORD, ROSTER, STATE, STATE_READY, TELEMETRY,
+    COMMAND_READY, DoorbellName, RECORD, ROSTER, STATE, STATE_READY, STEP, TELEMETRY,
 };
 
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, [f64], StateHeader>;
@@ -62,6 +64,9 @@ pub type TelemetrySample =
 pub type RecordService = publish_subscribe::PortFactory<ipc::Service, [f64], RecordHeader>;
 pub type RecordPublisher = Publisher<ipc::Service, [f64], RecordHeader>;
 pub type RecordSubscriber = Subscriber<ipc::Service, [f64], RecordHeader>;
+pub type StepService = publish_subscribe::PortFactory<ipc::Service, [StepEntry], StepHeader>;
+pub type StepPublisher = Publisher<ipc::Service, [StepEntry], StepHeader>;
+pub type StepSubscriber = Subscriber<ipc::Service, [StepEntry], StepHeader>;
 pub type RosterService = publish_subscribe::PortFactory<ipc::Service, [RosterEntry], RosterHeader>;
 pub type RosterPublisher = Publisher<ipc::Service, [RosterEntry], RosterHeader>;
 pub type RosterSubscriber = Subscriber<ipc::Service, [RosterEntry], RosterHeader>;
@@ -183,6 +188,42 @@ impl Bus {
             .buffer_size(self.limits.record_buffer)
             .create()
             .map_err(|e| OpenError::new("the record subscriber", e))
+    }
+
+    /// The step record service: every tick's step, for the recording.
+    pub fn step_service(&self) -> Result<StepService, OpenError> {
+        let l = &self.limits;
+        self.node
+            .service_builder(&service_name(STEP)?)
+            .publish_subscribe::<[StepEntry]>()
+            .user_header::<StepHeader>()
+            .max_publishers(l.plant_slots)
+            .max_subscribers(2)
+            .max_nodes(l.max_nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(l.step_buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| OpenError::new(STEP, e))
+    }
+
+    /// The plant's step record publisher, sized for `n` entries.
+    pub fn step_publisher(&self, service: &StepService) -> Result<StepPublisher, OpenError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(self.limits.n)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| OpenError::new("the step publisher", e))
+    }
+
+    pub fn step_subscriber(&self, service: &StepService) -> Result<StepSubscriber, OpenError> {
+        service
+            .subscriber_builder()
+            .buffer_size(self.limits.step_buffer)
+            .create()
+            .map_err(|e| OpenError::new("the step subscriber", e))
     }
 
     /// The roster service: one writer (the supervisor), read by the plant; history 1 so that a

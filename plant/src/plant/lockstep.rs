@@ -11,6 +11,7 @@ impl Plant {
     pub(super) fn run_lockstep(&mut self) -> Result<u64> {
         if self.start_tick < self.steps {
             self.outbox.observe(&self.swarm, self.start_tick, 0)?;
+            self.outbox.keyframe(&self.swarm, self.start_tick)?;
         }
         for k in self.start_tick..self.steps {
             let published = self.begin_tick(k, 0)?;
@@ -21,7 +22,7 @@ impl Plant {
                 return Ok(k);
             }
             let cycle = self.swarm.cycle_ns();
-            self.swarm.choose(|slot| slot.tick.u);
+            self.swarm.choose(k, |slot| slot.tick.u.map(|u| (k, u)));
             self.end_tick(k, published, cycle, 0)?;
         }
         Ok(self.steps)

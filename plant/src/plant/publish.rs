@@ -8,10 +8,12 @@ use std::time::Instant;
 use anyhow::{Context as _, Result};
 use wire::boards::StateBoardWriter;
 use wire::services::{
-    RECORD, RecordPublisher, STATE, StatePublisher, TELEMETRY, TelemetryPublisher,
+    RECORD, RecordPublisher, STATE, STEP, StatePublisher, StepPublisher, TELEMETRY,
+    TelemetryPublisher,
 };
 use wire::{
-    AgentTelemetry, Doorbell, RecordHeader, SendError, StateHeader, TelemetryHeader, clock,
+    AgentTelemetry, Doorbell, RecordHeader, SendError, StateHeader, StepEntry, StepHeader,
+    TelemetryHeader, clock,
 };
 
 use super::slot::Slot;
@@ -52,6 +54,8 @@ pub(super) struct Outbox {
     pub record: Option<RecordPublisher>,
     /// Publish a trajectory record every this many ticks (and of the final state).
     pub record_every: Option<u64>,
+    /// With `--record-steps`: every tick's step, and the keyframe a plant starts from.
+    pub step: Option<StepPublisher>,
     pub cycle_log: Option<BufWriter<File>>,
 }
 
@@ -162,8 +166,10 @@ impl Outbox {
             period_ns,
             flags,
             n: n as u32,
+            epoch: swarm.rules.epoch,
+            reserved: 0,
         };
-        let final_state = flags & RecordHeader::FINAL != 0;
+        let final_state = flags & (RecordHeader::FINAL | RecordHeader::KEYFRAME) != 0;
         let two_n = 2 * n;
         let slots = swarm.slots.as_slice();
         let sample = sample.write_from_fn(|j| {
@@ -177,6 +183,52 @@ impl Outbox {
             }
         });
         sample.send().map_err(|e| SendError::new(RECORD, e))?;
+        Ok(())
+    }
+
+    /// With `--record-steps`: the positions this plant starts from at tick `k`, before its
+    /// first tick (a trajectory record flagged [`RecordHeader::KEYFRAME`]).
+    pub fn keyframe(&self, swarm: &Swarm, k: u64) -> Result<()> {
+        if self.step.is_none() {
+            return Ok(());
+        }
+        let none = TelemetryHeader::NONE;
+        self.record(swarm, k, none, none, RecordHeader::KEYFRAME)
+    }
+
+    /// With `--record-steps`: the step of tick `k` (each agent's `u`, the tick it answered,
+    /// why), sent before the step is taken.
+    pub fn step(&self, swarm: &Swarm, k: u64, times: &TickTimes) -> Result<()> {
+        let Some(publisher) = &self.step else {
+            return Ok(());
+        };
+        let mut sample = publisher
+            .loan_slice_uninit(swarm.n())
+            .map_err(|e| SendError::new(STEP, e))?;
+        let age_ns = times.published.elapsed().as_nanos() as u64;
+        *sample.user_header_mut() = StepHeader {
+            tick: k,
+            published_ns: clock::monotonic_ns().saturating_sub(age_ns),
+            cycle_ns: times.cycle_ns,
+            period_ns: times.period_ns,
+            late_ns: times.late_ns,
+            epoch: swarm.rules.epoch,
+            n: swarm.n() as u32,
+        };
+        let slots = swarm.slots.as_slice();
+        let sample = sample.write_from_fn(|i| {
+            slots
+                .get(i)
+                .map_or_else(StepEntry::default, |slot| StepEntry {
+                    u: slot.step.u,
+                    answered_tick: slot.step.answered_tick(k).unwrap_or(StepEntry::NO_TICK),
+                    latency_ns: slot.tick.latency,
+                    status: slot.step.status,
+                    incarnation: slot.incarnation(),
+                    reserved: 0,
+                })
+        });
+        sample.send().map_err(|e| SendError::new(STEP, e))?;
         Ok(())
     }
 

@@ -49,6 +49,7 @@ impl Plant {
         let mut published_at = Published::new(start);
         if first < self.steps {
             self.outbox.observe(&self.swarm, first, 0)?;
+            self.outbox.keyframe(&self.swarm, first)?;
         }
         for k in first..self.steps {
             let scheduled = start + self.period.mul_f64((k - first) as f64);
@@ -77,9 +78,9 @@ impl Plant {
             }
             let now = Instant::now();
             let max_age = self.max_command_age;
-            let stale = swarm.choose(|slot| {
+            let stale = swarm.choose(k, |slot| {
                 let (tick, u) = slot.latest?;
-                published_at.fresh(tick, now, max_age).then_some(u)
+                published_at.fresh(tick, now, max_age).then_some((tick, u))
             });
             swarm.totals.stale += stale as u64;
             self.end_tick(k, published, cycle, late.as_nanos() as u64)?;

@@ -35,6 +35,17 @@ impl TickState {
 pub(super) struct Step {
     pub u: [f64; 2],
     pub status: u32,
+    /// How many ticks before the step's own the state was that the used command answered
+    /// (lockstep: 0; realtime: the command's age in ticks, saturated). Kept as an age so that
+    /// the step stays in the slot's first cache line.
+    pub age: u32,
+}
+
+impl Step {
+    /// The tick the used command answered, for the step of tick `k`; `None` when held.
+    pub fn answered_tick(&self, k: u64) -> Option<u64> {
+        (self.status == AgentTelemetry::USED).then(|| k.saturating_sub(u64::from(self.age)))
+    }
 }
 
 /// Everything the plant knows of one agent.
@@ -75,6 +86,7 @@ impl Slot {
             step: Step {
                 u: [0.0; 2],
                 status: AgentTelemetry::HELD_MISSING,
+                age: 0,
             },
         }
     }
@@ -135,12 +147,18 @@ impl Slot {
         first
     }
 
-    /// Sets the step's `u` (0 where `u` is `None`) and why.
-    fn choose(&mut self, u: Option<[f64; 2]>) {
+    /// Sets the step of tick `k`: `u` answering the tick given with it (0 where `u` is
+    /// `None`), and why.
+    fn choose(&mut self, k: u64, u: Option<(u64, [f64; 2])>) {
         self.step = Step {
-            u: u.unwrap_or([0.0; 2]),
+            u: u.map_or([0.0; 2], |(_, u)| u),
+            age: u.map_or(0, |(tick, _)| {
+                u32::try_from(k.saturating_sub(tick)).unwrap_or(u32::MAX)
+            }),
             status: if u.is_some() {
                 AgentTelemetry::USED
+            } else if !self.expected && self.roster.status == RosterEntry::STARTING {
+                AgentTelemetry::HELD_CONNECTING
             } else if !self.expected {
                 AgentTelemetry::HELD_DOWN
             } else if self.tick.answered && self.tick.u.is_none() {
@@ -237,14 +255,14 @@ impl Slots {
         self.awaited = awaited;
     }
 
-    /// Picks each agent's `u` for the step (0 where `u` gives none) and says why; returns
-    /// how many agents had none.
-    pub fn choose(&mut self, u: impl Fn(&Slot) -> Option<[f64; 2]>) -> usize {
+    /// Picks each agent's `u` for the step of tick `k` (0 where `u` gives none), with the
+    /// tick it answered, and says why; returns how many agents had none.
+    pub fn choose(&mut self, k: u64, u: impl Fn(&Slot) -> Option<(u64, [f64; 2])>) -> usize {
         let mut held = 0;
         for slot in &mut self.slots {
             let chosen = u(slot);
             held += usize::from(chosen.is_none());
-            slot.choose(chosen);
+            slot.choose(k, chosen);
         }
         held
     }
@@ -348,7 +366,7 @@ mod tests {
             s.answer();
             s.tick.u = Some([0.5, 0.0]);
         });
-        assert_eq!(slots.choose(|s| s.tick.u), 3);
+        assert_eq!(slots.choose(9, |s| s.tick.u.map(|u| (9, u))), 3);
         let status: Vec<u32> = slots.iter().map(|s| s.step.status).collect();
         assert_eq!(
             status,
@@ -360,6 +378,23 @@ mod tests {
             ]
         );
         assert_eq!(slots.get(3).step.u, [0.5, 0.0]);
+        assert_eq!(slots.get(3).step.answered_tick(9), Some(9));
         assert_eq!(slots.get(0).step.u, [0.0; 2]);
+        assert_eq!(slots.get(0).step.answered_tick(9), None);
+    }
+
+    #[test]
+    fn a_starting_agent_not_yet_connected_is_held_connecting_and_an_old_command_has_its_age() {
+        let mut slots = Slots::new(2, true);
+        slots.update(0, |s| {
+            s.follow_roster(entry(7, 1, RosterEntry::STARTING), true)
+        });
+        slots.update(1, |s| s.follow_roster(entry(8, 0, RosterEntry::UP), true));
+        slots.choose(12, |s| s.latest);
+        assert_eq!(slots.get(0).step.status, AgentTelemetry::HELD_CONNECTING);
+        slots.update(1, |s| s.latest = Some((10, [0.25, -0.5])));
+        slots.choose(12, |s| s.latest);
+        assert_eq!(slots.get(1).step.status, AgentTelemetry::USED);
+        assert_eq!(slots.get(1).step.answered_tick(12), Some(10));
     }
 }

@@ -161,10 +161,10 @@ impl Swarm {
         });
     }
 
-    /// Picks each agent's `u` for the step (0 where `u` gives none) and counts a degraded
-    /// tick if one had none; returns how many had none.
-    pub fn choose(&mut self, u: impl Fn(&Slot) -> Option<[f64; 2]>) -> usize {
-        let held = self.slots.choose(u);
+    /// Picks each agent's `u` for the step of tick `k` (0 where `u` gives none), with the
+    /// tick it answered, and counts a degraded tick if one had none; returns how many had none.
+    pub fn choose(&mut self, k: u64, u: impl Fn(&Slot) -> Option<(u64, [f64; 2])>) -> usize {
+        let held = self.slots.choose(k, u);
         self.degraded = held > 0;
         if self.degraded {
             self.totals.degraded_ticks += 1;
@@ -315,7 +315,7 @@ mod tests {
         assert_eq!(counted(&s), 1);
         assert!(s.slots.iter().all(|slot| slot.tick.u.is_none()));
         assert_eq!(s.cycle_ns(), TelemetryHeader::NONE);
-        assert_eq!(s.choose(|slot| slot.tick.u), 3);
+        assert_eq!(s.choose(0, |slot| slot.tick.u.map(|u| (0, u))), 3);
         let status: Vec<u32> = s.slots.iter().map(|slot| slot.step.status).collect();
         assert_eq!(
             status,
@@ -369,7 +369,7 @@ mod tests {
         let (h, e) = roster(3, [(11, 0, RosterEntry::DOWN), (44, 1, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         assert_eq!(counted(&s), 1);
-        s.choose(|slot| slot.tick.u);
+        s.choose(0, |slot| slot.tick.u.map(|u| (0, u)));
         assert_eq!(s.slots.get(0).step.status, AgentTelemetry::HELD_DOWN);
     }
 
@@ -436,7 +436,7 @@ mod tests {
         let before = s.p.clone();
         s.begin_tick();
         s.handle(&velocity(1, 0, [0.5, -0.25], 0), 1, 0, Instant::now());
-        s.choose(|slot| slot.tick.u);
+        s.choose(0, |slot| slot.tick.u.map(|u| (0, u)));
         s.integrate();
         assert_eq!(s.p[0..2], before[0..2]);
         assert_eq!(s.p[2], before[2] + s.dt * 0.5);

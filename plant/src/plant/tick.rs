@@ -61,16 +61,19 @@ impl Plant {
         if self.outbox.record_due(k) {
             self.outbox.record(&self.swarm, k, cycle_ns, period_ns, 0)?;
         }
-        self.swarm.integrate();
-        if k + 1 < self.steps {
-            self.outbox.observe(&self.swarm, k + 1, 0)?;
-        }
         let times = TickTimes {
             published,
             cycle_ns,
             period_ns,
             late_ns,
         };
+        // Before the step and the next state: a plant killed after the next state went out
+        // (its successor resumes there) has told what it integrated.
+        self.outbox.step(&self.swarm, k, &times)?;
+        self.swarm.integrate();
+        if k + 1 < self.steps {
+            self.outbox.observe(&self.swarm, k + 1, 0)?;
+        }
         self.outbox.telemetry(&self.swarm, k, times, 0)?;
         self.outbox.log_cycle(cycle_ns)
     }
@@ -78,7 +81,7 @@ impl Plant {
     /// The last state (agents exit on it), the last trajectory and telemetry records.
     pub(super) fn publish_final(&mut self, ticks: u64, stopped: bool) -> Result<()> {
         let flags = StateHeader::FINAL | if stopped { StateHeader::STOPPED } else { 0 };
-        if self.outbox.record_every.is_some() {
+        if self.outbox.record.is_some() {
             let none = TelemetryHeader::NONE;
             self.outbox
                 .record(&self.swarm, ticks, none, none, RecordHeader::FINAL)?;

@@ -12,6 +12,7 @@
 mod analyze;
 mod faults;
 pub mod plot;
+pub mod record;
 pub mod report;
 mod run;
 mod run_children;

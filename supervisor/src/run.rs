@@ -10,7 +10,7 @@
 //! comes.
 
 use std::io::IsTerminal as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result};
@@ -19,9 +19,10 @@ use scenario::Setup;
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
+use crate::record::McapRecorder;
 use crate::run_children::{Binaries, Program};
 use crate::run_log::Recorder;
-use crate::supervise::{ChildOptions, RestartRules, RunConfig, Timeouts, supervise};
+use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
 use scenario::ScenarioArgs;
 
 #[derive(Debug, Args)]
@@ -43,10 +44,17 @@ pub struct RunArgs {
     /// plant's ticks.
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub cycle_log: Option<PathBuf>,
-    /// Write a trajectory log to FILE (JSON lines; `supervisor plot --out OUT.svg FILE` draws it).
+    /// Write a trajectory log to FILE, in the format its extension names: `.mcap` writes the
+    /// recording `--record` writes, anything else JSON lines (`supervisor plot --out OUT.svg
+    /// FILE` draws either).
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub log: Option<PathBuf>,
-    /// Log every K-th tick (and the final state).
+    /// Record the whole run to FILE.mcap: every tick's step, the keyframes, the scene, the
+    /// symmetry, the timing and the events, for Foxglove and for `supervisor replay FILE.mcap`.
+    #[arg(long, value_name = "FILE.mcap", help_heading = "Run")]
+    pub record: Option<PathBuf>,
+    /// Log every K-th tick (and the final state); in a recording, the scene, the symmetry and
+    /// the timing every K-th tick (the steps are recorded every tick).
     #[arg(
         long,
         value_name = "K",
@@ -120,6 +128,52 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
     }
 }
 
+/// Whether `path` names an MCAP file (by its extension).
+pub fn is_mcap(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// The log and the recording the flags ask for, their files created (before any process
+/// starts, so that a bad path costs nothing).
+fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Recording> {
+    let bad = |e: anyhow::Error| BadInput(e.into());
+    let mcap_path = match (&args.record, log.filter(|p| is_mcap(p))) {
+        (Some(a), Some(b)) => {
+            return Err(bad(anyhow::anyhow!(
+                "--record {} and --log {}: give one recording, not two",
+                a.display(),
+                b.display()
+            ))
+            .into());
+        }
+        (Some(path), None) => {
+            if !is_mcap(path) {
+                return Err(bad(anyhow::anyhow!(
+                    "--record {}: a recording is an MCAP file; name it FILE.mcap",
+                    path.display()
+                ))
+                .into());
+            }
+            Some(path.as_path())
+        }
+        (None, path) => path,
+    };
+    let log = match log.filter(|p| !is_mcap(p)) {
+        Some(path) => {
+            Some(Recorder::create(path, setup, args.log_every).map_err(|e| bad(e.into()))?)
+        }
+        None => None,
+    };
+    let mcap = match mcap_path {
+        Some(path) => {
+            Some(McapRecorder::create(path, setup, args.log_every).map_err(|e| bad(e.into()))?)
+        }
+        None => None,
+    };
+    Ok(Recording::new(log, mcap, args.log_every))
+}
+
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
     if let Some(out) = &args.plot {
@@ -135,12 +189,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let temporary_log = (args.plot.is_some() && args.log.is_none())
         .then(|| std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id())));
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
-    let recorder = match log_path {
-        Some(path) => {
-            Some(Recorder::create(path, &setup, args.log_every).map_err(|e| BadInput(e.into()))?)
-        }
-        None => None,
-    };
+    let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;
     if let Some(exe) = &args.agent_exe {
         binaries.agent = Program::at(exe).map_err(|e| BadInput(e.into()))?;
@@ -160,7 +209,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         &setup,
         &binaries,
         &namespace,
-        recorder,
+        recording,
     );
     // Every port of the supervisor is gone by now; remove what the run left in shared memory.
     if let Err(e) = namespace.cleanup() {

@@ -10,8 +10,7 @@ use std::path::Path;
 use crate::trajlog::{LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog};
 use anyhow::Result;
 use scenario::Setup;
-use wire::services::{RECORD, RecordSubscriber};
-use wire::{ReceiveError, RecordHeader, TelemetryHeader};
+use wire::{RecordHeader, TelemetryHeader};
 
 /// Writes the records the plant publishes every K ticks.
 pub struct Recorder {
@@ -54,47 +53,39 @@ impl Recorder {
         })
     }
 
-    pub fn every(&self) -> u64 {
-        self.every
-    }
-
-    /// Writes every record queued at `sub`.
-    pub fn drain(&mut self, sub: &RecordSubscriber) -> Result<()> {
-        while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(RECORD, e))? {
-            let h: RecordHeader = *sample.user_header();
-            let values = sample.payload();
-            if values.len() != 4 * self.n {
-                continue;
-            }
-            if !h.is_final() && h.tick > self.next {
-                self.lost += (h.tick - self.next) / self.every;
-            }
-            self.next = h.tick + self.every;
-            let (p, u) = values.split_at(2 * self.n);
-            let r = &mut self.record;
-            r.tick = h.tick;
-            r.t = h.t;
-            r.positions.clear();
-            r.positions
-                .extend(p.chunks_exact(2).map(|xy| [xy[0], xy[1]]));
-            if h.is_final() {
-                r.commands = None;
-                r.timing = None;
-            } else {
-                let c = r.commands.get_or_insert_with(Vec::new);
-                c.clear();
-                c.extend(u.chunks_exact(2).map(|xy| [xy[0], xy[1]]));
-                r.timing = Some(TimingRecord {
-                    cycle_us: us(h.cycle_ns),
-                    period_us: us(h.period_ns),
-                });
-            }
-            self.meter.fill(r);
-            let record = std::mem::take(&mut self.record);
-            self.hold_back(record)?;
-            if h.is_final() {
-                self.write_pending()?;
-            }
+    /// Takes one trajectory record of the plant (keyframes are the recording's, not the log's).
+    pub fn take(&mut self, h: &RecordHeader, values: &[f64]) -> Result<()> {
+        if values.len() != 4 * self.n || h.is_keyframe() {
+            return Ok(());
+        }
+        if !h.is_final() && h.tick > self.next {
+            self.lost += (h.tick - self.next) / self.every;
+        }
+        self.next = h.tick + self.every;
+        let (p, u) = values.split_at(2 * self.n);
+        let r = &mut self.record;
+        r.tick = h.tick;
+        r.t = h.t;
+        r.positions.clear();
+        r.positions
+            .extend(p.chunks_exact(2).map(|xy| [xy[0], xy[1]]));
+        if h.is_final() {
+            r.commands = None;
+            r.timing = None;
+        } else {
+            let c = r.commands.get_or_insert_with(Vec::new);
+            c.clear();
+            c.extend(u.chunks_exact(2).map(|xy| [xy[0], xy[1]]));
+            r.timing = Some(TimingRecord {
+                cycle_us: us(h.cycle_ns),
+                period_us: us(h.period_ns),
+            });
+        }
+        self.meter.fill(r);
+        let record = std::mem::take(&mut self.record);
+        self.hold_back(record)?;
+        if h.is_final() {
+            self.write_pending()?;
         }
         Ok(())
     }

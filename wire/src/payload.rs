@@ -242,6 +242,9 @@ impl RejectCause {
 pub struct RecordHeader {
     pub tick: u64,
     pub t: f64,
+    /// When the state of `tick` was published ([`crate::clock::monotonic_ns`]); for a keyframe
+    /// or the final state, when the record was sent.
+    pub published_ns: u64,
     /// As in [`TelemetryHeader::cycle_ns`].
     pub cycle_ns: u64,
     /// As in [`TelemetryHeader::period_ns`].

@@ -159,9 +159,16 @@ impl Outbox {
         let mut sample = publisher
             .loan_slice_uninit(4 * n)
             .map_err(|e| SendError::new(RECORD, e))?;
+        let final_state = flags & (RecordHeader::FINAL | RecordHeader::KEYFRAME) != 0;
+        let now_ns = clock::monotonic_ns();
         *sample.user_header_mut() = RecordHeader {
             tick: k,
             t: k as f64 * swarm.dt,
+            published_ns: if final_state {
+                now_ns
+            } else {
+                now_ns.saturating_sub(swarm.published_at.elapsed().as_nanos() as u64)
+            },
             cycle_ns,
             period_ns,
             flags,
@@ -169,7 +176,6 @@ impl Outbox {
             epoch: swarm.rules.epoch,
             reserved: 0,
         };
-        let final_state = flags & (RecordHeader::FINAL | RecordHeader::KEYFRAME) != 0;
         let two_n = 2 * n;
         let slots = swarm.slots.as_slice();
         let sample = sample.write_from_fn(|j| {

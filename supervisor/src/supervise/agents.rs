@@ -168,6 +168,9 @@ impl Supervisor<'_> {
         {
             slot.stopped = true;
             self.faults.hung_injected += 1;
+            self.recording.note(self.watch.tick, now_ns(), || {
+                format!("agent {} (pid {pid}) hung (SIGSTOP, injected)", i + 1)
+            });
         }
     }
 

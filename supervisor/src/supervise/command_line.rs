@@ -16,6 +16,8 @@ pub struct CommandLines<'a> {
     pub cycle_log: Option<&'a Path>,
     /// `--record-every` of every plant (with a trajectory log).
     pub record_every: Option<u64>,
+    /// `--record-steps` of every plant (with a recording).
+    pub record_steps: bool,
 }
 
 impl CommandLines<'_> {
@@ -47,6 +49,9 @@ impl CommandLines<'_> {
         if let Some(every) = self.record_every {
             args.push("--record-every".to_string());
             args.push(every.to_string());
+        }
+        if self.record_steps {
+            args.push("--record-steps".to_string());
         }
         if let Some(tick) = resume_tick {
             args.push("--start-tick".to_string());
@@ -97,6 +102,7 @@ mod tests {
             poll_us: Some(50),
             cycle_log,
             record_every,
+            record_steps: false,
         }
     }
 
@@ -131,6 +137,23 @@ mod tests {
                 "10",
                 "--start-tick",
                 "345"
+            ]
+        );
+        let recording = CommandLines {
+            record_steps: true,
+            ..lines(None, Some(10))
+        };
+        assert_eq!(
+            recording.plant(1, Some(7))[6..],
+            [
+                "--roster",
+                "--epoch",
+                "1",
+                "--record-every",
+                "10",
+                "--record-steps",
+                "--start-tick",
+                "7"
             ]
         );
         let plain = CommandLines {

@@ -34,6 +34,7 @@ mod live;
 mod liveness;
 mod plant;
 mod ports;
+mod recording;
 mod restart;
 mod watch;
 
@@ -49,11 +50,11 @@ use wire::{AgentTelemetry, Namespace, ReceiveError, clock, signals};
 
 pub use config::{ChildOptions, RunConfig};
 pub use liveness::Timeouts;
+pub use recording::Recording;
 pub use restart::Rules as RestartRules;
 
 use crate::faults::{Chaos, FaultKind, Plan};
 use crate::run_children::{Binaries, Children, Role};
-use crate::run_log::Recorder;
 use crate::run_report::TimingStats;
 use agents::AgentSlot;
 use cleanup::DeadNodes;
@@ -107,7 +108,7 @@ struct Supervisor<'a> {
     faults: FaultLog,
     watch: Watch,
     stats: TimingStats,
-    recorder: Option<Recorder>,
+    recording: Recording,
     live: Option<LiveLine>,
     roster_dirty: bool,
     dead_nodes: DeadNodes,
@@ -127,12 +128,12 @@ pub fn supervise(
     setup: &Setup,
     binaries: &Binaries,
     namespace: &Namespace,
-    recorder: Option<Recorder>,
+    recording: Recording,
 ) -> Result<Report> {
     let n = setup.formation.n();
     let scenario_text = command_line::scenario_text(&config.children.scenario)
         .context("cannot serialize the scenario for the children")?;
-    let ports = Ports::open(namespace, n, recorder.is_some())?;
+    let ports = Ports::open(namespace, n, recording.records(), recording.steps())?;
     let start = Instant::now();
     let mut sup = Supervisor {
         config,
@@ -151,7 +152,7 @@ pub fn supervise(
         faults: FaultLog::default(),
         watch: Watch::new(&setup.initial),
         stats: TimingStats::new(n, config.nominal_period_ns())?,
-        recorder,
+        recording,
         live: config.live.then(|| LiveLine::new(&setup.formation)),
         roster_dirty: false,
         dead_nodes: DeadNodes::new(start),
@@ -164,8 +165,17 @@ pub fn supervise(
     let outcome = sup.run();
     // Whatever happened, no child outlives the run.
     sup.children.shutdown(EXIT_GRACE);
-    outcome?;
-    sup.finish()
+    // What the children sent before they went is written too.
+    let outcome = outcome.and_then(|()| sup.drain());
+    let recording = std::mem::take(&mut sup.recording);
+    let tick = sup.watch.tick;
+    let report = outcome.and_then(|()| sup.finish());
+    // The recording is finished however the run ended, with the report when there is one.
+    let failure = report.as_ref().err().map(|e| format!("{e:#}"));
+    let finished = recording.finish(tick, report.as_ref().ok(), failure.as_deref());
+    let report = report?;
+    finished?;
+    Ok(report)
 }
 
 impl Supervisor<'_> {
@@ -174,7 +184,8 @@ impl Supervisor<'_> {
             namespace: self.namespace.name(),
             poll_us: self.config.children.poll_us,
             cycle_log: self.config.children.cycle_log.as_deref(),
-            record_every: self.recorder.as_ref().map(Recorder::every),
+            record_every: self.recording.every,
+            record_steps: self.recording.steps(),
         }
     }
 
@@ -286,14 +297,16 @@ impl Supervisor<'_> {
                 }
                 self.observe(&header, &agents);
                 self.stats.record(&header, &agents);
+                self.recording.telemetry(&header)?;
             }
             self.telemetry_scratch = agents;
         }
         self.drain_state()?;
-        if let (Some(r), Some(sub)) = (&mut self.recorder, &self.ports.record) {
-            r.drain(sub)?;
-        }
-        Ok(())
+        self.recording.drain(
+            self.ports.step.as_ref(),
+            self.ports.record.as_ref(),
+            self.faults.events(),
+        )
     }
 
     fn drain_state(&mut self) -> Result<()> {
@@ -379,6 +392,9 @@ impl Supervisor<'_> {
         if signals::stop_requested() && self.stop_sent.is_none() {
             self.stop_sent = Some(Instant::now());
             self.ending = true;
+            self.recording.note(self.watch.tick, now_ns(), || {
+                "stop requested (SIGINT or SIGTERM): the plant publishes its final state".into()
+            });
             self.roster_dirty = true;
             match self.plant.pid {
                 Some(_) => self.children.signal(Role::Plant, platform::Signal::Term),
@@ -414,16 +430,6 @@ impl Supervisor<'_> {
                     watch.tick
                 );
             }
-        }
-        if let Some(r) = self.recorder.take() {
-            if r.lost > 0 {
-                eprintln!(
-                    "warning: the trajectory log has gaps: {} records never reached the \
-                     supervisor",
-                    r.lost
-                );
-            }
-            r.finish()?;
         }
         self.stats.flush();
         if self.stats.lost > 0 {

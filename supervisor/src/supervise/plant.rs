@@ -93,9 +93,7 @@ impl Supervisor<'_> {
         // The new plant does the tick of the last state again: drop what was seen of it.
         let resume = self.watch.tick;
         self.stats.rewind(resume);
-        if let Some(r) = &mut self.recorder {
-            r.rewind(resume)?;
-        }
+        self.recording.rewind(resume)?;
         self.dead_nodes.died();
         let rules = self.config.restart;
         let restart = self

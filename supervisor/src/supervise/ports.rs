@@ -6,7 +6,8 @@ use anyhow::Result;
 use wire::boards::EpochWriter;
 use wire::payload::{PlantEpoch, RosterEntry, RosterHeader};
 use wire::services::{
-    ROSTER, RecordSubscriber, RosterPublisher, Services, StateSubscriber, TelemetrySubscriber,
+    ROSTER, RecordSubscriber, RosterPublisher, Services, StateSubscriber, StepSubscriber,
+    TelemetrySubscriber,
 };
 use wire::{Bus, Doorbell, Limits, Namespace, SendError};
 
@@ -14,8 +15,10 @@ use wire::{Bus, Doorbell, Limits, Namespace, SendError};
 pub struct Ports {
     pub state: StateSubscriber,
     pub telemetry: TelemetrySubscriber,
-    /// With a trajectory log only.
+    /// With a trajectory log or a recording only.
     pub record: Option<RecordSubscriber>,
+    /// With a recording only.
+    pub step: Option<StepSubscriber>,
     roster: RosterPublisher,
     roster_version: u64,
     command_bell: Doorbell,
@@ -26,8 +29,9 @@ pub struct Ports {
 }
 
 impl Ports {
-    /// Creates every service of a run of `n` agents in `namespace` and opens the ports.
-    pub fn open(namespace: &Namespace, n: usize, records: bool) -> Result<Self> {
+    /// Creates every service of a run of `n` agents in `namespace` and opens the ports
+    /// (`records`: the trajectory records' too; `steps`: the step records' too).
+    pub fn open(namespace: &Namespace, n: usize, records: bool, steps: bool) -> Result<Self> {
         let bus = Bus::open(namespace, wire::names::SUPERVISOR_NODE, Limits::for_n(n))?;
         let services = bus.create_all()?;
         Ok(Self {
@@ -35,6 +39,11 @@ impl Ports {
             telemetry: bus.telemetry_subscriber(&services.telemetry)?,
             record: if records {
                 Some(bus.record_subscriber(&bus.record_service()?)?)
+            } else {
+                None
+            },
+            step: if steps {
+                Some(bus.step_subscriber(&bus.step_service()?)?)
             } else {
                 None
             },

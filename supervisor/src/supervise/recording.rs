@@ -1,0 +1,136 @@
+//! What a run writes besides its report: the trajectory log (`--log FILE.jsonl`) and the
+//! recording (`--record FILE.mcap`, or `--log FILE.mcap`), fed from the plant's trajectory and
+//! step records as the supervision loop drains them.
+
+use anyhow::Result;
+use wire::services::{RECORD, RecordSubscriber, STEP, StepSubscriber};
+use wire::{ReceiveError, TelemetryHeader};
+
+use crate::record::McapRecorder;
+use crate::report::{FaultEvent, Report};
+use crate::run_log::Recorder;
+
+/// The run's log and recording, either or both.
+#[derive(Default)]
+pub struct Recording {
+    pub log: Option<Recorder>,
+    pub mcap: Option<McapRecorder>,
+    /// Every how many ticks the plant sends a trajectory record.
+    pub every: Option<u64>,
+    /// Notes of the supervisor's own, written at the next drain: `(tick, at_ns, message)`.
+    notes: Vec<(u64, u64, String)>,
+}
+
+impl Recording {
+    /// The log and the recording of a run whose plant sends a record every `every` ticks.
+    pub fn new(log: Option<Recorder>, mcap: Option<McapRecorder>, every: u64) -> Self {
+        let every = (log.is_some() || mcap.is_some()).then_some(every);
+        Self {
+            log,
+            mcap,
+            every,
+            notes: Vec::new(),
+        }
+    }
+
+    /// Whether the plant sends trajectory records.
+    pub fn records(&self) -> bool {
+        self.log.is_some() || self.mcap.is_some()
+    }
+
+    /// Whether the plant sends every tick's step (a recording).
+    pub fn steps(&self) -> bool {
+        self.mcap.is_some()
+    }
+
+    /// A telemetry record of the current plant.
+    pub fn telemetry(&mut self, header: &TelemetryHeader) -> Result<()> {
+        if let Some(m) = &mut self.mcap {
+            m.telemetry(header)?;
+        }
+        Ok(())
+    }
+
+    /// Writes what is queued: the steps first, so that a logged tick's scene finds its step.
+    pub fn drain(
+        &mut self,
+        steps: Option<&StepSubscriber>,
+        records: Option<&RecordSubscriber>,
+        events: &[FaultEvent],
+    ) -> Result<()> {
+        if let (Some(m), Some(sub)) = (&mut self.mcap, steps) {
+            while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(STEP, e))? {
+                m.step(sample.user_header(), sample.payload())?;
+            }
+        }
+        if let Some(sub) = records {
+            while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(RECORD, e))? {
+                let (h, values) = (sample.user_header(), sample.payload());
+                if let Some(log) = &mut self.log {
+                    log.take(h, values)?;
+                }
+                if let Some(m) = &mut self.mcap {
+                    m.record(h, values)?;
+                }
+            }
+        }
+        if let Some(m) = &mut self.mcap {
+            m.events(events)?;
+            for (tick, at_ns, message) in self.notes.drain(..) {
+                m.note(tick, at_ns, &message)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A new plant resumes at tick `k`.
+    pub fn rewind(&mut self, k: u64) -> Result<()> {
+        if let Some(log) = &mut self.log {
+            log.rewind(k)?;
+        }
+        Ok(())
+    }
+
+    /// A note for the recording's event log (a hang injected, a stop asked), written at the
+    /// next drain.
+    pub fn note(&mut self, tick: u64, at_ns: u64, message: impl FnOnce() -> String) {
+        if self.mcap.is_some() {
+            self.notes.push((tick, at_ns, message()));
+        }
+    }
+
+    /// Finishes the log and the recording, whether the run made a report or failed.
+    pub fn finish(
+        mut self,
+        tick: u64,
+        report: Option<&Report>,
+        failure: Option<&str>,
+    ) -> Result<()> {
+        let mut first_error = self.drain(None, None, &[]).err();
+        if let Some(log) = self.log {
+            if log.lost > 0 {
+                eprintln!(
+                    "warning: the trajectory log has gaps: {} records never reached the \
+                     supervisor",
+                    log.lost
+                );
+            }
+            if let Err(e) = log.finish() {
+                first_error.get_or_insert(e.into());
+            }
+        }
+        if let Some(m) = self.mcap {
+            if m.missing > 0 {
+                eprintln!(
+                    "warning: the recording has gaps: {} steps never reached the supervisor \
+                     (they are marked on /supervisor/events; replay stops at the first)",
+                    m.missing
+                );
+            }
+            if let Err(e) = m.finish(tick, report, failure) {
+                first_error.get_or_insert(e.into());
+            }
+        }
+        first_error.map_or(Ok(()), Err)
+    }
+}

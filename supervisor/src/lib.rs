@@ -13,6 +13,7 @@ mod analyze;
 mod faults;
 pub mod plot;
 pub mod record;
+pub mod replay;
 pub mod report;
 mod run;
 mod run_children;
@@ -45,6 +46,11 @@ enum Command {
     /// Draw a trajectory log: the agents' paths, the final formation with its mirror lines, and
     /// the symmetry error against time beside the predicted rate.
     Plot(plot::PlotArgs),
+    /// Recompute a recording (`run --record FILE.mcap`) bit for bit from its keyframes and
+    /// steps, and check every recorded position; `--resim` recomputes the commands from the
+    /// law too, `--agent I` replays one agent. Exit 0: match; 1: mismatch; 2: not a recording
+    /// or incomplete.
+    Replay(replay::ReplayArgs),
     /// The plant process of a run (started by `supervisor run`).
     #[command(hide = true)]
     Plant(plant::Args),
@@ -68,6 +74,7 @@ pub fn main(cli: Cli) -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Analyze(args) => analyze::run(&args),
         Command::Plot(args) => plot::run(&args),
+        Command::Replay(args) => return replay::main(&args),
         Command::Plant(args) => {
             name_process("plant");
             return plant::main(args);

@@ -20,7 +20,8 @@ use crate::trajlog::{LogError, Trajectory, read_log};
 
 #[derive(Debug, Args)]
 pub struct PlotArgs {
-    /// Trajectory log (JSON lines) written by `supervisor run --log`.
+    /// Trajectory log written by `supervisor run --log` (JSON lines), or a recording
+    /// (`.mcap`, by `run --record` or `run --log FILE.mcap`).
     #[arg(value_name = "LOG")]
     pub log: PathBuf,
     /// Image to write: `.svg` or `.png`, chosen by the extension.
@@ -44,6 +45,8 @@ pub enum PlotError {
     Format { path: PathBuf },
     #[error(transparent)]
     Log(#[from] LogError),
+    #[error(transparent)]
+    Recording(#[from] crate::replay::ReadError),
     #[error("{}: the log has no tick lines, nothing to plot", path.display())]
     NoTicks { path: PathBuf },
     #[error("cannot create the image {}", path.display())]
@@ -65,6 +68,8 @@ impl PlotError {
                     || matches!(e, LogError::Read { source, .. }
                     if source.kind() == std::io::ErrorKind::NotFound)
             }
+            PlotError::Recording(e) => !matches!(e, crate::replay::ReadError::Io { source, .. }
+                if source.kind() != std::io::ErrorKind::NotFound),
             PlotError::Draw { .. } => false,
         }
     }
@@ -101,7 +106,11 @@ const SIZE: (u32, u32) = (1800, 860);
 /// Reads the log at `log` and writes its picture to `out` (format from the extension).
 pub fn plot_log(log: &Path, out: &Path) -> Result<(), PlotError> {
     let format = ImageFormat::from_path(out)?;
-    let trajectory = read_log(log)?;
+    let trajectory = if crate::run::is_mcap(log) {
+        crate::replay::trajectory(&crate::replay::Recording::read(log)?)
+    } else {
+        read_log(log)?
+    };
     if trajectory.ticks.is_empty() {
         return Err(PlotError::NoTicks {
             path: log.to_path_buf(),

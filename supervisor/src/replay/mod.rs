@@ -13,6 +13,7 @@
 mod agent;
 mod check;
 pub mod read;
+mod trajectory;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -22,6 +23,7 @@ use serde::Serialize;
 
 pub use check::{Mismatch, Replay, Verdict, replay};
 pub use read::{ReadError, Recording};
+pub use trajectory::trajectory;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {

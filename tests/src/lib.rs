@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 use platform::Signal;
 pub mod procs;
 pub mod recompute;
+pub mod recording;
 
 pub use procs::{
     Proc, RunProcesses, assert_reaped, children_of, cmdline, processes_in, wait_for_children,

@@ -58,6 +58,10 @@ pub enum RecordError {
     },
 }
 
+/// Messages are written in chunks of about this size: a process killed mid-run loses at most
+/// the chunk being filled, and a reader seeks in steps this small.
+const CHUNK_BYTES: u64 = 64 << 10;
+
 /// Foxglove's log levels.
 const INFO: u32 = 2;
 const WARNING: u32 = 3;
@@ -121,6 +125,7 @@ impl McapRecorder {
         };
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
+            .chunk_size(Some(CHUNK_BYTES))
             .profile("")
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(write_error)?;

@@ -1,0 +1,304 @@
+//! `run --record FILE.mcap` and `supervisor replay`: recordings of runs with faults, read by
+//! the Python `mcap` library (CRC checks on) and checked against the run's report, and replayed
+//! bit for bit; a truncated, a gapped and a tampered copy are refused as they must be.
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use e2e::recording::{python_check, rewrite, step_ticks};
+use e2e::{
+    Namespace, TempDir, bin_dir, leftovers, parse_report, points, run_command_at, supervisor,
+};
+use serde_json::Value;
+
+/// Records a run of `args` (timeouts included) to `dir/run.mcap`; returns the file, the
+/// report and the report's file.
+fn record(dir: &Path, args: &[&str]) -> (PathBuf, Value, PathBuf) {
+    let file = dir.join("run.mcap");
+    let ns = Namespace::unique();
+    let mut all = vec!["--record", file.to_str().unwrap()];
+    all.extend_from_slice(args);
+    let done = parse_report(
+        run_command_at(&bin_dir().join("supervisor"), Some(&ns), &all)
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
+    let report_file = dir.join("report.json");
+    std::fs::write(&report_file, done.report.to_string()).unwrap();
+    (file, done.report, report_file)
+}
+
+fn replay(args: &[&str]) -> Output {
+    supervisor().arg("replay").args(args).output().unwrap()
+}
+
+fn replay_json(file: &Path, extra: &[&str]) -> (i32, Value) {
+    let mut args = vec![file.to_str().unwrap(), "--json"];
+    args.extend_from_slice(extra);
+    let out = replay(&args);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let report: Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("replay --json printed no JSON ({e}): {stdout}"));
+    (out.status.code().unwrap(), report)
+}
+
+fn assert_replays(file: &Path, report: &Value) {
+    for extra in [&[][..], &["--resim"][..]] {
+        let (code, r) = replay_json(file, extra);
+        assert_eq!(
+            (code, &r["verdict"]),
+            (0, &Value::from("match")),
+            "{extra:?}: {r}"
+        );
+        assert_eq!(
+            points(&r["final_positions"])
+                .iter()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>(),
+            points(&report["final_positions"])
+                .iter()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>(),
+            "the replay ends where the run did"
+        );
+        assert!(r["scenes_checked"].as_u64().unwrap() > 0, "{r}");
+    }
+}
+
+#[test]
+fn a_lockstep_run_with_kills_a_hang_and_a_plant_kill_is_read_by_python_and_replays_bit_for_bit() {
+    let dir = TempDir::new("rec-lockstep");
+    let args = [
+        "--steps",
+        "400",
+        "--log-every",
+        "7",
+        "--kill",
+        "2@50",
+        "--hang",
+        "3@90",
+        "--kill-plant",
+        "200",
+        "--agent-timeout-ms",
+        "1500",
+        "--startup-timeout-ms",
+        "60000",
+    ];
+    let (file, report, report_file) = record(dir.path(), &args);
+    assert_eq!(
+        report["faults"]["plant_restarts"].as_u64(),
+        Some(1),
+        "{report}"
+    );
+    let summary = python_check(&file, &report_file);
+    assert_eq!(summary["epochs"], serde_json::json!([0, 1]), "{summary}");
+    // Lockstep: the plant is killed while it waits at tick 200, so no tick is run twice.
+    assert_eq!(summary["repeated"].as_u64(), Some(0), "{summary}");
+    assert_eq!(summary["steps"].as_u64(), Some(400));
+    let keyframes = summary["keyframes"].as_array().unwrap();
+    assert!(
+        keyframes.contains(&serde_json::json!([200, 1])),
+        "{summary}"
+    );
+    assert!(
+        summary["counts"]["/supervisor/events"].as_u64().unwrap() >= 4,
+        "{summary}"
+    );
+    assert_replays(&file, &report);
+}
+
+#[test]
+fn a_realtime_run_is_read_by_python_and_replays_bit_for_bit() {
+    let dir = TempDir::new("rec-realtime");
+    let args = [
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "500",
+        "--steps",
+        "500",
+        "--agent-timeout-ms",
+        "60000",
+        "--startup-timeout-ms",
+        "60000",
+    ];
+    let (file, report, report_file) = record(dir.path(), &args);
+    let summary = python_check(&file, &report_file);
+    assert_eq!(summary["epochs"], serde_json::json!([0]));
+    assert_eq!(summary["steps"].as_u64(), Some(500));
+    assert_replays(&file, &report);
+}
+
+/// A short lockstep recording for the replay's own tests.
+fn small_recording(dir: &Path) -> (PathBuf, Value) {
+    let (file, report, _) = record(
+        dir,
+        &[
+            "--steps",
+            "120",
+            "--log-every",
+            "5",
+            "--kill",
+            "4@30",
+            "--agent-timeout-ms",
+            "60000",
+            "--startup-timeout-ms",
+            "60000",
+        ],
+    );
+    (file, report)
+}
+
+fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn replay_refuses_a_truncated_a_gapped_and_a_foreign_file_with_exit_2_naming_the_missing_tick() {
+    let dir = TempDir::new("rec-incomplete");
+    let (file, _) = small_recording(dir.path());
+    // Truncated: the ticks whose steps survive are replayed, the first lost one is named.
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let kept: Vec<u64> = step_ticks(&cut).iter().map(|(t, _)| *t).collect();
+    let first_lost = (0..).find(|t| !kept.contains(t)).unwrap();
+    assert!(0 < first_lost && first_lost < 120, "the cut keeps some steps and loses some: {kept:?}");
+    let (code, r) = replay_json(&cut, &[]);
+    assert_eq!(code, 2, "{r}");
+    assert_eq!(r["verdict"], "incomplete");
+    assert_eq!(r["first_missing_tick"].as_u64(), Some(first_lost), "{r}");
+    let out = replay(&[cut.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stdout(&out).contains(&format!("first missing tick is {first_lost}")),
+        "{}",
+        stdout(&out)
+    );
+    // A whole file with one step dropped: never interpolated.
+    let gapped = dir.path().join("gapped.mcap");
+    rewrite(&file, &gapped, |topic, data| {
+        let tick = serde_json::from_slice::<Value>(data).ok()?["tick"].as_u64();
+        (topic != "/replay/step" || tick != Some(40)).then(|| data.to_vec())
+    });
+    let (code, r) = replay_json(&gapped, &[]);
+    assert_eq!(
+        (code, r["first_missing_tick"].as_u64()),
+        (2, Some(40)),
+        "{r}"
+    );
+    // Not a recording at all.
+    let other = dir.path().join("other.mcap");
+    std::fs::write(&other, b"{\"kind\":\"header\"}\n").unwrap();
+    let out = replay(&[other.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a recording"));
+}
+
+/// A copy of `file` whose first used command of tick `tick` (agent 1's `u_x` if used) has
+/// `mask` XORed into its bits.
+fn tampered(file: &Path, out: &Path, tick: u64, mask: u64) -> usize {
+    let mut agent = 0;
+    rewrite(file, out, |topic, data| {
+        let mut v: Value = serde_json::from_slice(data).unwrap();
+        if topic == "/replay/step" && v["tick"].as_u64() == Some(tick) {
+            let agents = v["agents"].as_array_mut().unwrap();
+            let a = agents.iter_mut().find(|a| a["status"] == "used").unwrap();
+            agent = a["id"].as_u64().unwrap() as usize;
+            let x = a["u"][0].as_f64().unwrap();
+            a["u"][0] = Value::from(f64::from_bits(x.to_bits() ^ mask));
+            return Some(serde_json::to_vec(&v).unwrap());
+        }
+        Some(data.to_vec())
+    });
+    agent
+}
+
+#[test]
+fn replay_exits_1_on_a_changed_command_and_resim_names_its_tick_agent_and_ulps() {
+    let dir = TempDir::new("rec-tamper");
+    let (file, _) = small_recording(dir.path());
+    let (code, r) = replay_json(&file, &["--resim"]);
+    assert_eq!((code, &r["verdict"]), (0, &Value::from("match")), "{r}");
+    // A bit of the mantissa changed: the positions after it differ from the recorded ones.
+    let bad = dir.path().join("bad.mcap");
+    let agent = tampered(&file, &bad, 12, 1 << 40);
+    let (code, r) = replay_json(&bad, &[]);
+    assert_eq!((code, &r["verdict"]), (1, &Value::from("mismatch")), "{r}");
+    assert!(r["tick"].as_u64().unwrap() > 12, "{r}");
+    assert_eq!(r["agent"].as_u64(), Some(agent as u64), "{r}");
+    // The lowest bit: p + dt u may round it away, the law does not.
+    let low = dir.path().join("low.mcap");
+    let agent = tampered(&file, &low, 12, 1);
+    let (code, r) = replay_json(&low, &["--resim"]);
+    assert_eq!((code, &r["what"]), (1, &Value::from("command")), "{r}");
+    assert_eq!(r["tick"].as_u64(), Some(12), "{r}");
+    assert_eq!(r["agent"].as_u64(), Some(agent as u64), "{r}");
+    assert_eq!(r["ulps"].as_u64(), Some(1), "{r}");
+}
+
+#[test]
+fn replay_agent_dumps_one_agent_s_inputs_and_its_law_s_commands() {
+    let dir = TempDir::new("rec-agent");
+    let (file, _) = small_recording(dir.path());
+    let json = dir.path().join("agent.json");
+    let out = replay(&[
+        file.to_str().unwrap(),
+        "--agent",
+        "4",
+        "--from",
+        "25",
+        "--to",
+        "45",
+        "--dump",
+        json.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows.len(), 21);
+    assert_eq!(rows[0]["tick"].as_u64(), Some(25));
+    // Killed at tick 30: held from there until its new incarnation answers.
+    assert_eq!(rows[4]["status"], "used");
+    assert_ne!(rows[5]["status"], "used", "{}", rows[5]);
+    for row in &rows {
+        if row["status"] == "used" {
+            assert_eq!(row["ulps"], serde_json::json!([0, 0]), "{row}");
+            assert_eq!(row["u"], row["law"], "{row}");
+        } else {
+            assert_eq!(row["u"], serde_json::json!([0.0, 0.0]), "{row}");
+        }
+        assert_eq!(
+            row["neighbors"].as_array().unwrap().len().clamp(1, 2),
+            row["neighbors"].as_array().unwrap().len()
+        );
+    }
+    let csv = dir.path().join("agent.csv");
+    let out = replay(&[
+        file.to_str().unwrap(),
+        "--agent",
+        "4",
+        "--dump",
+        csv.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("tick,epoch,status,answered_tick")
+    );
+    assert_eq!(lines.count(), 120, "one row per tick");
+    // A bad agent is refused.
+    let out = replay(&[file.to_str().unwrap(), "--agent", "7"]);
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -13,6 +13,7 @@ pub mod costs;
 pub mod pin;
 pub mod plot;
 pub mod protocol;
+pub mod record_cost;
 pub mod report;
 pub mod runtime;
 pub mod shm;

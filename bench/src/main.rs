@@ -46,6 +46,9 @@ enum Cmd {
     Realtime(RealtimeArgs),
     /// What each step of the runtime's tick costs by itself (one process, warm caches).
     Costs(CostsArgs),
+    /// What recording every tick (`supervisor run --record`) costs the lockstep cycle: the
+    /// same runs with and without it, in interleaved rounds; and the recording's bytes per tick.
+    RecordCost(RecordCostArgs),
     /// A floor agent process (started by the bench itself).
     #[command(hide = true)]
     AgentFloor {
@@ -175,6 +178,25 @@ struct CostsArgs {
     json: bool,
 }
 
+#[derive(Debug, Clone, Args)]
+struct RecordCostArgs {
+    /// Numbers of agents, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "8,64")]
+    agents: Vec<usize>,
+    /// Rounds (each: one run without and one with --record, the order alternating).
+    #[arg(long, default_value_t = 6)]
+    rounds: usize,
+    /// Ticks of each run.
+    #[arg(long, default_value_t = 5_000)]
+    steps: u64,
+    /// Ticks at the start of each run left out.
+    #[arg(long, default_value_t = 200)]
+    warmup: u64,
+    /// Print one JSON object on stdout instead of the markdown table.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Bad user input: exit code 2 with one line.
 #[derive(Debug)]
 struct Usage(String);
@@ -218,6 +240,7 @@ fn main() -> ExitCode {
         Cmd::Scale(a) => scale(&a),
         Cmd::Realtime(a) => realtime(&a),
         Cmd::Costs(a) => costs(&a),
+        Cmd::RecordCost(a) => record_cost(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -568,6 +591,38 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         print!("{}", report::realtime_table(&points));
     }
     failures(&all)
+}
+
+fn record_cost(a: &RecordCostArgs) -> anyhow::Result<()> {
+    for &n in &a.agents {
+        check_n(n)?;
+    }
+    if a.agents.is_empty() || a.rounds == 0 || a.steps <= a.warmup {
+        return Err(usage(
+            "--agents, --rounds: at least one; --steps must exceed --warmup",
+        ));
+    }
+    let mut machine = Machine::probe();
+    let points = bench::record_cost::measure(&a.agents, a.rounds, a.steps, a.warmup)?;
+    machine.finish();
+    if a.json {
+        let v = json!({
+            "command": command_line(),
+            "kind": "record-cost",
+            "machine": machine,
+            "rounds": a.rounds,
+            "steps": a.steps,
+            "warmup": a.warmup,
+            "points": points,
+        });
+        println!("{v}");
+    } else {
+        println!("## Recording every tick: the lockstep cycle with and without --record\n");
+        println!("`{}`\n", command_line());
+        println!("Machine: {}\n", machine.line());
+        println!("{}", bench::record_cost::table(&points));
+    }
+    Ok(())
 }
 
 fn costs(a: &CostsArgs) -> anyhow::Result<()> {

@@ -166,7 +166,10 @@ fn replay_refuses_a_truncated_a_gapped_and_a_foreign_file_with_exit_2_naming_the
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let kept: Vec<u64> = step_ticks(&cut).iter().map(|(t, _)| *t).collect();
     let first_lost = (0..).find(|t| !kept.contains(t)).unwrap();
-    assert!(0 < first_lost && first_lost < 120, "the cut keeps some steps and loses some: {kept:?}");
+    assert!(
+        0 < first_lost && first_lost < 120,
+        "the cut keeps some steps and loses some: {kept:?}"
+    );
     let (code, r) = replay_json(&cut, &[]);
     assert_eq!(code, 2, "{r}");
     assert_eq!(r["verdict"], "incomplete");

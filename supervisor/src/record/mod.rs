@@ -224,6 +224,15 @@ impl McapRecorder {
             .map_err(|e| self.write_error(e))
     }
 
+    /// `message`'s JSON into `buf`.
+    fn encode(buf: &mut Vec<u8>, path: &Path, message: &impl Serialize) -> Result<(), RecordError> {
+        buf.clear();
+        serde_json::to_writer(buf, message).map_err(|source| RecordError::Encode {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
     /// Writes `message` on `channel` at tick `at.tick`.
     fn write(
         &mut self,
@@ -231,11 +240,12 @@ impl McapRecorder {
         at: Stamp,
         message: &impl Serialize,
     ) -> Result<(), RecordError> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, message).map_err(|source| RecordError::Encode {
-            path: self.path.clone(),
-            source,
-        })?;
+        Self::encode(&mut self.buf, &self.path, message)?;
+        self.write_buf(channel, at)
+    }
+
+    /// Writes the message in `buf` on `channel` at tick `at.tick`.
+    fn write_buf(&mut self, channel: u16, at: Stamp) -> Result<(), RecordError> {
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: u32::try_from(at.tick).unwrap_or(u32::MAX),
@@ -313,12 +323,13 @@ impl McapRecorder {
         let t = h.tick as f64 * self.dt;
         let chi = self.reference.as_ref().map(|r| r.at(t));
         let s = chi.map_or(1.0, |c| c.s);
-        let update = self.scene.update(t, positions, &self.status, s);
         let at = || Stamp {
             tick: h.tick,
             publish_ns: h.published_ns,
         };
-        self.write(self.ids.scene, at(), &update)?;
+        let update = self.scene.update(t, positions, &self.status, s);
+        Self::encode(&mut self.buf, &self.path, &update)?;
+        self.write_buf(self.ids.scene, at())?;
         self.write(self.ids.tf, at(), &frame_transforms(t, chi.as_ref()))
     }
 

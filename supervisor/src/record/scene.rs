@@ -11,7 +11,7 @@ use std::f64::consts::PI;
 
 use formation::{Polygon, ReferenceState};
 use scenario::Setup;
-use serde_json::{Value, json};
+use serde::Serialize;
 
 use super::messages::StepStatus;
 
@@ -19,12 +19,6 @@ use super::messages::StepStatus;
 pub const WORLD_FRAME: &str = "world";
 /// The moving frame of the maneuver reference (the world frame itself for static laws).
 pub const FORMATION_FRAME: &str = "formation";
-
-/// A Foxglove `time` from seconds.
-pub fn stamp(t: f64) -> Value {
-    let ns = time_ns(t);
-    json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
-}
 
 /// Simulated time in integer nanoseconds (a recording's `log_time`).
 pub fn time_ns(t: f64) -> u64 {
@@ -35,11 +29,74 @@ pub fn time_ns(t: f64) -> u64 {
     }
 }
 
-fn colour(r: f64, g: f64, b: f64, a: f64) -> Value {
-    json!({ "r": r, "g": g, "b": b, "a": a })
+/// A Foxglove `time` (or `duration`).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Time {
+    pub sec: u64,
+    pub nsec: u64,
 }
 
-fn status_colour(status: Option<StepStatus>) -> Value {
+/// The Foxglove `time` of `t` seconds.
+pub fn stamp(t: f64) -> Time {
+    let ns = time_ns(t);
+    Time {
+        sec: ns / 1_000_000_000,
+        nsec: ns % 1_000_000_000,
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Vector3 {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+fn point(x: f64, y: f64) -> Vector3 {
+    Vector3 { x, y, z: 0.0 }
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Quaternion {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+const IDENTITY: Quaternion = Quaternion {
+    x: 0.0,
+    y: 0.0,
+    z: 0.0,
+    w: 1.0,
+};
+
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Pose {
+    position: Vector3,
+    orientation: Quaternion,
+}
+
+fn pose(x: f64, y: f64, z: f64) -> Pose {
+    Pose {
+        position: Vector3 { x, y, z },
+        orientation: IDENTITY,
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Color {
+    r: f64,
+    g: f64,
+    b: f64,
+    a: f64,
+}
+
+const fn colour(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { r, g, b, a }
+}
+
+fn status_colour(status: Option<StepStatus>) -> Color {
     match status {
         Some(StepStatus::Used) | None => colour(0.20, 0.55, 1.0, 1.0),
         Some(StepStatus::HeldLate | StepStatus::HeldRejected) => colour(1.0, 0.60, 0.10, 1.0),
@@ -47,52 +104,100 @@ fn status_colour(status: Option<StepStatus>) -> Value {
     }
 }
 
-fn pose(x: f64, y: f64, z: f64) -> Value {
-    json!({
-        "position": { "x": x, "y": y, "z": z },
-        "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
-    })
+#[derive(Debug, Clone, Serialize)]
+struct Sphere {
+    pose: Pose,
+    size: Vector3,
+    color: Color,
 }
 
-fn point(x: f64, y: f64) -> Value {
-    json!({ "x": x, "y": y, "z": 0.0 })
+#[derive(Debug, Clone, Serialize)]
+struct Text {
+    pose: Pose,
+    billboard: bool,
+    font_size: f64,
+    scale_invariant: bool,
+    color: Color,
+    text: String,
 }
 
-/// An entity with every required field, its primitives given.
-fn entity(t: f64, frame: &str, id: &str, primitives: &[(&str, Vec<Value>)]) -> Value {
-    let mut e = json!({
-        "timestamp": stamp(t),
-        "frame_id": frame,
-        "id": id,
-        "lifetime": { "sec": 0, "nsec": 0 },
-        "frame_locked": frame != WORLD_FRAME,
-        "metadata": [],
-        "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
-        "lines": [], "triangles": [], "texts": [], "models": [],
-    });
-    for (key, values) in primitives {
-        e[*key] = Value::Array(values.clone());
-    }
-    e
-}
-
-fn line(kind: u32, points: Vec<Value>, thickness: f64, c: Value) -> Value {
-    json!({
-        "type": kind,
-        "pose": pose(0.0, 0.0, 0.0),
-        "thickness": thickness,
-        "scale_invariant": true,
-        "points": points,
-        "color": c,
-        "colors": [],
-        "indices": [],
-    })
+#[derive(Debug, Clone, Serialize)]
+struct Line {
+    #[serde(rename = "type")]
+    kind: u32,
+    pose: Pose,
+    thickness: f64,
+    scale_invariant: bool,
+    points: Vec<Vector3>,
+    color: Color,
+    colors: [Color; 0],
+    indices: [u32; 0],
 }
 
 const LINE_LOOP: u32 = 1;
 const LINE_LIST: u32 = 2;
 
-/// What the scene needs of the run, fixed for the whole recording.
+fn line(kind: u32, points: Vec<Vector3>, thickness: f64, color: Color) -> Line {
+    Line {
+        kind,
+        pose: pose(0.0, 0.0, 0.0),
+        thickness,
+        scale_invariant: true,
+        points,
+        color,
+        colors: [],
+        indices: [],
+    }
+}
+
+/// An entity with every field Foxglove requires (empty arrays where unused).
+#[derive(Debug, Serialize)]
+struct Entity<'a> {
+    timestamp: Time,
+    frame_id: &'static str,
+    id: &'static str,
+    lifetime: Time,
+    frame_locked: bool,
+    metadata: [(); 0],
+    arrows: [(); 0],
+    cubes: [(); 0],
+    spheres: &'a [Sphere],
+    cylinders: [(); 0],
+    lines: &'a [Line],
+    triangles: [(); 0],
+    texts: &'a [Text],
+    models: [(); 0],
+}
+
+impl<'a> Entity<'a> {
+    fn new(t: f64, frame_id: &'static str, id: &'static str) -> Self {
+        Self {
+            timestamp: stamp(t),
+            frame_id,
+            id,
+            lifetime: Time { sec: 0, nsec: 0 },
+            frame_locked: frame_id != WORLD_FRAME,
+            metadata: [],
+            arrows: [],
+            cubes: [],
+            spheres: &[],
+            cylinders: [],
+            lines: &[],
+            triangles: [],
+            texts: &[],
+            models: [],
+        }
+    }
+}
+
+/// A `foxglove.SceneUpdate`.
+#[derive(Debug, Serialize)]
+pub struct SceneUpdate<'a> {
+    deletions: [(); 0],
+    entities: [Entity<'a>; 4],
+}
+
+/// What the scene needs of the run, and the scratch its updates are built in.
 #[derive(Debug, Clone)]
 pub struct SceneSpec {
     n: usize,
@@ -101,6 +206,10 @@ pub struct SceneSpec {
     links: Vec<(usize, usize)>,
     /// Sphere diameter, world units.
     size: f64,
+    spheres: Vec<Sphere>,
+    texts: Vec<Text>,
+    /// links, target, mirrors.
+    lines: [Vec<Line>; 3],
 }
 
 impl SceneSpec {
@@ -118,51 +227,63 @@ impl SceneSpec {
             leader: f.law().is_anchored().then_some(f.leader()),
             links: f.tree().edges().iter().map(|e| (e.i, e.j)).collect(),
             size: (0.06 * spread).clamp(0.02, 1.0),
+            spheres: Vec::with_capacity(f.n() + 1),
+            texts: Vec::with_capacity(f.n()),
+            lines: [Vec::new(), Vec::new(), Vec::new()],
         }
     }
 
     /// The scene at time `t`: positions `xy` (`x_1, y_1, ...`), each agent's status (`None`:
     /// not known), the reference's scale `s`.
-    pub fn update(&self, t: f64, xy: &[f64], status: &[Option<StepStatus>], s: f64) -> Value {
+    pub fn update(
+        &mut self,
+        t: f64,
+        xy: &[f64],
+        status: &[Option<StepStatus>],
+        s: f64,
+    ) -> SceneUpdate<'_> {
         let at = |i: usize| (xy.get(2 * i).copied(), xy.get(2 * i + 1).copied());
-        let mut spheres = Vec::with_capacity(self.n + 1);
-        let mut texts = Vec::with_capacity(self.n);
+        self.spheres.clear();
+        self.texts.clear();
+        let d = self.size;
         for i in 0..self.n {
             let (Some(x), Some(y)) = at(i) else { break };
             let st = status.get(i).copied().flatten();
-            let d = self.size;
-            spheres.push(json!({
-                "pose": pose(x, y, 0.0),
-                "size": { "x": d, "y": d, "z": d },
-                "color": status_colour(st),
-            }));
-            let leads = self.leader == Some(i);
-            let mut label = (i + 1).to_string();
-            if leads {
-                label.push_str(" leader");
+            self.spheres.push(Sphere {
+                pose: pose(x, y, 0.0),
+                size: Vector3 { x: d, y: d, z: d },
+                color: status_colour(st),
+            });
+            let mut text = (i + 1).to_string();
+            if self.leader == Some(i) {
+                text.push_str(" leader");
             }
             if let Some(st) = st.filter(|s| s.held()) {
-                label.push(' ');
-                label.push_str(st.name());
+                text.push(' ');
+                text.push_str(st.name());
             }
-            texts.push(json!({
-                "pose": pose(x, y, 1.5 * d),
-                "billboard": true,
-                "font_size": 14.0,
-                "scale_invariant": true,
-                "color": colour(1.0, 1.0, 1.0, 1.0),
-                "text": label,
-            }));
+            self.texts.push(Text {
+                pose: pose(x, y, 1.5 * d),
+                billboard: true,
+                font_size: 14.0,
+                scale_invariant: true,
+                color: colour(1.0, 1.0, 1.0, 1.0),
+                text,
+            });
         }
-        // The leader: a translucent gold halo around its sphere (pushed after the agents so
-        // that sphere i stays agent i).
+        // The leader: a translucent gold halo around its sphere (after the agents, so that
+        // sphere i stays agent i).
         if let Some((Some(x), Some(y))) = self.leader.map(at) {
             let d = 2.2 * self.size;
-            spheres.push(json!({
-                "pose": pose(x, y, 0.0),
-                "size": { "x": d, "y": d, "z": 0.2 * d },
-                "color": colour(1.0, 0.84, 0.0, 0.35),
-            }));
+            self.spheres.push(Sphere {
+                pose: pose(x, y, 0.0),
+                size: Vector3 {
+                    x: d,
+                    y: d,
+                    z: 0.2 * d,
+                },
+                color: colour(1.0, 0.84, 0.0, 0.35),
+            });
         }
         let links = self
             .links
@@ -194,41 +315,71 @@ impl SceneSpec {
                 ]
             })
             .collect();
-        json!({
-            "deletions": [],
-            "entities": [
-                entity(t, WORLD_FRAME, "agents", &[("spheres", spheres), ("texts", texts)]),
-                entity(t, WORLD_FRAME, "links", &[(
-                    "lines",
-                    vec![line(LINE_LIST, links, 2.0, colour(0.7, 0.7, 0.7, 1.0))],
-                )]),
-                entity(t, FORMATION_FRAME, "target", &[(
-                    "lines",
-                    vec![line(LINE_LOOP, target, 1.5, colour(0.3, 0.9, 0.4, 0.8))],
-                )]),
-                entity(t, FORMATION_FRAME, "mirrors", &[(
-                    "lines",
-                    vec![line(LINE_LIST, mirrors, 1.0, colour(0.6, 0.6, 0.9, 0.6))],
-                )]),
+        self.lines = [
+            vec![line(LINE_LIST, links, 2.0, colour(0.7, 0.7, 0.7, 1.0))],
+            vec![line(LINE_LOOP, target, 1.5, colour(0.3, 0.9, 0.4, 0.8))],
+            vec![line(LINE_LIST, mirrors, 1.0, colour(0.6, 0.6, 0.9, 0.6))],
+        ];
+        let [links, target, mirrors] = &self.lines;
+        SceneUpdate {
+            deletions: [],
+            entities: [
+                Entity {
+                    spheres: &self.spheres,
+                    texts: &self.texts,
+                    ..Entity::new(t, WORLD_FRAME, "agents")
+                },
+                Entity {
+                    lines: links,
+                    ..Entity::new(t, WORLD_FRAME, "links")
+                },
+                Entity {
+                    lines: target,
+                    ..Entity::new(t, FORMATION_FRAME, "target")
+                },
+                Entity {
+                    lines: mirrors,
+                    ..Entity::new(t, FORMATION_FRAME, "mirrors")
+                },
             ],
-        })
+        }
     }
+}
+
+#[derive(Debug, Serialize)]
+struct FrameTransform {
+    timestamp: Time,
+    parent_frame_id: &'static str,
+    child_frame_id: &'static str,
+    translation: Vector3,
+    rotation: Quaternion,
+}
+
+/// A `foxglove.FrameTransforms`.
+#[derive(Debug, Serialize)]
+pub struct FrameTransforms {
+    transforms: [FrameTransform; 1],
 }
 
 /// `world -> formation` at time `t`: the maneuver reference's `r(t)` and `theta(t)` (its scale,
 /// which a transform cannot carry, is drawn into the target), identity for static laws.
-pub fn frame_transforms(t: f64, chi: Option<&ReferenceState>) -> Value {
+pub fn frame_transforms(t: f64, chi: Option<&ReferenceState>) -> FrameTransforms {
     let (x, y, theta) = chi.map_or((0.0, 0.0, 0.0), |c| (c.r.x, c.r.y, c.theta));
     let (sin, cos) = (theta / 2.0).sin_cos();
-    json!({
-        "transforms": [{
-            "timestamp": stamp(t),
-            "parent_frame_id": WORLD_FRAME,
-            "child_frame_id": FORMATION_FRAME,
-            "translation": { "x": x, "y": y, "z": 0.0 },
-            "rotation": { "x": 0.0, "y": 0.0, "z": sin, "w": cos },
+    FrameTransforms {
+        transforms: [FrameTransform {
+            timestamp: stamp(t),
+            parent_frame_id: WORLD_FRAME,
+            child_frame_id: FORMATION_FRAME,
+            translation: point(x, y),
+            rotation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: sin,
+                w: cos,
+            },
         }],
-    })
+    }
 }
 
 #[cfg(test)]
@@ -241,7 +392,7 @@ mod tests {
             .unwrap()
             .build()
             .unwrap();
-        let spec = SceneSpec::new(&setup);
+        let mut spec = SceneSpec::new(&setup);
         let xy = [0.1 + 0.2, 1.0, -2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
         let status = [
             Some(StepStatus::Used),
@@ -249,7 +400,7 @@ mod tests {
             None,
             None,
         ];
-        let scene = spec.update(0.5, &xy, &status, 1.0);
+        let scene = serde_json::to_value(spec.update(0.5, &xy, &status, 1.0)).unwrap();
         let spheres = scene["entities"][0]["spheres"].as_array().unwrap();
         assert_eq!(spheres.len(), 4 + 1, "four agents and the leader's halo");
         assert_eq!(
@@ -264,7 +415,9 @@ mod tests {
         assert_eq!(label, "2 held_down");
         assert_eq!(
             scene["entities"][0]["timestamp"],
-            json!({"sec": 0, "nsec": 500_000_000})
+            serde_json::json!({"sec": 0, "nsec": 500_000_000})
         );
+        assert_eq!(scene["entities"][0]["cubes"], serde_json::json!([]));
+        assert_eq!(scene["entities"][3]["frame_id"], "formation");
     }
 }

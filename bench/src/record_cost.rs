@@ -1,0 +1,187 @@
+//! `bench record-cost`: what recording every tick (`supervisor run --record FILE.mcap`) costs
+//! the lockstep cycle. The same run with and without `--record`, in interleaved rounds (the
+//! order alternates each round); the cycle times are the plant's own (`--cycle-log`, one per
+//! tick), and the recording's size is divided by its ticks.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+use anyhow::{Context as _, Result, bail};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use crate::runtime::{Process, Runtime};
+
+/// One variant's figures at one n.
+#[derive(Debug, Clone, Serialize)]
+pub struct Variant {
+    /// `plain` or `record`.
+    pub variant: &'static str,
+    pub ticks: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub mean_us: f64,
+    /// `record`: the recordings' bytes over their ticks.
+    pub bytes_per_tick: Option<f64>,
+    /// `record`: the last round's file size.
+    pub file_bytes: Option<u64>,
+}
+
+/// Both variants at one n.
+#[derive(Debug, Clone, Serialize)]
+pub struct Point {
+    pub n: usize,
+    pub plain: Variant,
+    pub record: Variant,
+    /// p50 with recording over p50 without (1.05 = 5 % slower).
+    pub p50_ratio: f64,
+    pub p99_ratio: f64,
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("bench-record-{}-{tag}", std::process::id()))
+}
+
+/// One run of `n` agents for `steps` ticks; returns its cycle times (ns) and, when
+/// `record`, the recording's size.
+fn one_run(
+    runtime: &Runtime,
+    n: usize,
+    steps: u64,
+    record: bool,
+) -> Result<(Vec<u64>, Option<u64>)> {
+    let cycles = scratch(&format!("{n}-{record}.cycles"));
+    let mcap = scratch(&format!("{n}.mcap"));
+    let (exe, mut args) = runtime.command(Process::Supervisor);
+    let n_text = n.to_string();
+    let steps_text = steps.to_string();
+    args.extend(
+        [
+            "run",
+            "--json",
+            "--live",
+            "never",
+            "--n",
+            &n_text,
+            "--steps",
+            &steps_text,
+            "--agent-timeout-ms",
+            "60000",
+            "--startup-timeout-ms",
+            "60000",
+            "--cycle-log",
+        ]
+        .map(String::from),
+    );
+    args.push(cycles.display().to_string());
+    if record {
+        args.push("--record".into());
+        args.push(mcap.display().to_string());
+    }
+    let out = Command::new(&exe)
+        .args(&args)
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    if !out.status.success() {
+        bail!(
+            "supervisor run failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let text = std::fs::read_to_string(&cycles).context("the cycle log")?;
+    std::fs::remove_file(&cycles).ok();
+    let ns = text.lines().filter_map(|l| l.trim().parse().ok()).collect();
+    let size = record.then(|| std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0));
+    std::fs::remove_file(&mcap).ok();
+    Ok((ns, size))
+}
+
+fn variant(name: &'static str, h: &Histogram<u64>, bytes: Option<(u64, u64, u64)>) -> Variant {
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+    Variant {
+        variant: name,
+        ticks: h.len(),
+        p50_us: us(0.5),
+        p99_us: us(0.99),
+        p999_us: us(0.999),
+        mean_us: h.mean() / 1000.0,
+        bytes_per_tick: bytes.map(|(total, ticks, _)| total as f64 / ticks.max(1) as f64),
+        file_bytes: bytes.map(|(_, _, last)| last),
+    }
+}
+
+/// Measures every n in `agents`: `rounds` rounds of one plain and one recorded run each of
+/// `steps` ticks, the first `warmup` ticks of each run left out.
+pub fn measure(agents: &[usize], rounds: usize, steps: u64, warmup: u64) -> Result<Vec<Point>> {
+    let runtime = Runtime::this_bench();
+    let mut points = Vec::new();
+    for &n in agents {
+        let mut plain = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+        let mut recorded = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+        let (mut bytes, mut ticks, mut last) = (0, 0, 0);
+        for round in 0..rounds {
+            let order = if round % 2 == 0 {
+                [false, true]
+            } else {
+                [true, false]
+            };
+            for record in order {
+                let (cycles, size) = one_run(&runtime, n, steps, record)?;
+                let h = if record { &mut recorded } else { &mut plain };
+                for &c in cycles.iter().skip(warmup as usize) {
+                    h.saturating_record(c.max(1));
+                }
+                if let Some(size) = size {
+                    bytes += size;
+                    ticks += steps;
+                    last = size;
+                }
+                eprintln!(
+                    "n = {n}, round {}/{rounds}, {}: done",
+                    round + 1,
+                    if record { "record" } else { "plain" }
+                );
+            }
+        }
+        let plain = variant("plain", &plain, None);
+        let record = variant("record", &recorded, Some((bytes, ticks, last)));
+        points.push(Point {
+            n,
+            p50_ratio: record.p50_us / plain.p50_us,
+            p99_ratio: record.p99_us / plain.p99_us,
+            plain,
+            record,
+        });
+    }
+    Ok(points)
+}
+
+/// The markdown table of `points`.
+pub fn table(points: &[Point]) -> String {
+    let mut s = String::from(
+        "| n | variant | ticks | p50 us | p99 us | p99.9 us | mean us | bytes/tick |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for p in points {
+        for v in [&p.plain, &p.record] {
+            s.push_str(&format!(
+                "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} |\n",
+                p.n,
+                v.variant,
+                v.ticks,
+                v.p50_us,
+                v.p99_us,
+                v.p999_us,
+                v.mean_us,
+                v.bytes_per_tick.map_or("-".into(), |b| format!("{b:.0}"))
+            ));
+        }
+        s.push_str(&format!(
+            "| {} | record / plain | | {:.3} | {:.3} | | | |\n",
+            p.n, p.p50_ratio, p.p99_ratio
+        ));
+    }
+    s
+}

@@ -1,25 +1,24 @@
 """Reads a recording of `supervisor run --record FILE.mcap` with the Python `mcap` library
 (CRC checks on) and checks it against the run's report.
 
-    check_recording.py FILE.mcap REPORT.json [--tamper OUT.mcap]
+    check_recording.py FILE.mcap REPORT.json
+    check_recording.py FILE.mcap --valid
 
 Checks: the topic, schema name and encodings of every channel; every message valid against
 its channel's JSON Schema; `log_time` = round(tick * dt * 1e9) and `sequence` = tick; one
 `/replay/step` per tick from 0 to the end (a tick run again by a later plant epoch counts
 once, the later epoch's); the held ranges equal to the report's `agents[].held`; one epoch per
 plant start; a float64 replay `p += dt * u` from the first keyframe equal to the report's
-`final_positions` bit for bit; the metadata and attachments. With `--tamper OUT.mcap`, also
-writes a copy whose one used command has its lowest bit flipped. Prints one JSON summary;
-exits 1 on the first failed check.
+`final_positions` bit for bit; the metadata and attachments. With `--valid` (a run that made no report), only
+that the file is whole (summary, CRCs), its channels and that every message is valid, and
+the event log's messages. Prints one JSON summary; exits 1 on the first failed check.
 """
 
 import json
-import struct
 import sys
 
 import jsonschema
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 EXPECTED = {
     "/formation/scene": "foxglove.SceneUpdate",
@@ -59,9 +58,11 @@ def ranges(ticks):
 
 def main():
     path, report_path = sys.argv[1], sys.argv[2]
-    tamper = sys.argv[4] if len(sys.argv) > 4 and sys.argv[3] == "--tamper" else None
-    with open(report_path) as f:
-        report = json.load(f)
+    valid_only = report_path == "--valid"
+    report = None
+    if not valid_only:
+        with open(report_path) as f:
+            report = json.load(f)
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
@@ -80,6 +81,19 @@ def main():
         }
         for v in validators.values():
             v.check_schema(v.schema)
+        if valid_only:
+            counts, events = {}, []
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                data = json.loads(message.data)
+                errors = sorted(validators[channel.id].iter_errors(data), key=str)
+                check(not errors, f"{channel.topic} seq {message.sequence}: {errors[:1]}")
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                if channel.topic == "/supervisor/events":
+                    events.append(data["message"])
+            names = [m.name for m in reader.iter_metadata()]
+            print(json.dumps({"ok": True, "counts": counts, "events": events, "metadata": names,
+                              "attachments": [a.name for a in reader.iter_attachments()]}))
+            return
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         check("formation.run" in metadata and "formation.build" in metadata, f"metadata {list(metadata)}")
         for key in ("version", "git_commit", "rustc", "target"):
@@ -145,8 +159,6 @@ def main():
                 check([list(map(bits, xy)) for xy in kf["positions"]] == [list(map(bits, xy)) for xy in p], f"keyframe of tick {k + 1} (epoch {kf['epoch']}) differs from the replay")
     final = [list(map(bits, xy)) for xy in report["final_positions"]]
     check([list(map(bits, xy)) for xy in p] == final, "the replay's final positions differ from the report's")
-    if tamper:
-        write_tampered(path, tamper, counting)
     print(json.dumps({
         "ok": True,
         "ticks": ticks,
@@ -156,41 +168,6 @@ def main():
         "keyframes": [[k["tick"], k["epoch"]] for k in keyframes],
         "counts": counts,
     }))
-
-
-def write_tampered(path, out_path, counting):
-    """A copy with the lowest bit of one used command flipped: every record rewritten."""
-    target = next(s for k, s in sorted(counting.items()) if k > 0 and any(a["status"] == "used" for a in s["agents"]))
-    with open(path, "rb") as f, open(out_path, "wb") as out:
-        reader = make_reader(f, validate_crcs=True)
-        summary = reader.get_summary()
-        # This project's reader builds without zstd.
-        writer = Writer(out, compression=CompressionType.NONE)
-        writer.start(profile="", library="tamper")
-        schema_ids, channel_ids = {}, {}
-        for sid, s in summary.schemas.items():
-            schema_ids[sid] = writer.register_schema(s.name, s.encoding, s.data)
-        for cid, c in summary.channels.items():
-            channel_ids[cid] = writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], dict(c.metadata))
-        for m in reader.iter_metadata():
-            writer.add_metadata(m.name, dict(m.metadata))
-        for a in reader.iter_attachments():
-            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        done = False
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            data = message.data
-            if not done and channel.topic == "/replay/step":
-                step = json.loads(data)
-                if step["tick"] == target["tick"] and step["epoch"] == target["epoch"]:
-                    agent = next(a for a in step["agents"] if a["status"] == "used")
-                    x = agent["u"][0]
-                    flipped = struct.unpack("<d", struct.pack("<Q", struct.unpack("<Q", struct.pack("<d", x))[0] ^ 1))[0]
-                    agent["u"][0] = flipped
-                    data = json.dumps(step).encode()
-                    done = True
-            writer.add_message(channel_ids[channel.id], message.log_time, data, message.publish_time, message.sequence)
-        writer.finish()
-    check(done, "no step to tamper with")
 
 
 if __name__ == "__main__":

@@ -305,3 +305,103 @@ fn replay_agent_dumps_one_agent_s_inputs_and_its_law_s_commands() {
     let out = replay(&[file.to_str().unwrap(), "--agent", "7"]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn a_run_stopped_with_ctrl_c_leaves_a_whole_recording_that_replays_to_its_last_tick() {
+    use std::process::Stdio;
+    let dir = TempDir::new("rec-ctrlc");
+    let file = dir.path().join("run.mcap");
+    let ns = Namespace::unique();
+    let child = e2e::run_command(
+        &ns,
+        &[
+            "--n",
+            "6",
+            "--steps",
+            "1000000000",
+            "--record",
+            file.to_str().unwrap(),
+        ],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let mut guard = e2e::KillOnPanic::new(child.id(), &ns);
+    e2e::wait_for_children(child.id(), 6);
+    e2e::wait_until_ticking(&ns, 6);
+    // The pid is this test's unreaped child: it cannot have been reused.
+    platform::signal::send(child.id(), platform::Signal::Int).unwrap();
+    let done = parse_report(child.wait_with_output().unwrap());
+    guard.disarm();
+    assert_eq!(done.report["stopped"], true);
+    let report_file = dir.path().join("report.json");
+    std::fs::write(&report_file, done.report.to_string()).unwrap();
+    let summary = python_check(&file, &report_file);
+    assert_eq!(
+        summary["keyframes"].as_array().unwrap().last().unwrap()[0],
+        done.report["ticks"],
+        "the end keyframe is the last tick run: {summary}"
+    );
+    assert_replays(&file, &done.report);
+    assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
+}
+
+#[test]
+fn a_run_whose_plant_dies_for_good_leaves_a_whole_recording_that_names_what_was_lost() {
+    let dir = TempDir::new("rec-failed");
+    let file = dir.path().join("run.mcap");
+    let ns = Namespace::unique();
+    let out = e2e::run_command(
+        &ns,
+        &[
+            "--steps",
+            "300",
+            "--kill-plant",
+            "60",
+            "--restart",
+            "never",
+            "--record",
+            file.to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(!out.status.success(), "the run fails without its plant");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_recording.py");
+    let checked = std::process::Command::new(e2e::recording::python())
+        .arg(&script)
+        .arg(&file)
+        .arg("--valid")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&checked.stdout);
+    assert!(checked.status.success(), "{stdout}");
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let events: Vec<&str> = summary["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    assert!(
+        events
+            .iter()
+            .any(|e| e.starts_with("plant") && e.contains("not restarted")),
+        "{events:?}"
+    );
+    assert!(
+        events.iter().any(|e| e.starts_with("the run failed")),
+        "{events:?}"
+    );
+    assert_eq!(
+        summary["counts"]["/replay/step"].as_u64(),
+        Some(60),
+        "{summary}"
+    );
+    // Nothing past the plant's death is invented: the replay stops at tick 60 and says so.
+    let (code, r) = replay_json(&file, &[]);
+    assert_eq!(code, 2, "{r}");
+    assert_eq!(r["first_missing_tick"].as_u64(), Some(60), "{r}");
+    assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
+}

@@ -210,10 +210,11 @@ impl Recording {
                 _ => {}
             }
         }
-        if recording.steps.is_empty() && recording.keyframes.is_empty() {
-            if let Some(why) = &recording.damage {
-                return Err(not(format!("no step or keyframe could be read ({why})")));
-            }
+        if recording.steps.is_empty()
+            && recording.keyframes.is_empty()
+            && let Some(why) = &recording.damage
+        {
+            return Err(not(format!("no step or keyframe could be read ({why})")));
         }
         Ok(recording)
     }

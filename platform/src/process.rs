@@ -161,9 +161,48 @@ pub fn precise_timers() -> Result<(), TimerSlackError> {
     }
 }
 
+/// The thread's priority could not be lowered.
+#[derive(Debug, Error)]
+#[error("cannot lower the thread's priority: {0}")]
+pub struct PriorityError(#[source] pub io::Error);
+
+/// Gives the calling thread (only) the least CPU share (nice 19): it runs on what the other
+/// processes leave, for work that may lag (writing a recording) beside a run's busy processes.
+pub fn background_thread() -> Result<(), PriorityError> {
+    // SAFETY: gettid takes nothing and returns the calling thread's id.
+    let tid = unsafe { libc::gettid() };
+    let tid = libc::id_t::try_from(tid).map_err(|_| PriorityError(io::Error::other("bad tid")))?;
+    // SAFETY: on Linux PRIO_PROCESS with a thread id changes that one thread's nice value; it
+    // reads and writes no memory of ours.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } == 0 {
+        Ok(())
+    } else {
+        Err(PriorityError(io::Error::last_os_error()))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_background_thread_has_nice_19_and_the_others_keep_theirs() {
+        let nice = |tid: libc::pid_t| {
+            let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).unwrap();
+            let after = &stat[stat.rfind(')').unwrap() + 2..];
+            after.split(' ').nth(16).unwrap().parse::<i64>().unwrap()
+        };
+        // SAFETY: gettid takes nothing.
+        let main = unsafe { libc::gettid() };
+        let before = nice(main);
+        let worker = std::thread::spawn(move || {
+            background_thread().unwrap();
+            // SAFETY: gettid takes nothing.
+            nice(unsafe { libc::gettid() })
+        });
+        assert_eq!(worker.join().unwrap(), 19);
+        assert_eq!(nice(main), before);
+    }
     #[test]
     fn this_process_exists_and_no_pid_past_the_limit_does() {
         assert!(exists(std::process::id()));

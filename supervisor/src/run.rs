@@ -19,7 +19,7 @@ use scenario::Setup;
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
-use crate::record::McapRecorder;
+use crate::record::RecorderThread;
 use crate::run_children::{Binaries, Program};
 use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
@@ -167,7 +167,7 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
     };
     let mcap = match mcap_path {
         Some(path) => {
-            Some(McapRecorder::create(path, setup, args.log_every).map_err(|e| bad(e.into()))?)
+            Some(RecorderThread::create(path, setup, args.log_every).map_err(|e| bad(e.into()))?)
         }
         None => None,
     };
@@ -344,5 +344,46 @@ mod tests {
         assert_eq!(c.faults, Faults::default());
         assert_eq!(c.children.cycle_log, None);
         assert!(!c.live);
+    }
+
+    #[test]
+    fn the_log_s_format_follows_its_extension_and_one_recording_is_asked_at_most() {
+        let dir = std::env::temp_dir().join(format!("run-rec-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = |name: &str| dir.join(name).display().to_string();
+        let recording_of = |flags: &[String]| {
+            let cli =
+                Cli::try_parse_from(["run".to_string()].into_iter().chain(flags.iter().cloned()))
+                    .unwrap();
+            let setup = cli.run.scenario.setup().unwrap();
+            recording(&cli.run, &setup, cli.run.log.as_deref())
+        };
+        let both = recording_of(&[
+            "--log".into(),
+            path("a.jsonl"),
+            "--record".into(),
+            path("b.mcap"),
+        ])
+        .unwrap();
+        assert!(both.log.is_some() && both.mcap.is_some());
+        assert_eq!(both.every, Some(10));
+        let by_extension = recording_of(&["--log".into(), path("c.MCAP")]).unwrap();
+        assert!(by_extension.log.is_none() && by_extension.mcap.is_some());
+        let two = recording_of(&[
+            "--log".into(),
+            path("d.mcap"),
+            "--record".into(),
+            path("e.mcap"),
+        ]);
+        assert!(two.unwrap_err().to_string().contains("give one recording"));
+        let not_mcap = recording_of(&["--record".into(), path("f.jsonl")]);
+        assert!(
+            not_mcap
+                .unwrap_err()
+                .to_string()
+                .contains("name it FILE.mcap")
+        );
+        assert!(recording_of(&[]).unwrap().every.is_none());
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

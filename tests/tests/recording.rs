@@ -163,13 +163,15 @@ fn replay_refuses_a_truncated_a_gapped_and_a_foreign_file_with_exit_2_naming_the
     // Truncated: the ticks whose steps survive are replayed, the first lost one is named.
     let bytes = std::fs::read(&file).unwrap();
     let cut = dir.path().join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    let kept: Vec<u64> = step_ticks(&cut).iter().map(|(t, _)| *t).collect();
-    let first_lost = (0..).find(|t| !kept.contains(t)).unwrap();
-    assert!(
-        0 < first_lost && first_lost < 120,
-        "the cut keeps some steps and loses some: {kept:?}"
-    );
+    // Where the chunks fall depends on the run: cut until some steps are kept and some lost.
+    let first_lost = (1..20)
+        .find_map(|tenths| {
+            std::fs::write(&cut, &bytes[..bytes.len() * (20 - tenths) / 20]).unwrap();
+            let kept: Vec<u64> = step_ticks(&cut).iter().map(|(t, _)| *t).collect();
+            let first_lost = (0..).find(|t| !kept.contains(t)).unwrap();
+            (0 < first_lost && first_lost < 120).then_some(first_lost)
+        })
+        .expect("a cut that keeps some steps and loses some");
     let (code, r) = replay_json(&cut, &[]);
     assert_eq!(code, 2, "{r}");
     assert_eq!(r["verdict"], "incomplete");

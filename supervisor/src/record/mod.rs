@@ -20,6 +20,9 @@
 pub mod channels;
 pub mod messages;
 pub mod scene;
+mod thread;
+
+pub use thread::{RecorderThread, Written};
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -51,6 +54,8 @@ pub enum RecordError {
         path: PathBuf,
         source: mcap::McapError,
     },
+    #[error("the recording {} was not finished", path.display())]
+    Unfinished { path: PathBuf },
     #[error("cannot encode a message of the recording {}", path.display())]
     Encode {
         path: PathBuf,
@@ -535,7 +540,7 @@ impl McapRecorder {
     pub fn finish(
         mut self,
         tick: u64,
-        report: Option<&crate::report::Report>,
+        report_json: Option<&[u8]>,
         failure: Option<&str>,
     ) -> Result<(), RecordError> {
         self.flush_scene()?;
@@ -548,12 +553,8 @@ impl McapRecorder {
                 &format!("the run failed: {why}"),
             )?;
         }
-        if let Some(report) = report {
-            let text = serde_json::to_vec(report).map_err(|source| RecordError::Encode {
-                path: self.path.clone(),
-                source,
-            })?;
-            self.attach(channels::REPORT_ATTACHMENT, "application/json", &text)?;
+        if let Some(text) = report_json {
+            self.attach(channels::REPORT_ATTACHMENT, "application/json", text)?;
         }
         self.writer.finish().map_err(|e| self.write_error(e))?;
         let path = self.path.clone();

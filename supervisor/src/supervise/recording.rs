@@ -6,7 +6,7 @@ use anyhow::Result;
 use wire::services::{RECORD, RecordSubscriber, STEP, StepSubscriber};
 use wire::{ReceiveError, TelemetryHeader};
 
-use crate::record::McapRecorder;
+use crate::record::RecorderThread;
 use crate::report::{FaultEvent, Report};
 use crate::run_log::Recorder;
 
@@ -14,7 +14,7 @@ use crate::run_log::Recorder;
 #[derive(Default)]
 pub struct Recording {
     pub log: Option<Recorder>,
-    pub mcap: Option<McapRecorder>,
+    pub mcap: Option<RecorderThread>,
     /// Every how many ticks the plant sends a trajectory record.
     pub every: Option<u64>,
     /// Notes of the supervisor's own, written at the next drain: `(tick, at_ns, message)`.
@@ -23,7 +23,7 @@ pub struct Recording {
 
 impl Recording {
     /// The log and the recording of a run whose plant sends a record every `every` ticks.
-    pub fn new(log: Option<Recorder>, mcap: Option<McapRecorder>, every: u64) -> Self {
+    pub fn new(log: Option<Recorder>, mcap: Option<RecorderThread>, every: u64) -> Self {
         let every = (log.is_some() || mcap.is_some()).then_some(every);
         Self {
             log,
@@ -45,8 +45,8 @@ impl Recording {
 
     /// A telemetry record of the current plant.
     pub fn telemetry(&mut self, header: &TelemetryHeader) -> Result<()> {
-        if let Some(m) = &mut self.mcap {
-            m.telemetry(header)?;
+        if let Some(m) = &self.mcap {
+            m.telemetry(header);
         }
         Ok(())
     }
@@ -58,9 +58,9 @@ impl Recording {
         records: Option<&RecordSubscriber>,
         events: &[FaultEvent],
     ) -> Result<()> {
-        if let (Some(m), Some(sub)) = (&mut self.mcap, steps) {
+        if let (Some(m), Some(sub)) = (&self.mcap, steps) {
             while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(STEP, e))? {
-                m.step(sample.user_header(), sample.payload())?;
+                m.step(sample.user_header(), sample.payload());
             }
         }
         if let Some(sub) = records {
@@ -69,15 +69,15 @@ impl Recording {
                 if let Some(log) = &mut self.log {
                     log.take(h, values)?;
                 }
-                if let Some(m) = &mut self.mcap {
-                    m.record(h, values)?;
+                if let Some(m) = &self.mcap {
+                    m.record(h, values);
                 }
             }
         }
         if let Some(m) = &mut self.mcap {
-            m.events(events)?;
+            m.events(events);
             for (tick, at_ns, message) in self.notes.drain(..) {
-                m.note(tick, at_ns, &message)?;
+                m.note(tick, at_ns, message);
             }
         }
         Ok(())
@@ -120,15 +120,17 @@ impl Recording {
             }
         }
         if let Some(m) = self.mcap {
-            if m.missing > 0 {
-                eprintln!(
+            let report_json = report.and_then(|r| serde_json::to_vec(r).ok());
+            match m.finish(tick, report_json, failure.map(str::to_string)) {
+                Ok(written) if written.missing > 0 => eprintln!(
                     "warning: the recording has gaps: {} steps never reached the supervisor \
                      (they are marked on /supervisor/events; replay stops at the first)",
-                    m.missing
-                );
-            }
-            if let Err(e) = m.finish(tick, report, failure) {
-                first_error.get_or_insert(e.into());
+                    written.missing
+                ),
+                Ok(_) => {}
+                Err(e) => {
+                    first_error.get_or_insert(e.into());
+                }
             }
         }
         first_error.map_or(Ok(()), Err)

@@ -375,11 +375,17 @@ mod tests {
             "--record".into(),
             path("e.mcap"),
         ]);
-        assert!(two.unwrap_err().to_string().contains("give one recording"));
+        assert!(
+            two.err()
+                .unwrap()
+                .to_string()
+                .contains("give one recording")
+        );
         let not_mcap = recording_of(&["--record".into(), path("f.jsonl")]);
         assert!(
             not_mcap
-                .unwrap_err()
+                .err()
+                .unwrap()
                 .to_string()
                 .contains("name it FILE.mcap")
         );

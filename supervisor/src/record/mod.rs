@@ -17,6 +17,7 @@
 //! - The file is finished (summary, indexes, the report attached) however the run ends: Ctrl-C,
 //!   a plant that died, an agent that failed for good, a run that failed.
 
+mod annotations;
 pub mod channels;
 pub mod messages;
 pub mod scene;
@@ -31,15 +32,14 @@ use std::path::{Path, PathBuf};
 use formation::{Law, Reference};
 use scenario::{Mode, Setup};
 use serde::Serialize;
-use serde_json::json;
 use thiserror::Error;
 use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
-use crate::report::FaultEvent;
 use crate::trajlog::{LogHeader, LogMeter};
+use annotations::ERROR;
 use channels::ChannelIds;
 use messages::{ReplayKeyframeOut, ReplayStepOut, StepStatus};
-use scene::{SceneSpec, frame_transforms, stamp, time_ns};
+use scene::{SceneSpec, frame_transforms, time_ns};
 
 /// Why a recording could not be written. Every variant names the file.
 #[derive(Debug, Error)]
@@ -66,11 +66,6 @@ pub enum RecordError {
 /// Messages are written in chunks of about this size: a process killed mid-run loses at most
 /// the chunk being filled, and a reader seeks in steps this small.
 const CHUNK_BYTES: u64 = 64 << 10;
-
-/// Foxglove's log levels.
-const INFO: u32 = 2;
-const WARNING: u32 = 3;
-const ERROR: u32 = 4;
 
 /// The recording being written.
 pub struct McapRecorder {
@@ -265,26 +260,6 @@ impl McapRecorder {
             })
     }
 
-    fn log(
-        &mut self,
-        tick: u64,
-        publish_ns: u64,
-        level: u32,
-        name: &str,
-        message: &str,
-    ) -> Result<(), RecordError> {
-        let t = tick as f64 * self.dt;
-        let log = json!({
-            "timestamp": stamp(t),
-            "level": level,
-            "message": message,
-            "name": name,
-            "file": "",
-            "line": 0,
-        });
-        self.write(self.ids.events, Stamp { tick, publish_ns }, &log)
-    }
-
     /// A trajectory record of the plant: a keyframe, a logged tick or the final state.
     pub fn record(&mut self, h: &RecordHeader, values: &[f64]) -> Result<(), RecordError> {
         let Some(positions) = values.get(..2 * self.n) else {
@@ -336,35 +311,6 @@ impl McapRecorder {
         Self::encode(&mut self.buf, &self.path, &update)?;
         self.write_buf(self.ids.scene, at())?;
         self.write(self.ids.tf, at(), &frame_transforms(t, chi.as_ref()))
-    }
-
-    fn symmetry(&mut self, h: &RecordHeader, positions: &[f64]) -> Result<(), RecordError> {
-        let t = h.tick as f64 * self.dt;
-        self.points.clear();
-        self.points.extend(
-            positions
-                .chunks_exact(2)
-                .map(|xy| formation::Vector2::new(xy[0], xy[1])),
-        );
-        let (sym, _) = self.meter.measure(t, &self.points);
-        let (t0, e0) = *self.cnv_at_0.get_or_insert((t, sym.cnv_full));
-        let message = json!({
-            "tick": h.tick,
-            "t": t,
-            "edge_max": sym.edge_max,
-            "self_max": sym.self_max,
-            "cnv_full": sym.cnv_full,
-            "predicted_cnv_full": e0 * (-self.lambda_min * (t - t0)).exp(),
-            "lambda_min": self.lambda_min,
-        });
-        self.write(
-            self.ids.symmetry,
-            Stamp {
-                tick: h.tick,
-                publish_ns: h.published_ns,
-            },
-            &message,
-        )
     }
 
     /// A step record of the plant: `/replay/step`, and every K-th tick `/plant/timing`.
@@ -420,119 +366,6 @@ impl McapRecorder {
             self.timing(h, entries)?;
         }
         Ok(())
-    }
-
-    fn timing(&mut self, h: &StepHeader, entries: &[StepEntry]) -> Result<(), RecordError> {
-        let us = |ns: u64| (ns != TelemetryHeader::NONE).then(|| ns as f64 / 1000.0);
-        let nominal = self
-            .nominal_period_ns
-            .or((self.periods > 0).then(|| self.period_sum_ns / self.periods as f64));
-        let jitter = us(h.period_ns)
-            .zip(nominal)
-            .map(|(p, nominal)| (p - nominal / 1000.0).abs());
-        let latencies = entries
-            .iter()
-            .filter(|e| e.latency_ns != wire::AgentTelemetry::NONE)
-            .map(|e| f64::from(e.latency_ns) / 1000.0);
-        let (count, sum, max) = latencies.fold((0u32, 0.0, f64::NAN), |(c, s, m), l| {
-            (c + 1, s + l, if m.is_nan() { l } else { m.max(l) })
-        });
-        let message = json!({
-            "tick": h.tick,
-            "epoch": h.epoch,
-            "cycle_us": us(h.cycle_ns),
-            "period_us": us(h.period_ns),
-            "period_jitter_us": jitter,
-            "late_us": us(h.late_ns),
-            "latency_max_us": (count > 0).then_some(max),
-            "latency_mean_us": (count > 0).then(|| sum / f64::from(count)),
-        });
-        self.write(
-            self.ids.timing,
-            Stamp {
-                tick: h.tick,
-                publish_ns: h.published_ns,
-            },
-            &message,
-        )
-    }
-
-    /// A telemetry record: commands the plant refused since the last one are logged.
-    pub fn telemetry(&mut self, h: &TelemetryHeader) -> Result<(), RecordError> {
-        if h.is_startup() {
-            return Ok(());
-        }
-        let before = match self.rejected {
-            Some((epoch, total)) if epoch == h.epoch => total,
-            _ => 0,
-        };
-        self.rejected = Some((h.epoch, h.rejected_total));
-        if h.rejected_total > before {
-            let causes: Vec<String> = wire::payload::RejectCause::ALL
-                .iter()
-                .filter(|c| h.rejected_by_cause[**c as usize] > 0)
-                .map(|c| format!("{} {}", c.name(), h.rejected_by_cause[*c as usize]))
-                .collect();
-            let message = format!(
-                "plant (epoch {}) rejected {} command(s) by tick {} (totals: {})",
-                h.epoch,
-                h.rejected_total - before,
-                h.tick,
-                causes.join(", ")
-            );
-            self.log(h.tick, h.published_ns, WARNING, "plant", &message)?;
-        }
-        Ok(())
-    }
-
-    /// The fault log's new events and recoveries (called as the run goes).
-    pub fn events(&mut self, events: &[FaultEvent]) -> Result<(), RecordError> {
-        for e in events.get(self.events_logged..).unwrap_or_default() {
-            let who = e
-                .agent
-                .map_or("plant".to_string(), |a| format!("agent {a}"));
-            let message = format!(
-                "{who} (pid {}) lost at tick {}: {}{} ({}); {}",
-                e.pid,
-                e.tick,
-                e.cause,
-                if e.injected { ", injected" } else { "" },
-                e.exit,
-                if e.restarted {
-                    "restarting it"
-                } else {
-                    "not restarted"
-                }
-            );
-            let level = if e.injected || e.restarted {
-                WARNING
-            } else {
-                ERROR
-            };
-            self.log(e.tick, e.fault_ns, level, "supervisor", &message)?;
-        }
-        self.events_logged = events.len();
-        self.recoveries_logged.resize(events.len(), false);
-        for (i, e) in events.iter().enumerate() {
-            if let (Some(tick), false) = (e.recovered_tick, self.recoveries_logged[i]) {
-                self.recoveries_logged[i] = true;
-                let who = e
-                    .agent
-                    .map_or("plant".to_string(), |a| format!("agent {a}"));
-                let message = format!(
-                    "{who} recovered at tick {tick} (new pid {}), {:.3} ms after the fault",
-                    e.new_pid.unwrap_or(0),
-                    e.recovery_ms.unwrap_or(f64::NAN)
-                );
-                self.log(tick, e.fault_ns, INFO, "supervisor", &message)?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Logs a supervisor event of its own (a hang injected, a stop asked).
-    pub fn note(&mut self, tick: u64, at_ns: u64, message: &str) -> Result<(), RecordError> {
-        self.log(tick, at_ns, INFO, "supervisor", message)
     }
 
     /// Finishes the file: what is pending, the report (when the run made one) or why it

@@ -185,6 +185,68 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
                 Ok(since(t) / got as u64)
             })?,
         );
+        // With a recording: the plant's one extra send per tick, the step record (n entries),
+        // to the supervisor's subscriber.
+        let step_service = bus.step_service()?;
+        let step_pub = bus.step_publisher(&step_service)?;
+        let step_sub = bus.step_subscriber(&step_service)?;
+        let entry = wire::StepEntry {
+            u: [0.25, -0.5],
+            answered_tick: 7,
+            ..wire::StepEntry::default()
+        };
+        push(
+            "plant, recording: loan, write and send the step record (n entries)",
+            time(reps, || {
+                let t = Instant::now();
+                let mut s = step_pub
+                    .loan_slice_uninit(n)
+                    .map_err(|e| anyhow!("loan: {e:?}"))?;
+                *s.user_header_mut() = wire::StepHeader::default();
+                s.write_from_fn(|_| entry)
+                    .send()
+                    .map_err(|e| anyhow!("send: {e:?}"))?;
+                let ns = since(t);
+                while step_sub
+                    .receive()
+                    .map_err(|e| anyhow!("receive: {e:?}"))?
+                    .is_some()
+                {}
+                Ok(ns)
+            })?,
+        );
+        // The supervisor's writer: one tick's step, and every 10th tick the scene, the
+        // transforms and the symmetry, encoded and written (the file in the temp directory).
+        let setup = scenario::Scenario::from_toml(&format!("n = {n}\n"))?.build()?;
+        let file = std::env::temp_dir().join(format!("bench-costs-{}.mcap", std::process::id()));
+        let mut recorder = supervisor::record::McapRecorder::create(&file, &setup, 10)?;
+        let entries = vec![entry; n];
+        let values: Vec<f64> = (0..4 * n).map(|i| i as f64 * 0.123_456_789_123).collect();
+        let mut k = 0u64;
+        push(
+            "supervisor, recording: encode and write a tick (its step; every 10th also scene, tf, symmetry, timing)",
+            time(reps, || {
+                let t = Instant::now();
+                if k.is_multiple_of(10) {
+                    let h = wire::RecordHeader {
+                        tick: k,
+                        n: n as u32,
+                        ..wire::RecordHeader::default()
+                    };
+                    recorder.record(&h, &values)?;
+                }
+                let h = wire::StepHeader {
+                    tick: k,
+                    n: n as u32,
+                    ..wire::StepHeader::default()
+                };
+                recorder.step(&h, &entries)?;
+                k += 1;
+                Ok(since(t))
+            })?,
+        );
+        recorder.finish(k, None, None)?;
+        std::fs::remove_file(&file).ok();
         push(
             "sched_yield (nothing else runnable here)",
             time(reps, || {
@@ -229,8 +291,8 @@ mod tests {
     #[test]
     fn every_step_is_measured_and_nothing_is_left() {
         let costs = measure(3, 200).unwrap();
-        assert_eq!(costs.len(), 9);
+        assert_eq!(costs.len(), 11);
         assert!(costs.iter().all(|c| c.p90_ns >= c.p50_ns));
-        assert!(table(3, &costs).lines().count() == 11);
+        assert!(table(3, &costs).lines().count() == 13);
     }
 }

@@ -306,6 +306,28 @@ fn replay_agent_dumps_one_agent_s_inputs_and_its_law_s_commands() {
     // A bad agent is refused.
     let out = replay(&[file.to_str().unwrap(), "--agent", "7"]);
     assert_eq!(out.status.code(), Some(2));
+    // `plot` reads a recording as it reads a trajectory log.
+    let svg = dir.path().join("run.svg");
+    let out = supervisor()
+        .args([
+            "plot",
+            file.to_str().unwrap(),
+            "--out",
+            svg.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        picture.starts_with("<svg") && picture.contains("C6v formation"),
+        "{}",
+        &picture[..200.min(picture.len())]
+    );
 }
 
 #[test]

@@ -429,3 +429,31 @@ fn a_run_whose_plant_dies_for_good_leaves_a_whole_recording_that_names_what_was_
     assert_eq!(r["first_missing_tick"].as_u64(), Some(60), "{r}");
     assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
 }
+
+#[test]
+fn log_with_an_mcap_extension_writes_a_recording_and_jsonl_stays_json_lines() {
+    let dir = TempDir::new("rec-log");
+    let mcap = dir.path().join("run.MCAP");
+    let jsonl = dir.path().join("run.jsonl");
+    for log in [&mcap, &jsonl] {
+        let ns = Namespace::unique();
+        parse_report(
+            run_command_at(
+                &bin_dir().join("supervisor"),
+                Some(&ns),
+                &["--steps", "30", "--log", log.to_str().unwrap()],
+            )
+            .output()
+            .unwrap(),
+        );
+    }
+    let (code, r) = replay_json(&mcap, &[]);
+    assert_eq!((code, &r["verdict"]), (0, &Value::from("match")), "{r}");
+    assert_eq!(step_ticks(&mcap).len(), 30);
+    let first = std::fs::read_to_string(&jsonl).unwrap();
+    assert!(
+        first.starts_with("{\"kind\":\"header\""),
+        "{}",
+        &first[..80]
+    );
+}

@@ -15,11 +15,12 @@
 
 mod step;
 
+use std::io::{BufRead, Write as _};
 use std::process::ExitCode;
 
 use scenario::{Mode, Scenario};
 use wire::env::{INCARNATION_VAR, TOKEN_VAR};
-use wire::{Namespace, WaitPolicy};
+use wire::{Namespace, WaitPolicy, spare};
 
 /// One agent process of a formation run.
 /// The agent's flags: the same for the standalone `agent` binary and for `supervisor agent`.
@@ -32,8 +33,14 @@ use wire::{Namespace, WaitPolicy};
 )]
 pub struct Args {
     /// This agent's label, 1-based (1..=n).
-    #[arg(long)]
-    pub id: usize,
+    #[arg(long, required_unless_present = "spare")]
+    pub id: Option<usize>,
+    /// Start as a spare: join the run (reading the scenario from stdin up to a NUL byte), say
+    /// `ready` on stdout, then wait on stdin for the line `<id> <incarnation> <token>` of the
+    /// agent to become (as `supervisor run --spares` starts them). A spare writes no command
+    /// board before that line; the end of stdin before it ends the process.
+    #[arg(long, conflicts_with = "id")]
+    pub spare: bool,
     /// Namespace of the run (`[a-z0-9]`), as picked by the supervisor.
     #[arg(long)]
     pub namespace: Namespace,
@@ -61,6 +68,15 @@ fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, 
     }
 }
 
+/// Who this process is: an agent from its start, or a spare once it is assigned.
+#[derive(Debug, Clone, Copy)]
+struct Identity {
+    /// 0-based.
+    agent: usize,
+    token: u64,
+    incarnation: u32,
+}
+
 /// Runs the agent process with `args`; the exit code says how it ended (2: bad input).
 pub fn main(args: Args) -> ExitCode {
     // First, so that a stop request that comes early is a clean stop, not a kill.
@@ -69,29 +85,69 @@ pub fn main(args: Args) -> ExitCode {
         return ExitCode::FAILURE;
     }
     wire::init_logging();
-    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: agent {}: {e}", args.id);
-            return ExitCode::from(EXIT_BAD_INPUT);
-        }
+    let who = match args.id {
+        Some(id) => format!("agent {id}"),
+        None => "spare agent".to_string(),
     };
-    let n = setup.formation.n();
-    if args.id == 0 || args.id > n {
-        eprintln!("error: agent: --id must be in 1..={n}, got {}", args.id);
-        return ExitCode::from(EXIT_BAD_INPUT);
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::BadInput(e)) => {
+            eprintln!("error: {who}: {e}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+        Err(Failure::Runtime(e)) => {
+            eprintln!("error: {who}: {e:#}");
+            ExitCode::FAILURE
+        }
     }
-    let ids = from_env::<u64>(TOKEN_VAR, "an unsigned 64-bit number").and_then(|token| {
-        from_env::<u32>(INCARNATION_VAR, "an unsigned 32-bit number").map(|inc| (token, inc))
-    });
-    let (token, incarnation) = match ids {
-        Ok(ids) => ids,
-        Err(e) => {
-            eprintln!("error: agent {}: {e}", args.id);
-            return ExitCode::from(EXIT_BAD_INPUT);
-        }
+}
+
+/// How an agent process failed.
+enum Failure {
+    /// Input the user can fix (exit code 2).
+    BadInput(String),
+    Runtime(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Runtime(e)
+    }
+}
+
+/// Reads the scenario a spare is given: stdin up to [`spare::SCENARIO_END`].
+fn read_spare_scenario(stdin: &mut impl BufRead) -> Result<Scenario, Failure> {
+    let mut bytes = Vec::new();
+    stdin
+        .read_until(spare::SCENARIO_END, &mut bytes)
+        .map_err(|e| Failure::BadInput(format!("cannot read the scenario from stdin: {e}")))?;
+    if bytes.last() == Some(&spare::SCENARIO_END) {
+        bytes.pop();
+    }
+    let text = String::from_utf8(bytes)
+        .map_err(|_| Failure::BadInput("the scenario on stdin is not UTF-8".into()))?;
+    Scenario::from_toml(&text).map_err(|e| Failure::BadInput(e.to_string()))
+}
+
+fn run(args: &Args) -> Result<(), Failure> {
+    // A spare reads its stdin twice (the scenario, then the assignment) through one buffer.
+    let mut stdin = std::io::BufReader::new(std::io::stdin());
+    let scenario = if args.spare {
+        read_spare_scenario(&mut stdin)?
+    } else {
+        Scenario::load(&args.scenario).map_err(|e| Failure::BadInput(e.to_string()))?
     };
-    let law = setup.formation.agent_law(args.id - 1);
+    let setup = scenario
+        .build()
+        .map_err(|e| Failure::BadInput(e.to_string()))?;
+    let n = setup.formation.n();
+    if let Some(id) = args.id
+        && (id == 0 || id > n)
+    {
+        return Err(Failure::BadInput(format!(
+            "--id must be in 1..={n}, got {id}"
+        )));
+    }
     let wait = args
         .poll_us
         .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us);
@@ -100,16 +156,76 @@ pub fn main(args: Args) -> ExitCode {
         Mode::Realtime => wait.paced(),
         Mode::Lockstep => wait,
     };
-    let role = wire::affinity::Role::Agent(args.id - 1);
-    if let Err(e) = wire::affinity::apply_from_env(role, &args.namespace) {
-        eprintln!("error: agent {}: {e}", args.id);
-        return ExitCode::from(EXIT_BAD_INPUT);
-    }
-    match step::run(&args.namespace, n, law, wait, token, incarnation) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: agent {}: {e:#}", args.id);
-            ExitCode::FAILURE
+    let spares = setup.scenario.run.spares;
+    let (connection, me) = match args.id {
+        Some(id) => {
+            let (token, incarnation) = identity_from_env().map_err(Failure::BadInput)?;
+            let node = wire::names::agent_node_name(id - 1);
+            let connection = step::Connection::open(&args.namespace, &node, n, spares, wait)?;
+            let me = Identity {
+                agent: id - 1,
+                token,
+                incarnation,
+            };
+            (connection, me)
         }
+        None => {
+            let mut connection =
+                step::Connection::open(&args.namespace, wire::names::SPARE_NODE, n, spares, wait)?;
+            connection.prepare()?;
+            let Some(assignment) = await_assignment(&mut stdin, n)? else {
+                // Given up on (or the run ended) before it was needed.
+                return Ok(());
+            };
+            let me = Identity {
+                agent: assignment.agent,
+                token: assignment.token,
+                incarnation: assignment.incarnation,
+            };
+            (connection, me)
+        }
+    };
+    drop(stdin);
+    let role = wire::affinity::Role::Agent(me.agent);
+    wire::affinity::apply_from_env(role, &args.namespace)
+        .map_err(|e| Failure::BadInput(e.to_string()))?;
+    let law = setup.formation.agent_law(me.agent);
+    step::run(connection, law, me.token, me.incarnation)?;
+    Ok(())
+}
+
+/// The token and incarnation the supervisor gave this agent in its environment.
+fn identity_from_env() -> Result<(u64, u32), String> {
+    let token = from_env::<u64>(TOKEN_VAR, "an unsigned 64-bit number")?;
+    let incarnation = from_env::<u32>(INCARNATION_VAR, "an unsigned 32-bit number")?;
+    Ok((token, incarnation))
+}
+
+/// A spare says it is ready and waits for its assignment; `None` at the end of stdin.
+fn await_assignment(
+    stdin: &mut impl BufRead,
+    n: usize,
+) -> Result<Option<spare::Assignment>, Failure> {
+    let mut stdout = std::io::stdout().lock();
+    // A supervisor that no longer listens is no reason to stop: the assignment decides.
+    writeln!(stdout, "{}", spare::READY)
+        .and_then(|()| stdout.flush())
+        .ok();
+    drop(stdout);
+    let mut line = String::new();
+    let read = stdin
+        .read_line(&mut line)
+        .map_err(|e| Failure::Runtime(anyhow::anyhow!("cannot read the assignment: {e}")))?;
+    if read == 0 || wire::signals::stop_requested() {
+        return Ok(None);
     }
+    let assignment =
+        spare::Assignment::parse(&line).map_err(|e| Failure::BadInput(e.to_string()))?;
+    if assignment.agent >= n {
+        return Err(Failure::BadInput(format!(
+            "assigned agent {} is outside 1..={n}",
+            assignment.agent + 1
+        )));
+    }
+    Ok(Some(assignment))
 }

@@ -8,14 +8,17 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use formation::{AgentLaw, Vector2};
-use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
+use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoard, StateBoardReader};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, StateRead, Wait,
     WaitPolicy, Waiter,
 };
 
-/// Until the first state arrives, a hello goes out this often.
+/// Until the first state arrives, a hello goes out after this long, then after twice as long
+/// each time up to [`HELLO_EVERY_MAX`]: the first reaches a running plant at once, and a
+/// thousand agents waiting for the first tick do not keep the plant busy with theirs.
 const HELLO_EVERY: Duration = Duration::from_millis(20);
+const HELLO_EVERY_MAX: Duration = Duration::from_millis(320);
 
 /// The agent's own position and its neighbours' (at most two on a tree of the cycle).
 type Positions = [[f64; 2]; 3];
@@ -25,6 +28,9 @@ struct StateView {
     epochs: EpochReader,
     /// The epoch of `board`, and its reader; `None` until the first check.
     board: Option<(u32, StateBoardReader)>,
+    /// A state board opened before this process knew which agent it is (a spare), and its
+    /// epoch: its reader is made at the first check.
+    prepared: Option<(u32, StateBoard)>,
     /// Agents whose positions are read: this agent, then its neighbours.
     watched: Vec<usize>,
     /// Reads that found the positions overwritten while they were read ([`StateRead::Torn`]):
@@ -44,8 +50,11 @@ impl StateView {
         let epoch = self.epochs.read().epoch;
         if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
             // A new plant: its own board (the old one's writer may be dead).
-            let reader = bus
-                .state_board(epoch)
+            let board = match self.prepared.take() {
+                Some((e, board)) if e == epoch => Ok(board),
+                _ => bus.state_board(epoch),
+            };
+            let reader = board
                 .and_then(|board| bus.state_board_reader(&board, &self.watched))
                 .map_err(|e| ReceiveError::new(STATE_BOARD, e))?;
             self.board = Some((epoch, reader));
@@ -70,6 +79,10 @@ struct Agent {
     token: u64,
     state: StateView,
     state_waiter: Waiter,
+    /// The state doorbell for the wait before the first state: blocking at once, since that
+    /// wait may be long (until every agent of the run has started), and a thousand agents
+    /// polling through it would take the machine from the ones still starting.
+    first_state_waiter: Waiter,
     commands: CommandWriter,
     /// Messages written so far (the next one's `seq` is one more).
     sent: u64,
@@ -80,19 +93,65 @@ struct Agent {
     bus: Bus,
 }
 
-pub fn run(
-    namespace: &Namespace,
-    n: usize,
-    law: AgentLaw,
-    wait: WaitPolicy,
-    token: u64,
-    incarnation: u32,
-) -> Result<()> {
-    let bus = Bus::open(
-        namespace,
-        &wire::names::agent_node_name(law.id()),
-        Limits::for_n(n),
-    )?;
+/// A process's place in the run before it knows which agent it is: its node, the epoch
+/// board, the doorbells. An agent opens it at its start; a spare opens it and then waits for
+/// its assignment, with no command board.
+pub struct Connection {
+    epochs: EpochReader,
+    /// The current plant's state board, opened ahead (a spare's).
+    prepared: Option<(u32, StateBoard)>,
+    state_waiter: Waiter,
+    first_state_waiter: Waiter,
+    command_bell: Doorbell,
+    // Last: the node outlives its ports.
+    bus: Bus,
+}
+
+impl Connection {
+    /// Joins the run of `n` agents and `spares` spares in `namespace` as node `node_name`.
+    pub fn open(
+        namespace: &Namespace,
+        node_name: &str,
+        n: usize,
+        spares: usize,
+        wait: WaitPolicy,
+    ) -> Result<Self> {
+        let bus = Bus::open(namespace, node_name, Limits::for_swarm(n, spares))?;
+        Ok(Self {
+            epochs: bus.epoch_reader(&bus.epoch_board()?)?,
+            prepared: None,
+            state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
+            first_state_waiter: bus.waiter(
+                &bus.state_ready_service()?,
+                WaitPolicy {
+                    poll: Duration::ZERO,
+                    ..wait
+                },
+            )?,
+            command_bell: bus.doorbell(&bus.command_ready_service()?)?,
+            bus,
+        })
+    }
+
+    /// Opens the current plant's state board now, so that the first state after an
+    /// assignment is read without opening it then.
+    pub fn prepare(&mut self) -> Result<()> {
+        let epoch = self.epochs.read().epoch;
+        self.prepared = Some((epoch, self.bus.state_board(epoch)?));
+        Ok(())
+    }
+}
+
+/// Runs agent `law.id()` in its incarnation `incarnation` with `token`, on `connection`.
+pub fn run(connection: Connection, law: AgentLaw, token: u64, incarnation: u32) -> Result<()> {
+    let Connection {
+        epochs,
+        prepared,
+        state_waiter,
+        first_state_waiter,
+        command_bell,
+        bus,
+    } = connection;
     let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;
     let watched = std::iter::once(law.id())
         .chain(law.neighbors().iter().copied())
@@ -103,15 +162,17 @@ pub fn run(
         pid: std::process::id(),
         token,
         state: StateView {
-            epochs: bus.epoch_reader(&bus.epoch_board()?)?,
+            epochs,
             board: None,
+            prepared,
             watched,
             torn_reads: 0,
         },
-        state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
+        state_waiter,
+        first_state_waiter,
         commands,
         sent: 0,
-        command_bell: bus.doorbell(&bus.command_ready_service()?)?,
+        command_bell,
         last: None,
         bus,
     };
@@ -130,6 +191,7 @@ pub fn run(
 impl Agent {
     fn run(&mut self) -> Result<()> {
         let mut connected = false;
+        let mut hello_every = HELLO_EVERY;
         let mut positions: Positions = [[0.0; 2]; 3];
         loop {
             let deadline = if connected {
@@ -139,10 +201,17 @@ impl Agent {
                     kind: Command::HELLO,
                     ..self.message()
                 })?;
-                Some(Instant::now() + HELLO_EVERY)
+                let deadline = Instant::now() + hello_every;
+                hello_every = (hello_every * 2).min(HELLO_EVERY_MAX);
+                Some(deadline)
             };
             let (state, bus, last) = (&mut self.state, &self.bus, self.last);
-            let outcome = self.state_waiter.wait_new(deadline, || {
+            let waiter = if connected {
+                &self.state_waiter
+            } else {
+                &self.first_state_waiter
+            };
+            let outcome = waiter.wait_new(deadline, || {
                 state.newest_unanswered(bus, last, &mut positions)
             })?;
             match outcome {

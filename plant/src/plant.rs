@@ -56,6 +56,10 @@ struct Plant {
     outbox: Outbox,
     /// The command doorbell: the agents ring it after each command.
     waiter: Waiter,
+    /// The command doorbell before the first tick, blocking at once: the hellos of agents
+    /// that start one by one come milliseconds apart, and a plant polling between them would
+    /// take a core from the agents still starting.
+    startup_waiter: Waiter,
     steps: u64,
     start_tick: u64,
     agent_timeout: Duration,
@@ -70,7 +74,12 @@ struct Plant {
 
 pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()> {
     let n = setup.formation.n();
-    let bus = Bus::open(namespace, wire::names::PLANT_NODE, Limits::for_n(n))?;
+    let spares = setup.scenario.run.spares;
+    let bus = Bus::open(
+        namespace,
+        wire::names::PLANT_NODE,
+        Limits::for_swarm(n, spares),
+    )?;
     let state_service = bus.state_service()?;
     let telemetry_service = bus.telemetry_service()?;
     let state = bus.state_publisher(&state_service)?;
@@ -78,6 +87,13 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     let state_bell = bus.doorbell(&bus.state_ready_service()?)?;
     let mut inbox = Inbox::open(&bus, n, options.epoch)?;
     let waiter = bus.waiter(&bus.command_ready_service()?, options.wait)?;
+    let startup_waiter = bus.waiter(
+        &bus.command_ready_service()?,
+        WaitPolicy {
+            poll: Duration::ZERO,
+            ..options.wait
+        },
+    )?;
     let telemetry = bus.telemetry_publisher(&telemetry_service)?;
     let record = match options.record_every {
         Some(_) => Some(bus.record_publisher(&bus.record_service()?)?),
@@ -106,6 +122,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             cycle_log,
         },
         waiter,
+        startup_waiter,
         steps: s.formation.steps,
         start_tick: options.start_tick.min(s.formation.steps),
         agent_timeout: Duration::from_millis(s.run.agent_timeout_ms),

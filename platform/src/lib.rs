@@ -9,6 +9,7 @@
 //! - [`affinity`]: the CPUs a thread may run on, and pinning it to one;
 //! - [`clock`]: the system-wide monotonic clock, comparable between processes;
 //! - [`signal`]: signals as a stop flag, and sending a signal to a process;
+//! - [`exits`]: the exits of children as they happen (a pidfd each, in one epoll set);
 //! - [`process`]: children that die with their parent, whether a process exists, reaping,
 //!   timer slack, the CPU time of reaped children;
 //! - [`proc`]: what `/proc` says of a process (its state, parent, children, CPU time, whether
@@ -21,6 +22,7 @@
 
 pub mod affinity;
 pub mod clock;
+pub mod exits;
 pub mod futex;
 pub mod net;
 pub mod proc;

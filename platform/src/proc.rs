@@ -137,6 +137,23 @@ pub fn cpu_time(pid: u32) -> Duration {
     Duration::from_nanos(ns)
 }
 
+/// The proportional set size of `pid` in KiB (`Pss:` of `/proc/PID/smaps_rollup`): its
+/// private memory plus its share of every page it maps with others (the executable's, the
+/// shared memory of a run); what `n` such processes add up to. `None` for a process that is
+/// gone or not readable.
+pub fn pss_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).ok()?;
+    parse_pss_kib(&text)
+}
+
+fn parse_pss_kib(smaps_rollup: &str) -> Option<u64> {
+    smaps_rollup
+        .lines()
+        .find_map(|line| line.strip_prefix("Pss:"))
+        .and_then(|rest| rest.trim().strip_suffix("kB"))
+        .and_then(|kib| kib.trim().parse().ok())
+}
+
 /// True if a thread of `pid` blocks in a shared `FUTEX_WAIT` ([`crate::futex::wait`]; `std`'s
 /// locks and parking use private futexes, so in a Rust process this is a wait on a word shared
 /// with other processes), from `/proc/PID/task/TID/syscall`: the system call a blocked thread
@@ -194,6 +211,13 @@ mod tests {
     }
 
     #[test]
+    fn pss_is_read_from_its_line() {
+        let text = "55d0-7ffd ---p 00000000 00:00 0 [rollup]\nRss:  1234 kB\nPss:   567 kB\nPss_Anon: 12 kB\n";
+        assert_eq!(parse_pss_kib(text), Some(567));
+        assert_eq!(parse_pss_kib("Rss: 1 kB\n"), None);
+    }
+
+    #[test]
     fn this_process_is_a_child_of_its_parent_and_has_used_the_cpu() {
         let mine = stat(std::process::id()).unwrap();
         assert!(!mine.is_gone() && !mine.is_dead());
@@ -205,6 +229,8 @@ mod tests {
         assert!(!mine.is_zombie());
         assert!(children_of(parent).unwrap().iter().any(|s| s.pid == me));
         assert!(cpu_time(me) > Duration::ZERO);
+        assert!(pss_kib(me).is_some_and(|kib| kib > 0));
+        assert_eq!(pss_kib(u32::MAX), None);
         assert_eq!(cpu_time(u32::MAX), Duration::ZERO);
         assert!(matches!(stat(u32::MAX), Err(ProcError::Read { .. })));
     }

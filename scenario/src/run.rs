@@ -74,9 +74,15 @@ pub struct RunSpec {
     /// Cap of the restart delay.
     #[arg(long, required = false, help_heading = "Supervision")]
     pub restart_backoff_max_ms: u64,
-    /// An agent not connected this long after its start is replaced.
+    /// An agent not connected this long after its start is replaced. The plant waits for the
+    /// first tick until every agent has connected, or until none more has for this long.
     #[arg(long, required = false, help_heading = "Supervision")]
     pub startup_timeout_ms: u64,
+    /// Agent processes kept started, connected and idle; an agent that dies is handed to one
+    /// (with a new incarnation and token) instead of a process started then, and the pool is
+    /// refilled in the background. At most n.
+    #[arg(long, required = false, value_name = "K", help_heading = "Supervision")]
+    pub spares: usize,
 
     /// SIGKILL agent AGENT (1-based) at tick TICK; repeatable (flags add to the file's list).
     #[arg(long, value_name = "AGENT@TICK", help_heading = "Fault injection")]
@@ -117,6 +123,7 @@ impl Default for RunSpec {
             restart_backoff_ms: 20,
             restart_backoff_max_ms: 2000,
             startup_timeout_ms: 5000,
+            spares: 0,
             kill: Vec::new(),
             hang: Vec::new(),
             chaos_kill_every_ms: None,
@@ -187,6 +194,12 @@ impl RunSpec {
                     "must be >= restart_backoff_ms ({})",
                     self.restart_backoff_ms
                 ),
+            ));
+        }
+        if self.spares > n {
+            return Err(SpecError::invalid(
+                "spares",
+                format!("must be at most n ({n}), got {}", self.spares),
             ));
         }
         if let Some(every) = self.chaos_kill_every_ms {

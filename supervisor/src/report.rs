@@ -70,6 +70,25 @@ pub struct TimingReport {
     pub ticks_per_s: f64,
     /// Telemetry records the supervisor missed (the figures above are then a sample).
     pub telemetry_lost: u64,
+    /// The start of the first process (the plant) -> the first tick's state published, ms:
+    /// spawning every agent, their connecting and the plant's admission of each.
+    pub startup_ms: Option<f64>,
+    /// The start of the plant -> the start of the last of the run's first agents, ms.
+    pub spawn_ms: Option<f64>,
+}
+
+/// The memory of the run's processes at its first tick: proportional set sizes (`Pss` of
+/// `/proc/PID/smaps_rollup`: private pages plus a share of every page mapped with others), KiB.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct MemoryReport {
+    /// The median of the agents sampled (`null` if none could be read).
+    pub agent_pss_kib: Option<u64>,
+    /// The largest of them.
+    pub agent_pss_kib_max: Option<u64>,
+    /// Agents whose memory was read (at most 16, spread over the swarm).
+    pub agents_sampled: usize,
+    pub plant_pss_kib: Option<u64>,
+    pub supervisor_pss_kib: Option<u64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -107,9 +126,12 @@ pub struct FaultEvent {
     pub pid: u32,
     /// How the process ended, e.g. `signal: 9 (SIGKILL)`.
     pub exit: String,
-    /// A new process was started for it.
+    /// A new process was started for it (or a spare took its place).
     pub restarted: bool,
     pub new_pid: Option<u32>,
+    /// The new process was a spare (`--spares`): started and connected before, given the
+    /// agent's id, a new incarnation and token when the agent died.
+    pub spare: bool,
     /// The tick of the new agent's first accepted command, or the new plant's first tick (the
     /// tick it resumed at).
     pub recovered_tick: Option<u64>,
@@ -169,6 +191,15 @@ pub struct FaultReport {
     pub chaos_skipped: u64,
     /// Agent recovery times (fault -> first accepted command of the new process).
     pub recovery_ms: RecoveryStats,
+    /// Spare agent processes kept ready (`spares`).
+    pub spares: usize,
+    /// Agents replaced by a spare (the other restarts started a new process).
+    pub spares_used: u64,
+    /// Spare processes started over the run (the first `spares` and every refill).
+    pub spares_started: u64,
+    /// Recovery times of the agents a spare replaced, and of the others.
+    pub recovery_ms_spare: RecoveryStats,
+    pub recovery_ms_fresh: RecoveryStats,
     pub events: Vec<FaultEvent>,
 }
 
@@ -192,6 +223,7 @@ pub struct Report {
     pub symmetry: SymmetryReport,
     pub theory: TheoryReport,
     pub timing: TimingReport,
+    pub memory: MemoryReport,
     pub agents: Vec<AgentReport>,
     pub faults: FaultReport,
 }
@@ -234,8 +266,21 @@ impl Report {
             if r.stopped { " (stopped early)" } else { "" }
         );
         println!(
-            "wall        {:.3} s, {:.0} ticks/s",
-            t.wall_s, t.ticks_per_s
+            "wall        {:.3} s, {:.0} ticks/s; startup {} (the last agent started after {})",
+            t.wall_s,
+            t.ticks_per_s,
+            fmt_ms(t.startup_ms),
+            fmt_ms(t.spawn_ms)
+        );
+        let kib =
+            |v: Option<u64>| v.map_or("-".into(), |k| format!("{:.2} MiB", k as f64 / 1024.0));
+        println!(
+            "memory      PSS agent {} (median of {}, max {}), plant {}, supervisor {}",
+            kib(r.memory.agent_pss_kib),
+            r.memory.agents_sampled,
+            kib(r.memory.agent_pss_kib_max),
+            kib(r.memory.plant_pss_kib),
+            kib(r.memory.supervisor_pss_kib)
         );
         println!(
             "symmetry    cnv_full {:.3e} ({:.3e} of the initial)  edge_max {:.3e}  self_max {:.3e}",

@@ -11,11 +11,12 @@ use std::os::fd::AsFd as _;
 use std::os::unix::fs::PermissionsExt as _;
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ChildStdin, ChildStdout, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use platform::Signal;
+use platform::exits::ExitWatch;
 
 /// How to start one kind of child: an executable and the arguments that come before the
 /// child's own.
@@ -80,6 +81,8 @@ pub enum Role {
     Plant,
     /// 0-based agent label.
     Agent(usize),
+    /// A spare agent process, not yet assigned.
+    Spare,
 }
 
 impl std::fmt::Display for Role {
@@ -87,6 +90,7 @@ impl std::fmt::Display for Role {
         match self {
             Role::Plant => f.write_str("plant"),
             Role::Agent(i) => write!(f, "agent {}", i + 1),
+            Role::Spare => f.write_str("a spare agent"),
         }
     }
 }
@@ -97,25 +101,61 @@ pub struct Running {
     pub pid: u32,
     child: Child,
     pub exit: Option<ExitStatus>,
+    /// A spare's stdin, held open for its assignment.
+    stdin: Option<ChildStdin>,
 }
 
 /// Every child of the run.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Children {
     pub list: Vec<Running>,
+    /// Every unreaped child's pidfd, to learn of its exit at once; `None` where pidfds are not
+    /// available (then exits are found by polling every child).
+    exits: Option<ExitWatch>,
+    /// Children the watch reported exited, not yet reaped.
+    exited: Vec<u32>,
 }
 
-/// Starts `program` with `args` and `env`, writes `stdin_text` to its stdin and closes it.
+impl Default for Children {
+    fn default() -> Self {
+        let exits = ExitWatch::new()
+            .map_err(|e| eprintln!("warning: {e}; children are polled for their exits instead"))
+            .ok();
+        Self {
+            list: Vec::new(),
+            exits,
+            exited: Vec::new(),
+        }
+    }
+}
+
+/// How a child's stdin and stdout are wired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wiring {
+    /// The text on stdin, then its end; stdout to the supervisor's stderr.
+    Plain,
+    /// A spare: stdin stays open after the text, stdout is a pipe to the supervisor.
+    Spare,
+}
+
+/// Starts `program` with `args` and `env` and writes `stdin_text` to its stdin (and closes it,
+/// unless it is a spare's).
 fn spawn(
     program: &Program,
     args: &[String],
     env: &[(&str, String)],
-    stdin_text: &str,
+    stdin_text: &[u8],
+    wiring: Wiring,
 ) -> Result<Child> {
-    let stdout_to_stderr = std::io::stderr()
-        .as_fd()
-        .try_clone_to_owned()
-        .context("cannot duplicate stderr for a child")?;
+    let stdout = match wiring {
+        Wiring::Plain => Stdio::from(
+            std::io::stderr()
+                .as_fd()
+                .try_clone_to_owned()
+                .context("cannot duplicate stderr for a child")?,
+        ),
+        Wiring::Spare => Stdio::piped(),
+    };
     let mut command = Command::new(&program.exe);
     command
         .arg0(&program.name)
@@ -123,7 +163,7 @@ fn spawn(
         .args(args)
         .envs(env.iter().map(|(k, v)| (k, v)))
         .stdin(Stdio::piped())
-        .stdout(Stdio::from(stdout_to_stderr))
+        .stdout(stdout)
         .stderr(Stdio::inherit())
         .process_group(0);
     // SIGKILL when the supervisor's main thread (which spawns every child) ends; a child whose
@@ -132,9 +172,12 @@ fn spawn(
     let mut child = command
         .spawn()
         .with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
-    if let Some(mut stdin) = child.stdin.take() {
+    if let Some(stdin) = child.stdin.as_mut() {
         // A child that exits at once (bad flag) closes its end: that shows in its exit status.
-        stdin.write_all(stdin_text.as_bytes()).ok();
+        stdin.write_all(stdin_text).ok();
+    }
+    if wiring == Wiring::Plain {
+        child.stdin = None;
     }
     Ok(child)
 }
@@ -154,19 +197,127 @@ impl Children {
         env: &[(&str, String)],
         stdin_text: &str,
     ) -> Result<u32> {
-        let child =
-            spawn(program, args, env, stdin_text).with_context(|| format!("starting {role}"))?;
+        let child = spawn(program, args, env, stdin_text.as_bytes(), Wiring::Plain)
+            .with_context(|| format!("starting {role}"))?;
+        Ok(self.add(role, child))
+    }
+
+    /// Starts a spare: `stdin_text` and [`wire::spare::SCENARIO_END`] go to its stdin, which
+    /// stays open for [`Children::assign`]; returns its pid and its stdout.
+    pub fn start_spare(
+        &mut self,
+        program: &Program,
+        args: &[String],
+        stdin_text: &str,
+    ) -> Result<(u32, Option<ChildStdout>)> {
+        let mut text = stdin_text.as_bytes().to_vec();
+        text.push(wire::spare::SCENARIO_END);
+        let mut child = spawn(program, args, &[], &text, Wiring::Spare)
+            .with_context(|| format!("starting {}", Role::Spare))?;
+        let stdout = child.stdout.take();
+        let stdin = child.stdin.take();
+        let pid = self.add(Role::Spare, child);
+        if let Some(c) = self.list.last_mut() {
+            c.stdin = stdin;
+        }
+        Ok((pid, stdout))
+    }
+
+    fn add(&mut self, role: Role, child: Child) -> u32 {
         let pid = child.id();
+        if let Some(watch) = &mut self.exits
+            && let Err(e) = watch.add(pid)
+        {
+            eprintln!("warning: {e}; children are polled for their exits instead");
+            self.exits = None;
+        }
         self.list.push(Running {
             role,
             pid,
             child,
             exit: None,
+            stdin: None,
         });
-        Ok(pid)
+        pid
     }
 
-    /// Reaps the children that exited since the last call; returns them with their pids.
+    /// Tells the running spare `pid` its assignment (`line`, then the end of its stdin) and
+    /// makes it `role`.
+    pub fn assign(&mut self, pid: u32, role: Role, line: &str) -> Result<()> {
+        let c = self
+            .list
+            .iter_mut()
+            .find(|c| c.pid == pid && c.exit.is_none() && c.role == Role::Spare)
+            .with_context(|| format!("no spare with pid {pid}"))?;
+        let mut stdin = c
+            .stdin
+            .take()
+            .with_context(|| format!("the spare {pid} has no stdin"))?;
+        stdin
+            .write_all(line.as_bytes())
+            .and_then(|()| stdin.flush())
+            .with_context(|| format!("cannot assign the spare {pid}"))?;
+        c.role = role;
+        Ok(())
+    }
+
+    /// Ends the stdin of every spare not assigned: each exits on its own.
+    pub fn release_spares(&mut self) {
+        for c in &mut self.list {
+            c.stdin = None;
+        }
+    }
+
+    /// True if the children's exits are watched (pidfds): [`Children::wait_for_exit`] then
+    /// wakes at an exit, and [`Children::poll_exited`] reaps exactly the children that exited.
+    pub fn exits_watched(&self) -> bool {
+        self.exits.is_some()
+    }
+
+    /// Waits up to `timeout` for a child to exit (sleeps without a watch); true if one did.
+    pub fn wait_for_exit(&mut self, timeout: Duration) -> bool {
+        let Some(watch) = &self.exits else {
+            std::thread::sleep(timeout);
+            return false;
+        };
+        match watch.wait(timeout) {
+            Ok(pids) => {
+                let any = !pids.is_empty();
+                self.exited.extend(pids);
+                any
+            }
+            Err(e) => {
+                eprintln!("warning: {e}; children are polled for their exits instead");
+                self.exits = None;
+                false
+            }
+        }
+    }
+
+    /// Reaps the children the watch reported exited (every child without a watch); returns
+    /// them with their pids.
+    pub fn poll_exited(&mut self) -> Vec<(Role, u32, ExitStatus)> {
+        if self.exits.is_none() {
+            return self.poll();
+        }
+        let pids = std::mem::take(&mut self.exited);
+        let mut exited = Vec::new();
+        for pid in pids {
+            if let Some(c) = self
+                .list
+                .iter_mut()
+                .find(|c| c.pid == pid && c.exit.is_none())
+                && let Ok(Some(status)) = c.child.try_wait()
+            {
+                c.exit = Some(status);
+                exited.push((c.role, c.pid, status));
+            }
+        }
+        self.unwatch(&exited);
+        exited
+    }
+
+    /// Reaps every child that exited since the last call; returns them with their pids.
     pub fn poll(&mut self) -> Vec<(Role, u32, ExitStatus)> {
         let mut exited = Vec::new();
         for c in self.list.iter_mut().filter(|c| c.exit.is_none()) {
@@ -175,7 +326,19 @@ impl Children {
                 exited.push((c.role, c.pid, status));
             }
         }
+        self.unwatch(&exited);
         exited
+    }
+
+    /// Reaped children leave the watch (their pids may be reused).
+    fn unwatch(&mut self, reaped: &[(Role, u32, ExitStatus)]) {
+        if let Some(watch) = &mut self.exits {
+            for (_, pid, _) in reaped {
+                watch.remove(*pid);
+            }
+            self.exited
+                .retain(|p| !reaped.iter().any(|(_, r, _)| r == p));
+        }
     }
 
     /// Sends `sig` to `pid` if it is one of the children and not yet reaped (so the pid cannot
@@ -217,6 +380,7 @@ impl Children {
     /// Waits up to `grace` for every child to exit on its own, then sends SIGTERM and waits
     /// up to `grace` again, then SIGKILLs and reaps what is left.
     pub fn shutdown(&mut self, grace: Duration) {
+        self.release_spares();
         for sig in [None, Some(Signal::Term), Some(Signal::Kill)] {
             if let Some(sig) = sig {
                 for c in self.list.iter().filter(|c| c.exit.is_none()) {
@@ -240,6 +404,9 @@ impl Children {
         for c in self.list.iter_mut().filter(|c| c.exit.is_none()) {
             if let Ok(status) = c.child.wait() {
                 c.exit = Some(status);
+                if let Some(watch) = &mut self.exits {
+                    watch.remove(c.pid);
+                }
             }
         }
     }

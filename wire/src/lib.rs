@@ -6,6 +6,7 @@
 //! - [`names`]: every service, board, entry key, doorbell and file name of a run;
 //! - [`env`](mod@env): every environment variable the runtime reads;
 //! - [`payload`]: the `#[repr(C)]` payload types, each with a stable `#[type_name]`;
+//! - [`spare`]: the supervisor's word to a spare agent process (its assignment);
 //! - [`error`]: the errors of opening a port, sending and receiving;
 //! - [`clock`]: the system-wide monotonic clock used for timestamps across processes;
 //! - [`signals`]: SIGINT/SIGTERM as a stop flag that every wait checks;
@@ -42,6 +43,7 @@ pub mod namespace;
 pub mod payload;
 pub mod services;
 pub mod signals;
+pub mod spare;
 pub mod wake;
 
 pub use boards::StateRead;

@@ -32,9 +32,16 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// Limits for `n` agents.
+    /// Limits for `n` agents and no spares.
     pub fn for_n(n: usize) -> Self {
-        let agent_slots = n + n / 4 + 4;
+        Self::for_swarm(n, 0)
+    }
+
+    /// Limits for `n` agents and `spares` spare agent processes (each holds ports while it
+    /// waits, and once it is an agent, its predecessor's may not be cleaned yet). Every process
+    /// of a run must use the same limits: the scenario's `n` and `spares`.
+    pub fn for_swarm(n: usize, spares: usize) -> Self {
+        let agent_slots = n + n / 4 + 4 + 2 * spares;
         let plant_slots = 3;
         let observer_slots = 4;
         Self {
@@ -81,5 +88,8 @@ mod tests {
         assert!(Limits::for_n(6).record_buffer > 4096);
         assert_eq!(Limits::for_n(1024).record_buffer, 256);
         assert_eq!(Limits::for_n(1024).telemetry_buffer, 512);
+        let with_spares = Limits::for_swarm(16, 2);
+        assert_eq!(with_spares.agent_slots, Limits::for_n(16).agent_slots + 4);
+        assert_eq!(with_spares.n, 16);
     }
 }

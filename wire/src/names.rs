@@ -95,6 +95,9 @@ pub fn agent_node_name(i: usize) -> String {
     format!("agent-{}", i + 1)
 }
 
+/// The iceoryx2 node name of a spare agent process (it keeps it once it is an agent).
+pub const SPARE_NODE: &str = "spare";
+
 /// Where the run's shared-memory files live: iceoryx2's and the doorbells.
 pub const SHM_DIR: &str = "/dev/shm";
 

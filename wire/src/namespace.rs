@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use iceoryx2::config::Config;
-use iceoryx2::prelude::{CallbackProgression, FileName, Node, NodeState, SemanticString as _, ipc};
+use iceoryx2::prelude::{
+    CallbackProgression, FileName, Node, NodeState, Path as IoxPath, SemanticString as _, ipc,
+};
 use thiserror::Error;
 
 use crate::names::SHM_DIR;
@@ -117,8 +119,20 @@ impl Namespace {
         format!("fm_{}_", self.name)
     }
 
-    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix and
-    /// without iceoryx2's automatic scans for dead nodes.
+    /// The directory (on the tmpfs of [`SHM_DIR`]) under which iceoryx2 keeps this namespace's
+    /// node and service records: `/dev/shm/fm_<name>_iceoryx2/`.
+    pub fn root_dir(&self) -> PathBuf {
+        Path::new(SHM_DIR).join(format!("{}iceoryx2", self.prefix()))
+    }
+
+    /// The iceoryx2 config of this namespace: the defaults with this namespace's prefix, its
+    /// own root directory, and without iceoryx2's automatic scans for dead nodes.
+    ///
+    /// iceoryx2 writes every node's, service's and port's record as a file under its root path
+    /// and `fsync`s it (7 of them for an agent): on a disk (the default `/tmp/iceoryx2/`) each
+    /// costs 1-13 ms and they queue behind each other's journal commits, on tmpfs nothing. The
+    /// namespace's own root also keeps `Node::list` to the run's nodes, and its removal is one
+    /// directory's.
     ///
     /// By default every node creation, service open and node drop lists all nodes and checks
     /// each: with `n` agents starting at once that is `O(n^2)` work (n = 256 took 9 s to start
@@ -130,6 +144,10 @@ impl Namespace {
         // The name is validated to [a-z0-9]{1,40}, which is always a valid file name.
         if let Ok(prefix) = FileName::new(self.prefix().as_bytes()) {
             config.global.prefix = prefix;
+        }
+        let root = format!("{}/", self.root_dir().display());
+        if let Ok(root) = IoxPath::new(root.as_bytes()) {
+            config.global.set_root_path(&root);
         }
         config.global.node.cleanup_dead_nodes_on_creation = false;
         config.global.node.cleanup_dead_nodes_on_destruction = false;

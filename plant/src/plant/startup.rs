@@ -28,7 +28,7 @@ impl Plant {
         }
         let deadline = Instant::now() + self.startup_timeout;
         let (inbox, swarm) = (&self.inbox, &mut self.swarm);
-        let outcome = self.waiter.wait(Some(deadline), || {
+        let outcome = self.startup_waiter.wait(Some(deadline), || {
             inbox.drain_roster(swarm)?;
             Ok(swarm.roster.version.map(|_| ()))
         })?;
@@ -42,21 +42,33 @@ impl Plant {
         }
     }
 
-    /// Waits until every agent has said hello (or the startup deadline); false on a stop.
-    /// Meanwhile a startup record goes out every few milliseconds, so that the supervisor
-    /// sees who is connected.
+    /// Waits until every agent has said hello, or until no new one has for the startup timeout
+    /// (then it starts without the others); false on a stop. The deadline moves with every new
+    /// agent: a run of a thousand agents takes seconds to start them all, and each has the
+    /// whole timeout from its own start (the supervisor replaces one that never connects, and
+    /// the roster then no longer waits for it). Meanwhile a startup record goes out every few
+    /// milliseconds, so that the supervisor sees who is connected.
     fn await_agents(&mut self) -> Result<bool> {
         let start = Instant::now();
-        let deadline = start + self.startup_timeout;
+        let mut deadline = start + self.startup_timeout;
+        let mut connected = self.swarm.slots.connected();
         let k = self.start_tick;
         loop {
-            let (inbox, swarm, waiter, bus) =
-                (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);
+            let (inbox, swarm, waiter, bus) = (
+                &mut self.inbox,
+                &mut self.swarm,
+                &self.startup_waiter,
+                &self.bus,
+            );
             let slice = (Instant::now() + STARTUP_HEARTBEAT).min(deadline);
             let outcome = waiter.wait(Some(slice), || {
                 inbox.drain(bus, waiter, swarm, k)?;
                 Ok(swarm.all_connected().then_some(()))
             })?;
+            if swarm.slots.connected() > connected {
+                connected = swarm.slots.connected();
+                deadline = Instant::now() + self.startup_timeout;
+            }
             match outcome {
                 Wait::Ready(()) => return Ok(true),
                 Wait::Stopped => return Ok(false),
@@ -67,7 +79,7 @@ impl Plant {
                 }
                 Wait::TimedOut => {
                     eprintln!(
-                        "warning: plant: only {} of {} agents connected within {} ms; starting without the others",
+                        "warning: plant: only {} of {} agents connected, none more within {} ms; starting without the others",
                         swarm.slots.connected(),
                         swarm.n(),
                         self.startup_timeout.as_millis()

@@ -80,6 +80,12 @@ impl Supervisor<'_> {
         )?;
         // A plant waiting for its roster gets it while the agents start.
         self.ports.offer_roster()?;
+        self.runs_as(i, pid);
+        Ok(pid)
+    }
+
+    /// Agent `i`'s current incarnation runs as process `pid` from now on.
+    fn runs_as(&mut self, i: usize, pid: u32) {
         let now = now_ns();
         let a = &mut self.agents[i];
         a.pid = Some(pid);
@@ -87,7 +93,6 @@ impl Supervisor<'_> {
         a.liveness.started(now);
         a.restarts.started();
         self.roster_dirty = true;
-        Ok(pid)
     }
 
     /// What one telemetry record of the current plant says of the agents: connected, their
@@ -195,10 +200,16 @@ impl Supervisor<'_> {
         }
         let killed = kill.is_some();
         let fault = kill.unwrap_or_else(|| self.fault_now("exited"));
-        let restart = self.agents[i]
-            .restarts
-            .ended(&self.config.restart, ending(status, killed), now_ns())
+        let now = now_ns();
+        let restarts = &mut self.agents[i].restarts;
+        let worked = restarts.worked();
+        let restart = restarts
+            .ended(&self.config.restart, ending(status, killed), now)
             .restarts();
+        if restart && self.spares.skips_backoff(worked) {
+            // A spare is ready: it takes over now, in this round of the loop.
+            restarts.hasten(now);
+        }
         if !killed {
             eprintln!(
                 "warning: agent {} (pid {pid}) exited before the end: {status}{}",
@@ -228,6 +239,13 @@ impl Supervisor<'_> {
             self.faults.restarted += 1;
             // The plant knows the new token before the new process can send it.
             self.publish_roster()?;
+            if let Some(pid) = self.hand_to_spare(i) {
+                self.runs_as(i, pid);
+                if let Some(e) = self.agents[i].open_event {
+                    self.faults.replaced_by_spare(e, pid);
+                }
+                continue;
+            }
             match self.spawn_agent(i) {
                 Ok(pid) => {
                     if let Some(e) = self.agents[i].open_event {

@@ -55,6 +55,13 @@ impl CommandLines<'_> {
         args
     }
 
+    /// A spare agent (it learns its id when it is assigned).
+    pub fn spare(&self) -> Vec<String> {
+        let mut args = self.common();
+        args.push("--spare".to_string());
+        args
+    }
+
     /// Agent `i` (0-based).
     pub fn agent(&self, i: usize) -> Vec<String> {
         let mut args = self.common();
@@ -165,6 +172,10 @@ mod tests {
                 "--id",
                 "3"
             ]
+        );
+        assert_eq!(
+            lines(None, None).spare()[4..],
+            ["--poll-us", "50", "--spare"]
         );
         assert_eq!(
             agent_env(42, 7),

@@ -61,6 +61,7 @@ impl FaultLog {
             exit,
             restarted,
             new_pid: None,
+            spare: false,
             recovered_tick: None,
             recovery_ms: None,
             fault_ns: fault.at_ns,
@@ -72,6 +73,14 @@ impl FaultLog {
     pub fn replaced(&mut self, id: EventId, pid: u32) {
         if let Some(e) = self.events.get_mut(id.0) {
             e.new_pid = Some(pid);
+        }
+    }
+
+    /// The event's agent was handed to the spare `pid`.
+    pub fn replaced_by_spare(&mut self, id: EventId, pid: u32) {
+        if let Some(e) = self.events.get_mut(id.0) {
+            e.new_pid = Some(pid);
+            e.spare = true;
         }
     }
 
@@ -113,6 +122,7 @@ mod tests {
             false,
         );
         log.replaced(e, 123);
+        assert!(!log.events()[0].spare);
         log.recovered(e, 52, 1_012 * MS + MS / 2);
         let [agent, plant_event] = log.events() else {
             panic!("two events: {:?}", log.events());
@@ -129,6 +139,8 @@ mod tests {
         assert_eq!(plant_event.recovery_ms, None);
         assert!(!plant_event.restarted);
         assert_eq!(plant, EventId(1));
+        log.replaced_by_spare(plant, 77);
+        assert!(log.events()[1].spare && log.events()[1].new_pid == Some(77));
         // A clock that went back (another process's stamp) gives 0, not a wrapped number.
         log.recovered(plant, 60, 0);
         assert_eq!(log.events()[1].recovery_ms, Some(0.0));

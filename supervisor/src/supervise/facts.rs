@@ -2,8 +2,8 @@
 //! telemetry statistics, the fault log and what became of each agent.
 
 use crate::report::{
-    AgentReport, FaultReport, Percentiles, RecoveryStats, Report, SymmetryReport, TheoryReport,
-    TimingReport,
+    AgentReport, FaultReport, MemoryReport, Percentiles, RecoveryStats, Report, SymmetryReport,
+    TheoryReport, TimingReport,
 };
 use crate::trajlog::LogMeter;
 use formation::{Vector2, analysis};
@@ -39,6 +39,14 @@ pub struct Facts<'a> {
     pub agents: Vec<AgentFacts>,
     pub faults: &'a FaultLog,
     pub plant_restarts: u32,
+    /// The start of the plant, and of the last of the first agents ([`wire::clock`] ns).
+    pub first_spawn_ns: Option<u64>,
+    pub agents_spawned_ns: Option<u64>,
+    pub memory: MemoryReport,
+    /// `spares`, and the spares started and used.
+    pub spares: usize,
+    pub spares_started: u64,
+    pub spares_used: u64,
 }
 
 impl Facts<'_> {
@@ -78,13 +86,19 @@ impl Facts<'_> {
             })
             .collect();
         let events = self.faults.events();
-        let recovery = RecoveryStats::of(
-            events
-                .iter()
-                .filter(|e| e.agent.is_some())
-                .filter_map(|e| e.recovery_ms)
-                .collect(),
-        );
+        let recovery_of = |spare: Option<bool>| {
+            RecoveryStats::of(
+                events
+                    .iter()
+                    .filter(|e| e.agent.is_some() && spare.is_none_or(|s| e.spare == s))
+                    .filter_map(|e| e.recovery_ms)
+                    .collect(),
+            )
+        };
+        let ms_since_first_spawn = |ns: Option<u64>| match (self.first_spawn_ns, ns) {
+            (Some(first), Some(ns)) => Some(ns.saturating_sub(first) as f64 / 1e6),
+            _ => None,
+        };
         Ok(Report {
             n: f.n(),
             law: f.law().name().to_string(),
@@ -122,7 +136,10 @@ impl Facts<'_> {
                     0.0
                 },
                 telemetry_lost: stats.lost,
+                startup_ms: ms_since_first_spawn(stats.first_published_ns),
+                spawn_ms: ms_since_first_spawn(self.agents_spawned_ns),
             },
+            memory: self.memory,
             agents,
             faults: FaultReport {
                 killed: self.faults.killed,
@@ -135,7 +152,12 @@ impl Facts<'_> {
                 plant_restarts: u64::from(self.plant_restarts),
                 hung_injected: self.faults.hung_injected,
                 chaos_skipped: self.faults.chaos_skipped,
-                recovery_ms: recovery,
+                recovery_ms: recovery_of(None),
+                spares: self.spares,
+                spares_used: self.spares_used,
+                spares_started: self.spares_started,
+                recovery_ms_spare: recovery_of(Some(true)),
+                recovery_ms_fresh: recovery_of(Some(false)),
                 events: events.to_vec(),
             },
         })

@@ -1,8 +1,9 @@
 //! The supervision loop of `supervisor run`: start the plant and the agents, watch them, inject
 //! the scenario's faults, replace what dies, and collect what the report needs.
 //!
-//! Every few milliseconds the supervisor drains the plant's telemetry, the state and the
-//! trajectory records, reaps children that exited (`try_wait`) and decides:
+//! Every few milliseconds, and at once when a child exits (a pidfd per child, see
+//! [`platform::exits`]), the supervisor drains the plant's telemetry, the state and the
+//! trajectory records, reaps children that exited and decides:
 //!
 //! - **An agent died** (killed, crashed, or exited before the end): the roster marks it down at
 //!   once, so the plant holds it still without waiting for it; its dead node's resources are
@@ -35,6 +36,8 @@ mod liveness;
 mod plant;
 mod ports;
 mod restart;
+mod spares;
+mod standby;
 mod watch;
 
 use std::process::ExitStatus;
@@ -64,14 +67,20 @@ use live::LiveLine;
 use plant::PlantSlot;
 use ports::Ports;
 use restart::Ending;
+use spares::SparePool;
 use watch::Watch;
 
 /// How long a stopped plant may take to publish its final state before it is killed.
 const PLANT_STOP_GRACE: Duration = Duration::from_secs(5);
+/// Agents whose memory the report gives (spread over the swarm).
+const MEMORY_SAMPLES: usize = 16;
 /// How long children may take to exit on their own at the end, and again after SIGTERM.
 const EXIT_GRACE: Duration = Duration::from_secs(2);
 /// The supervisor's loop period (telemetry and state are drained this often).
 const LOOP_PERIOD: Duration = Duration::from_millis(2);
+/// With the children's exits watched, every child is still asked this often whether it has
+/// exited (a safety net; the watch reports each exit at once).
+const FULL_CHILD_POLL: Duration = Duration::from_secs(1);
 
 /// Now on the clock every process of the run shares.
 fn now_ns() -> u64 {
@@ -111,6 +120,15 @@ struct Supervisor<'a> {
     live: Option<LiveLine>,
     roster_dirty: bool,
     dead_nodes: DeadNodes,
+    spares: SparePool,
+    /// Pids of spares that said they are ready (a thread per spare reads its stdout).
+    spare_ready: std::sync::mpsc::Receiver<u32>,
+    spare_ready_tx: std::sync::mpsc::Sender<u32>,
+    /// When the first process (the plant) was started, and the last of the first agents.
+    first_spawn_ns: Option<u64>,
+    agents_spawned_ns: Option<u64>,
+    memory: crate::report::MemoryReport,
+    memory_sampled: bool,
     /// The final state was seen or a stop was requested: no more faults or restarts.
     ending: bool,
     stop_sent: Option<Instant>,
@@ -132,8 +150,10 @@ pub fn supervise(
     let n = setup.formation.n();
     let scenario_text = command_line::scenario_text(&config.children.scenario)
         .context("cannot serialize the scenario for the children")?;
-    let ports = Ports::open(namespace, n, recorder.is_some())?;
+    let spares = config.children.scenario.run.spares;
+    let ports = Ports::open(namespace, n, spares, recorder.is_some())?;
     let start = Instant::now();
+    let (spare_ready_tx, spare_ready) = std::sync::mpsc::channel();
     let mut sup = Supervisor {
         config,
         setup,
@@ -155,6 +175,13 @@ pub fn supervise(
         live: config.live.then(|| LiveLine::new(&setup.formation)),
         roster_dirty: false,
         dead_nodes: DeadNodes::new(start),
+        spares: SparePool::new(spares),
+        spare_ready,
+        spare_ready_tx,
+        first_spawn_ns: None,
+        agents_spawned_ns: None,
+        memory: crate::report::MemoryReport::default(),
+        memory_sampled: false,
         ending: false,
         stop_sent: None,
         done: false,
@@ -181,16 +208,28 @@ impl Supervisor<'_> {
     fn run(&mut self) -> Result<()> {
         // The plant learns every token before any agent can send one.
         self.publish_roster()?;
+        self.first_spawn_ns = Some(now_ns());
         self.spawn_plant()?;
         for i in 0..self.n {
             self.spawn_agent(i)?;
         }
+        self.agents_spawned_ns = Some(now_ns());
         self.publish_roster()?;
 
-        let child_poll = LOOP_PERIOD.max(Duration::from_micros(20) * self.n as u32);
+        // With the exits watched, a child's exit wakes the loop and only that child is reaped;
+        // every child is asked now and then anyway. Without, every child is asked this often.
+        let child_poll = if self.children.exits_watched() {
+            FULL_CHILD_POLL
+        } else {
+            LOOP_PERIOD.max(Duration::from_micros(20) * self.n as u32)
+        };
         let mut last_child_poll = Instant::now();
+        let mut exit_seen = false;
         while !self.done {
             self.drain()?;
+            if exit_seen {
+                self.reap_exited()?;
+            }
             if last_child_poll.elapsed() >= child_poll {
                 last_child_poll = Instant::now();
                 self.poll_children()?;
@@ -198,11 +237,16 @@ impl Supervisor<'_> {
             if self.done {
                 break;
             }
+            self.take_ready_spares();
             if !self.ending {
                 self.inject();
                 let now = now_ns();
                 self.restart_plant(now)?;
                 self.restart_agents(now)?;
+                self.refill_spares();
+            } else if !self.spares.is_empty() {
+                // Nothing more to take over: the idle spares exit.
+                self.release_spares();
             }
             self.handle_stop();
             if self.roster_dirty {
@@ -212,7 +256,8 @@ impl Supervisor<'_> {
             self.dead_nodes.clean(self.namespace);
             self.draw_live_line();
             if !self.done {
-                std::thread::sleep(LOOP_PERIOD);
+                // Sleeps until the next round, or until a child exits.
+                exit_seen = self.children.wait_for_exit(LOOP_PERIOD);
             }
         }
         if let Some(live) = &self.live {
@@ -284,6 +329,9 @@ impl Supervisor<'_> {
                     // The new plant's first tick: its state was published at published_ns.
                     self.faults.recovered(e, header.tick, header.published_ns);
                 }
+                if !header.is_startup() && !self.memory_sampled {
+                    self.sample_memory();
+                }
                 self.observe(&header, &agents);
                 self.stats.record(&header, &agents);
             }
@@ -294,6 +342,28 @@ impl Supervisor<'_> {
             r.drain(sub)?;
         }
         Ok(())
+    }
+
+    /// The memory of the plant, the supervisor and up to [`MEMORY_SAMPLES`] agents spread over
+    /// the swarm, at the first tick (every agent has started and joined the run).
+    fn sample_memory(&mut self) {
+        self.memory_sampled = true;
+        let step = self.n.div_ceil(MEMORY_SAMPLES).max(1);
+        let mut agents: Vec<u64> = self
+            .agents
+            .iter()
+            .step_by(step)
+            .filter_map(|a| a.pid)
+            .filter_map(platform::proc::pss_kib)
+            .collect();
+        agents.sort_unstable();
+        self.memory = crate::report::MemoryReport {
+            agent_pss_kib: agents.get(agents.len() / 2).copied(),
+            agent_pss_kib_max: agents.last().copied(),
+            agents_sampled: agents.len(),
+            plant_pss_kib: self.plant.pid.and_then(platform::proc::pss_kib),
+            supervisor_pss_kib: platform::proc::pss_kib(std::process::id()),
+        };
     }
 
     fn drain_state(&mut self) -> Result<()> {
@@ -340,11 +410,24 @@ impl Supervisor<'_> {
         }
     }
 
+    /// Reaps the children whose exit the watch reported, and handles each.
+    fn reap_exited(&mut self) -> Result<()> {
+        for (role, pid, status) in self.children.poll_exited() {
+            match role {
+                Role::Plant => self.plant_exited(pid, status)?,
+                Role::Agent(i) => self.agent_exited(i, pid, status)?,
+                Role::Spare => self.spare_exited(pid, status),
+            }
+        }
+        Ok(())
+    }
+
     fn poll_children(&mut self) -> Result<()> {
         for (role, pid, status) in self.children.poll() {
             match role {
                 Role::Plant => self.plant_exited(pid, status)?,
                 Role::Agent(i) => self.agent_exited(i, pid, status)?,
+                Role::Spare => self.spare_exited(pid, status),
             }
         }
         Ok(())
@@ -452,6 +535,15 @@ impl Supervisor<'_> {
                 .collect(),
             faults: &self.faults,
             plant_restarts: self.plant.restarts.done(),
+            first_spawn_ns: self.first_spawn_ns,
+            agents_spawned_ns: self.agents_spawned_ns,
+            memory: self.memory,
+            spares: self
+                .spares
+                .target()
+                .max(self.config.children.scenario.run.spares),
+            spares_started: self.spares.started,
+            spares_used: self.spares.used,
         };
         Ok(facts.report()?)
     }

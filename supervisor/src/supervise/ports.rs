@@ -26,9 +26,11 @@ pub struct Ports {
 }
 
 impl Ports {
-    /// Creates every service of a run of `n` agents in `namespace` and opens the ports.
-    pub fn open(namespace: &Namespace, n: usize, records: bool) -> Result<Self> {
-        let bus = Bus::open(namespace, wire::names::SUPERVISOR_NODE, Limits::for_n(n))?;
+    /// Creates every service of a run of `n` agents and `spares` spares in `namespace` and
+    /// opens the ports.
+    pub fn open(namespace: &Namespace, n: usize, spares: usize, records: bool) -> Result<Self> {
+        let limits = Limits::for_swarm(n, spares);
+        let bus = Bus::open(namespace, wire::names::SUPERVISOR_NODE, limits)?;
         let services = bus.create_all()?;
         Ok(Self {
             state: bus.state_subscriber(&services.state)?,

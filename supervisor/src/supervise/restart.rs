@@ -118,6 +118,19 @@ impl Restarts {
         self.working_since_ns.get_or_insert(now_ns);
     }
 
+    /// True once the current process has worked (an agent: its first command was accepted).
+    pub fn worked(&self) -> bool {
+        self.working_since_ns.is_some()
+    }
+
+    /// Makes a decided restart due at `now_ns` already, skipping the rest of its delay (a
+    /// ready spare takes over: nothing is started). No restart decided, nothing changes.
+    pub fn hasten(&mut self, now_ns: u64) {
+        if let Some(due) = &mut self.due_ns {
+            *due = (*due).min(now_ns);
+        }
+    }
+
     /// The current process ended at `now_ns`: restart it, and when?
     pub fn ended(&mut self, rules: &Rules, ending: Ending, now_ns: u64) -> Decision {
         let stable_ns = rules.backoff_max_ms.saturating_mul(1_000_000);
@@ -285,6 +298,32 @@ mod tests {
             now = at_ns + 10_000 * MS;
         }
         assert_eq!(delays, vec![20, 40, 80, 100, 100]);
+    }
+
+    #[test]
+    fn a_hastened_restart_is_due_at_once_and_only_a_decided_one() {
+        let rules = rules(RestartPolicy::Always);
+        let mut r = Restarts::new();
+        r.hasten(0);
+        assert!(!r.take_due(u64::MAX), "nothing was decided");
+        r.started();
+        assert!(!r.worked());
+        r.working(5 * MS);
+        assert!(r.worked());
+        assert_eq!(
+            r.ended(&rules, Ending::Killed, 10 * MS),
+            Decision::Restart { at_ns: 30 * MS }
+        );
+        assert!(!r.take_due(10 * MS));
+        r.hasten(10 * MS);
+        assert!(r.take_due(10 * MS));
+        assert_eq!(r.done(), 1);
+        // The delay still grows for the next one: hastening skips a delay, not the count.
+        r.started();
+        assert_eq!(
+            r.ended(&rules, Ending::Killed, 20 * MS),
+            Decision::Restart { at_ns: 60 * MS }
+        );
     }
 
     #[test]

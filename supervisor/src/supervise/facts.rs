@@ -223,6 +223,7 @@ mod tests {
             at_tick: 1,
         };
         let e = faults.lost(0.1, Some(1), fault, 11, "signal: 9 (SIGKILL)".into(), true);
+        faults.replaced_by_spare(e, 31);
         faults.recovered(e, 3, 4_000_000);
         let plant = faults.lost(0.2, None, fault, 10, "signal: 9 (SIGKILL)".into(), true);
         faults.recovered(plant, 3, 9_000_000);
@@ -251,6 +252,15 @@ mod tests {
             ],
             faults: &faults,
             plant_restarts: 0,
+            first_spawn_ns: Some(0),
+            agents_spawned_ns: Some(500_000),
+            memory: MemoryReport {
+                agent_pss_kib: Some(600),
+                ..MemoryReport::default()
+            },
+            spares: 2,
+            spares_started: 3,
+            spares_used: 1,
         };
         let r = facts.report().unwrap();
         assert_eq!((r.n, r.mode.as_str(), r.ticks), (3, "lockstep", 4));
@@ -286,6 +296,14 @@ mod tests {
         assert_eq!(f.rejected_by_cause.len(), RejectCause::COUNT);
         // Recovery times are the agents' only.
         assert_eq!((f.recovery_ms.count, f.recovery_ms.max), (1, Some(4.0)));
+        assert_eq!(f.recovery_ms_spare.count, 1);
+        assert_eq!(f.recovery_ms_fresh.count, 0);
+        assert_eq!((f.spares, f.spares_started, f.spares_used), (2, 3, 1));
+        assert!(f.events[0].spare);
+        assert_eq!(t.spawn_ms, Some(0.5));
+        let first = stats.first_published_ns.unwrap() as f64 / 1e6;
+        assert_eq!(t.startup_ms, Some(first));
+        assert_eq!(r.memory.agent_pss_kib, Some(600));
         assert_eq!(f.events.len(), 2);
     }
 }

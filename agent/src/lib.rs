@@ -19,6 +19,7 @@ use std::io::{BufRead, Write as _};
 use std::process::ExitCode;
 
 use scenario::{Mode, Scenario};
+use wire::affinity::Role;
 use wire::env::{INCARNATION_VAR, TOKEN_VAR};
 use wire::{Namespace, WaitPolicy, spare};
 
@@ -53,6 +54,9 @@ pub struct Args {
     pub poll_us: Option<u64>,
 }
 
+/// The nice value of a spare until its first answer.
+const SPARE_NICE: i32 = -10;
+
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
@@ -66,15 +70,6 @@ fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, 
             .parse()
             .map_err(|_| format!("{var} must be {what}, got `{text}`")),
     }
-}
-
-/// Who this process is: an agent from its start, or a spare once it is assigned.
-#[derive(Debug, Clone, Copy)]
-struct Identity {
-    /// 0-based.
-    agent: usize,
-    token: u64,
-    incarnation: u32,
 }
 
 /// Runs the agent process with `args`; the exit code says how it ended (2: bad input).
@@ -157,40 +152,40 @@ fn run(args: &Args) -> Result<(), Failure> {
         Mode::Lockstep => wait,
     };
     let spares = setup.scenario.run.spares;
-    let (connection, me) = match args.id {
-        Some(id) => {
-            let (token, incarnation) = identity_from_env().map_err(Failure::BadInput)?;
-            let node = wire::names::agent_node_name(id - 1);
-            let connection = step::Connection::open(&args.namespace, &node, n, spares, wait)?;
-            let me = Identity {
-                agent: id - 1,
-                token,
-                incarnation,
-            };
-            (connection, me)
-        }
-        None => {
-            let mut connection =
-                step::Connection::open(&args.namespace, wire::names::SPARE_NODE, n, spares, wait)?;
-            connection.prepare()?;
-            let Some(assignment) = await_assignment(&mut stdin, n)? else {
-                // Given up on (or the run ended) before it was needed.
-                return Ok(());
-            };
-            let me = Identity {
-                agent: assignment.agent,
-                token: assignment.token,
-                incarnation: assignment.incarnation,
-            };
-            (connection, me)
-        }
+    let namespace = &args.namespace;
+    let place = |agent: usize| wire::affinity::apply_from_env(Role::Agent(agent), namespace);
+    let Some(id) = args.id else {
+        // A spare: the placement is checked now, and applied once it has answered.
+        wire::affinity::Placement::from_env().map_err(|e| Failure::BadInput(e.to_string()))?;
+        // Favoured by the scheduler while it waits (where allowed: root), so that it runs the
+        // moment it is assigned, beside a dying agent's teardown and busy agents; back to the
+        // others' priority once it has answered.
+        let nice = platform::process::nice();
+        let favoured = platform::process::set_nice(SPARE_NICE).is_ok();
+        let mut connection =
+            step::Connection::open(namespace, wire::names::SPARE_NODE, n, spares, wait)?;
+        connection.prepare()?;
+        let Some(me) = await_assignment(&mut stdin, n)? else {
+            // Given up on (or the run ended) before it was needed.
+            return Ok(());
+        };
+        drop(stdin);
+        let law = setup.formation.agent_law(me.agent);
+        step::run(connection, law, me.token, me.incarnation, || {
+            if favoured {
+                platform::process::set_nice(nice).ok();
+            }
+            // Placement was checked above: only the system can refuse it, and that is no error.
+            place(me.agent).ok();
+        })?;
+        return Ok(());
     };
-    drop(stdin);
-    let role = wire::affinity::Role::Agent(me.agent);
-    wire::affinity::apply_from_env(role, &args.namespace)
-        .map_err(|e| Failure::BadInput(e.to_string()))?;
-    let law = setup.formation.agent_law(me.agent);
-    step::run(connection, law, me.token, me.incarnation)?;
+    let (token, incarnation) = identity_from_env().map_err(Failure::BadInput)?;
+    place(id - 1).map_err(|e| Failure::BadInput(e.to_string()))?;
+    let node = wire::names::agent_node_name(id - 1);
+    let connection = step::Connection::open(namespace, &node, n, spares, wait)?;
+    let law = setup.formation.agent_law(id - 1);
+    step::run(connection, law, token, incarnation, || {})?;
     Ok(())
 }
 

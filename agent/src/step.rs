@@ -20,6 +20,10 @@ use wire::{
 const HELLO_EVERY: Duration = Duration::from_millis(20);
 const HELLO_EVERY_MAX: Duration = Duration::from_millis(320);
 
+/// Commands written (hellos included) after which an agent is settled (see [`run`]): its
+/// hello and its first answer.
+const SETTLED_AFTER: u64 = 1;
+
 /// The agent's own position and its neighbours' (at most two on a tree of the cycle).
 type Positions = [[f64; 2]; 3];
 
@@ -142,8 +146,17 @@ impl Connection {
     }
 }
 
-/// Runs agent `law.id()` in its incarnation `incarnation` with `token`, on `connection`.
-pub fn run(connection: Connection, law: AgentLaw, token: u64, incarnation: u32) -> Result<()> {
+/// Runs agent `law.id()` in its incarnation `incarnation` with `token`, on `connection`;
+/// `settled` runs once [`SETTLED_AFTER`] commands are written (a spare places itself on its CPU
+/// and gives up its priority then: doing so before would delay its first answers, which the
+/// plant takes only once it has followed the roster to the new incarnation).
+pub fn run(
+    connection: Connection,
+    law: AgentLaw,
+    token: u64,
+    incarnation: u32,
+    settled: impl FnOnce(),
+) -> Result<()> {
     let Connection {
         epochs,
         prepared,
@@ -176,7 +189,7 @@ pub fn run(connection: Connection, law: AgentLaw, token: u64, incarnation: u32) 
         last: None,
         bus,
     };
-    let outcome = agent.run();
+    let outcome = agent.run(settled);
     let torn = agent.state.torn_reads;
     if torn > 0 {
         eprintln!(
@@ -189,7 +202,8 @@ pub fn run(connection: Connection, law: AgentLaw, token: u64, incarnation: u32) 
 }
 
 impl Agent {
-    fn run(&mut self) -> Result<()> {
+    fn run(&mut self, settled: impl FnOnce()) -> Result<()> {
+        let mut settled = Some(settled);
         let mut connected = false;
         let mut hello_every = HELLO_EVERY;
         let mut positions: Positions = [[0.0; 2]; 3];
@@ -224,6 +238,11 @@ impl Agent {
                     }
                     self.last = Some((header.epoch, header.tick));
                     self.answer(&header, &positions)?;
+                    if self.sent > SETTLED_AFTER
+                        && let Some(settle) = settled.take()
+                    {
+                        settle();
+                    }
                 }
             }
         }

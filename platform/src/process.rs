@@ -161,9 +161,54 @@ pub fn precise_timers() -> Result<(), TimerSlackError> {
     }
 }
 
+/// The nice value could not be set.
+#[derive(Debug, Error)]
+#[error("cannot set the nice value to {nice}: {source}")]
+pub struct NiceError {
+    pub nice: i32,
+    #[source]
+    pub source: io::Error,
+}
+
+/// Sets the calling process's nice value (-20, the most favoured, to 19). Lowering it below
+/// the current one needs `CAP_SYS_NICE` (root); raising it is always allowed.
+pub fn set_nice(nice: i32) -> Result<(), NiceError> {
+    // SAFETY: setpriority takes plain values (who = 0: this process) and touches no memory.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) } == 0 {
+        Ok(())
+    } else {
+        Err(NiceError {
+            nice,
+            source: io::Error::last_os_error(),
+        })
+    }
+}
+
+/// The calling process's nice value.
+pub fn nice() -> i32 {
+    // SAFETY: getpriority takes plain values and touches no memory; -1 is a valid result, and
+    // the call cannot fail for this process.
+    unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn a_process_may_always_lower_its_priority() {
+        let child = std::thread::spawn(|| {
+            // On Linux the nice value is the calling thread's: this thread's only. Undone
+            // only where allowed (root).
+            let before = nice();
+            set_nice(before + 1).unwrap();
+            let after = nice();
+            set_nice(before).ok();
+            (before, after)
+        });
+        let (before, after) = child.join().unwrap();
+        assert_eq!(after, before + 1);
+    }
+
     #[test]
     fn this_process_exists_and_no_pid_past_the_limit_does() {
         assert!(exists(std::process::id()));

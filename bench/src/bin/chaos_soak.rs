@@ -59,6 +59,11 @@ struct Args {
     /// Seed of the victims.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Spare agent processes the supervisor keeps ready (`supervisor run --spares`); 0: every
+    /// dead agent is restarted as a new process. Not passed when 0, so that a supervisor from
+    /// before spares (`--supervisor`) runs too.
+    #[arg(long, default_value_t = 0)]
+    spares: usize,
     /// A supervisor executable to run [default: the runtime inside this executable].
     #[arg(long, value_name = "PATH")]
     supervisor: Option<PathBuf>,
@@ -113,6 +118,10 @@ fn summarize(args: &Args, report: &Value, wall_s: f64) -> Value {
         "rate_hz": if args.mode == Mode::Realtime { json!(args.rate_hz) } else { Value::Null },
         "every_ms": args.every_ms,
         "seed": args.seed,
+        "spares": args.spares,
+        "spares_used": f["spares_used"],
+        "recovered_by_spare": events.iter().filter(|e| e["spare"].as_bool() == Some(true) && !e["recovery_ms"].is_null()).count(),
+        "recovered_fresh": events.iter().filter(|e| !e["agent"].is_null() && e["spare"].as_bool() != Some(true) && !e["recovery_ms"].is_null()).count(),
         "wall_s": wall_s,
         "ticks": report["ticks"],
         "killed": f["killed"],
@@ -151,6 +160,10 @@ fn print_readable(s: &Value) {
     eprintln!(
         "  kills {}  restarts {}  draws on a down agent {}  events {}",
         s["killed"], s["restarted"], s["chaos_skipped"], s["events_by_cause"]
+    );
+    eprintln!(
+        "  spares {}: {} recoveries by a spare, {} by a new process",
+        s["spares"], s["recovered_by_spare"], s["recovered_fresh"]
     );
     let r = &s["recovery_ms"];
     eprintln!(
@@ -200,6 +213,9 @@ fn main() -> Result<ExitCode> {
         .args(["--chaos-seed", &args.seed.to_string()])
         // Every agent is killed many times: never give up on one.
         .args(["--max-restarts", "1000000"]);
+    if args.spares > 0 {
+        cmd.args(["--spares", &args.spares.to_string()]);
+    }
     match args.mode {
         Mode::Realtime => {
             let steps = (args.seconds * args.rate_hz).round().max(1.0) as u64;

@@ -10,6 +10,7 @@ use wire::{AgentTelemetry, TelemetryHeader};
 use super::command_line;
 use super::events::{EventId, Fault};
 use super::liveness::{Liveness, Sighting, Silence, Verdict};
+use super::restart::Ending;
 use super::restart::Restarts;
 use super::{Supervisor, ending, now_ns};
 use crate::faults;
@@ -34,8 +35,9 @@ pub(super) struct AgentSlot {
     pub open_event: Option<EventId>,
     /// SIGSTOPped by `--hang`.
     pub stopped: bool,
-    /// Why the supervisor killed its process, until it is reaped.
-    pub kill: Option<Fault>,
+    /// Processes of earlier incarnations that the supervisor SIGKILLed and that are not yet
+    /// reaped, with the fault log's event of each (its exit is written when it is reaped).
+    pub dying: Vec<(u32, EventId)>,
 }
 
 impl AgentSlot {
@@ -50,7 +52,7 @@ impl AgentSlot {
             restarts: Restarts::new(),
             open_event: None,
             stopped: false,
-            kill: None,
+            dying: Vec::new(),
         }
     }
 
@@ -139,8 +141,11 @@ impl Supervisor<'_> {
         }
     }
 
-    /// SIGKILLs agent `i`'s process and marks it down at once (the exit is handled when it is
-    /// reaped). False if it has none.
+    /// SIGKILLs agent `i`'s process and handles it as lost at once: it is marked down, and
+    /// its restart is decided now (a spare takes over in this round of the loop), without
+    /// waiting for the kernel to tear the process down; its exit is logged when it is reaped.
+    /// The process can no longer steer: its token is the old incarnation's, and its board is
+    /// not the new one's. False if it has none.
     pub(super) fn kill_agent(&mut self, i: usize, cause: &'static str, injected: bool) -> bool {
         let Some(slot) = self.agents.get_mut(i) else {
             return false;
@@ -148,27 +153,70 @@ impl Supervisor<'_> {
         let Some(pid) = slot.pid else {
             return false;
         };
-        if slot.kill.is_some() || !self.children.signal_pid(pid, platform::Signal::Kill) {
+        if !self.children.signal_pid(pid, platform::Signal::Kill) {
             return false;
         }
-        slot.kill = Some(Fault {
+        let fault = Fault {
             cause,
             injected,
             at_ns: now_ns(),
             at_tick: self.watch.tick,
-        });
+        };
+        self.faults.killed += 1;
+        self.agent_gone(i);
+        if self.ending {
+            return true;
+        }
+        let e = self.decide_restart(i, pid, fault, Ending::Killed, String::new());
+        self.agents[i].dying.push((pid, e));
+        true
+    }
+
+    /// Agent `i` has no process any more: it is down, and the plant holds it still.
+    fn agent_gone(&mut self, i: usize) {
+        let slot = &mut self.agents[i];
+        slot.pid = None;
         slot.status = RosterEntry::DOWN;
         slot.liveness.ended();
-        self.faults.killed += 1;
+        slot.stopped = false;
         self.roster_dirty = true;
-        true
+    }
+
+    /// Decides and logs the restart of agent `i`, whose process `pid` ended so: returns the
+    /// fault log's event. With a spare ready, a process that had worked is replaced at once.
+    fn decide_restart(
+        &mut self,
+        i: usize,
+        pid: u32,
+        fault: Fault,
+        how: Ending,
+        exit: String,
+    ) -> EventId {
+        let now = now_ns();
+        let restarts = &mut self.agents[i].restarts;
+        let worked = restarts.worked();
+        let restart = restarts.ended(&self.config.restart, how, now).restarts();
+        if restart && self.spares.skips_backoff(worked) {
+            // A spare is ready: it takes over now, in this round of the loop.
+            restarts.hasten(now);
+        }
+        if how != Ending::Killed {
+            eprintln!(
+                "warning: agent {} (pid {pid}) exited before the end: {exit}{}",
+                i + 1,
+                if restart { "; restarting it" } else { "" }
+            );
+        }
+        let time_s = self.start.elapsed().as_secs_f64();
+        let e = self.faults.lost(time_s, Some(i), fault, pid, exit, restart);
+        self.agents[i].open_event = restart.then_some(e);
+        e
     }
 
     /// SIGSTOPs agent `i`: it hangs until it is found silent and replaced.
     pub(super) fn hang_agent(&mut self, i: usize) {
         if let Some(slot) = self.agents.get_mut(i)
             && let Some(pid) = slot.pid
-            && slot.kill.is_none()
             && self.children.signal_pid(pid, platform::Signal::Stop)
         {
             slot.stopped = true;
@@ -181,44 +229,27 @@ impl Supervisor<'_> {
         let Some(slot) = self.agents.get_mut(i) else {
             return Ok(());
         };
+        if let Some(at) = slot.dying.iter().position(|(p, _)| *p == pid) {
+            // Killed, and handled then: only its exit is left to log.
+            let (_, e) = slot.dying.remove(at);
+            self.faults.exited(e, status.to_string());
+            self.dead_nodes.died();
+            return Ok(());
+        }
         if slot.pid != Some(pid) {
             return Ok(());
         }
-        let kill = slot.kill.take();
-        slot.pid = None;
-        slot.status = RosterEntry::DOWN;
-        slot.liveness.ended();
-        slot.stopped = false;
-        self.roster_dirty = true;
+        self.agent_gone(i);
         self.dead_nodes.died();
-        if status.success() && kill.is_none() {
+        if status.success() {
             // Agents exit 0 on the final state, which may not be drained yet.
             self.drain_state()?;
         }
         if self.ending {
             return Ok(());
         }
-        let killed = kill.is_some();
-        let fault = kill.unwrap_or_else(|| self.fault_now("exited"));
-        let now = now_ns();
-        let restarts = &mut self.agents[i].restarts;
-        let worked = restarts.worked();
-        let restart = restarts
-            .ended(&self.config.restart, ending(status, killed), now)
-            .restarts();
-        if restart && self.spares.skips_backoff(worked) {
-            // A spare is ready: it takes over now, in this round of the loop.
-            restarts.hasten(now);
-        }
-        if !killed {
-            eprintln!(
-                "warning: agent {} (pid {pid}) exited before the end: {status}{}",
-                i + 1,
-                if restart { "; restarting it" } else { "" }
-            );
-        }
-        let e = self.lost(Some(i), fault, pid, status, restart);
-        self.agents[i].open_event = restart.then_some(e);
+        let fault = self.fault_now("exited");
+        self.decide_restart(i, pid, fault, ending(status, false), status.to_string());
         Ok(())
     }
 
@@ -228,9 +259,6 @@ impl Supervisor<'_> {
         for i in 0..self.n {
             if !self.agents[i].restarts.take_due(now_ns) {
                 continue;
-            }
-            if self.dead_nodes.due() {
-                self.dead_nodes.clean(self.namespace);
             }
             let slot = &mut self.agents[i];
             slot.incarnation += 1;
@@ -245,6 +273,12 @@ impl Supervisor<'_> {
                     self.faults.replaced_by_spare(e, pid);
                 }
                 continue;
+            }
+            // A new process's ports take the slots of the dead one's: clean them first (a spare
+            // holds its ports already, and the cleaning, milliseconds of listing the nodes,
+            // follows its handoff).
+            if self.dead_nodes.due() {
+                self.dead_nodes.clean(self.namespace);
             }
             match self.spawn_agent(i) {
                 Ok(pid) => {

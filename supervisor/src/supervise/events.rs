@@ -76,6 +76,14 @@ impl FaultLog {
         }
     }
 
+    /// The event's process was reaped: it ended with `exit` (for a process logged when it was
+    /// killed, before it was reaped).
+    pub fn exited(&mut self, id: EventId, exit: String) {
+        if let Some(e) = self.events.get_mut(id.0) {
+            e.exit = exit;
+        }
+    }
+
     /// The event's agent was handed to the spare `pid`.
     pub fn replaced_by_spare(&mut self, id: EventId, pid: u32) {
         if let Some(e) = self.events.get_mut(id.0) {
@@ -123,6 +131,8 @@ mod tests {
         );
         log.replaced(e, 123);
         assert!(!log.events()[0].spare);
+        log.exited(e, "signal: 9 (SIGKILL) (reaped)".into());
+        assert_eq!(log.events()[0].exit, "signal: 9 (SIGKILL) (reaped)");
         log.recovered(e, 52, 1_012 * MS + MS / 2);
         let [agent, plant_event] = log.events() else {
             panic!("two events: {:?}", log.events());

@@ -196,7 +196,7 @@ impl Supervisor<'_> {
         let restarts = &mut self.agents[i].restarts;
         let worked = restarts.worked();
         let restart = restarts.ended(&self.config.restart, how, now).restarts();
-        if restart && self.spares.skips_backoff(worked) {
+        if restart && self.spares.reserve(worked) {
             // A spare is ready: it takes over now, in this round of the loop.
             restarts.hasten(now);
         }

@@ -389,7 +389,9 @@ impl Supervisor<'_> {
             // Lockstep: the plant stops after publishing the state of tick t (pause_at).
             let plant_there =
                 self.plant.pid.is_some() && self.watch.epoch == Some(self.plant.epoch);
-            if plant_there && self.watch.tick >= t {
+            // The plant waits at the fault's tick until the spares are ready: whether a spare
+            // serves a kill does not depend on how fast the machine started them.
+            if plant_there && self.watch.tick >= t && self.spares.settled() {
                 for fault in self.plan.take_due(self.watch.tick) {
                     match fault {
                         FaultKind::Kill(i) => {

@@ -14,8 +14,8 @@
 //! it the agent's id, a new incarnation and a new token (the plant learns the token from the
 //! roster first), and the spare opens that incarnation's board. The oldest ready spare is
 //! taken first; one still starting is taken when none is ready (it has a head start on a
-//! process started then). A restart whose backoff may be skipped ([`SparePool::skips_backoff`])
-//! is one of a process that had worked: a process that died before its first accepted command
+//! process started then). A restart whose backoff may be skipped ([`SparePool::reserve`]) is
+//! one of a process that had worked: a process that died before its first accepted command
 //! may be a crash loop, and waits out its delay as a fresh restart would.
 
 /// Spares that die before joining the run, in a row, after which no more are started.
@@ -43,6 +43,8 @@ pub struct SparePool {
     /// Oldest first.
     spares: Vec<Spare>,
     failed_starts: u32,
+    /// Ready spares promised to restarts that skip their backoff and are not carried out yet.
+    reserved: usize,
     /// Spares started over the run.
     pub started: u64,
     /// Spares that took over an agent.
@@ -56,6 +58,7 @@ impl SparePool {
             target,
             spares: Vec::new(),
             failed_starts: 0,
+            reserved: 0,
             started: 0,
             used: 0,
         }
@@ -115,11 +118,23 @@ impl SparePool {
         self.spares.iter().any(|s| s.pid == pid)
     }
 
-    /// The restart of an agent whose process `worked` (its first command was accepted) may
-    /// be carried out at once, skipping its backoff: a spare that has joined is there to take
-    /// it.
-    pub fn skips_backoff(&self, worked: bool) -> bool {
-        worked && self.ready_count() > 0
+    /// Whether the restart of an agent whose process `worked` (its first command was
+    /// accepted) may be carried out at once, skipping its backoff: true if a ready spare is
+    /// there to take it, which is then promised to it (agents killed together each get one
+    /// while they last; the others wait out their delay).
+    pub fn reserve(&mut self, worked: bool) -> bool {
+        let free = worked && self.ready_count() > self.reserved;
+        if free {
+            self.reserved += 1;
+        }
+        free
+    }
+
+    /// True when every spare is started and ready (or no more are started): a lockstep run's
+    /// scheduled faults wait for this, so that whether a spare serves one does not depend on
+    /// how fast the machine started the spares.
+    pub fn settled(&self) -> bool {
+        self.gave_up() || (self.spares.len() >= self.target && self.ready_count() >= self.target)
     }
 
     /// An agent's restart is due: the oldest ready spare takes it, else the oldest one still
@@ -133,6 +148,9 @@ impl SparePool {
         match at {
             Some(at) => {
                 let spare = self.spares.remove(at);
+                if spare.ready {
+                    self.reserved = self.reserved.saturating_sub(1);
+                }
                 self.used += 1;
                 Handoff::Spare {
                     pid: spare.pid,
@@ -155,7 +173,10 @@ impl SparePool {
         let Some(at) = self.spares.iter().position(|s| s.pid == pid) else {
             return false;
         };
-        if !self.spares.remove(at).ready {
+        if self.spares.remove(at).ready {
+            // A promised spare is gone: the restart it was promised to still comes (fresh).
+            self.reserved = self.reserved.min(self.ready_count());
+        } else {
             self.failed_starts += 1;
         }
         true
@@ -164,6 +185,7 @@ impl SparePool {
     /// Every spare left, for the end of the run; the pool is empty and starts no more.
     pub fn release_all(&mut self) -> Vec<u32> {
         self.target = 0;
+        self.reserved = 0;
         self.spares.drain(..).map(|s| s.pid).collect()
     }
 }
@@ -229,17 +251,36 @@ mod tests {
         );
     }
 
-    /// Only the restart of a process that had worked skips its delay, and only when a ready
-    /// spare is there to take it.
+    /// Only the restart of a process that had worked skips its delay, and only while a ready
+    /// spare is there for it: agents killed together share the ready spares.
     #[test]
-    fn the_backoff_is_skipped_for_a_process_that_worked_with_a_spare_ready() {
-        let mut pool = SparePool::new(1);
-        assert!(!pool.skips_backoff(true), "no spare");
+    fn the_backoff_is_skipped_for_a_process_that_worked_while_ready_spares_last() {
+        let mut pool = SparePool::new(2);
+        assert!(!pool.reserve(true), "no spare");
+        assert!(!pool.settled());
         pool.started(5);
-        assert!(!pool.skips_backoff(true), "the spare has not joined yet");
+        pool.started(6);
+        assert!(!pool.reserve(true), "no spare has joined yet");
         pool.ready(5);
-        assert!(pool.skips_backoff(true));
-        assert!(!pool.skips_backoff(false), "it may be a crash loop");
+        assert!(!pool.settled());
+        pool.ready(6);
+        assert!(pool.settled());
+        assert!(!pool.reserve(false), "it may be a crash loop");
+        // Three agents killed at once: two spares.
+        assert!(pool.reserve(true));
+        assert!(pool.reserve(true));
+        assert!(!pool.reserve(true), "both spares are promised");
+        assert!(matches!(pool.handoff(), Handoff::Spare { pid: 5, .. }));
+        assert!(!pool.reserve(true), "the other one is still promised");
+        assert!(matches!(pool.handoff(), Handoff::Spare { pid: 6, .. }));
+        pool.started(7);
+        pool.ready(7);
+        assert!(pool.reserve(true), "a refilled spare is free again");
+        // A promised spare that dies frees its promise.
+        assert!(pool.exited(7));
+        pool.started(8);
+        pool.ready(8);
+        assert!(pool.reserve(true));
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! files, agent processes that are always reaped; the system calls are [`platform`]'s); [`protocol`] is the concept (one protocol, the
 //! [`protocol::Transport`] trait, the shared plant loop); [`transports`] are its
 //! implementations; [`suite`] runs them in interleaved rounds; [`report`] and [`plot`] turn the
-//! results into tables, JSON and SVG. [`runtime`] is the runtime the bench carries in its own
+//! results into tables, JSON and SVG; [`startup`] measures a run's startup and memory against
+//! `n`. [`runtime`] is the runtime the bench carries in its own
 //! executable (its plant, agents and supervisor), or another build to compare with.
 
 pub mod children;
@@ -16,5 +17,6 @@ pub mod protocol;
 pub mod report;
 pub mod runtime;
 pub mod shm;
+pub mod startup;
 pub mod suite;
 pub mod transports;

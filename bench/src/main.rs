@@ -138,11 +138,20 @@ struct LatencyArgs {
 #[derive(Debug, Clone, Args)]
 struct ScaleArgs {
     /// Numbers of agents, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "2,4,8,16,32,64,128")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "2,4,8,16,32,64,128,256,512,1024"
+    )]
     agents: Vec<usize>,
-    /// Recorded ticks per transport and n (all rounds together).
+    /// Recorded ticks per transport and n (all rounds together); past n = 128, `ticks * 128 /
+    /// n` (every tick then takes milliseconds).
     #[arg(long, default_value_t = 5_000)]
     ticks: u64,
+    /// Ticks of the `supervisor run --n N` that measures startup and memory at each n (of the
+    /// runtime and of `--before-dir`); 0: no such run.
+    #[arg(long, default_value_t = 200)]
+    startup_steps: u64,
     #[command(flatten)]
     common: Common,
 }
@@ -460,8 +469,33 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     let warmup = a.common.warmup.unwrap_or(300);
     let mut points: Vec<(usize, Vec<Summary>)> = Vec::new();
     let mut all = Vec::new();
+    let mut builds = Vec::new();
+    if a.startup_steps > 0 && ts.iter().any(|t| t.name() == "iceoryx2") {
+        let runtime = match &a.common.runtime_dir {
+            Some(dir) => Runtime::in_dir(dir),
+            None => Runtime::this_bench(),
+        };
+        builds.push(("iceoryx2", runtime));
+        if let Some(dir) = &a.common.before_dir {
+            builds.push(("iceoryx2-before", Runtime::in_dir(dir)));
+        }
+    }
+    let mut starts = Vec::new();
     for &n in &a.agents {
-        let spec = base_spec(&a.common, n, a.ticks, warmup, Mode::Lockstep)?;
+        // Startup first, each build once, before the cycle rounds load the machine.
+        for (name, runtime) in builds.iter().filter(|_| n >= 3) {
+            progress(&format!("startup: {name}, n = {n}"));
+            match bench::startup::measure(runtime, name, n, a.startup_steps) {
+                Ok(p) => starts.push(p),
+                Err(e) => eprintln!("warning: {e:#}"),
+            }
+        }
+        let ticks = if n > 128 {
+            (a.ticks * 128 / n as u64).max(1)
+        } else {
+            a.ticks
+        };
+        let spec = base_spec(&a.common, n, ticks, warmup, Mode::Lockstep)?;
         let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
         let svg = a.common.out.join(format!("scale-n{n}.svg"));
         plot::latency_distribution(&svg, &format!("Lockstep cycle time, n = {n}"), &ms)?;
@@ -471,6 +505,47 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
     let svg = a.common.out.join("scale.svg");
     plot::scale(&svg, "Lockstep cycle time against n", &points)?;
     eprintln!("plot: {}", svg.display());
+    let startup_svg = a.common.out.join("scale-startup.svg");
+    let memory_svg = a.common.out.join("scale-memory.svg");
+    if !starts.is_empty() {
+        let series = |f: &dyn Fn(&bench::startup::StartupPoint) -> Option<f64>| {
+            builds
+                .iter()
+                .map(|(name, _)| {
+                    let pts = starts
+                        .iter()
+                        .filter(|p| p.transport == *name)
+                        .filter_map(|p| Some((p.n, f(p)?)))
+                        .collect();
+                    (name.to_string(), pts)
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut startup = series(&|p| p.startup_ms);
+        startup.extend(
+            series(&|p| Some(p.run_wall_ms))
+                .into_iter()
+                .map(|(name, pts)| (format!("{name}: whole run"), pts)),
+        );
+        plot::per_n(
+            &startup_svg,
+            "Startup against n (the plant's start -> the first tick)",
+            "ms",
+            &startup,
+        )?;
+        let mut memory = series(&|p| p.agent_pss_kib.map(|k| k as f64 / 1024.0))
+            .into_iter()
+            .map(|(name, pts)| (format!("{name}: one agent"), pts))
+            .collect::<Vec<_>>();
+        memory.extend(
+            series(&|p| p.plant_pss_kib.map(|k| k as f64 / 1024.0))
+                .into_iter()
+                .map(|(name, pts)| (format!("{name}: plant"), pts)),
+        );
+        memory.retain(|(_, pts)| !pts.is_empty());
+        plot::per_n(&memory_svg, "Memory (PSS) against n", "MiB", &memory)?;
+        eprintln!("plots: {}, {}", startup_svg.display(), memory_svg.display());
+    }
     machine.finish();
     let v = json!({
         "command": command_line(),
@@ -483,6 +558,8 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         "runtime_poll_us": a.common.runtime_poll_us,
         "plot": svg.display().to_string(),
         "points": points.iter().map(|(n, rows)| json!({"n": n, "transports": rows})).collect::<Vec<_>>(),
+        "startup_steps": a.startup_steps,
+        "startup": starts,
     });
     save_json(&a.common, "scale", &v)?;
     if a.common.json {
@@ -497,6 +574,18 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         );
         print!("{}", report::scale_table(&points));
         println!("\nPlot: {}", svg.display());
+        if !starts.is_empty() {
+            println!(
+                "\n## Startup and memory against n\n\nOne `supervisor run --n N --steps {}` per build and n.\n",
+                a.startup_steps
+            );
+            print!("{}", bench::startup::table(&starts));
+            println!(
+                "\nPlots: {}, {}",
+                startup_svg.display(),
+                memory_svg.display()
+            );
+        }
     }
     failures(&all)
 }

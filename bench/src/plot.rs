@@ -217,3 +217,73 @@ fn fmt_axis(v: f64) -> String {
         format!("{v:.1}")
     }
 }
+
+/// One value per `n` for each named series (log2 `n` on x, log y): startup time or memory
+/// against `n`.
+pub fn per_n(
+    path: &Path,
+    title: &str,
+    y_desc: &str,
+    series: &[(String, Vec<(usize, f64)>)],
+) -> Result<(), PlotError> {
+    let e = err(path);
+    let values = series.iter().flat_map(|(_, pts)| pts.iter().map(|p| p.1));
+    let (lo, hi) = values.fold((f64::MAX, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = if lo <= hi {
+        (pow10_below(lo.max(0.01)), pow10_above(hi))
+    } else {
+        (1.0, 1e4)
+    };
+    let log2 = |n: usize| (n.max(1) as f64).log2();
+    let xs = || {
+        series
+            .iter()
+            .flat_map(|(_, pts)| pts.iter().map(|p| log2(p.0)))
+    };
+    let x_max = xs().fold(1.0, f64::max);
+    let x_min = xs().fold(x_max, f64::min);
+    let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x_min - 0.3..x_max + 0.3, (lo..hi).log_scale())
+        .map_err(|x| e(x.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("agents n")
+        .y_desc(y_desc)
+        .x_labels(((x_max - x_min) * 2.0 + 3.0) as usize)
+        .x_label_formatter(&|x| {
+            if (x - x.round()).abs() < 1e-6 {
+                format!("{}", 2f64.powf(x.round()))
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|y| fmt_axis(*y))
+        .draw()
+        .map_err(|x| e(x.to_string()))?;
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let c = COLORS[i % COLORS.len()];
+        let pts: Vec<(f64, f64)> = pts.iter().map(|&(n, v)| (log2(n), v)).collect();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .map_err(|x| e(x.to_string()))?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(2)));
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled())))
+            .map_err(|x| e(x.to_string()))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(|x| e(x.to_string()))?;
+    root.present().map_err(|x| e(x.to_string()))
+}

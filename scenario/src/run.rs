@@ -82,6 +82,7 @@ pub struct RunSpec {
     /// (with a new incarnation and token) instead of a process started then, and the pool is
     /// refilled in the background. At most n.
     #[arg(long, required = false, value_name = "K", help_heading = "Supervision")]
+    #[serde(skip_serializing_if = "is_zero")]
     pub spares: usize,
 
     /// SIGKILL agent AGENT (1-based) at tick TICK; repeatable (flags add to the file's list).
@@ -131,6 +132,12 @@ impl Default for RunSpec {
             kill_plant: None,
         }
     }
+}
+
+/// Left out of a written scenario when 0, so that a scenario without spares reads as it did
+/// before the key existed (a build from then refuses keys it does not know).
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// A fault scheduled for a given tick: `AGENT@TICK` with a 1-based agent.

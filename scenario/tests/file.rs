@@ -89,6 +89,7 @@ fn bad_scenarios_name_their_field() {
         ("max_speed = -1.0", "max_speed"),
         ("startup_timeout_ms = 0", "startup_timeout_ms"),
         ("chaos_kill_every_ms = 0", "chaos_kill_every_ms"),
+        ("spares = 7", "spares"),
         (
             "restart_backoff_ms = 50\nrestart_backoff_max_ms = 10",
             "restart_backoff_max_ms",
@@ -181,6 +182,7 @@ fn scenarios_survive_the_trip_to_the_children() {
         RunSpec {
             chaos_kill_every_ms: Some(250),
             kill_plant: Some(40),
+            spares: 3,
             ..RunSpec::default()
         },
     );
@@ -189,10 +191,10 @@ fn scenarios_survive_the_trip_to_the_children() {
     let text = s.to_toml().unwrap();
     assert_eq!(Scenario::from_toml(&text).unwrap(), s, "{text}");
     let default = Scenario::default();
-    assert_eq!(
-        Scenario::from_toml(&default.to_toml().unwrap()).unwrap(),
-        default
-    );
+    let default_text = default.to_toml().unwrap();
+    assert_eq!(Scenario::from_toml(&default_text).unwrap(), default);
+    // No spares: not written, so that a build from before the key reads the scenario.
+    assert!(!default_text.contains("spares"), "{default_text}");
 }
 
 /// The formation's keys and the run's sit side by side in one table, as before they were

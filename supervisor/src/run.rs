@@ -64,8 +64,9 @@ pub struct RunArgs {
     pub live: Live,
     /// Start every agent as EXE instead of this executable's own agent, with the agent's flags
     /// (`--id I --namespace NS --scenario -`, the scenario on stdin, FORMATION_TOKEN and
-    /// FORMATION_INCARNATION in the environment): a wrapper (perf, valgrind, a fault of your
-    /// own) that runs `supervisor agent "$@"`, or an agent of your own that keeps the contract.
+    /// FORMATION_INCARNATION in the environment; spares as `--namespace NS --scenario - --spare`,
+    /// see `supervisor agent --help`): a wrapper (perf, valgrind, a fault of your own) that runs
+    /// `supervisor agent "$@"`, or an agent of your own that keeps the contract.
     #[arg(long, value_name = "EXE", help_heading = "Run")]
     pub agent_exe: Option<PathBuf>,
 }

@@ -20,9 +20,11 @@ use wire::{
 const HELLO_EVERY: Duration = Duration::from_millis(20);
 const HELLO_EVERY_MAX: Duration = Duration::from_millis(320);
 
-/// Commands written (hellos included) after which an agent is settled (see [`run`]): its
-/// hello and its first answer.
-const SETTLED_AFTER: u64 = 1;
+/// Commands written (hellos included) after which an agent is settled (see [`run`]): about ten
+/// ticks. Settling at its first answer left the answer to the next tick, once the spare had
+/// moved to a busy CPU at the others' priority, late by milliseconds (recovery max 6.3-30 ms
+/// against 5.2-7.5 ms in three chaos runs each, back to back).
+const SETTLED_AFTER: u64 = 10;
 
 /// The agent's own position and its neighbours' (at most two on a tree of the cycle).
 type Positions = [[f64; 2]; 3];

@@ -131,6 +131,11 @@ impl Connection {
                 &bus.state_ready_service()?,
                 WaitPolicy {
                     poll: Duration::ZERO,
+                    // One slice per hello: a thousand agents each waking every 10 ms (the
+                    // default slice) to look took the CPUs from the ones still being started
+                    // (spawning the 897th of 1024 agents took 67 ms). A stop still ends the
+                    // wait at once (the signal interrupts it).
+                    block: HELLO_EVERY_MAX,
                     ..wait
                 },
             )?,

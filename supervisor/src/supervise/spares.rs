@@ -25,6 +25,10 @@ pub const FAILED_STARTS_LIMIT: u32 = 3;
 struct Spare {
     pid: u32,
     ready: bool,
+    /// When it was started ([`wire::clock`] ns).
+    started_ns: u64,
+    /// Not ready in time: it is being killed, and no longer handed anything.
+    given_up: bool,
 }
 
 /// Who takes over an agent whose restart is due.
@@ -83,15 +87,36 @@ impl SparePool {
         self.failed_starts >= FAILED_STARTS_LIMIT
     }
 
-    /// The spare `pid` was started.
-    pub fn started(&mut self, pid: u32) {
-        self.spares.push(Spare { pid, ready: false });
+    /// The spare `pid` was started at `now_ns`.
+    pub fn started(&mut self, pid: u32, now_ns: u64) {
+        self.spares.push(Spare {
+            pid,
+            ready: false,
+            started_ns: now_ns,
+            given_up: false,
+        });
         self.started += 1;
     }
 
-    /// The spare `pid` has joined the run and waits; false if it is not one of the pool's.
+    /// The spares started more than `timeout_ns` before `now_ns` that have not said they are
+    /// ready (each once): to be killed, as an agent that never connects is. Their exits count as
+    /// failed starts, so a run whose spares never get ready stops starting them (and a lockstep
+    /// run stops waiting for them).
+    pub fn overdue(&mut self, now_ns: u64, timeout_ns: u64) -> Vec<u32> {
+        self.spares
+            .iter_mut()
+            .filter(|s| !s.ready && !s.given_up && now_ns.saturating_sub(s.started_ns) > timeout_ns)
+            .map(|s| {
+                s.given_up = true;
+                s.pid
+            })
+            .collect()
+    }
+
+    /// The spare `pid` has joined the run and waits; false if it is not one of the pool's (or
+    /// was given up on).
     pub fn ready(&mut self, pid: u32) -> bool {
-        let Some(spare) = self.spares.iter_mut().find(|s| s.pid == pid) else {
+        let Some(spare) = self.spares.iter_mut().find(|s| s.pid == pid && !s.given_up) else {
             return false;
         };
         spare.ready = true;
@@ -144,7 +169,7 @@ impl SparePool {
             .spares
             .iter()
             .position(|s| s.ready)
-            .or_else(|| (!self.spares.is_empty()).then_some(0));
+            .or_else(|| self.spares.iter().position(|s| !s.given_up));
         match at {
             Some(at) => {
                 let spare = self.spares.remove(at);
@@ -198,8 +223,8 @@ mod tests {
     fn the_pool_is_filled_to_its_target_and_refilled_after_a_handoff() {
         let mut pool = SparePool::new(2);
         assert_eq!(pool.to_start(), 2);
-        pool.started(10);
-        pool.started(11);
+        pool.started(10, 0);
+        pool.started(11, 0);
         assert_eq!((pool.to_start(), pool.len(), pool.ready_count()), (0, 2, 0));
         assert!(pool.ready(11));
         assert!(!pool.ready(99), "not a spare of the pool");
@@ -231,7 +256,7 @@ mod tests {
     fn the_oldest_ready_spare_is_taken_first() {
         let mut pool = SparePool::new(3);
         for pid in [1, 2, 3] {
-            pool.started(pid);
+            pool.started(pid, 0);
         }
         pool.ready(3);
         pool.ready(2);
@@ -258,8 +283,8 @@ mod tests {
         let mut pool = SparePool::new(2);
         assert!(!pool.reserve(true), "no spare");
         assert!(!pool.settled());
-        pool.started(5);
-        pool.started(6);
+        pool.started(5, 0);
+        pool.started(6, 0);
         assert!(!pool.reserve(true), "no spare has joined yet");
         pool.ready(5);
         assert!(!pool.settled());
@@ -273,12 +298,12 @@ mod tests {
         assert!(matches!(pool.handoff(), Handoff::Spare { pid: 5, .. }));
         assert!(!pool.reserve(true), "the other one is still promised");
         assert!(matches!(pool.handoff(), Handoff::Spare { pid: 6, .. }));
-        pool.started(7);
+        pool.started(7, 0);
         pool.ready(7);
         assert!(pool.reserve(true), "a refilled spare is free again");
         // A promised spare that dies frees its promise.
         assert!(pool.exited(7));
-        pool.started(8);
+        pool.started(8, 0);
         pool.ready(8);
         assert!(pool.reserve(true));
     }
@@ -287,18 +312,18 @@ mod tests {
     fn spares_that_die_before_joining_in_a_row_stop_the_refills() {
         let mut pool = SparePool::new(1);
         for pid in 0..FAILED_STARTS_LIMIT - 1 {
-            pool.started(pid);
+            pool.started(pid, 0);
             assert!(pool.exited(pid));
             assert_eq!(pool.to_start(), 1);
         }
         // One that joins clears the count; losing it once ready is no failed start.
-        pool.started(50);
+        pool.started(50, 0);
         pool.ready(50);
         assert!(pool.exited(50));
         assert!(!pool.exited(50), "gone already");
         for pid in 100..100 + FAILED_STARTS_LIMIT {
             assert!(!pool.gave_up());
-            pool.started(pid);
+            pool.started(pid, 0);
             pool.exited(pid);
         }
         assert!(pool.gave_up());
@@ -306,10 +331,30 @@ mod tests {
     }
 
     #[test]
+    fn a_spare_not_ready_in_time_is_given_up_once_and_never_handed_an_agent() {
+        let mut pool = SparePool::new(2);
+        pool.started(1, 0);
+        pool.started(2, 50);
+        pool.ready(2);
+        assert_eq!(pool.overdue(100, 100), Vec::<u32>::new(), "not yet");
+        assert_eq!(pool.overdue(101, 100), vec![1]);
+        assert_eq!(pool.overdue(500, 100), Vec::<u32>::new(), "once");
+        assert!(!pool.ready(1), "too late: it is being killed");
+        assert!(matches!(pool.handoff(), Handoff::Spare { pid: 2, .. }));
+        assert_eq!(
+            pool.handoff(),
+            Handoff::Fresh,
+            "the overdue one is not handed anything"
+        );
+        assert!(pool.exited(1));
+        assert!(!pool.gave_up(), "one failed start");
+    }
+
+    #[test]
     fn at_the_end_every_spare_is_released_and_none_started() {
         let mut pool = SparePool::new(2);
-        pool.started(7);
-        pool.started(8);
+        pool.started(7, 0);
+        pool.started(8, 0);
         pool.ready(7);
         assert_eq!(pool.release_all(), vec![7, 8]);
         assert!(pool.is_empty());

@@ -24,7 +24,7 @@ impl Supervisor<'_> {
             .start_spare(&self.binaries.agent, &args, &self.scenario_text)
         {
             Ok((pid, stdout)) => {
-                self.spares.started(pid);
+                self.spares.started(pid, super::now_ns());
                 if let Some(stdout) = stdout {
                     self.listen_for_ready(pid, stdout);
                 }
@@ -32,7 +32,7 @@ impl Supervisor<'_> {
             Err(e) => {
                 eprintln!("warning: cannot start a spare agent: {e:#}");
                 // Counted like a spare that died before joining: a few in a row stop the refills.
-                self.spares.started(0);
+                self.spares.started(0, 0);
                 self.spares.exited(0);
             }
         }
@@ -59,10 +59,16 @@ impl Supervisor<'_> {
         }
     }
 
-    /// Takes the spares' ready messages.
+    /// Takes the spares' ready messages, and kills the spares not ready `startup_timeout_ms`
+    /// after their start.
     pub(super) fn take_ready_spares(&mut self) {
         while let Ok(pid) = self.spare_ready.try_recv() {
             self.spares.ready(pid);
+        }
+        let timeout = self.config.timeouts.startup_ns;
+        for pid in self.spares.overdue(super::now_ns(), timeout) {
+            eprintln!("warning: a spare agent (pid {pid}) was not ready in time; killing it");
+            self.children.signal_pid(pid, platform::Signal::Kill);
         }
     }
 

@@ -241,3 +241,63 @@ fn a_spare_writes_for_no_agent_it_was_not_given() {
         .euler(&setup.initial, setup.scenario.formation.dt, ticks);
     assert_bitwise_equal(&points(&r["final_positions"]), &expected);
 }
+
+/// Spares that never get ready (here a wrapper makes every spare only sleep) are killed
+/// `startup_timeout_ms` after their start and, after a few, no more are started: the lockstep
+/// run does not wait for them for ever, and its kill is served by a new process.
+#[test]
+fn spares_that_never_get_ready_are_given_up_and_a_kill_is_served_afresh() {
+    let ns = Namespace::unique();
+    let dir = e2e::TempDir::new("sparesleep");
+    let agent = dir.path().join("agent");
+    std::fs::write(
+        &agent,
+        format!(
+            "#!/bin/sh\ncase \" $* \" in *\" --spare \"*) exec sleep 600;; esac\nexec {} agent \"$@\"\n",
+            bin_dir().join("supervisor").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let args = [
+        "--n",
+        "6",
+        "--steps",
+        "20000",
+        "--spares",
+        "1",
+        "--kill",
+        "2@500",
+        "--startup-timeout-ms",
+        "3000",
+        "--agent-exe",
+        agent.to_str().unwrap(),
+    ];
+    let output = e2e::run_command_at(&bin_dir().join("supervisor"), Some(&ns), &args)
+        .output()
+        .unwrap();
+    let done = parse_report(output);
+    let r = &done.report;
+    no_leftovers(&ns);
+    assert!(
+        done.stderr().contains("not ready in time"),
+        "{}",
+        done.stderr()
+    );
+    assert_eq!(r["ticks"].as_u64(), Some(20_000), "{r}");
+    let f = &r["faults"];
+    assert_eq!(f["spares_used"].as_u64(), Some(0), "{f}");
+    assert!(f["spares_started"].as_u64().unwrap() >= 3, "{f}");
+    let evs = events(r);
+    assert_eq!(evs.len(), 1, "{f}");
+    let ev = &evs[0];
+    assert_eq!(ev["agent"].as_u64(), Some(2));
+    assert_eq!(ev["spare"], false, "{ev}");
+    assert_eq!(r["agents"][1]["pid"], ev["new_pid"]);
+    let recovered = ev["recovered_tick"].as_u64().unwrap();
+    assert_eq!(held(r)[1], vec![[500, recovered - 1]]);
+    let setup = setup_of_flags(&args);
+    let expected = euler_with_held(&setup, &held(r), 20_000);
+    assert_bitwise_equal(&points(&r["final_positions"]), &expected);
+}

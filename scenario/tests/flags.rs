@@ -88,6 +88,8 @@ fn every_kind_of_flag_sets_its_field() {
         "50",
         "--startup-timeout-ms",
         "900",
+        "--spares",
+        "2",
         "--kill",
         "2@10",
         "--kill",
@@ -125,6 +127,7 @@ fn every_kind_of_flag_sets_its_field() {
     assert_eq!(r.restart_backoff_ms, 5);
     assert_eq!(r.restart_backoff_max_ms, 50);
     assert_eq!(r.startup_timeout_ms, 900);
+    assert_eq!(r.spares, 2);
     assert_eq!(r.kill, ["2@10", "3@20"]);
     assert_eq!(r.hang, ["1@5"]);
     assert_eq!(r.chaos_kill_every_ms, Some(250));

@@ -8,14 +8,23 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use formation::{AgentLaw, Vector2};
-use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoardReader};
+use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoard, StateBoardReader};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, StateRead, Wait,
     WaitPolicy, Waiter,
 };
 
-/// Until the first state arrives, a hello goes out this often.
+/// Until the first state arrives, a hello goes out after this long, then after twice as long
+/// each time up to [`HELLO_EVERY_MAX`]: the first reaches a running plant at once, and a
+/// thousand agents waiting for the first tick do not keep the plant busy with theirs.
 const HELLO_EVERY: Duration = Duration::from_millis(20);
+const HELLO_EVERY_MAX: Duration = Duration::from_millis(320);
+
+/// Commands written (hellos included) after which an agent is settled (see [`run`]): about ten
+/// ticks. Settling at its first answer left the answer to the next tick, once the spare had
+/// moved to a busy CPU at the others' priority, late by milliseconds (recovery max 6.3-30 ms
+/// against 5.2-7.5 ms in three chaos runs each, back to back).
+const SETTLED_AFTER: u64 = 10;
 
 /// The agent's own position and its neighbours' (at most two on a tree of the cycle).
 type Positions = [[f64; 2]; 3];
@@ -25,6 +34,9 @@ struct StateView {
     epochs: EpochReader,
     /// The epoch of `board`, and its reader; `None` until the first check.
     board: Option<(u32, StateBoardReader)>,
+    /// A state board opened before this process knew which agent it is (a spare), and its
+    /// epoch: its reader is made at the first check.
+    prepared: Option<(u32, StateBoard)>,
     /// Agents whose positions are read: this agent, then its neighbours.
     watched: Vec<usize>,
     /// Reads that found the positions overwritten while they were read ([`StateRead::Torn`]):
@@ -44,8 +56,11 @@ impl StateView {
         let epoch = self.epochs.read().epoch;
         if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
             // A new plant: its own board (the old one's writer may be dead).
-            let reader = bus
-                .state_board(epoch)
+            let board = match self.prepared.take() {
+                Some((e, board)) if e == epoch => Ok(board),
+                _ => bus.state_board(epoch),
+            };
+            let reader = board
                 .and_then(|board| bus.state_board_reader(&board, &self.watched))
                 .map_err(|e| ReceiveError::new(STATE_BOARD, e))?;
             self.board = Some((epoch, reader));
@@ -70,6 +85,10 @@ struct Agent {
     token: u64,
     state: StateView,
     state_waiter: Waiter,
+    /// The state doorbell for the wait before the first state: blocking at once, since that
+    /// wait may be long (until every agent of the run has started), and a thousand agents
+    /// polling through it would take the machine from the ones still starting.
+    first_state_waiter: Waiter,
     commands: CommandWriter,
     /// Messages written so far (the next one's `seq` is one more).
     sent: u64,
@@ -80,19 +99,79 @@ struct Agent {
     bus: Bus,
 }
 
+/// A process's place in the run before it knows which agent it is: its node, the epoch
+/// board, the doorbells. An agent opens it at its start; a spare opens it and then waits for
+/// its assignment, with no command board.
+pub struct Connection {
+    epochs: EpochReader,
+    /// The current plant's state board, opened ahead (a spare's).
+    prepared: Option<(u32, StateBoard)>,
+    state_waiter: Waiter,
+    first_state_waiter: Waiter,
+    command_bell: Doorbell,
+    // Last: the node outlives its ports.
+    bus: Bus,
+}
+
+impl Connection {
+    /// Joins the run of `n` agents and `spares` spares in `namespace` as node `node_name`.
+    pub fn open(
+        namespace: &Namespace,
+        node_name: &str,
+        n: usize,
+        spares: usize,
+        wait: WaitPolicy,
+    ) -> Result<Self> {
+        let bus = Bus::open(namespace, node_name, Limits::for_swarm(n, spares))?;
+        Ok(Self {
+            epochs: bus.epoch_reader(&bus.epoch_board()?)?,
+            prepared: None,
+            state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
+            first_state_waiter: bus.waiter(
+                &bus.state_ready_service()?,
+                WaitPolicy {
+                    poll: Duration::ZERO,
+                    // One slice per hello: a thousand agents each waking every 10 ms (the
+                    // default slice) to look took the CPUs from the ones still being started
+                    // (spawning the 897th of 1024 agents took 67 ms). A stop still ends the
+                    // wait at once (the signal interrupts it).
+                    block: HELLO_EVERY_MAX,
+                    ..wait
+                },
+            )?,
+            command_bell: bus.doorbell(&bus.command_ready_service()?)?,
+            bus,
+        })
+    }
+
+    /// Opens the current plant's state board now, so that the first state after an
+    /// assignment is read without opening it then.
+    pub fn prepare(&mut self) -> Result<()> {
+        let epoch = self.epochs.read().epoch;
+        self.prepared = Some((epoch, self.bus.state_board(epoch)?));
+        Ok(())
+    }
+}
+
+/// Runs agent `law.id()` in its incarnation `incarnation` with `token`, on `connection`;
+/// `settled` runs once [`SETTLED_AFTER`] commands are written (a spare places itself on its CPU
+/// and gives up its priority then: doing so before would delay its first answers, which the
+/// plant takes only once it has followed the roster to the new incarnation).
 pub fn run(
-    namespace: &Namespace,
-    n: usize,
+    connection: Connection,
     law: AgentLaw,
-    wait: WaitPolicy,
     token: u64,
     incarnation: u32,
+    settled: impl FnOnce(),
 ) -> Result<()> {
-    let bus = Bus::open(
-        namespace,
-        &wire::names::agent_node_name(law.id()),
-        Limits::for_n(n),
-    )?;
+    let Connection {
+        epochs,
+        prepared,
+        state_waiter,
+        first_state_waiter,
+        command_bell,
+        bus,
+    } = connection;
     let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;
     let watched = std::iter::once(law.id())
         .chain(law.neighbors().iter().copied())
@@ -103,19 +182,21 @@ pub fn run(
         pid: std::process::id(),
         token,
         state: StateView {
-            epochs: bus.epoch_reader(&bus.epoch_board()?)?,
+            epochs,
             board: None,
+            prepared,
             watched,
             torn_reads: 0,
         },
-        state_waiter: bus.waiter(&bus.state_ready_service()?, wait)?,
+        state_waiter,
+        first_state_waiter,
         commands,
         sent: 0,
-        command_bell: bus.doorbell(&bus.command_ready_service()?)?,
+        command_bell,
         last: None,
         bus,
     };
-    let outcome = agent.run();
+    let outcome = agent.run(settled);
     let torn = agent.state.torn_reads;
     if torn > 0 {
         eprintln!(
@@ -128,8 +209,10 @@ pub fn run(
 }
 
 impl Agent {
-    fn run(&mut self) -> Result<()> {
+    fn run(&mut self, settled: impl FnOnce()) -> Result<()> {
+        let mut settled = Some(settled);
         let mut connected = false;
+        let mut hello_every = HELLO_EVERY;
         let mut positions: Positions = [[0.0; 2]; 3];
         loop {
             let deadline = if connected {
@@ -139,10 +222,17 @@ impl Agent {
                     kind: Command::HELLO,
                     ..self.message()
                 })?;
-                Some(Instant::now() + HELLO_EVERY)
+                let deadline = Instant::now() + hello_every;
+                hello_every = (hello_every * 2).min(HELLO_EVERY_MAX);
+                Some(deadline)
             };
             let (state, bus, last) = (&mut self.state, &self.bus, self.last);
-            let outcome = self.state_waiter.wait_new(deadline, || {
+            let waiter = if connected {
+                &self.state_waiter
+            } else {
+                &self.first_state_waiter
+            };
+            let outcome = waiter.wait_new(deadline, || {
                 state.newest_unanswered(bus, last, &mut positions)
             })?;
             match outcome {
@@ -155,6 +245,11 @@ impl Agent {
                     }
                     self.last = Some((header.epoch, header.tick));
                     self.answer(&header, &positions)?;
+                    if self.sent > SETTLED_AFTER
+                        && let Some(settle) = settled.take()
+                    {
+                        settle();
+                    }
                 }
             }
         }

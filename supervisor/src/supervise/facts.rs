@@ -2,8 +2,8 @@
 //! telemetry statistics, the fault log and what became of each agent.
 
 use crate::report::{
-    AgentReport, FaultReport, Percentiles, RecoveryStats, Report, SymmetryReport, TheoryReport,
-    TimingReport,
+    AgentReport, FaultReport, MemoryReport, Percentiles, RecoveryStats, Report, SymmetryReport,
+    TheoryReport, TimingReport,
 };
 use crate::trajlog::LogMeter;
 use formation::{Vector2, analysis};
@@ -39,6 +39,14 @@ pub struct Facts<'a> {
     pub agents: Vec<AgentFacts>,
     pub faults: &'a FaultLog,
     pub plant_restarts: u32,
+    /// The start of the plant, and of the last of the first agents ([`wire::clock`] ns).
+    pub first_spawn_ns: Option<u64>,
+    pub agents_spawned_ns: Option<u64>,
+    pub memory: MemoryReport,
+    /// `spares`, and the spares started and used.
+    pub spares: usize,
+    pub spares_started: u64,
+    pub spares_used: u64,
 }
 
 impl Facts<'_> {
@@ -78,13 +86,19 @@ impl Facts<'_> {
             })
             .collect();
         let events = self.faults.events();
-        let recovery = RecoveryStats::of(
-            events
-                .iter()
-                .filter(|e| e.agent.is_some())
-                .filter_map(|e| e.recovery_ms)
-                .collect(),
-        );
+        let recovery_of = |spare: Option<bool>| {
+            RecoveryStats::of(
+                events
+                    .iter()
+                    .filter(|e| e.agent.is_some() && spare.is_none_or(|s| e.spare == s))
+                    .filter_map(|e| e.recovery_ms)
+                    .collect(),
+            )
+        };
+        let ms_since_first_spawn = |ns: Option<u64>| match (self.first_spawn_ns, ns) {
+            (Some(first), Some(ns)) => Some(ns.saturating_sub(first) as f64 / 1e6),
+            _ => None,
+        };
         Ok(Report {
             n: f.n(),
             law: f.law().name().to_string(),
@@ -122,7 +136,10 @@ impl Facts<'_> {
                     0.0
                 },
                 telemetry_lost: stats.lost,
+                startup_ms: ms_since_first_spawn(stats.first_published_ns),
+                spawn_ms: ms_since_first_spawn(self.agents_spawned_ns),
             },
+            memory: self.memory,
             agents,
             faults: FaultReport {
                 killed: self.faults.killed,
@@ -135,7 +152,12 @@ impl Facts<'_> {
                 plant_restarts: u64::from(self.plant_restarts),
                 hung_injected: self.faults.hung_injected,
                 chaos_skipped: self.faults.chaos_skipped,
-                recovery_ms: recovery,
+                recovery_ms: recovery_of(None),
+                spares: self.spares,
+                spares_used: self.spares_used,
+                spares_started: self.spares_started,
+                recovery_ms_spare: recovery_of(Some(true)),
+                recovery_ms_fresh: recovery_of(Some(false)),
                 events: events.to_vec(),
             },
         })
@@ -201,6 +223,7 @@ mod tests {
             at_tick: 1,
         };
         let e = faults.lost(0.1, Some(1), fault, 11, "signal: 9 (SIGKILL)".into(), true);
+        faults.replaced_by_spare(e, 31);
         faults.recovered(e, 3, 4_000_000);
         let plant = faults.lost(0.2, None, fault, 10, "signal: 9 (SIGKILL)".into(), true);
         faults.recovered(plant, 3, 9_000_000);
@@ -229,6 +252,15 @@ mod tests {
             ],
             faults: &faults,
             plant_restarts: 0,
+            first_spawn_ns: Some(0),
+            agents_spawned_ns: Some(500_000),
+            memory: MemoryReport {
+                agent_pss_kib: Some(600),
+                ..MemoryReport::default()
+            },
+            spares: 2,
+            spares_started: 3,
+            spares_used: 1,
         };
         let r = facts.report().unwrap();
         assert_eq!((r.n, r.mode.as_str(), r.ticks), (3, "lockstep", 4));
@@ -264,6 +296,14 @@ mod tests {
         assert_eq!(f.rejected_by_cause.len(), RejectCause::COUNT);
         // Recovery times are the agents' only.
         assert_eq!((f.recovery_ms.count, f.recovery_ms.max), (1, Some(4.0)));
+        assert_eq!(f.recovery_ms_spare.count, 1);
+        assert_eq!(f.recovery_ms_fresh.count, 0);
+        assert_eq!((f.spares, f.spares_started, f.spares_used), (2, 3, 1));
+        assert!(f.events[0].spare);
+        assert_eq!(t.spawn_ms, Some(0.5));
+        let first = stats.first_published_ns.unwrap() as f64 / 1e6;
+        assert_eq!(t.startup_ms, Some(first));
+        assert_eq!(r.memory.agent_pss_kib, Some(600));
         assert_eq!(f.events.len(), 2);
     }
 }

@@ -4,7 +4,7 @@
 //! [`crate::RunSpec`]); none is required, and a flag that is not given leaves its field as the
 //! file has it: the file is read first, then clap updates exactly the fields whose flags were
 //! given (`FromArgMatches::update_from_arg_matches`). The lists of faults are the one
-//! exception: their flags add to the file's entries.
+//! exception, and so are the remote hosts: their flags add to the file's entries.
 
 use std::path::PathBuf;
 
@@ -31,6 +31,11 @@ impl ScenarioArgs {
             None => Scenario::default(),
         };
         let (kill, hang) = (s.run.kill.clone(), s.run.hang.clone());
+        let (hosts, partition, kill_host) = (
+            s.run.hosts.clone(),
+            s.run.partition.clone(),
+            s.run.kill_host.clone(),
+        );
         s.update_from_arg_matches(&self.matches)
             .map_err(|e| ScenarioError::Parse {
                 path: "<flags>".into(),
@@ -42,6 +47,15 @@ impl ScenarioArgs {
         }
         if self.matches.contains_id("hang") {
             s.run.hang = [hang, std::mem::take(&mut s.run.hang)].concat();
+        }
+        if self.matches.contains_id("hosts") {
+            s.run.hosts = [hosts, std::mem::take(&mut s.run.hosts)].concat();
+        }
+        if self.matches.contains_id("partition") {
+            s.run.partition = [partition, std::mem::take(&mut s.run.partition)].concat();
+        }
+        if self.matches.contains_id("kill_host") {
+            s.run.kill_host = [kill_host, std::mem::take(&mut s.run.kill_host)].concat();
         }
         Ok(s)
     }

@@ -9,6 +9,7 @@
 //! starts as TOML on their stdin ([`Scenario::load`] with `-`).
 
 mod flags;
+pub mod hosts;
 mod run;
 
 use std::collections::BTreeMap;
@@ -79,6 +80,8 @@ pub struct Setup {
     pub spectrum: Spectrum,
     pub kills: Vec<TickFault>,
     pub hangs: Vec<TickFault>,
+    /// The remote hosts and their network faults (none: every agent runs on the plant's host).
+    pub hosts: hosts::HostPlan,
 }
 
 impl Scenario {
@@ -147,6 +150,7 @@ impl Scenario {
             spectrum: formation.spectrum,
             kills: faults.kills,
             hangs: faults.hangs,
+            hosts: faults.hosts,
         })
     }
 }

@@ -5,6 +5,8 @@ use formation::SpecError;
 use formation::spec::positive;
 use serde::{Deserialize, Serialize};
 
+use crate::hosts::{self, HostPlan, HostSpec};
+
 /// How the plant advances time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -102,6 +104,28 @@ pub struct RunSpec {
     /// SIGKILL the plant at tick TICK.
     #[arg(long, value_name = "TICK", help_heading = "Fault injection")]
     pub kill_plant: Option<u64>,
+    /// Cut host NAME's traffic, both ways, for ticks FROM..TO (inclusive), as a cut cable
+    /// would; repeatable (flags add to the file's list).
+    #[arg(long, value_name = "NAME@FROM..TO", help_heading = "Fault injection")]
+    pub partition: Vec<String>,
+    /// SIGKILL host NAME's `supervisor join` and its agents at tick TICK (a `join` started
+    /// again brings them back); repeatable (flags add to the file's list).
+    #[arg(long, value_name = "NAME@TICK", help_heading = "Fault injection")]
+    pub kill_host: Vec<String>,
+
+    /// Run agents AGENTS (1-based: `4-6`, `2,5,7`) on the remote host NAME, which joins with
+    /// `supervisor join --connect ADDR --host NAME`; repeatable (flags add to the file's
+    /// `[[hosts]]` tables, each with `name` and `agents`).
+    #[arg(
+        long = "remote",
+        value_name = "NAME:AGENTS",
+        help_heading = "Hosts"
+    )]
+    pub hosts: Vec<HostSpec>,
+    /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT` [default with
+    /// remote hosts: tcp/127.0.0.1:7447, loopback only].
+    #[arg(long, value_name = "tcp/ADDR:PORT", help_heading = "Hosts")]
+    pub listen: Option<String>,
 }
 
 impl Default for RunSpec {
@@ -122,6 +146,10 @@ impl Default for RunSpec {
             chaos_kill_every_ms: None,
             chaos_seed: 1,
             kill_plant: None,
+            partition: Vec::new(),
+            kill_host: Vec::new(),
+            hosts: Vec::new(),
+            listen: None,
         }
     }
 }
@@ -163,6 +191,8 @@ impl TickFault {
 pub struct TickFaults {
     pub kills: Vec<TickFault>,
     pub hangs: Vec<TickFault>,
+    /// The remote hosts, and the faults of their network.
+    pub hosts: HostPlan,
 }
 
 impl RunSpec {
@@ -197,9 +227,18 @@ impl RunSpec {
                 .map(|s| TickFault::parse(s, n).map_err(|e| SpecError::invalid(field, e)))
                 .collect::<Result<Vec<_>, _>>()
         };
+        let hosts = hosts::plan(
+            n,
+            &self.hosts,
+            self.listen.as_deref(),
+            &self.partition,
+            &self.kill_host,
+        )
+        .map_err(|(field, why)| SpecError::invalid(field, why))?;
         Ok(TickFaults {
             kills: parse("kill", &self.kill)?,
             hangs: parse("hang", &self.hang)?,
+            hosts,
         })
     }
 }

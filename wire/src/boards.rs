@@ -163,6 +163,23 @@ impl StateBoardWriter {
         }
         self.header.update_with_copy(header);
     }
+
+    /// Writes the positions of some agents only (`(i, [x_i, y_i])`, 0-based), then the
+    /// header: what a remote host's agents read, as its bridge received it. The other
+    /// positions keep the stamps of an older tick, so a reader of them finds no state.
+    pub fn write_some(&self, header: StateHeader, points: &[(u32, [f64; 2])]) {
+        for &(i, p) in points {
+            if let Some(entry) = self.points.get(i as usize) {
+                entry.update_with_copy(StatePoint {
+                    tick: header.tick,
+                    epoch: header.epoch,
+                    reserved: 0,
+                    p,
+                });
+            }
+        }
+        self.header.update_with_copy(header);
+    }
 }
 
 impl std::fmt::Debug for StateBoardWriter {

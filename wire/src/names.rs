@@ -13,6 +13,18 @@
 //! | [`STATE_READY`] | doorbell | plant -> agents |
 //! | [`COMMAND_READY`] | doorbell | agents, supervisor -> plant |
 //!
+//! Between hosts (Zenoh key expressions, see [`host_key`]; not in any namespace: a run's
+//! hosts meet on its listening address):
+//!
+//! | key expression | what | written by -> read by |
+//! |---|---|---|
+//! | [`HostKey::Alive`] `/<instance>` | liveliness token | `join` -> plant's host |
+//! | [`HostKey::Agent`] `/<label>/<incarnation>` | liveliness token per agent incarnation | `join` -> plant's host |
+//! | [`HostKey::State`] | one message per tick: the state entries its agents read | plant's host -> `join` |
+//! | [`HostKey::Commands`] | one message per tick: its agents' commands | `join` -> plant's host |
+//! | [`HostKey::Control`] | the run's setup, agent starts and kills, the end | plant's host -> `join` |
+//! | [`HostKey::Events`] | agents started and exited, heartbeats | `join` -> plant's host |
+//!
 //! Every name here is relative to the run's namespace: iceoryx2 and the doorbells put the
 //! namespace's prefix in front of it (see [`crate::namespace`]).
 
@@ -95,6 +107,68 @@ pub fn agent_node_name(i: usize) -> String {
     format!("agent-{}", i + 1)
 }
 
+/// The root of every key expression between hosts.
+pub const HOSTS: &str = "formation/hosts";
+
+/// The key expressions of one remote host's traffic: `formation/hosts/<host>/<what>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HostKey {
+    /// The host's liveliness token (followed by its `join`'s instance).
+    Alive,
+    /// The liveliness tokens of its agents' incarnations (followed by label and incarnation).
+    Agent,
+    /// Plant's host -> host: the state its agents read, per tick.
+    State,
+    /// Host -> plant's host: its agents' commands, per tick.
+    Commands,
+    /// Plant's host -> host: setup, starts, kills, the end.
+    Control,
+    /// Host -> plant's host: agents started and exited, heartbeats.
+    Events,
+}
+
+impl HostKey {
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            HostKey::Alive => "alive",
+            HostKey::Agent => "agents",
+            HostKey::State => "state",
+            HostKey::Commands => "commands",
+            HostKey::Control => "control",
+            HostKey::Events => "events",
+        }
+    }
+}
+
+/// The key expression of `what` of host `host`; `*` as `host` matches every host.
+pub fn host_key(host: &str, what: HostKey) -> String {
+    format!("{HOSTS}/{host}/{}", what.as_str())
+}
+
+/// The liveliness token of host `host`'s `join` instance `instance`.
+pub fn host_alive_key(host: &str, instance: u64) -> String {
+    format!("{}/{instance:016x}", host_key(host, HostKey::Alive))
+}
+
+/// The liveliness token of agent `i`'s (0-based) incarnation `incarnation` on host `host`.
+pub fn host_agent_key(host: &str, i: usize, incarnation: u32) -> String {
+    format!("{}/{}/{incarnation}", host_key(host, HostKey::Agent), i + 1)
+}
+
+/// The host a key expression under [`HOSTS`] is of, and what follows its name.
+pub fn parse_host_key(key: &str) -> Option<(&str, &str)> {
+    key.strip_prefix(HOSTS)?.strip_prefix('/')?.split_once('/')
+}
+
+/// The liveliness token of a run's plant's host while it serves remote hosts: a `join` ends
+/// when it goes.
+pub const RUN_ALIVE: &str = "formation/run/alive";
+
+/// The iceoryx2 node name of the bridge of the plant's host to the remote hosts.
+pub const BRIDGE_NODE: &str = "bridge";
+/// The iceoryx2 node name of `supervisor join` on a remote host.
+pub const JOIN_NODE: &str = "join";
+
 /// Where the run's shared-memory files live: iceoryx2's and the doorbells.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -136,6 +210,19 @@ mod tests {
         assert_eq!(state_point_key(0), 0);
         assert_eq!(state_header_key(8), 8);
         assert_ne!(state_header_key(8), state_point_key(7));
+    }
+
+    #[test]
+    fn host_keys_name_the_host_and_what() {
+        assert_eq!(host_key("far", HostKey::State), "formation/hosts/far/state");
+        assert_eq!(host_key("*", HostKey::Commands), "formation/hosts/*/commands");
+        assert_eq!(host_alive_key("far", 255), "formation/hosts/far/alive/00000000000000ff");
+        assert_eq!(host_agent_key("far", 3, 2), "formation/hosts/far/agents/4/2");
+        assert_eq!(
+            parse_host_key("formation/hosts/far/agents/4/2"),
+            Some(("far", "agents/4/2"))
+        );
+        assert_eq!(parse_host_key("formation/other/far/x"), None);
     }
 
     #[test]

@@ -11,6 +11,7 @@
 
 mod analyze;
 mod faults;
+mod join;
 pub mod plot;
 pub mod report;
 mod run;
@@ -44,6 +45,9 @@ enum Command {
     /// Draw a trajectory log: the agents' paths, the final formation with its mirror lines, and
     /// the symmetry error against time beside the predicted rate.
     Plot(plot::PlotArgs),
+    /// Be a second host of a run: connect to it, run the agents it gives this host (in a
+    /// namespace of this host's) and relay their ticks over Zenoh, until the run ends.
+    Join(join::JoinArgs),
     /// The plant process of a run (started by `supervisor run`).
     #[command(hide = true)]
     Plant(plant::Args),
@@ -67,6 +71,10 @@ pub fn main(cli: Cli) -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Analyze(args) => analyze::run(&args),
         Command::Plot(args) => plot::run(&args),
+        Command::Join(args) => {
+            name_process("join");
+            join::join(&args)
+        }
         Command::Plant(args) => {
             name_process("plant");
             return plant::main(args);

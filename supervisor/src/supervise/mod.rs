@@ -26,7 +26,7 @@
 
 mod agents;
 mod cleanup;
-mod command_line;
+pub(crate) mod command_line;
 mod config;
 mod events;
 mod facts;

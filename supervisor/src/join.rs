@@ -1,0 +1,286 @@
+//! `supervisor join --connect tcp/ADDR:PORT --host NAME`: a second host of a run.
+//!
+//! It connects to the run's host (waiting for it as long as it takes), holds the host's
+//! liveliness token and waits for the run's setup. Then it relays the ticks between the run
+//! and its own namespace (the bridge's relay writes the host's state board and rings its
+//! doorbell, and sends its agents' commands back), and starts, signals and reaps the host's
+//! agents as the run orders: the run's supervisor decides restarts (policy, backoff, hang and
+//! startup timeouts, with the same state machines as for its own agents) and gives every
+//! incarnation its token; this host carries them out and tells what became of each process.
+//! It ends when the run ends (or its host is gone), and removes what it left in shared memory.
+
+use std::collections::BTreeMap;
+use std::os::unix::process::ExitStatusExt as _;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result};
+use bridge::message::{AgentSignal, Control, Event, Setup};
+use bridge::{AgentTable, HEARTBEAT, HostBridge, RelaySetup};
+use clap::Args;
+use scenario::Scenario;
+use scenario::hosts::{Endpoint, check_host_name};
+use wire::{Namespace, signals};
+
+use crate::run::BadInput;
+use crate::run_children::{Binaries, Children, Role};
+use crate::supervise::command_line::{CommandLines, agent_env};
+
+#[derive(Debug, Args)]
+pub struct JoinArgs {
+    /// The run's host, as its `supervisor run --listen` says: `tcp/ADDR:PORT`.
+    #[arg(long, value_name = "tcp/ADDR:PORT")]
+    pub connect: String,
+    /// This host's name, as the run's `--remote NAME:AGENTS` (or `[[hosts]]`) says.
+    #[arg(long, value_name = "NAME")]
+    pub host: String,
+    /// Namespace of this host's agents (`[a-z0-9]`, at most 40); default: a fresh one.
+    #[arg(long, value_name = "NS")]
+    pub namespace: Option<Namespace>,
+}
+
+/// How often the loop looks at its children and orders.
+const LOOP_PERIOD: Duration = Duration::from_millis(2);
+/// How long children may take to exit at the end, and again after SIGTERM.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
+
+/// The run this host serves, once its setup came.
+struct Joined {
+    namespace: Namespace,
+    scenario_text: String,
+    poll_us: Option<u64>,
+    agents: Vec<usize>,
+    table: Arc<AgentTable>,
+}
+
+struct Join {
+    bridge: HostBridge,
+    binaries: Binaries,
+    children: Children,
+    joined: Option<Joined>,
+    /// The process of each agent that runs: `(incarnation, pid)`.
+    running: BTreeMap<usize, (u32, u32)>,
+    given_namespace: Option<Namespace>,
+}
+
+pub fn join(args: &JoinArgs) -> Result<()> {
+    args.connect
+        .parse::<Endpoint>()
+        .map_err(|e| BadInput(format!("--connect: {e}").into()))?;
+    check_host_name(&args.host).map_err(|e| BadInput(format!("--host: {e}").into()))?;
+    signals::install_stop_handler()?;
+    wire::init_logging();
+    let instance = crate::faults::token();
+    let bridge = HostBridge::connect(&args.connect, &args.host, instance)?;
+    eprintln!(
+        "note: host {} waits for the run at {} (instance {instance:016x})",
+        args.host, args.connect
+    );
+    let mut join = Join {
+        bridge,
+        binaries: Binaries::own()?,
+        children: Children::default(),
+        joined: None,
+        running: BTreeMap::new(),
+        given_namespace: args.namespace.clone(),
+    };
+    let outcome = join.run();
+    join.children.shutdown(EXIT_GRACE);
+    let Join { bridge, joined, .. } = join;
+    let relay = bridge.shutdown();
+    if let Some(j) = joined
+        && let Err(e) = j.namespace.cleanup()
+    {
+        eprintln!("warning: cannot remove the host's files from shared memory: {e}");
+    }
+    outcome?;
+    relay?;
+    Ok(())
+}
+
+impl Join {
+    fn run(&mut self) -> Result<()> {
+        let mut last_heartbeat: Option<Instant> = None;
+        loop {
+            if signals::stop_requested() {
+                return Ok(());
+            }
+            if self.bridge.run_gone() && self.joined.is_some() {
+                eprintln!("note: the run is over");
+                return Ok(());
+            }
+            if last_heartbeat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
+                last_heartbeat = Some(Instant::now());
+                self.bridge.send(&Event::Heartbeat {
+                    instance: self.bridge.instance(),
+                    set_up: self.joined.is_some(),
+                })?;
+            }
+            if let Some(control) = self.bridge.next_control(LOOP_PERIOD) {
+                match control {
+                    Control::Setup { setup, .. } => self.set_up(&setup)?,
+                    Control::Start {
+                        agent,
+                        incarnation,
+                        token,
+                        ..
+                    } => self.start(agent as usize, incarnation, token)?,
+                    Control::Signal {
+                        agent,
+                        incarnation,
+                        signal,
+                        ..
+                    } => self.signal(agent as usize, incarnation, signal),
+                    Control::Die { .. } => {
+                        eprintln!("note: killed by the run (--kill-host)");
+                        // Its agents die with it (they are tied to it).
+                        platform::signal::send(std::process::id(), platform::Signal::Kill).ok();
+                    }
+                    Control::End { .. } => return Ok(()),
+                }
+            }
+            self.reap()?;
+            if let Some(ended) = self.bridge.relay_ended() {
+                ended.context("the relay between the run and this host stopped")?;
+            }
+        }
+    }
+
+    fn set_up(&mut self, setup: &Setup) -> Result<()> {
+        if self.joined.is_some() {
+            return Ok(());
+        }
+        let scenario = Scenario::from_toml(&setup.scenario).context("the run's scenario")?;
+        let built = scenario.build().context("the run's scenario")?;
+        let n = built.formation.n();
+        let agents: Vec<usize> = setup.agents.iter().map(|&a| a as usize).collect();
+        let namespace = self
+            .given_namespace
+            .clone()
+            .unwrap_or_else(Namespace::unique);
+        crate::sweep::sweep(&namespace);
+        let table = Arc::new(AgentTable::new(n));
+        self.bridge.start_relay(
+            RelaySetup {
+                namespace: namespace.clone(),
+                n,
+                agents: agents.clone(),
+                agent_timeout: Duration::from_millis(setup.agent_timeout_ms),
+            },
+            Arc::clone(&table),
+        )?;
+        let labels: Vec<String> = agents.iter().map(|a| (a + 1).to_string()).collect();
+        eprintln!(
+            "note: joined the run: agents {} of {n}, namespace {namespace}",
+            labels.join(",")
+        );
+        self.joined = Some(Joined {
+            namespace,
+            scenario_text: setup.scenario.clone(),
+            poll_us: setup.poll_us,
+            agents,
+            table,
+        });
+        Ok(())
+    }
+
+    /// Starts agent `i` as `incarnation`, after its older process is gone.
+    fn start(&mut self, i: usize, incarnation: u32, token: u64) -> Result<()> {
+        let Some(joined) = &self.joined else {
+            return Ok(());
+        };
+        if !joined.agents.contains(&i) {
+            return Ok(());
+        }
+        if let Some(&(old, pid)) = self.running.get(&i) {
+            if old >= incarnation {
+                return Ok(());
+            }
+            self.children.signal_pid(pid, platform::Signal::Kill);
+            self.children.signal_pid(pid, platform::Signal::Cont);
+            while self.running.contains_key(&i) {
+                std::thread::sleep(Duration::from_millis(1));
+                self.reap()?;
+            }
+        }
+        let Some(joined) = &self.joined else {
+            return Ok(());
+        };
+        let lines = CommandLines {
+            namespace: joined.namespace.name(),
+            poll_us: joined.poll_us,
+            cycle_log: None,
+            record_every: None,
+        };
+        joined.table.set(i, Some(incarnation));
+        let started = self.children.start(
+            Role::Agent(i),
+            &self.binaries.agent,
+            &lines.agent(i),
+            &agent_env(token, incarnation),
+            &joined.scenario_text,
+        );
+        let instance = self.bridge.instance();
+        match started {
+            Ok(pid) => {
+                self.running.insert(i, (incarnation, pid));
+                self.bridge.agent_started(i, incarnation)?;
+                self.bridge.send(&Event::Started {
+                    instance,
+                    agent: i as u32,
+                    incarnation,
+                    pid,
+                })?;
+            }
+            Err(e) => {
+                joined.table.set(i, None);
+                eprintln!("warning: cannot start agent {}: {e:#}", i + 1);
+                self.bridge.send(&Event::StartFailed {
+                    instance,
+                    agent: i as u32,
+                    incarnation,
+                    error: format!("{e:#}"),
+                })?;
+            }
+        }
+        Ok(())
+    }
+
+    fn signal(&mut self, i: usize, incarnation: u32, signal: AgentSignal) {
+        if let Some(&(inc, pid)) = self.running.get(&i)
+            && inc == incarnation
+        {
+            let sig = match signal {
+                AgentSignal::Kill => platform::Signal::Kill,
+                AgentSignal::Stop => platform::Signal::Stop,
+            };
+            self.children.signal_pid(pid, sig);
+        }
+    }
+
+    /// Reaps the agents that exited and tells the run.
+    fn reap(&mut self) -> Result<()> {
+        for (role, pid, status) in self.children.poll() {
+            let Role::Agent(i) = role else { continue };
+            let Some(&(incarnation, running_pid)) = self.running.get(&i) else {
+                continue;
+            };
+            if running_pid != pid {
+                continue;
+            }
+            self.running.remove(&i);
+            if let Some(j) = &self.joined {
+                j.table.set(i, None);
+            }
+            self.bridge.agent_ended(i, incarnation);
+            self.bridge.send(&Event::Exited {
+                instance: self.bridge.instance(),
+                agent: i as u32,
+                incarnation,
+                pid,
+                wait_status: status.into_raw(),
+            })?;
+        }
+        Ok(())
+    }
+}

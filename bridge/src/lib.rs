@@ -22,7 +22,7 @@ pub mod config;
 mod host_side;
 pub mod message;
 mod plant_side;
-mod stats;
+pub mod stats;
 
 use thiserror::Error;
 

@@ -76,6 +76,8 @@ pub struct TimingReport {
 pub struct AgentReport {
     /// 1-based label.
     pub id: usize,
+    /// The host that runs it: a remote host's name, or [`AgentReport::LOCAL`].
+    pub host: String,
     /// The current (last) process of the agent; 0 if none was started.
     pub pid: u32,
     pub restarts: u32,
@@ -87,6 +89,62 @@ pub struct AgentReport {
     pub held: Vec<[u64; 2]>,
     /// Ticks in `held`.
     pub held_ticks: u64,
+}
+
+impl AgentReport {
+    /// The `host` of an agent on the plant's own host.
+    pub const LOCAL: &'static str = "local";
+}
+
+/// The round trip of a remote host's tick (its state out, its commands in), microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct HostRtt {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// Messages from a host that the bridge refused, by cause.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct HostRefused {
+    /// An agent not of this host, or not a message.
+    pub unknown_agent: u64,
+    /// Not the incarnation and token the roster gives the agent (a stale incarnation).
+    pub wrong_token: u64,
+    /// A message of the incarnation already carried.
+    pub duplicate: u64,
+}
+
+impl From<bridge::stats::Refused> for HostRefused {
+    fn from(r: bridge::stats::Refused) -> Self {
+        Self {
+            unknown_agent: r.unknown_agent,
+            wrong_token: r.wrong_token,
+            duplicate: r.duplicate,
+        }
+    }
+}
+
+/// One remote host of the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct HostReport {
+    pub name: String,
+    /// Its agents, 1-based.
+    pub agents: Vec<usize>,
+    pub rtt_us: HostRtt,
+    /// Tick messages that never arrived, either way (a partition's, too).
+    pub messages_lost: u64,
+    /// Times it was lost and came back with the same `join`.
+    pub partitions: u32,
+    /// Ticks in which some agent of the host was held.
+    pub degraded_ticks: u64,
+    /// Times it was lost (partitions and ends of its `join`).
+    pub losses: u32,
+    /// `join`s of it adopted (more than 1: it was replaced).
+    pub joins: u32,
+    pub states_sent: u64,
+    pub commands_carried: u64,
+    pub refused: HostRefused,
 }
 
 /// One process lost, and what the supervisor did about it.
@@ -193,6 +251,10 @@ pub struct Report {
     pub theory: TheoryReport,
     pub timing: TimingReport,
     pub agents: Vec<AgentReport>,
+    /// The remote hosts (empty when every agent ran on the plant's host).
+    pub hosts: Vec<HostReport>,
+    /// Hosts that connected with names the run does not know (they got nothing).
+    pub unknown_hosts: Vec<String>,
     pub faults: FaultReport,
 }
 

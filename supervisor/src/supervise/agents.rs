@@ -4,6 +4,7 @@
 use std::process::ExitStatus;
 
 use anyhow::Result;
+use bridge::message::AgentSignal;
 use wire::payload::RosterEntry;
 use wire::{AgentTelemetry, TelemetryHeader};
 
@@ -36,6 +37,14 @@ pub(super) struct AgentSlot {
     pub stopped: bool,
     /// Why the supervisor killed its process, until it is reaped.
     pub kill: Option<Fault>,
+    /// The remote host that runs it (index into the run's hosts); `None`: this host.
+    pub host: Option<usize>,
+    /// Down because its host is lost (not because it died): up again when the host is back.
+    pub held_by_host: bool,
+    /// Remote: a start waits for its host.
+    pub start_pending: bool,
+    /// Remote: the `join` its last start was sent to.
+    pub start_sent_to: u64,
 }
 
 impl AgentSlot {
@@ -51,6 +60,10 @@ impl AgentSlot {
             open_event: None,
             stopped: false,
             kill: None,
+            host: None,
+            held_by_host: false,
+            start_pending: false,
+            start_sent_to: 0,
         }
     }
 
@@ -69,6 +82,10 @@ impl AgentSlot {
 impl Supervisor<'_> {
     /// Starts agent `i` with its current token (a restart takes a new incarnation first).
     pub(super) fn spawn_agent(&mut self, i: usize) -> Result<u32> {
+        if let Some(h) = self.agents[i].host {
+            self.spawn_remote(i, h);
+            return Ok(0);
+        }
         let args = self.command_lines().agent(i);
         let env = command_line::agent_env(self.agents[i].token, self.agents[i].incarnation);
         let pid = self.children.start(
@@ -137,15 +154,20 @@ impl Supervisor<'_> {
     /// SIGKILLs agent `i`'s process and marks it down at once (the exit is handled when it is
     /// reaped). False if it has none.
     pub(super) fn kill_agent(&mut self, i: usize, cause: &'static str, injected: bool) -> bool {
-        let Some(slot) = self.agents.get_mut(i) else {
+        let Some(slot) = self.agents.get(i) else {
             return false;
         };
         let Some(pid) = slot.pid else {
             return false;
         };
-        if slot.kill.is_some() || !self.children.signal_pid(pid, platform::Signal::Kill) {
+        let signalled = match slot.host {
+            Some(h) => slot.kill.is_none() && self.signal_remote(i, h, AgentSignal::Kill),
+            None => slot.kill.is_none() && self.children.signal_pid(pid, platform::Signal::Kill),
+        };
+        if !signalled {
             return false;
         }
+        let slot = &mut self.agents[i];
         slot.kill = Some(Fault {
             cause,
             injected,
@@ -161,12 +183,20 @@ impl Supervisor<'_> {
 
     /// SIGSTOPs agent `i`: it hangs until it is found silent and replaced.
     pub(super) fn hang_agent(&mut self, i: usize) {
-        if let Some(slot) = self.agents.get_mut(i)
-            && let Some(pid) = slot.pid
-            && slot.kill.is_none()
-            && self.children.signal_pid(pid, platform::Signal::Stop)
-        {
-            slot.stopped = true;
+        let Some(slot) = self.agents.get(i) else {
+            return;
+        };
+        let stopped = match (slot.pid, slot.host) {
+            (Some(_), Some(h)) if slot.kill.is_none() => {
+                self.signal_remote(i, h, AgentSignal::Stop)
+            }
+            (Some(pid), None) if slot.kill.is_none() => {
+                self.children.signal_pid(pid, platform::Signal::Stop)
+            }
+            _ => false,
+        };
+        if stopped {
+            self.agents[i].stopped = true;
             self.faults.hung_injected += 1;
         }
     }
@@ -229,6 +259,8 @@ impl Supervisor<'_> {
             // The plant knows the new token before the new process can send it.
             self.publish_roster()?;
             match self.spawn_agent(i) {
+                // A remote agent's process is known when its host has started it.
+                Ok(0) => {}
                 Ok(pid) => {
                     if let Some(e) = self.agents[i].open_event {
                         self.faults.replaced(e, pid);

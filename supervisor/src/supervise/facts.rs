@@ -2,7 +2,7 @@
 //! telemetry statistics, the fault log and what became of each agent.
 
 use crate::report::{
-    AgentReport, FaultReport, Percentiles, RecoveryStats, Report, SymmetryReport, TheoryReport,
+    AgentReport, FaultReport, HostReport, Percentiles, RecoveryStats, Report, SymmetryReport, TheoryReport,
     TimingReport,
 };
 use crate::trajlog::LogMeter;
@@ -15,11 +15,13 @@ use super::events::FaultLog;
 use crate::run_report::TimingStats;
 
 /// What became of one agent.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct AgentFacts {
     /// Its newest process (0 if none was started).
     pub pid: u32,
     pub restarts: u32,
+    /// The remote host that runs it; `None`: the plant's host.
+    pub host: Option<String>,
 }
 
 /// Everything the report is made of.
@@ -39,6 +41,8 @@ pub struct Facts<'a> {
     pub agents: Vec<AgentFacts>,
     pub faults: &'a FaultLog,
     pub plant_restarts: u32,
+    pub hosts: Vec<HostReport>,
+    pub unknown_hosts: Vec<String>,
 }
 
 impl Facts<'_> {
@@ -69,6 +73,7 @@ impl Facts<'_> {
                 let held = stats.held.get(i).cloned().unwrap_or_default();
                 AgentReport {
                     id: i + 1,
+                    host: a.host.clone().unwrap_or_else(|| AgentReport::LOCAL.to_string()),
                     pid: a.pid,
                     restarts: a.restarts,
                     commands: stats.commands.get(i).copied().unwrap_or(0),
@@ -124,6 +129,8 @@ impl Facts<'_> {
                 telemetry_lost: stats.lost,
             },
             agents,
+            hosts: self.hosts.clone(),
+            unknown_hosts: self.unknown_hosts.clone(),
             faults: FaultReport {
                 killed: self.faults.killed,
                 restarted: self.faults.restarted,

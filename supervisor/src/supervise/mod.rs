@@ -30,6 +30,7 @@ pub(crate) mod command_line;
 mod config;
 mod events;
 mod facts;
+mod hosts;
 mod live;
 mod liveness;
 mod plant;
@@ -119,6 +120,8 @@ struct Supervisor<'a> {
     /// Why the run failed, if it did.
     fatal: Option<String>,
     telemetry_scratch: Vec<AgentTelemetry>,
+    /// The remote hosts and their bridge; `None` when every agent runs here (no Zenoh then).
+    remote: Option<hosts::Remote>,
 }
 
 /// Runs the children and builds the report. Every child is reaped before this returns.
@@ -160,12 +163,19 @@ pub fn supervise(
         done: false,
         fatal: None,
         telemetry_scratch: Vec::with_capacity(n),
+        remote: None,
     };
-    let outcome = sup.run();
+    let outcome = sup.start_remote().and_then(|()| sup.run());
     // Whatever happened, no child outlives the run.
     sup.children.shutdown(EXIT_GRACE);
-    outcome?;
-    sup.finish()
+    sup.end_remote();
+    let report = outcome.and_then(|()| sup.finish());
+    if let Some(remote) = sup.remote.take()
+        && let Err(e) = remote.bridge.shutdown()
+    {
+        eprintln!("warning: the bridge to the remote hosts: {e}");
+    }
+    report
 }
 
 impl Supervisor<'_> {
@@ -191,6 +201,7 @@ impl Supervisor<'_> {
         let mut last_child_poll = Instant::now();
         while !self.done {
             self.drain()?;
+            self.poll_hosts()?;
             if last_child_poll.elapsed() >= child_poll {
                 last_child_poll = Instant::now();
                 self.poll_children()?;
@@ -200,6 +211,7 @@ impl Supervisor<'_> {
             }
             if !self.ending {
                 self.inject();
+                self.inject_host_faults();
                 let now = now_ns();
                 self.restart_plant(now)?;
                 self.restart_agents(now)?;
@@ -245,7 +257,11 @@ impl Supervisor<'_> {
     /// Lockstep: the tick the plant stops at next (the next scheduled fault).
     fn pause_at(&self) -> u64 {
         if self.config.lockstep() && !self.ending {
-            self.plan.next_tick().unwrap_or(RosterHeader::NO_PAUSE)
+            let hosts = self.remote.as_ref().and_then(hosts::Remote::next_tick);
+            match (self.plan.next_tick(), hosts) {
+                (Some(a), Some(b)) => a.min(b),
+                (a, b) => a.or(b).unwrap_or(RosterHeader::NO_PAUSE),
+            }
         } else {
             RosterHeader::NO_PAUSE
         }
@@ -254,6 +270,7 @@ impl Supervisor<'_> {
     /// Publishes the roster and rings the plant's doorbell.
     fn publish_roster(&mut self) -> Result<()> {
         let pause_at = self.pause_at();
+        self.roster_to_bridge();
         let agents = &self.agents;
         self.ports.publish_roster(self.n, pause_at, |i| {
             agents
@@ -285,6 +302,7 @@ impl Supervisor<'_> {
                     self.faults.recovered(e, header.tick, header.published_ns);
                 }
                 self.observe(&header, &agents);
+                self.count_host_degraded(&header, &agents);
                 self.stats.record(&header, &agents);
             }
             self.telemetry_scratch = agents;
@@ -394,7 +412,7 @@ impl Supervisor<'_> {
         }
     }
 
-    fn finish(mut self) -> Result<Report> {
+    fn finish(&mut self) -> Result<Report> {
         let watch = &self.watch;
         if !watch.final_seen && self.stop_sent.is_some() && !watch.seen {
             bail!("stopped before the first tick");
@@ -448,8 +466,17 @@ impl Supervisor<'_> {
                 .map(|a| AgentFacts {
                     pid: a.last_pid,
                     restarts: a.restarts.done(),
+                    host: a
+                        .host
+                        .and_then(|h| self.remote.as_ref().map(|r| r.hosts[h].name.clone())),
                 })
                 .collect(),
+            hosts: self.host_reports(),
+            unknown_hosts: self
+                .remote
+                .as_ref()
+                .map(|r| r.unknown.clone())
+                .unwrap_or_default(),
             faults: &self.faults,
             plant_restarts: self.plant.restarts.done(),
         };

@@ -235,7 +235,8 @@ impl HostBridge {
         let handle = std::thread::Builder::new()
             .name("join-relay".into())
             .spawn(move || {
-                Relay::open(&setup, instance, &table)?.run(&thread_stop, &states, &commands)
+                let (mut relay, waiter) = Relay::open(&setup, instance, &table)?;
+                relay.run(&waiter, &thread_stop, &states, &commands)
             })?;
         self.relay = Some((stop, handle));
         Ok(())
@@ -296,7 +297,6 @@ struct Relay<'a> {
     epochs: wire::boards::EpochWriter,
     board: Option<(u32, StateBoardWriter)>,
     state_bell: wire::Doorbell,
-    commands_waiter: wire::Waiter,
     pending: Option<Pending>,
     /// Agents that answered the pending tick.
     answered: Vec<bool>,
@@ -314,7 +314,7 @@ impl<'a> Relay<'a> {
         setup: &'a RelaySetup,
         instance: u64,
         table: &'a AgentTable,
-    ) -> Result<Self, BridgeError> {
+    ) -> Result<(Self, wire::Waiter), BridgeError> {
         let n = setup.n;
         let bus = Bus::open(&setup.namespace, names::JOIN_NODE, Limits::for_n(n))
             .map_err(BridgeError::ports)?;
@@ -330,7 +330,7 @@ impl<'a> Relay<'a> {
                 WaitPolicy::for_agents(n),
             )
             .map_err(BridgeError::ports)?;
-        Ok(Self {
+        let relay = Self {
             setup,
             instance,
             table,
@@ -340,17 +340,18 @@ impl<'a> Relay<'a> {
             epochs,
             board: None,
             state_bell,
-            commands_waiter,
             pending: None,
             answered: vec![false; n],
             outbox: Vec::new(),
             rang: Vec::new(),
             bus,
-        })
+        };
+        Ok((relay, commands_waiter))
     }
 
     fn run(
         &mut self,
+        waiter: &wire::Waiter,
         stop: &AtomicBool,
         states: &zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
         commands: &zenoh::pubsub::Publisher<'static>,
@@ -359,11 +360,12 @@ impl<'a> Relay<'a> {
             self.follow_table()?;
             if let Some(pending) = self.pending {
                 let deadline = (Instant::now() + TURN).min(pending.deadline);
-                let outcome = self
-                    .commands_waiter
-                    .wait(Some(deadline), || Ok(self.all_answered().then_some(())))
+                let outcome = waiter
+                    .wait(Some(deadline), || {
+                        self.collect(waiter);
+                        Ok(self.all_answered().then_some(()))
+                    })
                     .map_err(BridgeError::ports)?;
-                self.collect()?;
                 let done = matches!(outcome, Wait::Ready(())) || self.all_answered();
                 if done || Instant::now() >= pending.deadline {
                     self.flush(commands)?;
@@ -376,7 +378,7 @@ impl<'a> Relay<'a> {
                 if let Ok(Some(sample)) = states.recv_timeout(TURN) {
                     self.take_state(&sample, commands)?;
                 }
-                self.collect()?;
+                self.collect(waiter);
                 if self.pending.is_none() && !self.outbox.is_empty() {
                     self.flush(commands)?;
                 }
@@ -422,10 +424,10 @@ impl<'a> Relay<'a> {
     }
 
     /// Reads the boards of the agents that rang; new messages go to the outbox.
-    fn collect(&mut self) -> Result<(), BridgeError> {
+    fn collect(&mut self, waiter: &wire::Waiter) {
         self.rang.clear();
         let rang = &mut self.rang;
-        self.commands_waiter.take_ringers(self.setup.n, |i| rang.push(i));
+        waiter.take_ringers(self.setup.n, |i| rang.push(i));
         for k in 0..self.rang.len() {
             let i = self.rang[k];
             let Some(r) = self.readers[i].as_mut() else {
@@ -445,7 +447,6 @@ impl<'a> Relay<'a> {
             }
             self.outbox.push(RemoteCommand::new(r.incarnation, &cmd));
         }
-        Ok(())
     }
 
     /// Sends the outbox, answering the pending state if there is one.

@@ -71,8 +71,10 @@ pub fn session_config(side: Side, endpoint: &str) -> Result<Config, BridgeError>
 /// Opens a session as `side` on `endpoint`.
 pub fn open(side: Side, endpoint: &str) -> Result<zenoh::Session, BridgeError> {
     let config = session_config(side, endpoint)?;
-    zenoh::open(config).wait().map_err(|e| BridgeError::Session {
-        endpoint: endpoint.to_string(),
-        reason: e.to_string(),
-    })
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| BridgeError::Session {
+            endpoint: endpoint.to_string(),
+            reason: e.to_string(),
+        })
 }

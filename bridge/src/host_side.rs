@@ -389,7 +389,10 @@ impl<'a> Relay<'a> {
 
     /// Opens the boards of the incarnations that run now.
     fn follow_table(&mut self) -> Result<(), BridgeError> {
-        if !self.table.snapshot(&mut self.table_version, &mut self.running) {
+        if !self
+            .table
+            .snapshot(&mut self.table_version, &mut self.running)
+        {
             return Ok(());
         }
         for &i in &self.setup.agents {
@@ -407,7 +410,10 @@ impl<'a> Relay<'a> {
                         .map_err(BridgeError::ports)?;
                     Some(AgentReader {
                         incarnation,
-                        reader: self.bus.command_reader(&board).map_err(BridgeError::ports)?,
+                        reader: self
+                            .bus
+                            .command_reader(&board)
+                            .map_err(BridgeError::ports)?,
                         seq: 0,
                     })
                 }
@@ -450,10 +456,7 @@ impl<'a> Relay<'a> {
     }
 
     /// Sends the outbox, answering the pending state if there is one.
-    fn flush(
-        &mut self,
-        commands: &zenoh::pubsub::Publisher<'static>,
-    ) -> Result<(), BridgeError> {
+    fn flush(&mut self, commands: &zenoh::pubsub::Publisher<'static>) -> Result<(), BridgeError> {
         let (answers, answers_sent_ns) = self.pending.take().map_or((0, 0), |p| (p.seq, p.sent_ns));
         let message = Commands {
             instance: self.instance,
@@ -478,10 +481,7 @@ impl<'a> Relay<'a> {
         };
         let epoch = state.epoch;
         if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
-            let board = self
-                .bus
-                .state_board(epoch)
-                .map_err(BridgeError::ports)?;
+            let board = self.bus.state_board(epoch).map_err(BridgeError::ports)?;
             let writer = self
                 .bus
                 .state_board_writer(&board)

@@ -122,7 +122,10 @@ pub struct Setup {
 /// another instance of the same host ignores it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Control {
-    Setup { instance: u64, setup: Setup },
+    Setup {
+        instance: u64,
+        setup: Setup,
+    },
     /// Start agent `agent` (0-based) as incarnation `incarnation` with secret `token`
     /// (replacing a process of an older incarnation).
     Start {
@@ -138,9 +141,13 @@ pub enum Control {
         signal: AgentSignal,
     },
     /// `--kill-host`: the `join` SIGKILLs itself, and its agents die with it.
-    Die { instance: u64 },
+    Die {
+        instance: u64,
+    },
     /// The run is over.
-    End { instance: u64 },
+    End {
+        instance: u64,
+    },
 }
 
 impl Control {

@@ -514,7 +514,9 @@ fn uplink(
     namespace: &Namespace,
     limits: Limits,
     shared: &Shared,
-    commands: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    commands: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
 ) -> Result<(), BridgeError> {
     let bus = Bus::open(namespace, names::BRIDGE_NODE, limits).map_err(BridgeError::ports)?;
     let bell: Doorbell = bus

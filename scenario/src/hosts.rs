@@ -187,10 +187,9 @@ impl HostPlan {
 }
 
 fn host_index(hosts: &[Host], name: &str, text: &str) -> Result<usize, String> {
-    hosts
-        .iter()
-        .position(|h| h.name == name)
-        .ok_or_else(|| format!("unknown host `{name}` in `{text}` (the hosts are the run's --remote)"))
+    hosts.iter().position(|h| h.name == name).ok_or_else(|| {
+        format!("unknown host `{name}` in `{text}` (the hosts are the run's --remote)")
+    })
 }
 
 /// Validates the hosts of a swarm of `n`: names, agents in range and on one host each, the
@@ -214,10 +213,7 @@ pub fn plan(
             if label == 0 || label > n {
                 return Err((
                     "hosts",
-                    format!(
-                        "agent {label} of host `{}` is outside 1..={n}",
-                        spec.name
-                    ),
+                    format!("agent {label} of host `{}` is outside 1..={n}", spec.name),
                 ));
             }
             if let Some(other) = owner[label - 1] {
@@ -241,7 +237,11 @@ pub fn plan(
     let listen = match listen {
         Some(text) => Some(text.parse::<Endpoint>().map_err(|e| ("listen", e))?),
         None if hosts.is_empty() => None,
-        None => Some(DEFAULT_LISTEN.parse::<Endpoint>().map_err(|e| ("listen", e))?),
+        None => Some(
+            DEFAULT_LISTEN
+                .parse::<Endpoint>()
+                .map_err(|e| ("listen", e))?,
+        ),
     };
     if listen.is_some() && hosts.is_empty() {
         return Err((
@@ -331,14 +331,34 @@ mod tests {
         let (field, why) = err(plan(6, &[spec("a:1-3"), spec("b:3-4")], None, &[], &[]));
         assert_eq!(field, "hosts");
         assert!(why.contains("agent 3"), "{why}");
-        assert!(err(plan(6, &[spec("a:7")], None, &[], &[])).1.contains("outside"));
-        assert!(err(plan(6, &[spec("a b:1")], None, &[], &[])).1.contains("host name"));
+        assert!(
+            err(plan(6, &[spec("a:7")], None, &[], &[]))
+                .1
+                .contains("outside")
+        );
+        assert!(
+            err(plan(6, &[spec("a b:1")], None, &[], &[]))
+                .1
+                .contains("host name")
+        );
         let (field, why) = err(plan(6, &[spec("a:1")], None, &["b@1..2".into()], &[]));
         assert_eq!(field, "partition");
         assert!(why.contains("unknown host `b`"), "{why}");
-        assert_eq!(err(plan(6, &[spec("a:1")], None, &[], &["b@3".into()])).0, "kill_host");
-        assert_eq!(err(plan(6, &[spec("a:1")], Some("1.2.3.4:5"), &[], &[])).0, "listen");
-        assert_eq!(err(plan(6, &[spec("a:1")], Some("tcp/host:5"), &[], &[])).0, "listen");
-        assert_eq!(err(plan(6, &[], Some("tcp/127.0.0.1:5"), &[], &[])).0, "listen");
+        assert_eq!(
+            err(plan(6, &[spec("a:1")], None, &[], &["b@3".into()])).0,
+            "kill_host"
+        );
+        assert_eq!(
+            err(plan(6, &[spec("a:1")], Some("1.2.3.4:5"), &[], &[])).0,
+            "listen"
+        );
+        assert_eq!(
+            err(plan(6, &[spec("a:1")], Some("tcp/host:5"), &[], &[])).0,
+            "listen"
+        );
+        assert_eq!(
+            err(plan(6, &[], Some("tcp/127.0.0.1:5"), &[], &[])).0,
+            "listen"
+        );
     }
 }

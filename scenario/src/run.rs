@@ -116,11 +116,7 @@ pub struct RunSpec {
     /// Run agents AGENTS (1-based: `4-6`, `2,5,7`) on the remote host NAME, which joins with
     /// `supervisor join --connect ADDR --host NAME`; repeatable (flags add to the file's
     /// `[[hosts]]` tables, each with `name` and `agents`).
-    #[arg(
-        long = "remote",
-        value_name = "NAME:AGENTS",
-        help_heading = "Hosts"
-    )]
+    #[arg(long = "remote", value_name = "NAME:AGENTS", help_heading = "Hosts")]
     pub hosts: Vec<HostSpec>,
     /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT` [default with
     /// remote hosts: tcp/127.0.0.1:7447, loopback only].

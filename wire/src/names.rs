@@ -215,9 +215,18 @@ mod tests {
     #[test]
     fn host_keys_name_the_host_and_what() {
         assert_eq!(host_key("far", HostKey::State), "formation/hosts/far/state");
-        assert_eq!(host_key("*", HostKey::Commands), "formation/hosts/*/commands");
-        assert_eq!(host_alive_key("far", 255), "formation/hosts/far/alive/00000000000000ff");
-        assert_eq!(host_agent_key("far", 3, 2), "formation/hosts/far/agents/4/2");
+        assert_eq!(
+            host_key("*", HostKey::Commands),
+            "formation/hosts/*/commands"
+        );
+        assert_eq!(
+            host_alive_key("far", 255),
+            "formation/hosts/far/alive/00000000000000ff"
+        );
+        assert_eq!(
+            host_agent_key("far", 3, 2),
+            "formation/hosts/far/agents/4/2"
+        );
         assert_eq!(
             parse_host_key("formation/hosts/far/agents/4/2"),
             Some(("far", "agents/4/2"))

@@ -2,8 +2,8 @@
 //! telemetry statistics, the fault log and what became of each agent.
 
 use crate::report::{
-    AgentReport, FaultReport, HostReport, Percentiles, RecoveryStats, Report, SymmetryReport, TheoryReport,
-    TimingReport,
+    AgentReport, FaultReport, HostReport, Percentiles, RecoveryStats, Report, SymmetryReport,
+    TheoryReport, TimingReport,
 };
 use crate::trajlog::LogMeter;
 use formation::{Vector2, analysis};
@@ -73,7 +73,10 @@ impl Facts<'_> {
                 let held = stats.held.get(i).cloned().unwrap_or_default();
                 AgentReport {
                     id: i + 1,
-                    host: a.host.clone().unwrap_or_else(|| AgentReport::LOCAL.to_string()),
+                    host: a
+                        .host
+                        .clone()
+                        .unwrap_or_else(|| AgentReport::LOCAL.to_string()),
                     pid: a.pid,
                     restarts: a.restarts,
                     commands: stats.commands.get(i).copied().unwrap_or(0),

@@ -54,6 +54,8 @@ struct HostFault {
     kind: HostFaultKind,
     /// When the plant first stopped for it.
     since: Option<Instant>,
+    /// `--kill-host`: the `join` it killed.
+    killed: u64,
 }
 
 /// One remote host as the supervisor tracks it.
@@ -79,8 +81,6 @@ pub(super) struct HostSlot {
     pub joins: u32,
     /// Ticks in which some agent of the host was held.
     pub degraded_ticks: u64,
-    /// A `--kill-host` was sent to the adopted `join`.
-    killed: bool,
 }
 
 /// The remote hosts of a run.
@@ -154,12 +154,17 @@ impl Supervisor<'_> {
                     (p.to + 1, p.host, HostFaultKind::Heal),
                 ]
             })
-            .chain(plan.kills.iter().map(|k| (k.tick, k.host, HostFaultKind::Kill)))
+            .chain(
+                plan.kills
+                    .iter()
+                    .map(|k| (k.tick, k.host, HostFaultKind::Kill)),
+            )
             .map(|(tick, host, kind)| HostFault {
                 tick,
                 host,
                 kind,
                 since: None,
+                killed: 0,
             })
             .collect();
         faults.sort_by_key(|f| f.tick);
@@ -172,7 +177,10 @@ impl Supervisor<'_> {
             "note: waiting for {} on {listen}",
             plan.hosts
                 .iter()
-                .map(|h| format!("host {} (supervisor join --connect {listen} --host {})", h.name, h.name))
+                .map(|h| format!(
+                    "host {} (supervisor join --connect {listen} --host {})",
+                    h.name, h.name
+                ))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -193,7 +201,6 @@ impl Supervisor<'_> {
                     losses: 0,
                     joins: 0,
                     degraded_ticks: 0,
-                    killed: false,
                 })
                 .collect(),
             unknown: Vec::new(),
@@ -297,11 +304,11 @@ impl Supervisor<'_> {
         }
         let Some(r) = &mut self.remote else { return };
         for host in &mut r.hosts {
-            if host
-                .agents
-                .iter()
-                .any(|&i| agents.get(i).is_some_and(|a| a.status != AgentTelemetry::USED))
-            {
+            if host.agents.iter().any(|&i| {
+                agents
+                    .get(i)
+                    .is_some_and(|a| a.status != AgentTelemetry::USED)
+            }) {
                 host.degraded_ticks += 1;
             }
         }
@@ -371,7 +378,6 @@ impl Supervisor<'_> {
         host.token = true;
         host.set_up = false;
         host.up = true;
-        host.killed = false;
         host.joins += 1;
         host.standby.retain(|&s| s != instance);
         r.bridge.adopt(h, instance);
@@ -481,8 +487,16 @@ impl Supervisor<'_> {
                 ..
             } => {
                 let i = agent as usize;
-                if self.agents.get(i).is_some_and(|a| a.incarnation == incarnation) {
-                    eprintln!("warning: host {}: cannot start agent {}: {error}", host.name, i + 1);
+                if self
+                    .agents
+                    .get(i)
+                    .is_some_and(|a| a.incarnation == incarnation)
+                {
+                    eprintln!(
+                        "warning: host {}: cannot start agent {}: {error}",
+                        host.name,
+                        i + 1
+                    );
                     self.agents[i].pid = Some(0);
                     self.agent_exited(i, 0, ExitStatus::from_raw(1 << 8))?;
                 }
@@ -495,7 +509,11 @@ impl Supervisor<'_> {
                 ..
             } => {
                 let i = agent as usize;
-                if self.agents.get(i).is_some_and(|a| a.incarnation == incarnation) {
+                if self
+                    .agents
+                    .get(i)
+                    .is_some_and(|a| a.incarnation == incarnation)
+                {
                     self.agent_exited(i, pid, ExitStatus::from_raw(wait_status))?;
                 }
             }
@@ -533,7 +551,10 @@ impl Supervisor<'_> {
         let host = &mut r.hosts[h];
         host.up = true;
         host.partitions += 1;
-        eprintln!("note: host {} is back (tick {})", host.name, self.watch.tick);
+        eprintln!(
+            "note: host {} is back (tick {})",
+            host.name, self.watch.tick
+        );
         let now = now_ns();
         for &i in &host.agents {
             let a = &mut self.agents[i];
@@ -561,20 +582,22 @@ impl Supervisor<'_> {
             if !plant_there || tick < fault.tick {
                 return;
             }
+            let first = fault.since.is_none();
             let since = *fault.since.get_or_insert_with(Instant::now);
             let (h, kind) = (fault.host, fault.kind);
-            let host = &mut r.hosts[h];
-            if kind == HostFaultKind::Kill && !host.killed && host.instance != 0 {
-                host.killed = true;
+            let host = &r.hosts[h];
+            if kind == HostFaultKind::Kill && first && host.instance != 0 {
                 let instance = host.instance;
+                fault.killed = instance;
                 eprintln!("note: killing host {} at tick {tick}", host.name);
                 self.send_host(h, &Control::Die { instance });
                 continue;
             }
-            let r = self.remote.as_ref().expect("remote hosts");
-            let host = &r.hosts[h];
+            let killed = fault.killed;
             let done = match kind {
-                HostFaultKind::Cut | HostFaultKind::Kill => !host.up,
+                HostFaultKind::Cut => !host.up,
+                // Gone, or replaced by its standby already.
+                HostFaultKind::Kill => !host.up || host.instance != killed,
                 HostFaultKind::Heal => host.up,
             };
             if !(done || since.elapsed() > FAULT_PATIENCE) {

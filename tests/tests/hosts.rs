@@ -1,0 +1,245 @@
+//! Agents on a second host: two supervisors on loopback (`supervisor run --remote` and
+//! `supervisor join`), each with its own iceoryx2 namespace, Zenoh peers on a free port with
+//! multicast scouting off. Every run ends at forward Euler with its held ticks, bit for bit.
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+
+use e2e::{CleanOnDrop, Namespace, Reaper, bin_dir, euler_with_held, held, leftovers, points};
+use e2e::{parse_report, run_command, setup_of_flags};
+use serde_json::Value;
+
+/// A loopback port nobody listens on right now.
+fn free_port() -> u16 {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
+    listener.local_addr().expect("its address").port()
+}
+
+/// `supervisor join` as host `host`, in namespace `ns`.
+fn join(endpoint: &str, host: &str, ns: &Namespace) -> Child {
+    Command::new(bin_dir().join("supervisor"))
+        .args(["join", "--connect", endpoint, "--host", host])
+        .args(["--namespace", ns.name()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("supervisor join starts")
+}
+
+/// A run of n = 6 with agents 4-6 on host `far`, and `extra` flags; the joins it needs are
+/// started first (`joins` of them for `far`, then the `strangers`).
+struct TwoHosts {
+    report: Value,
+    args: Vec<String>,
+}
+
+fn two_hosts(steps: u64, extra: &[&str], joins: usize, strangers: &[&str]) -> TwoHosts {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
+    let far: Vec<Namespace> = (0..joins + strangers.len())
+        .map(|_| Namespace::unique())
+        .collect();
+    let _clean_far: Vec<CleanOnDrop> = far.iter().cloned().map(CleanOnDrop).collect();
+    let mut children = Reaper::default();
+    for (k, ns) in far.iter().enumerate() {
+        let host = if k < joins {
+            "far"
+        } else {
+            strangers[k - joins]
+        };
+        children.0.push(join(&endpoint, host, ns));
+    }
+    let steps = steps.to_string();
+    let mut args: Vec<String> = [
+        "--n", "6", "--steps", &steps, "--remote", "far:4-6", "--listen", &endpoint,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let arg_refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let output = run_command(&ns, &arg_refs)
+        .stdin(Stdio::null())
+        .output()
+        .expect("the supervisor starts");
+    let finished = parse_report(output);
+    // The joins of `far` end with the run; a stranger got nothing and still waits.
+    for (k, child) in children.0.iter_mut().enumerate() {
+        if k >= joins {
+            child.kill().ok();
+        }
+        child.wait().expect("a join is reaped");
+    }
+    // A join killed by `--kill-host` cleans nothing: its files are removed as the next
+    // `join` on that host removes a crashed one's.
+    if extra.contains(&"--kill-host") {
+        far[0]
+            .cleanup()
+            .expect("the killed join's files are removed");
+    }
+    for ns in std::iter::once(&ns).chain(&far) {
+        assert_eq!(leftovers(ns), Vec::<std::path::PathBuf>::new(), "{ns}");
+    }
+    TwoHosts {
+        report: finished.report,
+        args,
+    }
+}
+
+/// The run's final positions are forward Euler with its held ticks, bit for bit.
+fn assert_euler(run: &TwoHosts) {
+    let arg_refs: Vec<&str> = run.args.iter().map(String::as_str).collect();
+    let setup = setup_of_flags(&arg_refs);
+    let r = &run.report;
+    let steps = r["ticks"].as_u64().expect("ticks");
+    assert_eq!(steps, setup.scenario.formation.steps);
+    let expected = euler_with_held(&setup, &held(r), steps);
+    e2e::assert_bitwise_equal(&points(&r["final_positions"]), &expected);
+}
+
+fn far(report: &Value) -> &Value {
+    let hosts = report["hosts"]
+        .as_array()
+        .expect("the report lists the hosts");
+    assert_eq!(hosts.len(), 1, "{hosts:?}");
+    &hosts[0]
+}
+
+fn agent(report: &Value, id: usize) -> &Value {
+    &report["agents"][id - 1]
+}
+
+fn held_ticks(report: &Value, id: usize) -> u64 {
+    agent(report, id)["held_ticks"]
+        .as_u64()
+        .expect("held_ticks")
+}
+
+#[test]
+fn two_hosts_on_loopback_are_forward_euler_bit_for_bit() {
+    let run = two_hosts(3000, &[], 1, &["stranger"]);
+    let r = &run.report;
+    assert_euler(&run);
+    for id in 1..=6 {
+        let host = if id >= 4 { "far" } else { "local" };
+        assert_eq!(agent(r, id)["host"], host, "agent {id}");
+        assert_eq!(held_ticks(r, id), 0, "agent {id} was held");
+        assert_eq!(agent(r, id)["commands"], 3000, "agent {id}");
+    }
+    let far = far(r);
+    assert_eq!(far["name"], "far");
+    assert_eq!(far["agents"], serde_json::json!([4, 5, 6]));
+    assert_eq!(far["messages_lost"], 0);
+    assert_eq!(far["partitions"], 0);
+    assert_eq!(far["degraded_ticks"], 0);
+    assert!(far["rtt_us"]["p50"].as_f64().unwrap() > 0.0, "{far}");
+    assert!(
+        far["rtt_us"]["max"].as_f64().unwrap() >= far["rtt_us"]["p99"].as_f64().unwrap(),
+        "{far}"
+    );
+    assert_eq!(r["unknown_hosts"], serde_json::json!(["stranger"]));
+    assert_eq!(r["faults"]["rejected_commands"], 0);
+}
+
+#[test]
+fn a_killed_remote_agent_is_restarted_through_its_host() {
+    let run = two_hosts(3000, &["--kill", "5@1000"], 1, &[]);
+    let r = &run.report;
+    assert_euler(&run);
+    assert_eq!(agent(r, 5)["restarts"], 1, "{}", agent(r, 5));
+    assert!(held_ticks(r, 5) >= 1, "agent 5 was never held");
+    let events = r["faults"]["events"].as_array().unwrap();
+    let kill = events
+        .iter()
+        .find(|e| e["agent"] == 5)
+        .expect("the kill of agent 5 is in the fault log");
+    assert_eq!(kill["restarted"], true);
+    assert!(kill["recovered_tick"].as_u64().is_some(), "{kill}");
+    // The new incarnation's commands were carried; the old one's never were.
+    assert_eq!(far(r)["refused"]["duplicate"], 0);
+}
+
+#[test]
+fn a_partitioned_host_is_held_for_the_partition_and_resumes() {
+    let run = two_hosts(3000, &["--partition", "far@1000..1499"], 1, &[]);
+    let r = &run.report;
+    assert_euler(&run);
+    let far = far(r);
+    assert_eq!(far["partitions"], 1, "{far}");
+    assert!(far["messages_lost"].as_u64().unwrap() >= 500, "{far}");
+    for id in 4..=6 {
+        let h = held(r)[id - 1].clone();
+        // Held over the partition (and the tick of its heal), nowhere else.
+        assert!(
+            h.iter().any(|r| r[0] <= 1000 && r[1] >= 1499),
+            "agent {id}: {h:?}"
+        );
+        assert!(held_ticks(r, id) < 1000, "agent {id}: {h:?}");
+        assert_eq!(agent(r, id)["restarts"], 0, "agent {id}");
+    }
+    assert!(far["degraded_ticks"].as_u64().unwrap() >= 500, "{far}");
+    for id in 1..=3 {
+        assert_eq!(held_ticks(r, id), 0, "agent {id}");
+    }
+}
+
+#[test]
+fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
+    // A second join of `far` waits as a standby; the first is killed at tick 1000.
+    let run = two_hosts(20_000, &["--kill-host", "far@1000"], 2, &[]);
+    let r = &run.report;
+    assert_euler(&run);
+    let far = far(r);
+    assert_eq!(far["joins"], 2, "{far}");
+    for id in 4..=6 {
+        assert_eq!(agent(r, id)["restarts"], 1, "agent {id}");
+        let h = held(r)[id - 1].clone();
+        assert!(
+            h.iter().any(|r| r[0] <= 1001 && r[1] >= 1001),
+            "agent {id}: {h:?}"
+        );
+        // Back before the end.
+        assert!(h.iter().all(|r| r[1] < 20_000 - 1), "agent {id}: {h:?}");
+    }
+}
+
+/// Bad input exits 2 with a clear error before any process starts.
+#[test]
+fn bad_hosts_are_refused_before_anything_starts() {
+    let cases: [(&[&str], &str); 5] = [
+        (&["--remote", "far:4-7"], "outside 1..=6"),
+        (&["--remote", "a:1-3", "--remote", "b:3-4"], "agent 3"),
+        (
+            &["--remote", "far:4-6", "--partition", "near@1..2"],
+            "unknown host `near`",
+        ),
+        (
+            &["--remote", "far:4-6", "--listen", "127.0.0.1:7447"],
+            "tcp/ADDR:PORT",
+        ),
+        (
+            &["--remote", "far:4-6", "--listen", "tcp/localhost:1"],
+            "IP address",
+        ),
+    ];
+    for (args, why) in cases {
+        let ns = Namespace::unique();
+        let output = run_command(&ns, &[&["--n", "6"][..], args].concat())
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("error:") && stderr.contains(why),
+            "{args:?}: {stderr}"
+        );
+        assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
+    }
+    let output = Command::new(bin_dir().join("supervisor"))
+        .args(["join", "--connect", "tcp/nowhere", "--host", "far"])
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+}

@@ -77,6 +77,9 @@ pub struct RelaySetup {
     pub agent_timeout: Duration,
 }
 
+/// The relay's stop flag and thread.
+type RelayThread = (Arc<AtomicBool>, JoinHandle<Result<(), BridgeError>>);
+
 /// A remote host's side of the bridge.
 pub struct HostBridge {
     session: zenoh::Session,
@@ -86,7 +89,7 @@ pub struct HostBridge {
     run_alive: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     events: zenoh::pubsub::Publisher<'static>,
     agent_tokens: HashMap<(usize, u32), zenoh::liveliness::LivelinessToken>,
-    relay: Option<(Arc<AtomicBool>, JoinHandle<Result<(), BridgeError>>)>,
+    relay: Option<RelayThread>,
     /// The run's host was seen, and then its token went.
     run_seen: bool,
     run_gone: bool,

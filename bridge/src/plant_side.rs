@@ -152,9 +152,10 @@ impl PlantBridge {
             roster_version: AtomicU64::new(0),
         });
         let (events_tx, events) = mpsc::channel();
-        let mut subscribers = Vec::new();
-        subscribers.push(liveliness_subscriber(&session, &shared, events_tx.clone())?);
-        subscribers.push(events_subscriber(&session, &shared, events_tx)?);
+        let subscribers = vec![
+            liveliness_subscriber(&session, &shared, events_tx.clone())?,
+            events_subscriber(&session, &shared, events_tx)?,
+        ];
         let control = shared
             .hosts
             .iter()

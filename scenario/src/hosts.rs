@@ -327,7 +327,7 @@ mod tests {
         assert_eq!(ok.listen, Some(DEFAULT_LISTEN.parse().unwrap()));
         assert_eq!(ok.host_of(4), Some(0));
         assert_eq!(ok.host_of(0), None);
-        let err = |r: Result<HostPlan, (&str, String)>| r.unwrap_err();
+        let err = |r: Result<HostPlan, (&'static str, String)>| r.unwrap_err();
         let (field, why) = err(plan(6, &[spec("a:1-3"), spec("b:3-4")], None, &[], &[]));
         assert_eq!(field, "hosts");
         assert!(why.contains("agent 3"), "{why}");

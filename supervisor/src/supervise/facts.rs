@@ -227,20 +227,27 @@ mod tests {
                 AgentFacts {
                     pid: 21,
                     restarts: 0,
+                    host: None,
                 },
                 AgentFacts {
                     pid: 22,
                     restarts: 1,
+                    host: None,
                 },
                 AgentFacts {
                     pid: 23,
                     restarts: 0,
+                    host: Some("far".into()),
                 },
             ],
             faults: &faults,
             plant_restarts: 0,
+            hosts: Vec::new(),
+            unknown_hosts: Vec::new(),
         };
         let r = facts.report().unwrap();
+        let hosts: Vec<&str> = r.agents.iter().map(|a| a.host.as_str()).collect();
+        assert_eq!(hosts, ["local", "local", "far"]);
         assert_eq!((r.n, r.mode.as_str(), r.ticks), (3, "lockstep", 4));
         assert_eq!((r.namespace.as_str(), r.stopped), ("run7", false));
         assert_eq!(r.final_positions.len(), 3);

@@ -26,6 +26,9 @@ use zenoh::sample::{Sample, SampleKind};
 use crate::message::{self, Commands, Control, Event, RemoteCommand, State};
 use crate::{BridgeError, config};
 
+/// How long a `join` waits for a run whose host went silent before it ends.
+pub const RUN_GONE_GRACE: Duration = Duration::from_secs(10);
+
 /// How often a `join` says it is there.
 pub const HEARTBEAT: Duration = Duration::from_millis(100);
 
@@ -90,9 +93,9 @@ pub struct HostBridge {
     events: zenoh::pubsub::Publisher<'static>,
     agent_tokens: HashMap<(usize, u32), zenoh::liveliness::LivelinessToken>,
     relay: Option<RelayThread>,
-    /// The run's host was seen, and then its token went.
+    /// The run's host was seen, and then its token went (when).
     run_seen: bool,
-    run_gone: bool,
+    run_gone: Option<Instant>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -146,7 +149,7 @@ impl HostBridge {
             agent_tokens: HashMap::new(),
             relay: None,
             run_seen: false,
-            run_gone: false,
+            run_gone: None,
             _token: token,
         })
     }
@@ -168,18 +171,23 @@ impl HostBridge {
         }
     }
 
-    /// The run's host was there and is gone (its token was withdrawn, or its link lost).
+    /// The run's host was there and has been gone for [`RUN_GONE_GRACE`] (its token was
+    /// withdrawn, or its link lost and not found again): the run's supervisor ended without
+    /// saying so. A link that comes back within the grace is a partition, not the end.
     pub fn run_gone(&mut self) -> bool {
         while let Ok(Some(sample)) = self.run_alive.try_recv() {
             match sample.kind() {
                 SampleKind::Put => {
                     self.run_seen = true;
-                    self.run_gone = false;
+                    self.run_gone = None;
                 }
-                SampleKind::Delete => self.run_gone = self.run_seen,
+                SampleKind::Delete if self.run_seen => {
+                    self.run_gone.get_or_insert_with(Instant::now);
+                }
+                SampleKind::Delete => {}
             }
         }
-        self.run_gone
+        self.run_gone.is_some_and(|t| t.elapsed() >= RUN_GONE_GRACE)
     }
 
     /// Tells the run's host.

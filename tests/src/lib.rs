@@ -14,6 +14,7 @@ use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use platform::Signal;
+pub mod netns;
 pub mod procs;
 pub mod recompute;
 

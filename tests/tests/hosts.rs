@@ -1,11 +1,13 @@
-//! Agents on a second host: two supervisors on loopback (`supervisor run --remote` and
-//! `supervisor join`), each with its own iceoryx2 namespace, Zenoh peers on a free port with
-//! multicast scouting off. Every run ends at forward Euler with its held ticks, bit for bit.
+//! Agents on a second host: two supervisors (`supervisor run --remote` and `supervisor join`),
+//! each with its own iceoryx2 namespace, Zenoh peers with multicast scouting off, on loopback
+//! (a free port) or across two network namespaces joined by a veth pair (as root; with 5 %
+//! loss by nftables, too). Every run ends at forward Euler with its held ticks, bit for bit.
 
 use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 
 use e2e::{CleanOnDrop, Namespace, Reaper, bin_dir, euler_with_held, held, leftovers, points};
+use e2e::netns::{NetPair, is_root};
 use e2e::{parse_report, run_command, setup_of_flags};
 use serde_json::Value;
 
@@ -15,11 +17,20 @@ fn free_port() -> u16 {
     listener.local_addr().expect("its address").port()
 }
 
-/// `supervisor join` as host `host`, in namespace `ns`.
-fn join(endpoint: &str, host: &str, ns: &Namespace) -> Child {
-    Command::new(bin_dir().join("supervisor"))
-        .args(["join", "--connect", endpoint, "--host", host])
-        .args(["--namespace", ns.name()])
+/// `cmd`, inside network namespace `netns` if one is given.
+fn within(netns: Option<&str>, cmd: Command) -> Command {
+    match netns {
+        Some(ns) => NetPair::inside(ns, &cmd),
+        None => cmd,
+    }
+}
+
+/// `supervisor join` as host `host`, in namespace `ns` (and network namespace `netns`).
+fn join(endpoint: &str, host: &str, ns: &Namespace, netns: Option<&str>) -> Child {
+    let mut cmd = Command::new(bin_dir().join("supervisor"));
+    cmd.args(["join", "--connect", endpoint, "--host", host])
+        .args(["--namespace", ns.name()]);
+    within(netns, cmd)
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()
@@ -34,7 +45,25 @@ struct TwoHosts {
 }
 
 fn two_hosts(steps: u64, extra: &[&str], joins: usize, strangers: &[&str]) -> TwoHosts {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    two_hosts_on(None, steps, extra, joins, strangers)
+}
+
+/// [`two_hosts`] on loopback, or across the network namespaces of `net`.
+fn two_hosts_on(
+    net: Option<&NetPair>,
+    steps: u64,
+    extra: &[&str],
+    joins: usize,
+    strangers: &[&str],
+) -> TwoHosts {
+    let endpoint = match net {
+        Some(_) => format!("tcp/{}:7447", NetPair::RUN_ADDR),
+        None => format!("tcp/127.0.0.1:{}", free_port()),
+    };
+    let (run_net, join_net) = match net {
+        Some(n) => (Some(n.run_ns.as_str()), Some(n.join_ns.as_str())),
+        None => (None, None),
+    };
     let ns = Namespace::unique();
     let _clean = CleanOnDrop(ns.clone());
     let far: Vec<Namespace> = (0..joins + strangers.len())
@@ -48,7 +77,7 @@ fn two_hosts(steps: u64, extra: &[&str], joins: usize, strangers: &[&str]) -> Tw
         } else {
             strangers[k - joins]
         };
-        children.0.push(join(&endpoint, host, ns));
+        children.0.push(join(&endpoint, host, ns, join_net));
     }
     let steps = steps.to_string();
     let mut args: Vec<String> = [
@@ -59,7 +88,7 @@ fn two_hosts(steps: u64, extra: &[&str], joins: usize, strangers: &[&str]) -> Tw
     .collect();
     args.extend(extra.iter().map(|s| s.to_string()));
     let arg_refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let output = run_command(&ns, &arg_refs)
+    let output = within(run_net, run_command(&ns, &arg_refs))
         .stdin(Stdio::null())
         .output()
         .expect("the supervisor starts");
@@ -244,4 +273,57 @@ fn bad_hosts_are_refused_before_anything_starts() {
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(2));
+}
+
+/// Prints that a test needing root skipped, and says whether it must.
+fn skipped_without_root(test: &str) -> bool {
+    if is_root() {
+        return false;
+    }
+    println!("skipped: {test} needs root (network namespaces)");
+    eprintln!("skipped: {test} needs root (network namespaces)");
+    true
+}
+
+#[test]
+fn two_hosts_across_network_namespaces_are_forward_euler_bit_for_bit() {
+    if skipped_without_root("two_hosts_across_network_namespaces") {
+        return;
+    }
+    let net = NetPair::create();
+    let run = two_hosts_on(Some(&net), 3000, &[], 1, &[]);
+    let r = &run.report;
+    assert_euler(&run);
+    for id in 1..=6 {
+        assert_eq!(held_ticks(r, id), 0, "agent {id} was held");
+    }
+    let far = far(r);
+    assert_eq!(far["messages_lost"], 0, "{far}");
+    assert_eq!(far["commands_carried"].as_u64().unwrap() >= 3 * 3000, true, "{far}");
+}
+
+#[test]
+fn five_percent_loss_completes_with_nothing_applied_twice_or_lost_uncounted() {
+    if skipped_without_root("five_percent_loss") {
+        return;
+    }
+    let net = NetPair::create();
+    NetPair::lose_tcp(&net.join_ns, 5);
+    let run = two_hosts_on(Some(&net), 2000, &[], 1, &[]);
+    let r = &run.report;
+    let dropped = NetPair::dropped(&net.join_ns);
+    assert!(dropped > 0, "nftables dropped nothing");
+    // Every tick a remote command missed is in `held`: the positions are Euler with them.
+    assert_euler(&run);
+    let far = far(r);
+    assert_eq!(far["refused"]["duplicate"], 0, "{far}");
+    assert_eq!(r["faults"]["rejected_by_cause"]["duplicate"].as_u64().unwrap_or(0), 0);
+    // The loss shows: retransmissions in the round trips, or ticks the host's agents missed.
+    let rtt = &far["rtt_us"];
+    let stalled = rtt["max"].as_f64().unwrap() > 2.0 * rtt["p50"].as_f64().unwrap();
+    assert!(
+        stalled || far["degraded_ticks"].as_u64().unwrap() > 0,
+        "{dropped} packets dropped and nothing shows: {far}"
+    );
+    println!("5 % loss: {dropped} packets dropped; far: {far}");
 }

@@ -212,3 +212,38 @@ fn formation_and_run_keys_share_one_table() {
     let setup = s.build().unwrap();
     assert_eq!(setup.kills, vec![scenario::TickFault { agent: 2, tick: 7 }]);
 }
+
+#[test]
+fn hosts_tables_parse_and_survive_the_trip_to_the_children() {
+    let toml = "n = 8\nlisten = \"tcp/127.0.0.1:9000\"\npartition = [\"far@10..20\"]\n\
+                kill_host = [\"near@30\"]\n\n\
+                [[hosts]]\nname = \"far\"\nagents = \"4-6\"\n\n\
+                [[hosts]]\nname = \"near\"\nagents = [2, 8]\n";
+    let s = Scenario::from_toml(toml).unwrap();
+    let setup = s.build().unwrap();
+    let plan = &setup.hosts;
+    assert_eq!(plan.hosts.len(), 2);
+    assert_eq!(plan.hosts[0].agents, [3, 4, 5]);
+    assert_eq!(plan.hosts[1].agents, [1, 7]);
+    assert_eq!(plan.listen.unwrap().to_string(), "tcp/127.0.0.1:9000");
+    assert_eq!((plan.partitions[0].from, plan.partitions[0].to), (10, 20));
+    assert_eq!((plan.kills[0].host, plan.kills[0].tick), (1, 30));
+    let back = Scenario::from_toml(&s.to_toml().unwrap()).unwrap();
+    assert_eq!(back, s);
+    assert_eq!(
+        field_of("n = 6\n[[hosts]]\nname = \"a\"\nagents = \"5-7\"\n"),
+        Some("hosts")
+    );
+    assert_eq!(
+        field_of(
+            "n = 6\n[[hosts]]\nname = \"a\"\nagents = \"1-2\"\n[[hosts]]\nname = \"b\"\nagents = \"2\"\n"
+        ),
+        Some("hosts")
+    );
+    assert_eq!(
+        field_of("n = 6\n[[hosts]]\nname = \"a\"\nagents = \"x\"\n"),
+        Some("<parse>")
+    );
+    assert_eq!(field_of("kill_host = [\"a@3\"]\n"), Some("kill_host"));
+    assert_eq!(field_of("listen = \"tcp/127.0.0.1:1\"\n"), Some("listen"));
+}

@@ -50,7 +50,10 @@ fn remove_stale() {
             continue;
         };
         if !platform::process::exists(pid) {
-            Command::new("ip").args(["netns", "del", name]).status().ok();
+            Command::new("ip")
+                .args(["netns", "del", name])
+                .status()
+                .ok();
         }
     }
 }
@@ -71,7 +74,11 @@ impl NetPair {
     /// Makes the pair (as root).
     pub fn create() -> Self {
         remove_stale();
-        let id = format!("{}-{}", std::process::id(), MADE.fetch_add(1, Ordering::Relaxed));
+        let id = format!(
+            "{}-{}",
+            std::process::id(),
+            MADE.fetch_add(1, Ordering::Relaxed)
+        );
         let pair = Self {
             run_ns: format!("{PREFIX}{id}r"),
             join_ns: format!("{PREFIX}{id}j"),
@@ -81,8 +88,18 @@ impl NetPair {
         ip(&["netns", "add", &pair.join_ns]);
         let (vr, vj) = (format!("fmv{id}r"), format!("fmv{id}j"));
         ip(&[
-            "link", "add", &vr, "netns", &pair.run_ns, "type", "veth", "peer", "name", &vj,
-            "netns", &pair.join_ns,
+            "link",
+            "add",
+            &vr,
+            "netns",
+            &pair.run_ns,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &vj,
+            "netns",
+            &pair.join_ns,
         ]);
         for (ns, dev, addr) in [
             (&pair.run_ns, &vr, Self::RUN_ADDR),
@@ -129,7 +146,9 @@ impl NetPair {
     /// Packets the rules of [`NetPair::lose_tcp`] dropped in `ns` so far.
     pub fn dropped(ns: &str) -> u64 {
         let out = Command::new("ip")
-            .args(["netns", "exec", ns, "nft", "list", "table", "inet", "fmloss"])
+            .args([
+                "netns", "exec", ns, "nft", "list", "table", "inet", "fmloss",
+            ])
             .output()
             .expect("nft runs");
         let text = String::from_utf8_lossy(&out.stdout);

@@ -6,8 +6,8 @@
 use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 
-use e2e::{CleanOnDrop, Namespace, Reaper, bin_dir, euler_with_held, held, leftovers, points};
 use e2e::netns::{NetPair, is_root};
+use e2e::{CleanOnDrop, Namespace, Reaper, bin_dir, euler_with_held, held, leftovers, points};
 use e2e::{parse_report, run_command, setup_of_flags};
 use serde_json::Value;
 
@@ -299,7 +299,11 @@ fn two_hosts_across_network_namespaces_are_forward_euler_bit_for_bit() {
     }
     let far = far(r);
     assert_eq!(far["messages_lost"], 0, "{far}");
-    assert_eq!(far["commands_carried"].as_u64().unwrap() >= 3 * 3000, true, "{far}");
+    assert_eq!(
+        far["commands_carried"].as_u64().unwrap() >= 3 * 3000,
+        true,
+        "{far}"
+    );
 }
 
 #[test]
@@ -317,7 +321,12 @@ fn five_percent_loss_completes_with_nothing_applied_twice_or_lost_uncounted() {
     assert_euler(&run);
     let far = far(r);
     assert_eq!(far["refused"]["duplicate"], 0, "{far}");
-    assert_eq!(r["faults"]["rejected_by_cause"]["duplicate"].as_u64().unwrap_or(0), 0);
+    assert_eq!(
+        r["faults"]["rejected_by_cause"]["duplicate"]
+            .as_u64()
+            .unwrap_or(0),
+        0
+    );
     // The loss shows: retransmissions in the round trips, or ticks the host's agents missed.
     let rtt = &far["rtt_us"];
     let stalled = rtt["max"].as_f64().unwrap() > 2.0 * rtt["p50"].as_f64().unwrap();

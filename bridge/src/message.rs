@@ -165,9 +165,14 @@ impl Control {
 /// Remote host -> plant's host: what happened to its agents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Event {
-    /// About every [`HEARTBEAT`](crate::host_side::HEARTBEAT); `set_up`: the run's setup
-    /// arrived.
-    Heartbeat { instance: u64, set_up: bool },
+    /// About every [`HEARTBEAT`](crate::HEARTBEAT); `set_up`: the run's setup arrived;
+    /// `running`: `(agent, incarnation, pid)` of every agent process that runs (an exit whose
+    /// [`Event::Exited`] a partition dropped shows here).
+    Heartbeat {
+        instance: u64,
+        set_up: bool,
+        running: Vec<(u32, u32, u32)>,
+    },
     Started {
         instance: u64,
         agent: u32,

@@ -28,7 +28,7 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
-use crate::message::{self, Commands, Control, Event, State};
+use crate::message::{self, Commands, Control, Event, RemoteCommand, State};
 use crate::stats::{Counters, HostStats, Refusal};
 use crate::{BridgeError, config};
 
@@ -502,6 +502,31 @@ impl StateView {
     }
 }
 
+/// Whether the uplink carries `c`, a message from the host whose agents are `agents`: it must
+/// be one of theirs, of the incarnation and token the roster gives it (`roster[i]`), and newer
+/// than the last message written to that incarnation's board (`written`: its incarnation and
+/// `seq`). Each refusal counts once, under the first cause that applies.
+fn admit(
+    agents: &[usize],
+    roster: &[(u32, u64)],
+    written: Option<(u32, u64)>,
+    c: &RemoteCommand,
+) -> Result<(), Refusal> {
+    let i = c.agent as usize;
+    if !agents.contains(&i) || roster.get(i).is_none() {
+        return Err(Refusal::UnknownAgent);
+    }
+    if roster[i] != (c.incarnation, c.token) {
+        return Err(Refusal::WrongToken);
+    }
+    match written {
+        Some((incarnation, seq)) if incarnation == c.incarnation && c.seq <= seq => {
+            Err(Refusal::Duplicate)
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The board of one remote agent's current incarnation, as the uplink writes it.
 struct AgentBoard {
     incarnation: u32,
@@ -559,12 +584,12 @@ fn uplink(
         counters.answered(message.answers, message.answers_sent_ns, now);
         for c in &message.commands {
             let i = c.agent as usize;
-            if !h.host.agents.contains(&i) {
-                counters.refuse(Refusal::UnknownAgent);
-                continue;
-            }
-            if roster[i] != (c.incarnation, c.token) {
-                counters.refuse(Refusal::WrongToken);
+            let written = boards
+                .get(i)
+                .and_then(Option::as_ref)
+                .map(|b| (b.incarnation, b.seq));
+            if let Err(why) = admit(&h.host.agents, &roster, written, c) {
+                counters.refuse(why);
                 continue;
             }
             let board = match &mut boards[i] {
@@ -581,10 +606,6 @@ fn uplink(
                     })
                 }
             };
-            if c.seq <= board.seq {
-                counters.refuse(Refusal::Duplicate);
-                continue;
-            }
             board.seq = c.seq;
             board.writer.write(c.command());
             bell.ring_as(i).map_err(BridgeError::ports)?;
@@ -592,4 +613,62 @@ fn uplink(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn command(agent: u32, incarnation: u32, token: u64, seq: u64) -> RemoteCommand {
+        RemoteCommand {
+            incarnation,
+            tick: 7,
+            u: [0.5, 0.25],
+            seq,
+            agent,
+            kind: wire::Command::VELOCITY,
+            epoch: 0,
+            pid: 99,
+            token,
+        }
+    }
+
+    #[test]
+    fn only_the_current_incarnation_of_the_host_s_agents_is_carried_once() {
+        let agents = [3, 4, 5];
+        let roster = [(0, 0), (0, 0), (0, 0), (0, 11), (2, 22), (0, 33)];
+        assert_eq!(admit(&agents, &roster, None, &command(4, 2, 22, 1)), Ok(()));
+        // Another host's agent, or none at all.
+        assert_eq!(
+            admit(&agents, &roster, None, &command(1, 0, 0, 1)),
+            Err(Refusal::UnknownAgent)
+        );
+        assert_eq!(
+            admit(&agents, &roster, None, &command(9, 0, 0, 1)),
+            Err(Refusal::UnknownAgent)
+        );
+        // A stale incarnation (the one before a restart), or its token on a new board.
+        assert_eq!(
+            admit(&agents, &roster, None, &command(4, 1, 21, 5)),
+            Err(Refusal::WrongToken)
+        );
+        assert_eq!(
+            admit(&agents, &roster, None, &command(4, 2, 21, 5)),
+            Err(Refusal::WrongToken)
+        );
+        // A message already written is not written twice; a newer one is.
+        assert_eq!(
+            admit(&agents, &roster, Some((2, 5)), &command(4, 2, 22, 5)),
+            Err(Refusal::Duplicate)
+        );
+        assert_eq!(
+            admit(&agents, &roster, Some((2, 5)), &command(4, 2, 22, 6)),
+            Ok(())
+        );
+        // A new incarnation's board starts over.
+        assert_eq!(
+            admit(&agents, &roster, Some((1, 50)), &command(4, 2, 22, 1)),
+            Ok(())
+        );
+    }
 }

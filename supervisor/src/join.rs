@@ -114,6 +114,11 @@ impl Join {
                 self.bridge.send(&Event::Heartbeat {
                     instance: self.bridge.instance(),
                     set_up: self.joined.is_some(),
+                    running: self
+                        .running
+                        .iter()
+                        .map(|(&i, &(incarnation, pid))| (i as u32, incarnation, pid))
+                        .collect(),
                 })?;
             }
             if let Some(control) = self.bridge.next_control(LOOP_PERIOD) {

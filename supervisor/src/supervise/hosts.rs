@@ -448,8 +448,34 @@ impl Supervisor<'_> {
             return Ok(());
         }
         match event {
-            Event::Heartbeat { set_up, .. } => {
-                if set_up && !host.set_up {
+            Event::Heartbeat {
+                set_up, running, ..
+            } => {
+                // Events come in order: an agent process the host no longer runs, whose exit
+                // was not heard (a partition dropped it), ended unseen.
+                let gone: Vec<(usize, u32)> = host
+                    .agents
+                    .iter()
+                    .filter_map(|&i| {
+                        let a = &self.agents[i];
+                        let pid = a.pid?;
+                        let runs = running.iter().any(|&(r, inc, p)| {
+                            r as usize == i && inc == a.incarnation && p == pid
+                        });
+                        (!runs).then_some((i, pid))
+                    })
+                    .collect();
+                let set_up_before = host.set_up;
+                for (i, pid) in gone {
+                    eprintln!(
+                        "warning: agent {} (pid {pid}) on a remote host ended unseen",
+                        i + 1
+                    );
+                    self.agent_exited(i, pid, ExitStatus::from_raw(9))?;
+                }
+                let r = self.remote.as_mut().expect("remote hosts");
+                let host = &mut r.hosts[h];
+                if set_up && !set_up_before {
                     host.set_up = true;
                     self.send_pending_starts(h);
                 } else if !set_up {

@@ -299,9 +299,8 @@ fn two_hosts_across_network_namespaces_are_forward_euler_bit_for_bit() {
     }
     let far = far(r);
     assert_eq!(far["messages_lost"], 0, "{far}");
-    assert_eq!(
+    assert!(
         far["commands_carried"].as_u64().unwrap() >= 3 * 3000,
-        true,
         "{far}"
     );
 }

@@ -27,7 +27,7 @@ pub mod stats;
 use thiserror::Error;
 
 pub use config::LEASE;
-pub use host_side::{AgentTable, HEARTBEAT, HostBridge, RelaySetup};
+pub use host_side::{AgentTable, HEARTBEAT, HostBridge, RUN_GONE_GRACE, RelaySetup};
 pub use plant_side::{HostEvent, PlantBridge, RemoteHost, RemotePartition};
 pub use stats::{HostStats, Refusal, RttSummary};
 

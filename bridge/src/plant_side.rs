@@ -70,6 +70,8 @@ struct Shared {
     /// Per agent, what the roster says: the incarnation whose board is written and its token.
     roster: Mutex<Vec<(u32, u64)>>,
     roster_version: AtomicU64,
+    /// Per agent, 1 + the newest incarnation a message was carried of (0: none yet).
+    carried: Vec<AtomicU64>,
 }
 
 struct HostShared {
@@ -80,6 +82,8 @@ struct HostShared {
     cut: AtomicBool,
     /// When a message of the adopted instance last arrived ([`clock::monotonic_ns`]).
     heard_ns: AtomicU64,
+    /// A newly adopted `join` has not had the newest state yet: the downlink sends it again.
+    resend: AtomicBool,
     counters: Mutex<Counters>,
 }
 
@@ -145,11 +149,13 @@ impl PlantBridge {
                     adopted: AtomicU64::new(0),
                     cut: AtomicBool::new(false),
                     heard_ns: AtomicU64::new(0),
+                    resend: AtomicBool::new(false),
                     counters: Mutex::new(Counters::new()),
                 })
                 .collect(),
             roster: Mutex::new(vec![(0, 0); n]),
             roster_version: AtomicU64::new(0),
+            carried: (0..n).map(|_| AtomicU64::new(0)).collect(),
         });
         let (events_tx, events) = mpsc::channel();
         let subscribers = vec![
@@ -216,6 +222,14 @@ impl PlantBridge {
         }
     }
 
+    /// Sends host `host` the newest state again: a `join` that replaced another has not had it
+    /// (and lockstep waits for its agents' answers to it).
+    pub fn resend(&self, host: usize) {
+        if let Some(h) = self.shared.hosts.get(host) {
+            h.resend.store(true, Ordering::Release);
+        }
+    }
+
     /// What the roster says of agent `i`: the commands of incarnation `incarnation` with token
     /// `token` are carried, any other is refused.
     pub fn set_roster(&self, i: usize, incarnation: u32, token: u64) {
@@ -226,6 +240,15 @@ impl PlantBridge {
             *entry = (incarnation, token);
             self.shared.roster_version.fetch_add(1, Ordering::AcqRel);
         }
+    }
+
+    /// A message of agent `i`'s incarnation `incarnation` (a hello, say) has reached the plant's
+    /// board.
+    pub fn carried(&self, i: usize, incarnation: u32) -> bool {
+        self.shared
+            .carried
+            .get(i)
+            .is_some_and(|c| c.load(Ordering::Acquire) == u64::from(incarnation) + 1)
     }
 
     /// Sends host `host` an order.
@@ -416,10 +439,33 @@ fn downlink(
         .map_err(BridgeError::ports)?;
     let mut positions = vec![[0.0; 2]; view.watched.len()];
     let mut last: Option<(u32, u64)> = None;
-    let mut seq = 0u64;
+    // Per host: its messages so far, and the newest state made for it.
+    let mut seqs = vec![0u64; shared.hosts.len()];
+    let mut newest: Vec<Option<State>> = vec![None; shared.hosts.len()];
+    let send = |host: usize, message: &State| -> Result<(), BridgeError> {
+        let publisher = &states[host];
+        publisher
+            .put(message::encode(message))
+            .wait()
+            .map_err(|e| BridgeError::send(publisher.key_expr().as_str(), e))?;
+        shared.hosts[host].counters().states_sent += 1;
+        Ok(())
+    };
     while !shared.stop.load(Ordering::Acquire) {
+        for (host, h) in shared.hosts.iter().enumerate() {
+            if h.resend.swap(false, Ordering::AcqRel)
+                && !h.cut.load(Ordering::Acquire)
+                && let Some(message) = newest[host].as_mut()
+            {
+                seqs[host] += 1;
+                message.seq = seqs[host];
+                message.sent_ns = clock::monotonic_ns();
+                h.counters().skip_to(message.seq - 1);
+                send(host, message)?;
+            }
+        }
         let outcome = waiter
-            .wait_new(Some(Instant::now() + SLICE), || {
+            .wait_new(Some(Instant::now() + TURN), || {
                 view.newest_unanswered(&bus, last, &mut positions)
             })
             .map_err(BridgeError::ports)?;
@@ -428,25 +474,15 @@ fn downlink(
             Wait::TimedOut => continue,
             // The supervisor stops the bridge once the run is over.
             Wait::Stopped => {
-                std::thread::sleep(SLICE);
+                std::thread::sleep(TURN);
                 continue;
             }
         };
         last = Some((header.epoch, header.tick));
-        seq += 1;
         for (host, h) in shared.hosts.iter().enumerate() {
-            let cut = partitions
-                .iter()
-                .any(|p| p.host == host && (p.from..=p.to).contains(&header.tick));
-            h.cut.store(cut, Ordering::Release);
-            if cut {
-                let mut counters = h.counters();
-                counters.lost += 1;
-                counters.skip_to(seq);
-                continue;
-            }
+            seqs[host] += 1;
             let message = State {
-                seq,
+                seq: seqs[host],
                 sent_ns: clock::monotonic_ns(),
                 tick: header.tick,
                 t: header.t,
@@ -459,16 +495,25 @@ fn downlink(
                     .map(|&(i, k)| (i, positions[k]))
                     .collect(),
             };
-            let publisher = &states[host];
-            publisher
-                .put(message::encode(&message))
-                .wait()
-                .map_err(|e| BridgeError::send(publisher.key_expr().as_str(), e))?;
-            h.counters().states_sent += 1;
+            let cut = partitions
+                .iter()
+                .any(|p| p.host == host && (p.from..=p.to).contains(&header.tick));
+            h.cut.store(cut, Ordering::Release);
+            if cut {
+                let mut counters = h.counters();
+                counters.lost += 1;
+                counters.skip_to(message.seq);
+            } else {
+                send(host, &message)?;
+            }
+            newest[host] = Some(message);
         }
     }
     Ok(())
 }
+
+/// How long the downlink waits for a state before it looks for a host to send one again.
+const TURN: Duration = Duration::from_millis(5);
 
 /// The state board of the current plant epoch, as the downlink reads it.
 struct StateView {
@@ -609,6 +654,7 @@ fn uplink(
             board.seq = c.seq;
             board.writer.write(c.command());
             bell.ring_as(i).map_err(BridgeError::ports)?;
+            shared.carried[i].store(u64::from(c.incarnation) + 1, Ordering::Release);
             counters.carried += 1;
         }
     }

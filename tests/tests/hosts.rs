@@ -4,6 +4,7 @@
 //! loss by nftables, too). Every run ends at forward Euler with its held ticks, bit for bit.
 
 use std::net::TcpListener;
+use std::os::unix::process::ExitStatusExt as _;
 use std::process::{Child, Command, Stdio};
 
 use e2e::netns::{NetPair, is_root};
@@ -94,19 +95,27 @@ fn two_hosts_on(
         .expect("the supervisor starts");
     let finished = parse_report(output);
     // The joins of `far` end with the run; a stranger got nothing and still waits.
+    let mut killed = 0;
     for (k, child) in children.0.iter_mut().enumerate() {
         if k >= joins {
             child.kill().ok();
+            child.wait().expect("a join is reaped");
+            continue;
         }
-        child.wait().expect("a join is reaped");
+        let status = child.wait().expect("a join is reaped");
+        if status.signal() == Some(9) {
+            // Killed by `--kill-host`, it cleaned nothing: its files are removed as the next
+            // `join` on that host removes a crashed one's.
+            killed += 1;
+            far[k]
+                .cleanup()
+                .expect("the killed join's files are removed");
+        } else {
+            assert!(status.success(), "join {k} ended with {status}");
+        }
     }
-    // A join killed by `--kill-host` cleans nothing: its files are removed as the next
-    // `join` on that host removes a crashed one's.
-    if extra.contains(&"--kill-host") {
-        far[0]
-            .cleanup()
-            .expect("the killed join's files are removed");
-    }
+    let kills = extra.iter().filter(|a| **a == "--kill-host").count();
+    assert_eq!(killed, kills, "joins killed");
     for ns in std::iter::once(&ns).chain(&far) {
         assert_eq!(leftovers(ns), Vec::<std::path::PathBuf>::new(), "{ns}");
     }
@@ -217,21 +226,35 @@ fn a_partitioned_host_is_held_for_the_partition_and_resumes() {
 
 #[test]
 fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
-    // A second join of `far` waits as a standby; the first is killed at tick 1000.
-    let run = two_hosts(20_000, &["--kill-host", "far@1000"], 2, &[]);
+    // A second join of `far` waits as a standby; the first is killed at tick 1000. Lockstep
+    // waits there until the standby has taken over and the agents' new incarnations have
+    // connected through it, and the standby is sent the state of tick 1000 again: the new
+    // incarnations answer it, so the agents are held at most there and at the next tick.
+    let run = two_hosts(3000, &["--kill-host", "far@1000"], 2, &[]);
     let r = &run.report;
     assert_euler(&run);
     let far = far(r);
     assert_eq!(far["joins"], 2, "{far}");
+    assert_eq!(far["losses"], 1, "{far}");
     for id in 4..=6 {
         assert_eq!(agent(r, id)["restarts"], 1, "agent {id}");
         let h = held(r)[id - 1].clone();
         assert!(
-            h.iter().any(|r| r[0] <= 1001 && r[1] >= 1001),
+            h.iter().all(|r| 1000 <= r[0] && r[1] <= 1001),
             "agent {id}: {h:?}"
         );
-        // Back before the end.
-        assert!(h.iter().all(|r| r[1] < 20_000 - 1), "agent {id}: {h:?}");
+        let lost = r["faults"]["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["agent"] == id)
+            .unwrap_or_else(|| panic!("agent {id}'s loss is in the fault log"))
+            .clone();
+        assert_eq!(lost["cause"], "host-lost", "{lost}");
+        assert!(lost["recovered_tick"].as_u64().unwrap() <= 1001, "{lost}");
+    }
+    for id in 1..=3 {
+        assert_eq!(held_ticks(r, id), 0, "agent {id}");
     }
 }
 

@@ -16,8 +16,9 @@
 //!
 //! Lockstep: the host faults (`--partition`, `--kill-host`) stop the plant at their tick, like
 //! the agents' faults, until their effect is seen: the cut host found lost, the healed one
-//! heard again, the killed one gone. A partition then holds the host's agents for exactly its
-//! ticks, whatever the machine's speed.
+//! heard again, the killed one gone (and, when a standby `join` took over, its agents'
+//! new incarnations connected through it). A partition then holds the host's agents for
+//! exactly its ticks, and a replaced host's for a tick or two, whatever the machine's speed.
 
 use std::os::unix::process::ExitStatusExt as _;
 use std::process::ExitStatus;
@@ -477,6 +478,8 @@ impl Supervisor<'_> {
                 let host = &mut r.hosts[h];
                 if set_up && !set_up_before {
                     host.set_up = true;
+                    // Its relay listens now: the newest state, which its agents answer first.
+                    r.bridge.resend(h);
                     self.send_pending_starts(h);
                 } else if !set_up {
                     let instance = host.instance;
@@ -622,8 +625,16 @@ impl Supervisor<'_> {
             let killed = fault.killed;
             let done = match kind {
                 HostFaultKind::Cut => !host.up,
-                // Gone, or replaced by its standby already.
-                HostFaultKind::Kill => !host.up || host.instance != killed,
+                // Gone with no standby (its agents are held until a join comes), or replaced
+                // by its standby and every agent's new incarnation connected through it.
+                HostFaultKind::Kill => {
+                    (!host.up && host.standby.is_empty())
+                        || (host.instance != killed
+                            && host.agents.iter().all(|&i| {
+                                let a = &self.agents[i];
+                                a.pid.is_some() && r.bridge.carried(i, a.incarnation)
+                            }))
+                }
                 HostFaultKind::Heal => host.up,
             };
             if !(done || since.elapsed() > FAULT_PATIENCE) {

@@ -368,7 +368,7 @@ impl<'a> Relay<'a> {
         commands: &zenoh::pubsub::Publisher<'static>,
     ) -> Result<(), BridgeError> {
         while !stop.load(Ordering::Acquire) {
-            self.follow_table()?;
+            self.follow_table();
             if let Some(pending) = self.pending {
                 let deadline = (Instant::now() + TURN).min(pending.deadline);
                 let outcome = waiter
@@ -398,13 +398,14 @@ impl<'a> Relay<'a> {
         Ok(())
     }
 
-    /// Opens the boards of the incarnations that run now.
-    fn follow_table(&mut self) -> Result<(), BridgeError> {
+    /// Opens the boards of the incarnations that run now. A board that cannot be opened yet
+    /// (its agent is creating it right now) is tried again on the next turn.
+    fn follow_table(&mut self) {
         if !self
             .table
             .snapshot(&mut self.table_version, &mut self.running)
         {
-            return Ok(());
+            return;
         }
         for &i in &self.setup.agents {
             let wanted = self.running.get(i).copied().flatten();
@@ -412,25 +413,24 @@ impl<'a> Relay<'a> {
             if wanted == have {
                 continue;
             }
-            self.readers[i] = match wanted {
-                None => None,
-                Some(incarnation) => {
-                    let board = self
-                        .bus
-                        .command_board(i, incarnation)
-                        .map_err(BridgeError::ports)?;
-                    Some(AgentReader {
+            self.readers[i] = None;
+            let Some(incarnation) = wanted else { continue };
+            let reader = self
+                .bus
+                .command_board(i, incarnation)
+                .and_then(|board| self.bus.command_reader(&board));
+            match reader {
+                Ok(reader) => {
+                    self.readers[i] = Some(AgentReader {
                         incarnation,
-                        reader: self
-                            .bus
-                            .command_reader(&board)
-                            .map_err(BridgeError::ports)?,
+                        reader,
                         seq: 0,
-                    })
+                    });
                 }
-            };
+                // Looked at again on the next turn.
+                Err(_) => self.table_version = u64::MAX,
+            }
         }
-        Ok(())
     }
 
     fn all_answered(&self) -> bool {

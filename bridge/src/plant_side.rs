@@ -643,12 +643,20 @@ fn uplink(
                     let writer = bus
                         .command_board(i, c.incarnation)
                         .map_err(BridgeError::ports)
-                        .and_then(|b| bus.command_writer(&b).map_err(BridgeError::ports))?;
-                    slot.insert(AgentBoard {
-                        incarnation: c.incarnation,
-                        writer,
-                        seq: 0,
-                    })
+                        .and_then(|b| bus.command_writer(&b).map_err(BridgeError::ports));
+                    match writer {
+                        Ok(writer) => slot.insert(AgentBoard {
+                            incarnation: c.incarnation,
+                            writer,
+                            seq: 0,
+                        }),
+                        // The plant is creating the board right now: this message is lost
+                        // (counted), the next one tries again.
+                        Err(_) => {
+                            counters.lost += 1;
+                            continue;
+                        }
+                    }
                 }
             };
             board.seq = c.seq;

@@ -99,6 +99,14 @@ pub fn join(args: &JoinArgs) -> Result<()> {
 }
 
 impl Join {
+    /// Tells the run; a message that cannot be sent is lost as on a bad link (the heartbeats
+    /// say again what runs).
+    fn tell(&self, event: &Event) {
+        if let Err(e) = self.bridge.send(event) {
+            eprintln!("warning: {e}");
+        }
+    }
+
     fn run(&mut self) -> Result<()> {
         let mut last_heartbeat: Option<Instant> = None;
         loop {
@@ -111,7 +119,7 @@ impl Join {
             }
             if last_heartbeat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
                 last_heartbeat = Some(Instant::now());
-                self.bridge.send(&Event::Heartbeat {
+                self.tell(&Event::Heartbeat {
                     instance: self.bridge.instance(),
                     set_up: self.joined.is_some(),
                     running: self
@@ -119,7 +127,7 @@ impl Join {
                         .iter()
                         .map(|(&i, &(incarnation, pid))| (i as u32, incarnation, pid))
                         .collect(),
-                })?;
+                });
             }
             if let Some(control) = self.bridge.next_control(LOOP_PERIOD) {
                 match control {
@@ -230,22 +238,22 @@ impl Join {
             Ok(pid) => {
                 self.running.insert(i, (incarnation, pid));
                 self.bridge.agent_started(i, incarnation)?;
-                self.bridge.send(&Event::Started {
+                self.tell(&Event::Started {
                     instance,
                     agent: i as u32,
                     incarnation,
                     pid,
-                })?;
+                });
             }
             Err(e) => {
                 joined.table.set(i, None);
                 eprintln!("warning: cannot start agent {}: {e:#}", i + 1);
-                self.bridge.send(&Event::StartFailed {
+                self.tell(&Event::StartFailed {
                     instance,
                     agent: i as u32,
                     incarnation,
                     error: format!("{e:#}"),
-                })?;
+                });
             }
         }
         Ok(())
@@ -278,13 +286,13 @@ impl Join {
                 j.table.set(i, None);
             }
             self.bridge.agent_ended(i, incarnation);
-            self.bridge.send(&Event::Exited {
+            self.tell(&Event::Exited {
                 instance: self.bridge.instance(),
                 agent: i as u32,
                 incarnation,
                 pid,
                 wait_status: status.into_raw(),
-            })?;
+            });
         }
         Ok(())
     }

@@ -11,6 +11,7 @@
 
 mod analyze;
 mod faults;
+mod join;
 pub mod plot;
 pub mod record;
 pub mod replay;
@@ -51,6 +52,9 @@ enum Command {
     /// law too, `--agent I` replays one agent. Exit 0: match; 1: mismatch; 2: not a recording
     /// or incomplete.
     Replay(replay::ReplayArgs),
+    /// Be a second host of a run: connect to it, run the agents it gives this host (in a
+    /// namespace of this host's) and relay their ticks over Zenoh, until the run ends.
+    Join(join::JoinArgs),
     /// The plant process of a run (started by `supervisor run`).
     #[command(hide = true)]
     Plant(plant::Args),
@@ -75,6 +79,10 @@ pub fn main(cli: Cli) -> ExitCode {
         Command::Analyze(args) => analyze::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Replay(args) => return replay::main(&args),
+        Command::Join(args) => {
+            name_process("join");
+            join::join(&args)
+        }
         Command::Plant(args) => {
             name_process("plant");
             return plant::main(args);

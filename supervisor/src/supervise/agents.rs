@@ -4,6 +4,7 @@
 use std::process::ExitStatus;
 
 use anyhow::Result;
+use bridge::message::AgentSignal;
 use wire::payload::RosterEntry;
 use wire::{AgentTelemetry, TelemetryHeader};
 
@@ -38,6 +39,17 @@ pub(super) struct AgentSlot {
     /// Processes of earlier incarnations that the supervisor SIGKILLed and that are not yet
     /// reaped, with the fault log's event of each (its exit is written when it is reaped).
     pub dying: Vec<(u32, EventId)>,
+    /// Why the supervisor took its remote process for lost (its host's end), until the exit
+    /// is handled.
+    pub kill: Option<Fault>,
+    /// The remote host that runs it (index into the run's hosts); `None`: this host.
+    pub host: Option<usize>,
+    /// Down because its host is lost (not because it died): up again when the host is back.
+    pub held_by_host: bool,
+    /// Remote: a start waits for its host.
+    pub start_pending: bool,
+    /// Remote: the `join` its last start was sent to.
+    pub start_sent_to: u64,
 }
 
 impl AgentSlot {
@@ -53,6 +65,11 @@ impl AgentSlot {
             open_event: None,
             stopped: false,
             dying: Vec::new(),
+            kill: None,
+            host: None,
+            held_by_host: false,
+            start_pending: false,
+            start_sent_to: 0,
         }
     }
 
@@ -71,6 +88,10 @@ impl AgentSlot {
 impl Supervisor<'_> {
     /// Starts agent `i` with its current token (a restart takes a new incarnation first).
     pub(super) fn spawn_agent(&mut self, i: usize) -> Result<u32> {
+        if let Some(h) = self.agents[i].host {
+            self.spawn_remote(i, h);
+            return Ok(0);
+        }
         let args = self.command_lines().agent(i);
         let env = command_line::agent_env(self.agents[i].token, self.agents[i].incarnation);
         let pid = self.children.start(
@@ -147,13 +168,17 @@ impl Supervisor<'_> {
     /// The process can no longer steer: its token is the old incarnation's, and its board is
     /// not the new one's. False if it has none.
     pub(super) fn kill_agent(&mut self, i: usize, cause: &'static str, injected: bool) -> bool {
-        let Some(slot) = self.agents.get_mut(i) else {
+        let Some(slot) = self.agents.get(i) else {
             return false;
         };
         let Some(pid) = slot.pid else {
             return false;
         };
-        if !self.children.signal_pid(pid, platform::Signal::Kill) {
+        let signalled = match slot.host {
+            Some(h) => self.signal_remote(i, h, AgentSignal::Kill),
+            None => self.children.signal_pid(pid, platform::Signal::Kill),
+        };
+        if !signalled {
             return false;
         }
         let fault = Fault {
@@ -193,10 +218,12 @@ impl Supervisor<'_> {
         exit: String,
     ) -> EventId {
         let now = now_ns();
+        // Spares are processes of this host: a remote agent is restarted by its own host.
+        let local = self.agents[i].host.is_none();
         let restarts = &mut self.agents[i].restarts;
         let worked = restarts.worked();
         let restart = restarts.ended(&self.config.restart, how, now).restarts();
-        if restart && self.spares.reserve(worked) {
+        if restart && local && self.spares.reserve(worked) {
             // A spare is ready: it takes over now, in this round of the loop.
             restarts.hasten(now);
         }
@@ -215,11 +242,17 @@ impl Supervisor<'_> {
 
     /// SIGSTOPs agent `i`: it hangs until it is found silent and replaced.
     pub(super) fn hang_agent(&mut self, i: usize) {
-        if let Some(slot) = self.agents.get_mut(i)
-            && let Some(pid) = slot.pid
-            && self.children.signal_pid(pid, platform::Signal::Stop)
-        {
-            slot.stopped = true;
+        let Some(slot) = self.agents.get(i) else {
+            return;
+        };
+        let stopped = match (slot.pid, slot.host) {
+            (Some(_), Some(h)) => self.signal_remote(i, h, AgentSignal::Stop),
+            (Some(pid), None) => self.children.signal_pid(pid, platform::Signal::Stop),
+            _ => false,
+        };
+        if stopped {
+            let pid = slot.pid.unwrap_or(0);
+            self.agents[i].stopped = true;
             self.faults.hung_injected += 1;
             self.recording.note(self.watch.tick, now_ns(), || {
                 format!("agent {} (pid {pid}) hung (SIGSTOP, injected)", i + 1)
@@ -242,17 +275,20 @@ impl Supervisor<'_> {
         if slot.pid != Some(pid) {
             return Ok(());
         }
+        // A remote process its host's end took is lost, not exited.
+        let kill = slot.kill.take();
         self.agent_gone(i);
         self.dead_nodes.died();
-        if status.success() {
+        if status.success() && kill.is_none() {
             // Agents exit 0 on the final state, which may not be drained yet.
             self.drain_state()?;
         }
         if self.ending {
             return Ok(());
         }
-        let fault = self.fault_now("exited");
-        self.decide_restart(i, pid, fault, ending(status, false), status.to_string());
+        let killed = kill.is_some();
+        let fault = kill.unwrap_or_else(|| self.fault_now("exited"));
+        self.decide_restart(i, pid, fault, ending(status, killed), status.to_string());
         Ok(())
     }
 
@@ -270,7 +306,12 @@ impl Supervisor<'_> {
             self.faults.restarted += 1;
             // The plant knows the new token before the new process can send it.
             self.publish_roster()?;
-            if let Some(pid) = self.hand_to_spare(i) {
+            if let Some(pid) = self.agents[i]
+                .host
+                .is_none()
+                .then(|| self.hand_to_spare(i))
+                .flatten()
+            {
                 self.runs_as(i, pid);
                 if let Some(e) = self.agents[i].open_event {
                     self.faults.replaced_by_spare(e, pid);
@@ -284,6 +325,8 @@ impl Supervisor<'_> {
                 self.dead_nodes.clean(self.namespace);
             }
             match self.spawn_agent(i) {
+                // A remote agent's process is known when its host has started it.
+                Ok(0) => {}
                 Ok(pid) => {
                     if let Some(e) = self.agents[i].open_event {
                         self.faults.replaced(e, pid);

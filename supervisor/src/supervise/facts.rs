@@ -2,8 +2,8 @@
 //! telemetry statistics, the fault log and what became of each agent.
 
 use crate::report::{
-    AgentReport, FaultReport, MemoryReport, Percentiles, RecoveryStats, Report, SymmetryReport,
-    TheoryReport, TimingReport,
+    AgentReport, FaultReport, HostReport, MemoryReport, Percentiles, RecoveryStats, Report,
+    SymmetryReport, TheoryReport, TimingReport,
 };
 use crate::trajlog::LogMeter;
 use formation::{Vector2, analysis};
@@ -15,11 +15,13 @@ use super::events::FaultLog;
 use crate::run_report::TimingStats;
 
 /// What became of one agent.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct AgentFacts {
     /// Its newest process (0 if none was started).
     pub pid: u32,
     pub restarts: u32,
+    /// The remote host that runs it; `None`: the plant's host.
+    pub host: Option<String>,
 }
 
 /// Everything the report is made of.
@@ -47,6 +49,8 @@ pub struct Facts<'a> {
     pub spares: usize,
     pub spares_started: u64,
     pub spares_used: u64,
+    pub hosts: Vec<HostReport>,
+    pub unknown_hosts: Vec<String>,
 }
 
 impl Facts<'_> {
@@ -77,6 +81,10 @@ impl Facts<'_> {
                 let held = stats.held.get(i).cloned().unwrap_or_default();
                 AgentReport {
                     id: i + 1,
+                    host: a
+                        .host
+                        .clone()
+                        .unwrap_or_else(|| AgentReport::LOCAL.to_string()),
                     pid: a.pid,
                     restarts: a.restarts,
                     commands: stats.commands.get(i).copied().unwrap_or(0),
@@ -141,6 +149,8 @@ impl Facts<'_> {
             },
             memory: self.memory,
             agents,
+            hosts: self.hosts.clone(),
+            unknown_hosts: self.unknown_hosts.clone(),
             faults: FaultReport {
                 killed: self.faults.killed,
                 restarted: self.faults.restarted,
@@ -240,14 +250,17 @@ mod tests {
                 AgentFacts {
                     pid: 21,
                     restarts: 0,
+                    host: None,
                 },
                 AgentFacts {
                     pid: 22,
                     restarts: 1,
+                    host: None,
                 },
                 AgentFacts {
                     pid: 23,
                     restarts: 0,
+                    host: Some("far".into()),
                 },
             ],
             faults: &faults,
@@ -261,8 +274,12 @@ mod tests {
             spares: 2,
             spares_started: 3,
             spares_used: 1,
+            hosts: Vec::new(),
+            unknown_hosts: Vec::new(),
         };
         let r = facts.report().unwrap();
+        let hosts: Vec<&str> = r.agents.iter().map(|a| a.host.as_str()).collect();
+        assert_eq!(hosts, ["local", "local", "far"]);
         assert_eq!((r.n, r.mode.as_str(), r.ticks), (3, "lockstep", 4));
         assert_eq!((r.namespace.as_str(), r.stopped), ("run7", false));
         assert_eq!(r.final_positions.len(), 3);

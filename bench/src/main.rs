@@ -66,6 +66,20 @@ enum Cmd {
         #[arg(long)]
         parent: u32,
     },
+    /// A Zenoh agent process (started by the bench itself).
+    #[command(hide = true)]
+    AgentZenoh {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        prefix: String,
+        #[arg(long)]
+        id: usize,
+        #[arg(long)]
+        n: usize,
+        #[arg(long)]
+        parent: u32,
+    },
     /// A UDP agent process (started by the bench itself).
     #[command(hide = true)]
     AgentUdp {
@@ -247,6 +261,19 @@ fn main() -> ExitCode {
             n,
             parent,
         } => transports::udp::agent(port, id, n, parent),
+        Cmd::AgentZenoh {
+            connect,
+            prefix,
+            id,
+            n,
+            parent,
+        } => transports::zenoh::agent(&transports::zenoh::AgentArgs {
+            connect: &connect,
+            prefix: &prefix,
+            id,
+            n,
+            parent,
+        }),
         Cmd::Latency(a) => latency(&a),
         Cmd::Scale(a) => scale(&a),
         Cmd::Realtime(a) => realtime(&a),

@@ -176,6 +176,7 @@ conformance_for!(iceoryx2, "iceoryx2");
 conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
+conformance_for!(zenoh, "zenoh");
 conformance_for!(threads, "threads");
 conformance_for!(timer, "timer");
 conformance_for!(timer_fifo, "timer-fifo");

@@ -5,15 +5,17 @@ pub mod iceoryx2;
 pub mod threads;
 pub mod timer;
 pub mod udp;
+pub mod zenoh;
 
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 12] = [
+pub const NAMES: [&str; 13] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
     "udp",
+    "zenoh",
     "threads",
     "floor",
     "floor-poll",
@@ -49,6 +51,7 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
             ..Default::default()
         }),
         "udp" => Box::new(udp::Udp),
+        "zenoh" => Box::new(zenoh::Zenoh),
         "threads" => Box::new(threads::Threads),
         "floor-poll" => Box::new(Floor {
             poll: Some(PollRule::Fixed),

@@ -27,8 +27,11 @@ the next tick. The cycle time (state sent -> last command in) of every tick afte
 into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
 Transports: iceoryx2 (the runtime's plant and agent binaries; iceoryx2-before: those of \
 --before-dir, another build to compare with; iceoryx2-fifo: the runtime under SCHED_FIFO), udp \
-(blocking loopback sockets, one datagram each way, agents are processes), threads (agents are \
-threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
+(blocking loopback sockets, one datagram each way, agents are processes), zenoh (agents are \
+processes talking Zenoh directly to the plant, one key per agent, the bridge's session: TCP on \
+loopback), remote (the runtime with all agents on a second host through its Zenoh bridge: \
+`supervisor run --remote` and `supervisor join` on loopback; also reports the bridge's own \
+round trip), threads (agents are threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
 futex word, one wake for all, atomic answers; the best of its variants floor-poll (--poll-us), \
 floor-poll-per-agent (10 us per agent) and floor-poll-runtime (the runtime's own policy)), \
 floor-block (the same without polling) and, in realtime mode, timer (the runtime's tick schedule \
@@ -97,7 +100,9 @@ enum Cmd {
 #[derive(Debug, Clone, Args)]
 struct Common {
     /// Transports to run, comma-separated: iceoryx2, iceoryx2-before, iceoryx2-fifo (the
-    /// runtime with --sched fifo --sched-agents), udp, threads, floor (its variants floor-poll,
+    /// runtime with --sched fifo --sched-agents), udp, zenoh (agent processes talking Zenoh
+    /// directly, one key per agent), remote (the runtime with every agent on a second host
+    /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
     /// floor-poll-per-agent and floor-poll-runtime, the best of which is reported as the
     /// floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
     /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].

@@ -78,6 +78,23 @@ pub struct Percentiles {
     pub max: f64,
 }
 
+/// A link's own round trip, nanoseconds (the Zenoh bridge's, measured in the run).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RoundTrip {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl RoundTrip {
+    /// Adds another round: the worst of each figure.
+    pub fn merge(&mut self, other: &RoundTrip) {
+        self.p50 = self.p50.max(other.p50);
+        self.p99 = self.p99.max(other.p99);
+        self.max = self.max.max(other.max);
+    }
+}
+
 /// A distribution: samples recorded here, or percentiles reported by the program measured.
 #[derive(Debug, Clone)]
 pub enum Figures {
@@ -154,6 +171,8 @@ pub struct Run {
     pub cpu: Option<Duration>,
     /// Realtime figures (realtime mode only).
     pub realtime: Option<RealtimeStats>,
+    /// The round trip of the link between hosts, if the run has one (`remote`).
+    pub link_rtt: Option<RoundTrip>,
 }
 
 /// Why a run failed.
@@ -386,6 +405,7 @@ pub fn drive(
         final_positions: carries_law.then_some(p),
         cpu: Some(measured.cpu),
         realtime: measured.realtime,
+        link_rtt: None,
     })
 }
 

@@ -28,6 +28,14 @@ pub struct RealtimeSummary {
     pub deadline_misses: u64,
 }
 
+/// The round trip of the link between hosts, microseconds (worst round of each figure).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LinkRttSummary {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
 /// One transport's figures, microseconds.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -60,6 +68,9 @@ pub struct Summary {
     /// realtime `period_jitter_p99`, `deadline_misses`, `cpu`).
     pub floor_best: Option<BTreeMap<&'static str, String>>,
     pub realtime: Option<RealtimeSummary>,
+    /// `remote`: Zenoh's own round trip in the same rounds (the bridge's, state out -> the
+    /// host's commands in).
+    pub link_rtt_us: Option<LinkRttSummary>,
 }
 
 /// The machine a benchmark ran on.
@@ -183,6 +194,11 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                             .map(|p| p.p99 / 1e3),
                         deadline_misses: rt.deadline_misses,
                     }
+                }),
+                link_rtt_us: m.link_rtt.map(|rtt| LinkRttSummary {
+                    p50: rtt.p50 / 1e3,
+                    p99: rtt.p99 / 1e3,
+                    max: rtt.max / 1e3,
                 }),
             }
         })
@@ -356,6 +372,18 @@ pub fn latency_table(rows: &[Summary]) -> String {
             fmt_ratio(r.ratio_to_floor.map(|x| x.p99)),
         ));
     }
+    for r in rows {
+        if let (Some(rtt), Some(p50)) = (r.link_rtt_us, r.p50_us) {
+            s.push_str(&format!(
+                "\n{}: Zenoh's own round trip in the same rounds (the bridge's): p50 {} us, p99 {} us, max {} us; cycle p50 / round trip p50 = {:.2}\n",
+                r.transport,
+                fmt_us(Some(rtt.p50)),
+                fmt_us(Some(rtt.p99)),
+                fmt_us(Some(rtt.max)),
+                p50 / rtt.p50
+            ));
+        }
+    }
     s
 }
 
@@ -470,6 +498,7 @@ mod tests {
             rounds: 1,
             round_quantiles: Vec::new(),
             realtime: None,
+            link_rtt: None,
         }
     }
 

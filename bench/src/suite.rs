@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 
-use crate::protocol::{self, RealtimeStats, RunError, Spec, Transport};
+use crate::protocol::{self, RealtimeStats, RoundTrip, RunError, Spec, Transport};
 
 /// How a transport fared.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,6 +34,8 @@ pub struct Measurement {
     /// p50 and p99 of each round, us (how much the machine drifted between rounds).
     pub round_quantiles: Vec<(f64, f64)>,
     pub realtime: Option<RealtimeStats>,
+    /// The link's own round trip between hosts (`remote`), the worst round's figures.
+    pub link_rtt: Option<RoundTrip>,
 }
 
 impl Measurement {
@@ -50,6 +52,7 @@ impl Measurement {
             rounds: 0,
             round_quantiles: Vec::new(),
             realtime: None,
+            link_rtt: None,
         }
     }
 
@@ -124,8 +127,18 @@ pub fn run_rounds(
                     if let Some(rt) = run.realtime {
                         merge_realtime(&mut m.realtime, rt);
                     }
+                    let rtt = run.link_rtt.map_or(String::new(), |rtt| {
+                        format!(
+                            "  link round trip p50 {:.1} us  p99 {:.1} us",
+                            rtt.p50 / 1e3,
+                            rtt.p99 / 1e3
+                        )
+                    });
+                    if let Some(rtt) = run.link_rtt {
+                        m.link_rtt.get_or_insert(rtt).merge(&rtt);
+                    }
                     progress(&format!(
-                        "round {}/{rounds} {:<11} n={:<4} {ticks} ticks  p50 {:.1} us  p99 {:.1} us",
+                        "round {}/{rounds} {:<11} n={:<4} {ticks} ticks  p50 {:.1} us  p99 {:.1} us{rtt}",
                         r + 1,
                         m.transport,
                         spec.n,

@@ -139,7 +139,8 @@ fn leaves_nothing_behind() {
 /// Runs serially: the checks for leftover children and files look at the whole process.
 fn conformance(t: &dyn Transport) {
     for n in [2, 5] {
-        if n < 3 && t.name().starts_with("iceoryx2") {
+        if n < 3 && (t.name().starts_with("iceoryx2") || t.name() == "remote") {
+            assert!(t.unavailable(&spec(n, 1, 0, Mode::Lockstep)).is_some());
             continue; // the runtime starts at n = 3
         }
         if !t.supports_lockstep() {
@@ -152,6 +153,9 @@ fn conformance(t: &dyn Transport) {
     if t.supports_realtime() {
         realtime_runs(t, 4);
         leaves_nothing_behind();
+    } else {
+        let realtime = spec(4, 1, 0, Mode::Realtime { rate_hz: 500.0 });
+        assert!(t.unavailable(&realtime).is_some());
     }
 }
 
@@ -177,6 +181,7 @@ conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
 conformance_for!(zenoh, "zenoh");
+conformance_for!(remote, "remote");
 conformance_for!(threads, "threads");
 conformance_for!(timer, "timer");
 conformance_for!(timer_fifo, "timer-fifo");

@@ -66,10 +66,10 @@ impl Iceoryx2 {
 }
 
 /// A temporary file, removed on drop.
-struct TempFile(PathBuf);
+pub(crate) struct TempFile(pub(crate) PathBuf);
 
 impl TempFile {
-    fn new(tag: &str) -> Self {
+    pub(crate) fn new(tag: &str) -> Self {
         static SEQ: AtomicU64 = AtomicU64::new(0);
         let seq = SEQ.fetch_add(1, Ordering::Relaxed);
         Self(std::env::temp_dir().join(format!(
@@ -89,7 +89,7 @@ impl Drop for TempFile {
 /// Namespace names of the bench: `bench{pid:x}n{seq}`.
 const NAMESPACE_PREFIX: &str = "bench";
 
-fn namespace() -> Result<wire::Namespace, wire::NamespaceError> {
+pub(crate) fn namespace() -> Result<wire::Namespace, wire::NamespaceError> {
     static SEQ: AtomicU64 = AtomicU64::new(0);
     let seq = SEQ.fetch_add(1, Ordering::Relaxed);
     wire::Namespace::new(&format!("{NAMESPACE_PREFIX}{:x}n{seq}", std::process::id()))
@@ -194,7 +194,7 @@ impl Transport for Iceoryx2 {
     }
 }
 
-fn scenario(t: &Iceoryx2, spec: &Spec) -> Scenario {
+pub(crate) fn scenario(t: &Iceoryx2, spec: &Spec) -> Scenario {
     let defaults = Scenario::default();
     let (mode, rate_hz) = match spec.mode {
         Mode::Lockstep => (RunMode::Lockstep, defaults.run.rate_hz),
@@ -224,9 +224,9 @@ fn scenario(t: &Iceoryx2, spec: &Spec) -> Scenario {
 
 /// One sample of the log's growth: when, how many complete lines, CPU so far.
 #[derive(Debug, Clone, Copy)]
-struct Growth {
-    at: Instant,
-    lines: u64,
+pub(crate) struct Growth {
+    pub(crate) at: Instant,
+    pub(crate) lines: u64,
     cpu: Duration,
 }
 
@@ -337,16 +337,17 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         final_positions: None,
         cpu,
         realtime: None,
+        link_rtt: None,
     })
 }
 
 /// How often the bench looks at a lockstep run's cycle log.
 const WATCH_PERIOD: Duration = Duration::from_millis(20);
 
-type Watched = ((Option<Growth>, Option<Growth>), std::process::ExitStatus);
+pub(crate) type Watched = ((Option<Growth>, Option<Growth>), std::process::ExitStatus);
 
 /// Waits for the plant (child 0) to exit, sampling the growth of its cycle log.
-fn watch(
+pub(crate) fn watch(
     name: &'static str,
     spec: &Spec,
     kids: &mut Children,
@@ -401,7 +402,7 @@ fn watch(
 
 /// The cycle times after `warmup` lines, the ticks (all lines) without a cycle time, and the
 /// number of lines.
-fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u64) {
+pub(crate) fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u64) {
     let mut h = protocol::ns_histogram();
     let mut degraded = Vec::new();
     let mut count = 0;
@@ -571,6 +572,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
             command_age: None,
             deadline_misses: misses,
         }),
+        link_rtt: None,
     })
 }
 

@@ -2,6 +2,7 @@
 
 pub mod floor;
 pub mod iceoryx2;
+pub mod remote;
 pub mod threads;
 pub mod timer;
 pub mod udp;
@@ -10,12 +11,13 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 13] = [
+pub const NAMES: [&str; 14] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
     "udp",
     "zenoh",
+    "remote",
     "threads",
     "floor",
     "floor-poll",
@@ -52,6 +54,7 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
         }),
         "udp" => Box::new(udp::Udp),
         "zenoh" => Box::new(zenoh::Zenoh),
+        "remote" => Box::new(remote::Remote),
         "threads" => Box::new(threads::Threads),
         "floor-poll" => Box::new(Floor {
             poll: Some(PollRule::Fixed),

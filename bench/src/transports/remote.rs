@@ -1,0 +1,200 @@
+//! `remote`: the runtime with all `n` agents on a second host, through the Zenoh bridge. On
+//! loopback, each "host" in its own iceoryx2 namespace: `supervisor run --remote h2:1-N
+//! --listen tcp/127.0.0.1:<free port> --json --cycle-log FILE` and `supervisor join --connect
+//! ... --host h2`. The cycle times are the plant's own (state published -> last command in),
+//! read from its cycle log as for the `iceoryx2` transport; a tick is then a whole bridge
+//! round: the plant's host sends one message with the state, the remote host's bridge wakes
+//! its agents and sends their commands back in one message.
+//!
+//! Zenoh's own round trip in the same run is the bridge's (`hosts[].rtt_us` of the report):
+//! state message sent -> the host's answer in, on the plant's clock.
+//!
+//! Lockstep only. CPU is not measured (the agents are the join's children, out of the
+//! bench's sight).
+
+use std::fs::File;
+use std::time::Duration;
+
+use platform::Signal;
+
+use super::iceoryx2::{self, Iceoryx2, TempFile};
+use crate::children::Children;
+use crate::protocol::{Mode, RoundTrip, Run, RunError, Spec, Transport};
+use crate::runtime::Process;
+
+const NAME: &str = "remote";
+/// The second host's name.
+const HOST: &str = "h2";
+
+/// The `remote` transport.
+#[derive(Debug, Clone, Copy)]
+pub struct Remote;
+
+fn fail(e: impl Into<anyhow::Error>) -> RunError {
+    RunError::failed(NAME, e)
+}
+
+impl Transport for Remote {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+
+    fn carries_law(&self) -> bool {
+        true
+    }
+
+    fn reports_positions(&self) -> bool {
+        false
+    }
+
+    fn supports_realtime(&self) -> bool {
+        false
+    }
+
+    fn unavailable(&self, spec: &Spec) -> Option<String> {
+        if spec.n < 3 {
+            return Some("the runtime needs n >= 3".into());
+        }
+        if spec.mode != Mode::Lockstep {
+            return Some("lockstep only".into());
+        }
+        let (exe, _) = spec.runtime.command(Process::Supervisor);
+        (!exe.is_file()).then(|| format!("{} not found", exe.display()))
+    }
+
+    fn run(&self, spec: &Spec) -> Result<Run, RunError> {
+        if let Some(reason) = self.unavailable(spec) {
+            return Err(RunError::Unavailable {
+                transport: NAME,
+                reason,
+            });
+        }
+        run(spec)
+    }
+}
+
+fn run(spec: &Spec) -> Result<Run, RunError> {
+    let local = iceoryx2::namespace().map_err(fail)?;
+    let far = iceoryx2::namespace().map_err(fail)?;
+    let toml = toml::to_string(&iceoryx2::scenario(&Iceoryx2::default(), spec)).map_err(fail)?;
+    let scenario_file = TempFile::new("scenario.toml");
+    std::fs::write(&scenario_file.0, toml)
+        .map_err(|e| RunError::io(NAME, "write the scenario", e))?;
+    let log = TempFile::new("cycle.log");
+    let report = TempFile::new("report.json");
+    let stdout = File::create(&report.0).map_err(|e| RunError::io(NAME, "create the report", e))?;
+    let port = super::zenoh::free_port().map_err(|e| RunError::io(NAME, "find a free port", e))?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+
+    let (exe, lead) = spec.runtime.command(Process::Supervisor);
+    let mut run_args = lead.clone();
+    run_args.extend([
+        "run".to_string(),
+        "--scenario".into(),
+        scenario_file.0.display().to_string(),
+        "--namespace".into(),
+        local.name().to_string(),
+        "--cycle-log".into(),
+        log.0.display().to_string(),
+        "--live".into(),
+        "never".into(),
+        "--json".into(),
+        "--remote".into(),
+        format!("{HOST}:1-{}", spec.n),
+        "--listen".into(),
+        endpoint.clone(),
+    ]);
+    if let Some(p) = spec.runtime_poll_us {
+        run_args.extend(["--poll-us".to_string(), p.to_string()]);
+    }
+    let mut join_args = lead;
+    join_args.extend([
+        "join".to_string(),
+        "--connect".into(),
+        endpoint,
+        "--host".into(),
+        HOST.into(),
+        "--namespace".into(),
+        far.name().to_string(),
+    ]);
+    let mut kids = Children::with_death_signal(Signal::Term);
+    // Pinned, the runtime places its processes itself, as by default.
+    kids.set_env(
+        wire::affinity::ENV,
+        if spec.pin.is_some() { "spread" } else { "off" },
+    );
+    let outcome = kids
+        .spawn_to(&exe, run_args, stdout)
+        .and_then(|_| kids.spawn(&exe, join_args))
+        .map_err(fail)
+        .and_then(|_| iceoryx2::watch(NAME, spec, &mut kids, &log.0));
+    if outcome.is_err() {
+        kids.terminate();
+    }
+    // The join ends when the run does.
+    let reaped = kids.wait_all(Duration::from_secs(15));
+    // The supervisor and the join clean their namespaces; this only catches what a crash left.
+    local.cleanup().ok();
+    far.cleanup().ok();
+    let ((first, last), status) = outcome?;
+    if !status.success() {
+        return Err(fail(anyhow::anyhow!("supervisor run failed: {status}")));
+    }
+    reaped.map_err(fail)?;
+
+    let text =
+        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(NAME, "read the cycle log", e))?;
+    let (cycle, degraded, lines) = iceoryx2::parse_log(&text, spec.warmup);
+    if lines != spec.total_ticks() {
+        return Err(fail(anyhow::anyhow!(
+            "the cycle log has {lines} ticks, expected {}",
+            spec.total_ticks()
+        )));
+    }
+    if let Some(tick) = degraded.first() {
+        return Err(RunError::TickTimeout {
+            transport: NAME,
+            tick: *tick,
+            got: 0,
+            n: spec.n,
+            timeout: spec.tick_timeout,
+        });
+    }
+    let out = std::fs::read(&report.0).map_err(|e| RunError::io(NAME, "read the report", e))?;
+    let v: serde_json::Value = serde_json::from_slice(&out).map_err(fail)?;
+    let rtt = bridge_rtt(&v).ok_or_else(|| {
+        fail(anyhow::anyhow!(
+            "the report has no round trip of host {HOST}"
+        ))
+    })?;
+    Ok(Run {
+        cycle,
+        ticks: spec.ticks,
+        // Over the window in which the plant's log grew, scaled to the recorded ticks.
+        wall: match (first, last) {
+            (Some(a), Some(b)) if b.lines > a.lines => {
+                (b.at - a.at).mul_f64(spec.ticks as f64 / (b.lines - a.lines) as f64)
+            }
+            _ => Duration::ZERO,
+        },
+        answers: spec.n as u64 * spec.total_ticks(),
+        final_positions: None,
+        cpu: None,
+        realtime: None,
+        link_rtt: Some(rtt),
+    })
+}
+
+/// The bridge's round trip to [`HOST`] (`hosts[].rtt_us` of the report, microseconds), in ns.
+fn bridge_rtt(report: &serde_json::Value) -> Option<RoundTrip> {
+    let host = report["hosts"]
+        .as_array()?
+        .iter()
+        .find(|h| h["name"] == HOST)?;
+    let ns = |key: &str| host["rtt_us"][key].as_f64().map(|us| us * 1e3);
+    Some(RoundTrip {
+        p50: ns("p50")?,
+        p99: ns("p99")?,
+        max: ns("max")?,
+    })
+}

@@ -375,7 +375,7 @@ pub fn latency_table(rows: &[Summary]) -> String {
     for r in rows {
         if let (Some(rtt), Some(p50)) = (r.link_rtt_us, r.p50_us) {
             s.push_str(&format!(
-                "\n{}: Zenoh's own round trip in the same rounds (the bridge's): p50 {} us, p99 {} us, max {} us; cycle p50 / round trip p50 = {:.2}\n",
+                "\n{}: Zenoh's own round trip in the same rounds (the bridge's, worst round of each figure): p50 {} us, p99 {} us, max {} us; cycle p50 / round trip p50 = {:.2}\n",
                 r.transport,
                 fmt_us(Some(rtt.p50)),
                 fmt_us(Some(rtt.p99)),

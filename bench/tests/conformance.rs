@@ -79,6 +79,14 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
         "one answer per agent and tick"
     );
     assert!(run.cycle.min() > 0);
+    // The run between hosts reports its link's own round trip, measured in the same run.
+    match run.link_rtt {
+        Some(rtt) => {
+            assert_eq!(t.name(), "remote");
+            assert!(rtt.p50 > 0.0 && rtt.p99 >= rtt.p50 && rtt.max >= rtt.p99);
+        }
+        None => assert_ne!(t.name(), "remote", "remote reports the bridge's round trip"),
+    }
     match run.final_positions {
         Some(p) => {
             assert!(t.carries_law());

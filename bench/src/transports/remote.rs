@@ -198,3 +198,25 @@ fn bridge_rtt(report: &serde_json::Value) -> Option<RoundTrip> {
         max: ns("max")?,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_round_trip_is_that_of_the_second_host_in_ns() {
+        let report = serde_json::json!({"hosts": [
+            {"name": "other", "rtt_us": {"p50": 1.0, "p99": 2.0, "max": 3.0}},
+            {"name": HOST, "rtt_us": {"p50": 120.5, "p99": 300.0, "max": 900.0}},
+        ]});
+        let rtt = bridge_rtt(&report).expect("host h2 is there");
+        assert_eq!(
+            (rtt.p50, rtt.p99, rtt.max),
+            (120_500.0, 300_000.0, 900_000.0)
+        );
+        // Nothing measured (`null`) or no such host: no figure, not zero.
+        let null = serde_json::json!({"hosts": [{"name": HOST, "rtt_us": {"p50": null}}]});
+        assert!(bridge_rtt(&null).is_none());
+        assert!(bridge_rtt(&serde_json::json!({"hosts": []})).is_none());
+    }
+}

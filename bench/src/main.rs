@@ -149,9 +149,10 @@ struct Common {
 
 #[derive(Debug, Clone, Args)]
 struct LatencyArgs {
-    /// Number of agents (2..=1024; the runtime needs 3 or more).
-    #[arg(long, default_value_t = 8)]
-    agents: usize,
+    /// Numbers of agents, comma-separated (each 2..=1024; the runtime needs 3 or more): one
+    /// report per n, one after the other (with --json, one object per n, one a line).
+    #[arg(long, value_delimiter = ',', default_value = "8")]
+    agents: Vec<usize>,
     /// Recorded ticks per transport (all rounds together).
     #[arg(long, default_value_t = 20_000)]
     ticks: u64,
@@ -465,27 +466,40 @@ fn prepare_out(common: &Common) -> anyhow::Result<()> {
 }
 
 fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
-    check_n(a.agents)?;
+    if a.agents.is_empty() {
+        return Err(usage("--agents: name at least one n"));
+    }
+    for &n in &a.agents {
+        check_n(n)?;
+    }
     check_common(&a.common)?;
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
     let ts = pick(&a.common, LOCKSTEP_TRANSPORTS)?;
-    let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
+    // Every n is measured (and reported) before any failure is returned.
+    let outcomes: Vec<anyhow::Result<()>> =
+        a.agents.iter().map(|&n| latency_for(a, &ts, n)).collect();
+    outcomes.into_iter().collect()
+}
+
+/// `bench latency` for one n.
+fn latency_for(a: &LatencyArgs, ts: &[Box<dyn Transport>], n: usize) -> anyhow::Result<()> {
+    let mut machine = Machine::probe();
     let spec = base_spec(
         &a.common,
-        a.agents,
+        n,
         a.ticks,
         a.common.warmup.unwrap_or(500),
         Mode::Lockstep,
     )?;
     let rounds = a.common.rounds.unwrap_or(5);
-    let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
+    let ms = suite::run_rounds(ts, &spec, rounds, &mut progress);
     let rows = report::summarize(&ms);
-    let svg = a.common.out.join(format!("latency-n{}.svg", a.agents));
-    let title = format!("Lockstep cycle time, n = {}", a.agents);
+    let svg = a.common.out.join(format!("latency-n{}.svg", n));
+    let title = format!("Lockstep cycle time, n = {}", n);
     plot::latency_distribution(&svg, &title, &ms)?;
     eprintln!("plot: {}", svg.display());
     machine.finish();
@@ -493,7 +507,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         "command": command_line(),
         "kind": "latency",
         "machine": machine,
-        "n": a.agents,
+        "n": n,
         "ticks": a.ticks,
         "rounds": rounds,
         "warmup_per_round": spec.warmup,
@@ -502,11 +516,11 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         "plot": svg.display().to_string(),
         "transports": rows,
     });
-    save_json(&a.common, &format!("latency-n{}", a.agents), &v)?;
+    save_json(&a.common, &format!("latency-n{}", n), &v)?;
     if a.common.json {
         println!("{v}");
     } else {
-        println!("## Lockstep cycle time, n = {}\n", a.agents);
+        println!("## Lockstep cycle time, n = {}\n", n);
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(

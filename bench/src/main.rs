@@ -27,8 +27,11 @@ the next tick. The cycle time (state sent -> last command in) of every tick afte
 into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
 Transports: iceoryx2 (the runtime's plant and agent binaries; iceoryx2-before: those of \
 --before-dir, another build to compare with; iceoryx2-fifo: the runtime under SCHED_FIFO), udp \
-(blocking loopback sockets, one datagram each way, agents are processes), threads (agents are \
-threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
+(blocking loopback sockets, one datagram each way, agents are processes), zenoh (agents are \
+processes talking Zenoh directly to the plant, one key per agent, the bridge's session: TCP on \
+loopback), remote (the runtime with all agents on a second host through its Zenoh bridge: \
+`supervisor run --remote` and `supervisor join` on loopback; also reports the bridge's own \
+round trip), threads (agents are threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
 futex word, one wake for all, atomic answers; the best of its variants floor-poll (--poll-us), \
 floor-poll-per-agent (10 us per agent) and floor-poll-runtime (the runtime's own policy)), \
 floor-block (the same without polling) and, in realtime mode, timer (the runtime's tick schedule \
@@ -66,6 +69,20 @@ enum Cmd {
         #[arg(long)]
         parent: u32,
     },
+    /// A Zenoh agent process (started by the bench itself).
+    #[command(hide = true)]
+    AgentZenoh {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        prefix: String,
+        #[arg(long)]
+        id: usize,
+        #[arg(long)]
+        n: usize,
+        #[arg(long)]
+        parent: u32,
+    },
     /// A UDP agent process (started by the bench itself).
     #[command(hide = true)]
     AgentUdp {
@@ -83,7 +100,9 @@ enum Cmd {
 #[derive(Debug, Clone, Args)]
 struct Common {
     /// Transports to run, comma-separated: iceoryx2, iceoryx2-before, iceoryx2-fifo (the
-    /// runtime with --sched fifo --sched-agents), udp, threads, floor (its variants floor-poll,
+    /// runtime with --sched fifo --sched-agents), udp, zenoh (agent processes talking Zenoh
+    /// directly, one key per agent), remote (the runtime with every agent on a second host
+    /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
     /// floor-poll-per-agent and floor-poll-runtime, the best of which is reported as the
     /// floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
     /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].
@@ -130,9 +149,10 @@ struct Common {
 
 #[derive(Debug, Clone, Args)]
 struct LatencyArgs {
-    /// Number of agents (2..=1024; the runtime needs 3 or more).
-    #[arg(long, default_value_t = 8)]
-    agents: usize,
+    /// Numbers of agents, comma-separated (each 2..=1024; the runtime needs 3 or more): one
+    /// report per n, one after the other (with --json, one object per n, one a line).
+    #[arg(long, value_delimiter = ',', default_value = "8")]
+    agents: Vec<usize>,
     /// Recorded ticks per transport (all rounds together).
     #[arg(long, default_value_t = 20_000)]
     ticks: u64,
@@ -247,6 +267,19 @@ fn main() -> ExitCode {
             n,
             parent,
         } => transports::udp::agent(port, id, n, parent),
+        Cmd::AgentZenoh {
+            connect,
+            prefix,
+            id,
+            n,
+            parent,
+        } => transports::zenoh::agent(&transports::zenoh::AgentArgs {
+            connect: &connect,
+            prefix: &prefix,
+            id,
+            n,
+            parent,
+        }),
         Cmd::Latency(a) => latency(&a),
         Cmd::Scale(a) => scale(&a),
         Cmd::Realtime(a) => realtime(&a),
@@ -433,27 +466,40 @@ fn prepare_out(common: &Common) -> anyhow::Result<()> {
 }
 
 fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
-    check_n(a.agents)?;
+    if a.agents.is_empty() {
+        return Err(usage("--agents: name at least one n"));
+    }
+    for &n in &a.agents {
+        check_n(n)?;
+    }
     check_common(&a.common)?;
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
     let ts = pick(&a.common, LOCKSTEP_TRANSPORTS)?;
-    let mut machine = Machine::probe();
     clean_stale();
     prepare_out(&a.common)?;
+    // Every n is measured (and reported) before any failure is returned.
+    let outcomes: Vec<anyhow::Result<()>> =
+        a.agents.iter().map(|&n| latency_for(a, &ts, n)).collect();
+    outcomes.into_iter().collect()
+}
+
+/// `bench latency` for one n.
+fn latency_for(a: &LatencyArgs, ts: &[Box<dyn Transport>], n: usize) -> anyhow::Result<()> {
+    let mut machine = Machine::probe();
     let spec = base_spec(
         &a.common,
-        a.agents,
+        n,
         a.ticks,
         a.common.warmup.unwrap_or(500),
         Mode::Lockstep,
     )?;
     let rounds = a.common.rounds.unwrap_or(5);
-    let ms = suite::run_rounds(&ts, &spec, rounds, &mut progress);
+    let ms = suite::run_rounds(ts, &spec, rounds, &mut progress);
     let rows = report::summarize(&ms);
-    let svg = a.common.out.join(format!("latency-n{}.svg", a.agents));
-    let title = format!("Lockstep cycle time, n = {}", a.agents);
+    let svg = a.common.out.join(format!("latency-n{}.svg", n));
+    let title = format!("Lockstep cycle time, n = {}", n);
     plot::latency_distribution(&svg, &title, &ms)?;
     eprintln!("plot: {}", svg.display());
     machine.finish();
@@ -461,7 +507,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         "command": command_line(),
         "kind": "latency",
         "machine": machine,
-        "n": a.agents,
+        "n": n,
         "ticks": a.ticks,
         "rounds": rounds,
         "warmup_per_round": spec.warmup,
@@ -470,11 +516,11 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         "plot": svg.display().to_string(),
         "transports": rows,
     });
-    save_json(&a.common, &format!("latency-n{}", a.agents), &v)?;
+    save_json(&a.common, &format!("latency-n{}", n), &v)?;
     if a.common.json {
         println!("{v}");
     } else {
-        println!("## Lockstep cycle time, n = {}\n", a.agents);
+        println!("## Lockstep cycle time, n = {}\n", n);
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(

@@ -79,6 +79,14 @@ fn lockstep_matches_euler(t: &dyn Transport, n: usize) {
         "one answer per agent and tick"
     );
     assert!(run.cycle.min() > 0);
+    // The run between hosts reports its link's own round trip, measured in the same run.
+    match run.link_rtt {
+        Some(rtt) => {
+            assert_eq!(t.name(), "remote");
+            assert!(rtt.p50 > 0.0 && rtt.p99 >= rtt.p50 && rtt.max >= rtt.p99);
+        }
+        None => assert_ne!(t.name(), "remote", "remote reports the bridge's round trip"),
+    }
     match run.final_positions {
         Some(p) => {
             assert!(t.carries_law());
@@ -139,7 +147,8 @@ fn leaves_nothing_behind() {
 /// Runs serially: the checks for leftover children and files look at the whole process.
 fn conformance(t: &dyn Transport) {
     for n in [2, 5] {
-        if n < 3 && t.name().starts_with("iceoryx2") {
+        if n < 3 && (t.name().starts_with("iceoryx2") || t.name() == "remote") {
+            assert!(t.unavailable(&spec(n, 1, 0, Mode::Lockstep)).is_some());
             continue; // the runtime starts at n = 3
         }
         if !t.supports_lockstep() {
@@ -152,6 +161,9 @@ fn conformance(t: &dyn Transport) {
     if t.supports_realtime() {
         realtime_runs(t, 4);
         leaves_nothing_behind();
+    } else {
+        let realtime = spec(4, 1, 0, Mode::Realtime { rate_hz: 500.0 });
+        assert!(t.unavailable(&realtime).is_some());
     }
 }
 
@@ -176,6 +188,8 @@ conformance_for!(iceoryx2, "iceoryx2");
 conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
+conformance_for!(zenoh, "zenoh");
+conformance_for!(remote, "remote");
 conformance_for!(threads, "threads");
 conformance_for!(timer, "timer");
 conformance_for!(timer_fifo, "timer-fifo");

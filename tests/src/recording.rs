@@ -10,21 +10,62 @@ use std::process::Command;
 /// installed (`.ci/run` sets it); by default the workspace's `target/ci-venv`.
 pub const PYTHON_VAR: &str = "FORMATION_PYTHON";
 
-/// The Python interpreter that reads recordings. A missing one fails the test: a recording
-/// nobody outside this project has read is not tested.
-pub fn python() -> PathBuf {
-    let path = std::env::var_os(PYTHON_VAR).map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/ci-venv/bin/python"),
-        PathBuf::from,
-    );
-    let works = Command::new(&path)
+/// Whether `python` can import the reader and the validator.
+fn has_reader(python: &Path) -> bool {
+    Command::new(python)
         .args(["-c", "import mcap, jsonschema"])
         .output()
-        .is_ok_and(|o| o.status.success());
+        .is_ok_and(|o| o.status.success())
+}
+
+/// Makes the workspace's venv `venv` with `mcap` and `jsonschema` from the registry, as
+/// `.ci/run` does, so that `cargo test` on a fresh machine needs no step before it. Once per
+/// test process; what fails is said in the test's failure.
+fn make_venv(venv: &Path) -> Result<(), String> {
+    static MADE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    MADE.get_or_init(|| {
+        let run = |program: &Path, args: &[&str]| -> Result<(), String> {
+            let out = Command::new(program)
+                .args(args)
+                .output()
+                .map_err(|e| format!("{}: {e}", program.display()))?;
+            if out.status.success() {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{} {}: {}",
+                    program.display(),
+                    args.join(" "),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ))
+            }
+        };
+        let venv_arg = venv.to_string_lossy();
+        run(Path::new("python3"), &["-m", "venv", &venv_arg])?;
+        run(
+            &venv.join("bin/pip"),
+            &["install", "--quiet", "mcap", "jsonschema"],
+        )
+    })
+    .clone()
+}
+
+/// The Python interpreter that reads recordings: `FORMATION_PYTHON`, or the workspace's
+/// `target/ci-venv`, made when it is missing. A missing reader fails the test: a recording
+/// nobody outside this project has read is not tested.
+pub fn python() -> PathBuf {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/ci-venv");
+    let path = std::env::var_os(PYTHON_VAR).map_or_else(|| venv.join("bin/python"), PathBuf::from);
+    let made = if has_reader(&path) || std::env::var_os(PYTHON_VAR).is_some() {
+        Ok(())
+    } else {
+        make_venv(&venv)
+    };
     assert!(
-        works,
-        "no Python with mcap and jsonschema at {} ({PYTHON_VAR}): run .ci/run, or \
-         `python3 -m venv target/ci-venv && target/ci-venv/bin/pip install mcap jsonschema`",
+        has_reader(&path),
+        "no Python with mcap and jsonschema at {} ({PYTHON_VAR}; making the venv: {made:?}): \
+         run .ci/run, or `python3 -m venv target/ci-venv && target/ci-venv/bin/pip install mcap \
+         jsonschema`",
         path.display()
     );
     path

@@ -139,28 +139,8 @@ pub fn scale(path: &Path, title: &str, points: &[(usize, Vec<Summary>)]) -> Resu
     let x_min = points.iter().map(|p| log2(p.0)).fold(x_max, f64::min);
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(44)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x_min - 0.3..x_max + 0.3, (lo..hi).log_scale())
-        .map_err(|x| e(x.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("agents n")
-        .y_desc("cycle time, us (solid p50, dashed p99)")
-        .x_labels(((x_max - x_min) * 2.0 + 3.0) as usize)
-        .x_label_formatter(&|x| {
-            if (x - x.round()).abs() < 1e-6 {
-                format!("{}", 2f64.powf(x.round()))
-            } else {
-                String::new()
-            }
-        })
-        .y_label_formatter(&|y| fmt_axis(*y))
-        .draw()
-        .map_err(|x| e(x.to_string()))?;
+    let y_desc = "cycle time, us (solid p50, dashed p99)";
+    let mut chart = log2_n_chart(&root, title, y_desc, (x_min, x_max), (lo, hi), &e)?;
     for name in &names {
         let c = color_of(name);
         let pick = |f: fn(&Summary) -> Option<f64>| -> Vec<(f64, f64)> {
@@ -199,6 +179,48 @@ pub fn scale(path: &Path, title: &str, points: &[(usize, Vec<Summary>)]) -> Resu
         .draw()
         .map_err(|x| e(x.to_string()))?;
     root.present().map_err(|x| e(x.to_string()))
+}
+
+/// A chart of values against `n`: log2 `n` on x from `x_min` to `x_max` (labelled with `n`
+/// itself), a log y from `lo` to `hi`, its mesh drawn.
+fn log2_n_chart<'a, 'b>(
+    root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    y_desc: &str,
+    (x_min, x_max): (f64, f64),
+    (lo, hi): (f64, f64),
+    e: &impl Fn(String) -> PlotError,
+) -> Result<
+    ChartContext<
+        'a,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, LogCoord<f64>>,
+    >,
+    PlotError,
+> {
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x_min - 0.3..x_max + 0.3, (lo..hi).log_scale())
+        .map_err(|x| e(x.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("agents n")
+        .y_desc(y_desc)
+        .x_labels(((x_max - x_min) * 2.0 + 3.0) as usize)
+        .x_label_formatter(&|x| {
+            if (x - x.round()).abs() < 1e-6 {
+                format!("{}", 2f64.powf(x.round()))
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|y| fmt_axis(*y))
+        .draw()
+        .map_err(|x| e(x.to_string()))?;
+    Ok(chart)
 }
 
 fn pow10_below(v: f64) -> f64 {
@@ -244,28 +266,7 @@ pub fn per_n(
     let x_min = xs().fold(x_max, f64::min);
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(44)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x_min - 0.3..x_max + 0.3, (lo..hi).log_scale())
-        .map_err(|x| e(x.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("agents n")
-        .y_desc(y_desc)
-        .x_labels(((x_max - x_min) * 2.0 + 3.0) as usize)
-        .x_label_formatter(&|x| {
-            if (x - x.round()).abs() < 1e-6 {
-                format!("{}", 2f64.powf(x.round()))
-            } else {
-                String::new()
-            }
-        })
-        .y_label_formatter(&|y| fmt_axis(*y))
-        .draw()
-        .map_err(|x| e(x.to_string()))?;
+    let mut chart = log2_n_chart(&root, title, y_desc, (x_min, x_max), (lo, hi), &e)?;
     for (i, (name, pts)) in series.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
         let pts: Vec<(f64, f64)> = pts.iter().map(|&(n, v)| (log2(n), v)).collect();
@@ -286,4 +287,27 @@ pub fn per_n(
         .draw()
         .map_err(|x| e(x.to_string()))?;
     root.present().map_err(|x| e(x.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A plot against n draws its log2 n axis labelled with n itself.
+    #[test]
+    fn a_plot_against_n_labels_its_axis_with_n() {
+        let path = std::env::temp_dir().join(format!("per-n-{}.svg", std::process::id()));
+        let series = vec![(
+            "after".to_string(),
+            vec![(8, 3.0), (64, 30.0), (1024, 500.0)],
+        )];
+        per_n(&path, "startup", "ms", &series).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        // plotters writes each text on a line of its own.
+        let has_text = |t: &str| svg.lines().any(|l| l.trim() == t);
+        for text in ["agents n", "8", "64", "1024", "after", "startup"] {
+            assert!(has_text(text), "no `{text}` in {svg}");
+        }
+    }
 }

@@ -223,6 +223,10 @@ struct RecordCostArgs {
     /// Ticks at the start of each run left out.
     #[arg(long, default_value_t = 200)]
     warmup: u64,
+    /// The recorded runs' `--record-encode`: `auto` (the runtime's default: `end` in lockstep),
+    /// `live` or `end`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "live", "end"])]
+    encode: String,
     /// Print one JSON object on stdout instead of the markdown table.
     #[arg(long)]
     json: bool,
@@ -752,7 +756,7 @@ fn record_cost(a: &RecordCostArgs) -> anyhow::Result<()> {
         ));
     }
     let mut machine = Machine::probe();
-    let points = bench::record_cost::measure(&a.agents, a.rounds, a.steps, a.warmup)?;
+    let points = bench::record_cost::measure(&a.agents, a.rounds, a.steps, a.warmup, &a.encode)?;
     machine.finish();
     if a.json {
         let v = json!({
@@ -762,6 +766,7 @@ fn record_cost(a: &RecordCostArgs) -> anyhow::Result<()> {
             "rounds": a.rounds,
             "steps": a.steps,
             "warmup": a.warmup,
+            "encode": a.encode,
             "points": points,
         });
         println!("{v}");

@@ -26,6 +26,9 @@ pub struct Variant {
     pub bytes_per_tick: Option<f64>,
     /// `record`: the last round's file size.
     pub file_bytes: Option<u64>,
+    /// The whole `supervisor run`, start to exit, averaged over the rounds: what encoding the
+    /// recording after the last tick (`--record-encode end`) adds shows here, not in the cycle.
+    pub wall_s: f64,
 }
 
 /// Both variants at one n.
@@ -37,6 +40,8 @@ pub struct Point {
     /// p50 with recording over p50 without (1.05 = 5 % slower).
     pub p50_ratio: f64,
     pub p99_ratio: f64,
+    pub mean_ratio: f64,
+    pub wall_ratio: f64,
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -49,9 +54,9 @@ fn one_run(
     runtime: &Runtime,
     n: usize,
     steps: u64,
-    record: bool,
-) -> Result<(Vec<u64>, Option<u64>)> {
-    let cycles = scratch(&format!("{n}-{record}.cycles"));
+    record: Option<&str>,
+) -> Result<(Vec<u64>, Option<u64>, f64)> {
+    let cycles = scratch(&format!("{n}-{}.cycles", record.is_some()));
     let mcap = scratch(&format!("{n}.mcap"));
     let (exe, mut args) = runtime.command(Process::Supervisor);
     let n_text = n.to_string();
@@ -75,10 +80,13 @@ fn one_run(
         .map(String::from),
     );
     args.push(cycles.display().to_string());
-    if record {
+    if let Some(encode) = record {
         args.push("--record".into());
         args.push(mcap.display().to_string());
+        args.push("--record-encode".into());
+        args.push(encode.into());
     }
+    let started = std::time::Instant::now();
     let out = Command::new(&exe)
         .args(&args)
         .stdin(Stdio::null())
@@ -91,15 +99,21 @@ fn one_run(
             String::from_utf8_lossy(&out.stderr)
         );
     }
+    let wall_s = started.elapsed().as_secs_f64();
     let text = std::fs::read_to_string(&cycles).context("the cycle log")?;
     std::fs::remove_file(&cycles).ok();
     let ns = text.lines().filter_map(|l| l.trim().parse().ok()).collect();
-    let size = record.then(|| std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0));
+    let size = record.map(|_| std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0));
     std::fs::remove_file(&mcap).ok();
-    Ok((ns, size))
+    Ok((ns, size, wall_s))
 }
 
-fn variant(name: &'static str, h: &Histogram<u64>, bytes: Option<(u64, u64, u64)>) -> Variant {
+fn variant(
+    name: &'static str,
+    h: &Histogram<u64>,
+    bytes: Option<(u64, u64, u64)>,
+    wall_s: f64,
+) -> Variant {
     let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
     Variant {
         variant: name,
@@ -110,18 +124,27 @@ fn variant(name: &'static str, h: &Histogram<u64>, bytes: Option<(u64, u64, u64)
         mean_us: h.mean() / 1000.0,
         bytes_per_tick: bytes.map(|(total, ticks, _)| total as f64 / ticks.max(1) as f64),
         file_bytes: bytes.map(|(_, _, last)| last),
+        wall_s,
     }
 }
 
-/// Measures every n in `agents`: `rounds` rounds of one plain and one recorded run each of
-/// `steps` ticks, the first `warmup` ticks of each run left out.
-pub fn measure(agents: &[usize], rounds: usize, steps: u64, warmup: u64) -> Result<Vec<Point>> {
+/// Measures every n in `agents`: `rounds` rounds of one plain and one recorded run (its
+/// `--record-encode` `encode`) each of `steps` ticks, the first `warmup` ticks of each run
+/// left out.
+pub fn measure(
+    agents: &[usize],
+    rounds: usize,
+    steps: u64,
+    warmup: u64,
+    encode: &str,
+) -> Result<Vec<Point>> {
     let runtime = Runtime::this_bench();
     let mut points = Vec::new();
     for &n in agents {
         let mut plain = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
         let mut recorded = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
         let (mut bytes, mut ticks, mut last) = (0, 0, 0);
+        let mut wall = [0.0f64; 2];
         for round in 0..rounds {
             let order = if round % 2 == 0 {
                 [false, true]
@@ -129,7 +152,8 @@ pub fn measure(agents: &[usize], rounds: usize, steps: u64, warmup: u64) -> Resu
                 [true, false]
             };
             for record in order {
-                let (cycles, size) = one_run(&runtime, n, steps, record)?;
+                let (cycles, size, wall_s) = one_run(&runtime, n, steps, record.then_some(encode))?;
+                wall[usize::from(record)] += wall_s / rounds as f64;
                 let h = if record { &mut recorded } else { &mut plain };
                 for &c in cycles.iter().skip(warmup as usize) {
                     h.saturating_record(c.max(1));
@@ -146,12 +170,14 @@ pub fn measure(agents: &[usize], rounds: usize, steps: u64, warmup: u64) -> Resu
                 );
             }
         }
-        let plain = variant("plain", &plain, None);
-        let record = variant("record", &recorded, Some((bytes, ticks, last)));
+        let plain = variant("plain", &plain, None, wall[0]);
+        let record = variant("record", &recorded, Some((bytes, ticks, last)), wall[1]);
         points.push(Point {
             n,
             p50_ratio: record.p50_us / plain.p50_us,
             p99_ratio: record.p99_us / plain.p99_us,
+            mean_ratio: record.mean_us / plain.mean_us,
+            wall_ratio: record.wall_s / plain.wall_s,
             plain,
             record,
         });
@@ -162,12 +188,13 @@ pub fn measure(agents: &[usize], rounds: usize, steps: u64, warmup: u64) -> Resu
 /// The markdown table of `points`.
 pub fn table(points: &[Point]) -> String {
     let mut s = String::from(
-        "| n | variant | ticks | p50 us | p99 us | p99.9 us | mean us | bytes/tick |\n|---|---|---|---|---|---|---|---|\n",
+        "| n | variant | ticks | p50 us | p99 us | p99.9 us | mean us | bytes/tick | run s |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     for p in points {
         for v in [&p.plain, &p.record] {
             s.push_str(&format!(
-                "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} |\n",
+                "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {:.2} |\n",
                 p.n,
                 v.variant,
                 v.ticks,
@@ -175,12 +202,13 @@ pub fn table(points: &[Point]) -> String {
                 v.p99_us,
                 v.p999_us,
                 v.mean_us,
-                v.bytes_per_tick.map_or("-".into(), |b| format!("{b:.0}"))
+                v.bytes_per_tick.map_or("-".into(), |b| format!("{b:.0}")),
+                v.wall_s
             ));
         }
         s.push_str(&format!(
-            "| {} | record / plain | | {:.3} | {:.3} | | | |\n",
-            p.n, p.p50_ratio, p.p99_ratio
+            "| {} | record / plain | | {:.3} | {:.3} | | {:.3} | | {:.3} |\n",
+            p.n, p.p50_ratio, p.p99_ratio, p.mean_ratio, p.wall_ratio
         ));
     }
     s

@@ -166,15 +166,23 @@ pub fn precise_timers() -> Result<(), TimerSlackError> {
 #[error("cannot lower the thread's priority: {0}")]
 pub struct PriorityError(#[source] pub io::Error);
 
-/// Gives the calling thread (only) the least CPU share (nice 19): it runs on what the other
-/// processes leave, for work that may lag (writing a recording) beside a run's busy processes.
+/// Gives the calling thread (only) the least CPU share (`SCHED_IDLE`, and nice 19 should it
+/// leave that policy): it runs on what the other processes leave, for work that may lag
+/// (writing a recording) beside a run's busy processes.
 pub fn background_thread() -> Result<(), PriorityError> {
     // SAFETY: gettid takes nothing and returns the calling thread's id.
-    let tid = unsafe { libc::gettid() };
-    let tid = libc::id_t::try_from(tid).map_err(|_| PriorityError(io::Error::other("bad tid")))?;
+    let raw_tid = unsafe { libc::gettid() };
+    let tid =
+        libc::id_t::try_from(raw_tid).map_err(|_| PriorityError(io::Error::other("bad tid")))?;
     // SAFETY: on Linux PRIO_PROCESS with a thread id changes that one thread's nice value; it
     // reads and writes no memory of ours.
-    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } == 0 {
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } != 0 {
+        return Err(PriorityError(io::Error::last_os_error()));
+    }
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `param` is a valid sched_param that outlives the call, which only reads it;
+    // SCHED_IDLE with priority 0 is always permitted and changes only thread `tid`.
+    if unsafe { libc::sched_setscheduler(raw_tid, libc::SCHED_IDLE, &param) } == 0 {
         Ok(())
     } else {
         Err(PriorityError(io::Error::last_os_error()))
@@ -216,22 +224,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_background_thread_has_nice_19_and_the_others_keep_theirs() {
-        let nice = |tid: libc::pid_t| {
+    fn a_background_thread_is_sched_idle_at_nice_19_and_the_others_keep_theirs() {
+        // (nice, policy): fields 19 and 41 of /proc/PID/task/TID/stat.
+        let nice_and_policy = |tid: libc::pid_t| {
             let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).unwrap();
-            let after = &stat[stat.rfind(')').unwrap() + 2..];
-            after.split(' ').nth(16).unwrap().parse::<i64>().unwrap()
+            let after: Vec<&str> = stat[stat.rfind(')').unwrap() + 2..].split(' ').collect();
+            (
+                after[16].parse::<i64>().unwrap(),
+                after[38].parse::<i32>().unwrap(),
+            )
         };
         // SAFETY: gettid takes nothing.
         let main = unsafe { libc::gettid() };
-        let before = nice(main);
+        let before = nice_and_policy(main);
         let worker = std::thread::spawn(move || {
             background_thread().unwrap();
             // SAFETY: gettid takes nothing.
-            nice(unsafe { libc::gettid() })
+            nice_and_policy(unsafe { libc::gettid() })
         });
-        assert_eq!(worker.join().unwrap(), 19);
-        assert_eq!(nice(main), before);
+        assert_eq!(worker.join().unwrap(), (19, libc::SCHED_IDLE));
+        assert_eq!(nice_and_policy(main), before);
     }
     #[test]
     fn a_process_may_always_lower_its_priority() {

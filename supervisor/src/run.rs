@@ -19,7 +19,7 @@ use scenario::Setup;
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
-use crate::record::RecorderThread;
+use crate::record::{Encode, RecorderThread};
 use crate::run_children::{Binaries, Program};
 use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
@@ -53,6 +53,12 @@ pub struct RunArgs {
     /// symmetry, the timing and the events, for Foxglove and for `supervisor replay FILE.mcap`.
     #[arg(long, value_name = "FILE.mcap", help_heading = "Run")]
     pub record: Option<PathBuf>,
+    /// When the recording is encoded: `end` holds the plant's records (about 40 bytes per agent
+    /// and tick, up to 1 GiB) and writes the file after the last tick, so that a lockstep run,
+    /// which leaves no idle CPU, does not pay for it; `live` writes as the run goes; `auto` is
+    /// `end` for lockstep and `live` for realtime.
+    #[arg(long, value_enum, value_name = "WHEN", default_value_t = Encode::Auto, help_heading = "Run")]
+    pub record_encode: Encode,
     /// Log every K-th tick (and the final state); in a recording, the scene, the symmetry and
     /// the timing every K-th tick (the steps are recorded every tick).
     #[arg(
@@ -167,9 +173,10 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
         None => None,
     };
     let mcap = match mcap_path {
-        Some(path) => {
-            Some(RecorderThread::create(path, setup, args.log_every).map_err(|e| bad(e.into()))?)
-        }
+        Some(path) => Some(
+            RecorderThread::create(path, setup, args.log_every, args.record_encode)
+                .map_err(|e| bad(e.into()))?,
+        ),
         None => None,
     };
     Ok(Recording::new(log, mcap, args.log_every))

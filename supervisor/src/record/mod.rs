@@ -23,7 +23,7 @@ pub mod messages;
 pub mod scene;
 mod thread;
 
-pub use thread::{RecorderThread, Written};
+pub use thread::{Encode, HELD_BYTES_BUDGET, RecorderThread, Written};
 
 use std::fs::File;
 use std::io::BufWriter;

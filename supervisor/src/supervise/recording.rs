@@ -45,7 +45,7 @@ impl Recording {
 
     /// A telemetry record of the current plant.
     pub fn telemetry(&mut self, header: &TelemetryHeader) -> Result<()> {
-        if let Some(m) = &self.mcap {
+        if let Some(m) = &mut self.mcap {
             m.telemetry(header);
         }
         Ok(())
@@ -58,7 +58,7 @@ impl Recording {
         records: Option<&RecordSubscriber>,
         events: &[FaultEvent],
     ) -> Result<()> {
-        if let (Some(m), Some(sub)) = (&self.mcap, steps) {
+        if let (Some(m), Some(sub)) = (&mut self.mcap, steps) {
             while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(STEP, e))? {
                 m.step(sample.user_header(), sample.payload());
             }
@@ -69,7 +69,7 @@ impl Recording {
                 if let Some(log) = &mut self.log {
                     log.take(h, values)?;
                 }
-                if let Some(m) = &self.mcap {
+                if let Some(m) = &mut self.mcap {
                     m.record(h, values);
                 }
             }
@@ -79,6 +79,7 @@ impl Recording {
             for (tick, at_ns, message) in self.notes.drain(..) {
                 m.note(tick, at_ns, message);
             }
+            m.flush();
         }
         Ok(())
     }

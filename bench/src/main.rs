@@ -214,7 +214,8 @@ struct RecordCostArgs {
     /// Numbers of agents, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "8,64")]
     agents: Vec<usize>,
-    /// Rounds (each: one run without and one with --record, the order alternating).
+    /// Rounds (each: a run without --record, one with it and the first once more as the
+    /// control, the order rotating).
     #[arg(long, default_value_t = 6)]
     rounds: usize,
     /// Ticks of each run.

@@ -15,7 +15,7 @@ use crate::runtime::{Process, Runtime};
 /// One variant's figures at one n.
 #[derive(Debug, Clone, Serialize)]
 pub struct Variant {
-    /// `plain` or `record`.
+    /// `plain`, `record` or `plain again`.
     pub variant: &'static str,
     pub ticks: u64,
     pub p50_us: f64,
@@ -37,11 +37,17 @@ pub struct Point {
     pub n: usize,
     pub plain: Variant,
     pub record: Variant,
+    /// The control: the plain run once more in the same rounds.
+    pub plain_again: Variant,
     /// p50 with recording over p50 without (1.05 = 5 % slower).
     pub p50_ratio: f64,
     pub p99_ratio: f64,
     pub mean_ratio: f64,
     pub wall_ratio: f64,
+    /// plain again / plain: the same build against itself, the noise of these rounds.
+    pub control_p50_ratio: f64,
+    pub control_p99_ratio: f64,
+    pub control_mean_ratio: f64,
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -128,9 +134,14 @@ fn variant(
     }
 }
 
-/// Measures every n in `agents`: `rounds` rounds of one plain and one recorded run (its
+/// The runs of one round, in the order of round 0; each round rotates it by one, so that
+/// every variant runs first, second and third equally often.
+const VARIANTS: [(&str, bool); 3] = [("plain", false), ("record", true), ("plain again", false)];
+
+/// Measures every n in `agents`: `rounds` rounds of two plain runs and one recorded run (its
 /// `--record-encode` `encode`) each of `steps` ticks, the first `warmup` ticks of each run
-/// left out.
+/// left out. The second plain run is the control: plain again / plain is what the noise alone
+/// makes of the same build, beside record / plain.
 pub fn measure(
     agents: &[usize],
     rounds: usize,
@@ -141,45 +152,44 @@ pub fn measure(
     let runtime = Runtime::this_bench();
     let mut points = Vec::new();
     for &n in agents {
-        let mut plain = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
-        let mut recorded = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+        let mut hists = Vec::new();
+        for _ in VARIANTS {
+            hists.push(Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?);
+        }
         let (mut bytes, mut ticks, mut last) = (0, 0, 0);
-        let mut wall = [0.0f64; 2];
+        let mut wall = [0.0f64; VARIANTS.len()];
         for round in 0..rounds {
-            let order = if round % 2 == 0 {
-                [false, true]
-            } else {
-                [true, false]
-            };
-            for record in order {
+            for k in 0..VARIANTS.len() {
+                let v = (k + round) % VARIANTS.len();
+                let (name, record) = VARIANTS[v];
                 let (cycles, size, wall_s) = one_run(&runtime, n, steps, record.then_some(encode))?;
-                wall[usize::from(record)] += wall_s / rounds as f64;
-                let h = if record { &mut recorded } else { &mut plain };
+                wall[v] += wall_s / rounds as f64;
                 for &c in cycles.iter().skip(warmup as usize) {
-                    h.saturating_record(c.max(1));
+                    hists[v].saturating_record(c.max(1));
                 }
                 if let Some(size) = size {
                     bytes += size;
                     ticks += steps;
                     last = size;
                 }
-                eprintln!(
-                    "n = {n}, round {}/{rounds}, {}: done",
-                    round + 1,
-                    if record { "record" } else { "plain" }
-                );
+                eprintln!("n = {n}, round {}/{rounds}, {name}: done", round + 1);
             }
         }
-        let plain = variant("plain", &plain, None, wall[0]);
-        let record = variant("record", &recorded, Some((bytes, ticks, last)), wall[1]);
+        let plain = variant("plain", &hists[0], None, wall[0]);
+        let record = variant("record", &hists[1], Some((bytes, ticks, last)), wall[1]);
+        let plain_again = variant("plain again", &hists[2], None, wall[2]);
         points.push(Point {
             n,
             p50_ratio: record.p50_us / plain.p50_us,
             p99_ratio: record.p99_us / plain.p99_us,
             mean_ratio: record.mean_us / plain.mean_us,
             wall_ratio: record.wall_s / plain.wall_s,
+            control_p50_ratio: plain_again.p50_us / plain.p50_us,
+            control_p99_ratio: plain_again.p99_us / plain.p99_us,
+            control_mean_ratio: plain_again.mean_us / plain.mean_us,
             plain,
             record,
+            plain_again,
         });
     }
     Ok(points)
@@ -192,7 +202,7 @@ pub fn table(points: &[Point]) -> String {
          |---|---|---|---|---|---|---|---|---|\n",
     );
     for p in points {
-        for v in [&p.plain, &p.record] {
+        for v in [&p.plain, &p.record, &p.plain_again] {
             s.push_str(&format!(
                 "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {:.2} |\n",
                 p.n,
@@ -209,6 +219,10 @@ pub fn table(points: &[Point]) -> String {
         s.push_str(&format!(
             "| {} | record / plain | | {:.3} | {:.3} | | {:.3} | | {:.3} |\n",
             p.n, p.p50_ratio, p.p99_ratio, p.mean_ratio, p.wall_ratio
+        ));
+        s.push_str(&format!(
+            "| {} | plain again / plain (control) | | {:.3} | {:.3} | | {:.3} | | |\n",
+            p.n, p.control_p50_ratio, p.control_p99_ratio, p.control_mean_ratio
         ));
     }
     s

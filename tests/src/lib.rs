@@ -24,7 +24,8 @@ pub use procs::{
     wait_until_dead,
 };
 pub use recompute::{
-    assert_bitwise_equal, case, case_scenario, euler_with_held, held, points, setup_of_flags,
+    assert_bitwise_equal, assert_euler, assert_euler_with_held, assert_stopped_undisturbed, case,
+    case_scenario, euler_with_held, fault_events, held, points, setup_of_flags,
 };
 pub use wire::Namespace;
 
@@ -142,6 +143,21 @@ pub fn run(namespace: &Namespace, args: &[&str]) -> Finished {
 /// Files of `namespace` still in shared memory or in iceoryx2's directories.
 pub fn leftovers(namespace: &Namespace) -> Vec<PathBuf> {
     namespace.leftovers()
+}
+
+/// Asserts that nothing of the run in `namespace` is left: no process in its namespace (every
+/// incarnation, also those a report names only by pid) and no file in shared memory.
+pub fn assert_nothing_left(namespace: &Namespace) {
+    assert_eq!(
+        processes_in(namespace),
+        Vec::<Proc>::new(),
+        "processes of the run"
+    );
+    assert_eq!(
+        leftovers(namespace),
+        Vec::<PathBuf>::new(),
+        "files of the run"
+    );
 }
 
 /// Cleans a namespace the test itself attached to, also when the test fails half-way

@@ -1,6 +1,6 @@
 //! What a run must have computed, and the report's side to compare it with: the paper's test
-//! vectors, the scenario of a test's flags, forward Euler with the held ticks, and the report's
-//! positions and held ticks.
+//! vectors, the scenario of a test's flags, forward Euler with the held ticks, the report's
+//! positions, held ticks and fault log, and the check that the positions are forward Euler's.
 
 use std::path::Path;
 
@@ -149,6 +149,13 @@ pub fn held(report: &serde_json::Value) -> Vec<Vec<[u64; 2]>> {
         .collect()
 }
 
+/// The fault log of a run's report (`faults.events`), in the order the faults happened.
+pub fn fault_events(report: &serde_json::Value) -> &[serde_json::Value] {
+    report["faults"]["events"]
+        .as_array()
+        .expect("the report has a fault log")
+}
+
 /// Forward Euler of `setup` for `steps` ticks with agent `i` held still (u = 0) on the ticks of
 /// `held[i]`: the positions a run with these holds ends at, bit for bit.
 pub fn euler_with_held(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec<Vector2<f64>> {
@@ -158,4 +165,38 @@ pub fn euler_with_held(setup: &Setup, held: &[Vec<[u64; 2]>], steps: u64) -> Vec
         steps,
         |k, i| held[i].iter().any(|r| r[0] <= k && k <= r[1]),
     )
+}
+
+/// Asserts that a run of the scenario `flags` ended where forward Euler of its law ends after
+/// `ticks` ticks with nobody held, bit for bit.
+pub fn assert_euler(report: &serde_json::Value, flags: &[&str], ticks: u64) {
+    let setup = setup_of_flags(flags);
+    let expected = setup
+        .formation
+        .euler(&setup.initial, setup.scenario.formation.dt, ticks);
+    assert_bitwise_equal(&points(&report["final_positions"]), &expected);
+}
+
+/// Asserts that a run of the scenario `flags` that the test stopped went undisturbed: its
+/// report says it was stopped, logs no fault and holds nobody, and its positions are forward
+/// Euler of the law for the ticks it did, bit for bit.
+pub fn assert_stopped_undisturbed(report: &serde_json::Value, flags: &[&str]) {
+    assert_eq!(report["stopped"], true);
+    assert!(fault_events(report).is_empty(), "{}", report["faults"]);
+    for h in held(report) {
+        assert!(h.is_empty(), "nobody was held: {h:?}");
+    }
+    let ticks = report["ticks"]
+        .as_u64()
+        .expect("the report counts its ticks");
+    assert_euler(report, flags, ticks);
+}
+
+/// Asserts that a run of the scenario `flags` ended where forward Euler of its law ends after
+/// `ticks` ticks with each agent held still on the ticks the report says it was held, bit for
+/// bit.
+pub fn assert_euler_with_held(report: &serde_json::Value, flags: &[&str], ticks: u64) {
+    let setup = setup_of_flags(flags);
+    let expected = euler_with_held(&setup, &held(report), ticks);
+    assert_bitwise_equal(&points(&report["final_positions"]), &expected);
 }

@@ -10,26 +10,15 @@ use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, PATIENT, Proc, TempDir, assert_bitwise_equal as assert_close, bin_dir,
-    cmdline, euler_with_held, held, leftovers, parse_report, points, processes_in, run,
-    run_command, run_command_at, setup_of_flags as setup_of, wait_for, wait_for_children,
-    wait_until_dead,
+    KillOnPanic, Namespace, PATIENT, Proc, TempDir, assert_euler, assert_euler_with_held,
+    assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline, fault_events, held,
+    leftovers, parse_report, points, processes_in, run, run_command, run_command_at,
+    setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
 };
 use serde_json::Value;
 use wire::boards::BoardWriterError;
 use wire::payload::RosterEntry;
 use wire::{Bus, Limits};
-
-fn events(report: &Value) -> Vec<Value> {
-    report["faults"]["events"].as_array().unwrap().clone()
-}
-
-/// Nothing of the run is left: no process in its namespace (every incarnation, also those the
-/// report names only by pid), no file in shared memory.
-fn no_leftovers(ns: &Namespace) {
-    assert_eq!(processes_in(ns), Vec::<Proc>::new());
-    assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
-}
 
 #[test]
 fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
@@ -39,11 +28,11 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
     let args = ["--steps", "100000", "--kill", "2@1000", "--kill", "5@2000"];
     let done = run(&ns, &args);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(100_000));
     assert_eq!(r["timing"]["telemetry_lost"].as_u64(), Some(0), "{r}");
 
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 2, "{r}");
     for (ev, (agent, tick)) in evs.iter().zip([(2, 1000), (5, 2000)]) {
         assert_eq!(ev["agent"].as_u64(), Some(agent), "{ev}");
@@ -83,9 +72,7 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
         r["symmetry"]
     );
 
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held(r), 100_000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 100_000);
 }
 
 #[test]
@@ -106,9 +93,9 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     ];
     let done = run(&ns, &args);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
 
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 1, "{r}");
     let ev = &evs[0];
     assert!(ev["agent"].is_null());
@@ -133,11 +120,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     }
 
     // The final state is the fault-free Euler result, bit for bit.
-    let setup = setup_of(&args);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.formation.dt, 3000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler(r, &args, 3000);
 
     // The log has every tick once, and every step is one Euler step of the logged commands.
     let lines: Vec<Value> = std::fs::read_to_string(&log)
@@ -148,7 +131,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     let ticks: Vec<&Value> = lines[1..].iter().collect();
     let numbers: Vec<u64> = ticks.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
     assert_eq!(numbers, (0..=3000).collect::<Vec<u64>>());
-    let dt = setup.scenario.formation.dt;
+    let dt = setup_of(&args).scenario.formation.dt;
     for pair in ticks.windows(2) {
         let p = points(&pair[0]["positions"]);
         let u = points(&pair[0]["commands"]);
@@ -183,9 +166,9 @@ fn a_hung_agent_is_found_and_replaced() {
             .unwrap(),
     );
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["faults"]["hung_injected"].as_u64(), Some(1));
-    let evs = events(r);
+    let evs = fault_events(r);
     let hung: Vec<&Value> = evs
         .iter()
         .filter(|e| e["agent"].as_u64() == Some(3) && e["cause"] == "hung")
@@ -205,9 +188,7 @@ fn a_hung_agent_is_found_and_replaced() {
     assert!(a["held_ticks"].as_u64().unwrap() > 0);
     assert_eq!(r["ticks"].as_u64(), Some(20_000));
 
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held(r), 20_000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 20_000);
 }
 
 fn sigint_and_wait(child: std::process::Child) -> Output {
@@ -252,9 +233,9 @@ fn an_agent_that_never_connects_is_replaced() {
         .unwrap();
     let done = parse_report(output);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(20_000), "{r}");
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 1, "{r}");
     let ev = &evs[0];
     assert_eq!(ev["agent"].as_u64(), Some(3), "{ev}");
@@ -273,9 +254,7 @@ fn an_agent_that_never_connects_is_replaced() {
             assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
         }
     }
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held, 20_000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 20_000);
 }
 
 /// A run of 6 agents that lasts until it is stopped, with all its processes up and ticking (so
@@ -299,19 +278,9 @@ fn stop_and_check_untouched(child: std::process::Child, mut guard: KillOnPanic, 
     guard.disarm();
     let done = parse_report(output);
     let r = &done.report;
-    no_leftovers(ns);
-    assert_eq!(r["stopped"], true);
+    assert_nothing_left(ns);
     assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
-    assert!(events(r).is_empty(), "{}", r["faults"]);
-    for h in held(r) {
-        assert!(h.is_empty(), "nobody was held: {h:?}");
-    }
-    let ticks = r["ticks"].as_u64().unwrap();
-    let setup = setup_of(&["--n", "6"]);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.formation.dt, ticks);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_stopped_undisturbed(r, &["--n", "6"]);
 }
 
 #[test]
@@ -452,5 +421,5 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     let done = run(&ns, &["--steps", "50"]);
     assert_eq!(done.report["ticks"].as_u64(), Some(50));
     assert_eq!(leftovers(&crashed), Vec::<PathBuf>::new());
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
 }

@@ -7,18 +7,13 @@ use std::collections::BTreeSet;
 use std::process::Stdio;
 
 use e2e::{
-    KillOnPanic, Namespace, Proc, assert_reaped, catches_stop_signals, held, leftovers,
-    parse_report, points, processes_in, run, run_command, setup_of_flags, wait_for,
-    wait_for_children, wait_until_dead,
+    KillOnPanic, Namespace, Proc, assert_euler, assert_nothing_left, assert_reaped,
+    catches_stop_signals, held, leftovers, parse_report, points, processes_in, run, run_command,
+    setup_of_flags, wait_for, wait_for_children, wait_until_dead,
 };
 use formation::{SymmetryMeter, Vector2};
 use serde_json::Value;
 use wire::{Bus, Limits};
-
-fn nothing_left(ns: &Namespace) {
-    assert_eq!(processes_in(ns), Vec::<Proc>::new(), "processes of the run");
-    assert_eq!(leftovers(ns), Vec::<std::path::PathBuf>::new());
-}
 
 fn u(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
@@ -162,7 +157,7 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
     assert_eq!(reported.len(), n);
     // The supervisor reaped every child before it exited; nothing of the run is left.
     assert_reaped(processes.all());
-    nothing_left(&ns);
+    assert_nothing_left(&ns);
 
     assert_eq!(r["mode"], "realtime");
     assert_eq!(u(&r["n"]), n as u64);
@@ -224,7 +219,7 @@ fn lockstep_n64_completes() {
     let args = ["--n", "64", "--steps", "40"];
     let done = run(&ns, &args);
     let r = &done.report;
-    nothing_left(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["mode"], "lockstep");
     assert_eq!(u(&r["n"]), n as u64);
     assert_eq!(u(&r["ticks"]), steps);
@@ -248,13 +243,7 @@ fn lockstep_n64_completes() {
         n as u64 * steps
     );
     // The positions are forward Euler of the law, bit for bit.
-    let setup = setup_of_flags(&args);
-    e2e::assert_bitwise_equal(
-        &points(&r["final_positions"]),
-        &setup
-            .formation
-            .euler(&setup.initial, setup.scenario.formation.dt, steps),
-    );
+    assert_euler(r, &args, steps);
     check_figures(r, &args);
 }
 
@@ -307,7 +296,7 @@ fn ctrl_c_stops_the_run_and_still_reports() {
     let done = parse_report(output);
     let r = &done.report;
     assert_reaped(processes.all());
-    nothing_left(&ns);
+    assert_nothing_left(&ns);
 
     assert_eq!(r["stopped"], true, "{r}");
     let ticks = u(&r["ticks"]);

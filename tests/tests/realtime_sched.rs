@@ -6,9 +6,8 @@
 use std::process::{Command, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, TempDir, assert_reaped, catches_stop_signals, leftovers, parse_report,
-    points, run_command, setup_of_flags, supervisor, wait_for, wait_for_children,
-    wait_until_ticking,
+    KillOnPanic, Namespace, TempDir, assert_euler, assert_reaped, catches_stop_signals, leftovers,
+    parse_report, run_command, supervisor, wait_for, wait_for_children, wait_until_ticking,
 };
 
 /// `SCHED_FIFO` in `/proc/PID/stat`.
@@ -91,13 +90,7 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
     let ticks = r["ticks"].as_u64().unwrap();
     assert!(ticks >= 1, "{r}");
     // Forward Euler of the law for the ticks done, bit for bit.
-    let setup = setup_of_flags(&args);
-    e2e::assert_bitwise_equal(
-        &points(&r["final_positions"]),
-        &setup
-            .formation
-            .euler(&setup.initial, setup.scenario.formation.dt, ticks),
-    );
+    assert_euler(r, &args, ticks);
 }
 
 #[test]

@@ -5,25 +5,14 @@
 //! tick until the spares are ready, so which kill a spare serves is fixed by the scenario.
 
 use std::io::{BufRead as _, BufReader, Write as _};
-use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, Proc, Reaper, assert_bitwise_equal, bin_dir, cmdline, euler_with_held,
-    held, leftovers, parse_report, points, processes_in, run, run_command, setup_of_flags,
-    wait_for,
+    KillOnPanic, Namespace, Reaper, assert_euler_with_held, assert_nothing_left,
+    assert_stopped_undisturbed, bin_dir, cmdline, fault_events, held, parse_report, processes_in,
+    run, run_command, wait_for,
 };
-use serde_json::Value;
 use wire::spare::{Assignment, READY, SCENARIO_END};
-
-fn events(report: &Value) -> Vec<Value> {
-    report["faults"]["events"].as_array().unwrap().clone()
-}
-
-fn no_leftovers(ns: &Namespace) {
-    assert_eq!(processes_in(ns), Vec::<Proc>::new());
-    assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
-}
 
 #[test]
 fn spares_take_over_killed_agents_and_the_run_is_euler_with_their_held_ticks() {
@@ -47,12 +36,12 @@ fn spares_take_over_killed_agents_and_the_run_is_euler_with_their_held_ticks() {
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let done = run(&ns, &args);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(60_000));
     let f = &r["faults"];
     assert_eq!(f["spares"].as_u64(), Some(2), "{f}");
 
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), kills.len(), "{f}");
     let mut by_spare = 0;
     for (ev, (agent, tick)) in evs.iter().zip(kills) {
@@ -117,9 +106,7 @@ fn spares_take_over_killed_agents_and_the_run_is_euler_with_their_held_ticks() {
         "{}",
         r["symmetry"]
     );
-    let setup = setup_of_flags(&args);
-    let expected = euler_with_held(&setup, &held(r), 60_000);
-    assert_bitwise_equal(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 60_000);
 }
 
 /// Starts `agent --spare` by hand in the run's namespace, waits for its `ready` and gives it
@@ -228,18 +215,8 @@ fn a_spare_writes_for_no_agent_it_was_not_given() {
     let output = sigint_and_wait(child);
     guard.disarm();
     let r = &parse_report(output).report;
-    no_leftovers(&ns);
-    assert_eq!(r["stopped"], true);
-    assert!(events(r).is_empty(), "{}", r["faults"]);
-    for h in held(r) {
-        assert!(h.is_empty(), "nobody was held: {h:?}");
-    }
-    let ticks = r["ticks"].as_u64().unwrap();
-    let setup = setup_of_flags(&["--n", "6"]);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.formation.dt, ticks);
-    assert_bitwise_equal(&points(&r["final_positions"]), &expected);
+    assert_nothing_left(&ns);
+    assert_stopped_undisturbed(r, &["--n", "6"]);
 }
 
 /// Spares that never get ready (here a wrapper makes every spare only sleep) are killed
@@ -279,7 +256,7 @@ fn spares_that_never_get_ready_are_given_up_and_a_kill_is_served_afresh() {
         .unwrap();
     let done = parse_report(output);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert!(
         done.stderr().contains("not ready in time"),
         "{}",
@@ -289,7 +266,7 @@ fn spares_that_never_get_ready_are_given_up_and_a_kill_is_served_afresh() {
     let f = &r["faults"];
     assert_eq!(f["spares_used"].as_u64(), Some(0), "{f}");
     assert!(f["spares_started"].as_u64().unwrap() >= 3, "{f}");
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 1, "{f}");
     let ev = &evs[0];
     assert_eq!(ev["agent"].as_u64(), Some(2));
@@ -297,7 +274,5 @@ fn spares_that_never_get_ready_are_given_up_and_a_kill_is_served_afresh() {
     assert_eq!(r["agents"][1]["pid"], ev["new_pid"]);
     let recovered = ev["recovered_tick"].as_u64().unwrap();
     assert_eq!(held(r)[1], vec![[500, recovered - 1]]);
-    let setup = setup_of_flags(&args);
-    let expected = euler_with_held(&setup, &held(r), 20_000);
-    assert_bitwise_equal(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 20_000);
 }

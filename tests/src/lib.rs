@@ -160,6 +160,25 @@ pub fn assert_nothing_left(namespace: &Namespace) {
     );
 }
 
+/// An `--agent-exe` in `dir`: a shell script that runs `instead` for the agents whose command
+/// line matches `pattern` (a shell `case` pattern over the arguments, each between spaces, such
+/// as `*" --spare "*`) and the real agent (`supervisor agent`) for every other.
+pub fn agent_wrapper(dir: &Path, pattern: &str, instead: &str) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt as _;
+    let path = dir.join("agent");
+    std::fs::write(
+        &path,
+        format!(
+            "#!/bin/sh\ncase \" $* \" in {pattern}) {instead};; esac\nexec {} agent \"$@\"\n",
+            bin_dir().join("supervisor").display()
+        ),
+    )
+    .expect("the wrapper is written");
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))
+        .expect("the wrapper is made executable");
+    path
+}
+
 /// Cleans a namespace the test itself attached to, also when the test fails half-way
 /// (create it before the test's own ports so that it drops after them).
 #[derive(Debug)]

@@ -10,10 +10,10 @@ use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, PATIENT, Proc, TempDir, assert_euler, assert_euler_with_held,
-    assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline, fault_events, held,
-    leftovers, parse_report, points, processes_in, run, run_command, run_command_at,
-    setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
+    KillOnPanic, Namespace, PATIENT, Proc, TempDir, agent_wrapper, assert_euler,
+    assert_euler_with_held, assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline,
+    fault_events, held, leftovers, parse_report, points, processes_in, run, run_command,
+    run_command_at, setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
 };
 use serde_json::Value;
 use wire::boards::BoardWriterError;
@@ -204,17 +204,11 @@ fn an_agent_that_never_connects_is_replaced() {
     // sleeps (it never says hello), every other process is the real agent. The startup timeout
     // is long enough for any healthy agent to connect on a loaded machine.
     let dir = TempDir::new("neverconnects");
-    let agent = dir.path().join("agent");
-    std::fs::write(
-        &agent,
-        format!(
-            "#!/bin/sh\ncase \" $* \" in *\" --id 3 \"*) [ \"$FORMATION_INCARNATION\" = 0 ] && exec sleep 600;; esac\nexec {} agent \"$@\"\n",
-            bin_dir().join("supervisor").display()
-        ),
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt as _;
-    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let agent = agent_wrapper(
+        dir.path(),
+        r#"*" --id 3 "*"#,
+        r#"[ "$FORMATION_INCARNATION" = 0 ] && exec sleep 600"#,
+    );
     let agent_arg = agent.to_str().unwrap();
     let args = [
         "--n",

@@ -8,7 +8,7 @@ use std::io::{BufRead as _, BufReader, Write as _};
 use std::process::{Command, Output, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, Reaper, assert_euler_with_held, assert_nothing_left,
+    KillOnPanic, Namespace, Reaper, agent_wrapper, assert_euler_with_held, assert_nothing_left,
     assert_stopped_undisturbed, bin_dir, cmdline, fault_events, held, parse_report, processes_in,
     run, run_command, wait_for,
 };
@@ -226,17 +226,7 @@ fn a_spare_writes_for_no_agent_it_was_not_given() {
 fn spares_that_never_get_ready_are_given_up_and_a_kill_is_served_afresh() {
     let ns = Namespace::unique();
     let dir = e2e::TempDir::new("sparesleep");
-    let agent = dir.path().join("agent");
-    std::fs::write(
-        &agent,
-        format!(
-            "#!/bin/sh\ncase \" $* \" in *\" --spare \"*) exec sleep 600;; esac\nexec {} agent \"$@\"\n",
-            bin_dir().join("supervisor").display()
-        ),
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt as _;
-    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let agent = agent_wrapper(dir.path(), r#"*" --spare "*"#, "exec sleep 600");
     let args = [
         "--n",
         "6",

@@ -1,6 +1,7 @@
-//! Helpers of the end-to-end tests: find the real binaries, run the supervisor, wait for what
-//! must happen, look at the run's processes in `/proc` ([`procs`]) and its files in shared
-//! memory, and recompute what the run must have computed ([`recompute`]).
+//! Helpers of the end-to-end tests: find the real binaries, run the supervisor (to its end, or
+//! in the background: [`running`]), wait for what must happen, look at the run's processes in
+//! `/proc` ([`procs`]) and its files in shared memory, and recompute what the run must have
+//! computed ([`recompute`]).
 //!
 //! The binaries are the ones cargo built for this test run: the test executable lives in
 //! `target/<profile>/deps/`, the binaries in `target/<profile>/`. `cargo test --workspace`
@@ -18,6 +19,7 @@ pub mod netns;
 pub mod procs;
 pub mod recompute;
 pub mod recording;
+pub mod running;
 
 pub use procs::{
     Proc, RunProcesses, assert_reaped, children_of, cmdline, processes_in, wait_for_children,
@@ -27,6 +29,7 @@ pub use recompute::{
     assert_bitwise_equal, assert_euler, assert_euler_with_held, assert_stopped_undisturbed, case,
     case_scenario, euler_with_held, fault_events, held, points, setup_of_flags,
 };
+pub use running::Running;
 pub use wire::Namespace;
 
 /// How long a test waits for something that must happen (a process to appear or die, a tick

@@ -1,11 +1,11 @@
 //! The processes of a run as `/proc` shows them: who is whose child, what each runs as, which
-//! run each belongs to, and whether it is gone.
+//! run each belongs to, whether it handles a stop request yet, and whether it is gone.
 
 use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use crate::{HANG_GUARD, Namespace, wait_for};
+use crate::{HANG_GUARD, Namespace, catches_stop_signals, wait_for};
 
 /// One entry of `/proc/PID/stat`, with the start time that tells a process from a later one
 /// with the same pid.
@@ -68,6 +68,16 @@ impl RunProcesses {
     /// The plant and every agent.
     pub fn all(&self) -> impl Iterator<Item = &Proc> {
         std::iter::once(&self.plant).chain(&self.agents)
+    }
+
+    /// Waits until the plant and every agent catch SIGINT and SIGTERM (their stop handlers are
+    /// installed): from then on a stop reaches each as a request, not as the default action.
+    pub fn wait_for_stop_handlers(&self) {
+        for p in self.all() {
+            wait_for(&format!("child {} to install its handler", p.pid), || {
+                catches_stop_signals(p.pid).then_some(())
+            });
+        }
     }
 }
 

@@ -7,13 +7,13 @@
 //! deadline only bounds how long a test waits for something that must happen.
 
 use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, PATIENT, Proc, TempDir, agent_wrapper, assert_euler,
+    Namespace, PATIENT, Proc, Running, TempDir, agent_wrapper, assert_euler,
     assert_euler_with_held, assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline,
-    fault_events, held, leftovers, parse_report, points, processes_in, run, run_command,
-    run_command_at, setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
+    fault_events, held, leftovers, parse_report, points, processes_in, run, run_command_at,
+    setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
 };
 use serde_json::Value;
 use wire::boards::BoardWriterError;
@@ -191,12 +191,6 @@ fn a_hung_agent_is_found_and_replaced() {
     assert_euler_with_held(r, &args, 20_000);
 }
 
-fn sigint_and_wait(child: std::process::Child) -> Output {
-    // The pid is this test's unreaped child: it cannot have been reused.
-    platform::signal::send(child.id(), platform::Signal::Int).unwrap();
-    child.wait_with_output().unwrap()
-}
-
 #[test]
 fn an_agent_that_never_connects_is_replaced() {
     let ns = Namespace::unique();
@@ -253,24 +247,17 @@ fn an_agent_that_never_connects_is_replaced() {
 
 /// A run of 6 agents that lasts until it is stopped, with all its processes up and ticking (so
 /// every agent holds its command board before a test meddles with one).
-fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
-    let child = run_command(ns, &["--n", "6", "--steps", "1000000000"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let guard = KillOnPanic::new(child.id(), ns);
-    wait_for_children(child.id(), 6);
+fn start_long_run(ns: &Namespace) -> Running {
+    let run = Running::start(ns, &["--n", "6", "--steps", "1000000000"]);
+    wait_for_children(run.pid(), 6);
     e2e::wait_until_ticking(ns, 6);
-    (child, guard)
+    run
 }
 
 /// Stops the run and checks that nothing disturbed it: no message refused, nobody held or
 /// restarted, and the positions are forward Euler of the law, bit for bit.
-fn stop_and_check_untouched(child: std::process::Child, mut guard: KillOnPanic, ns: &Namespace) {
-    let output = sigint_and_wait(child);
-    guard.disarm();
-    let done = parse_report(output);
+fn stop_and_check_untouched(run: Running, ns: &Namespace) {
+    let done = run.stop();
     let r = &done.report;
     assert_nothing_left(ns);
     assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
@@ -283,7 +270,7 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
     let dir = TempDir::new("second");
     let scenario = dir.path().join("scenario.toml");
     std::fs::write(&scenario, "n = 6\n").unwrap();
-    let (child, guard) = start_long_run(&ns);
+    let running = start_long_run(&ns);
     {
         // A second `agent --id 3`, started by hand in the run's namespace: it gives up. (Killed
         // and reaped by the guard if it does not: a hang here is a failure, not a stuck test.)
@@ -315,13 +302,13 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
             Err(BoardWriterError::Taken(_))
         ));
     }
-    stop_and_check_untouched(child, guard, &ns);
+    stop_and_check_untouched(running, &ns);
 }
 
 #[test]
 fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
     let ns = Namespace::unique();
-    let (child, guard) = start_long_run(&ns);
+    let running = start_long_run(&ns);
     {
         // A rogue reads agent 3's token from the roster and writes huge commands as agent 3 on
         // the boards of agent 3's next incarnations and of agent 2's, for the current tick.
@@ -367,7 +354,7 @@ fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
             (ticks.len() >= 200).then_some(())
         });
     }
-    stop_and_check_untouched(child, guard, &ns);
+    stop_and_check_untouched(running, &ns);
 }
 
 /// The namespace a supervisor picked for itself (`p<pid>n0t...`), found in shared memory.
@@ -387,19 +374,14 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     // The supervisor picks its own namespace: named after its pid, so that a later run can
     // tell that its owner is gone.
     let args = [&["--steps", "1000000000", "--n", "4"][..], &PATIENT[..]].concat();
-    let mut child = run_command_at(&bin_dir().join("supervisor"), None, &args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let pid = child.id();
+    let mut command = run_command_at(&bin_dir().join("supervisor"), None, &args);
+    command.stdout(Stdio::null()).stderr(Stdio::null());
     let placeholder = Namespace::unique();
-    let mut guard = KillOnPanic::new(pid, &placeholder);
+    let running = Running::spawn(command, &placeholder);
+    let pid = running.pid();
     let processes = wait_for_children(pid, 4);
     let crashed = wait_for("the run's namespace in shared memory", || namespace_of(pid));
-    child.kill().unwrap();
-    child.wait().unwrap();
-    guard.disarm();
+    running.kill();
 
     // The kernel kills every child with the supervisor (PR_SET_PDEATHSIG), even one that would
     // not handle a signal: each dies, and nothing else runs in the run's namespace.

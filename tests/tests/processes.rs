@@ -7,13 +7,26 @@ use std::collections::BTreeSet;
 use std::process::Stdio;
 
 use e2e::{
-    KillOnPanic, Namespace, Proc, assert_euler, assert_nothing_left, assert_reaped,
-    catches_stop_signals, held, leftovers, parse_report, points, processes_in, run, run_command,
-    setup_of_flags, wait_for, wait_for_children, wait_until_dead,
+    Namespace, Proc, Running, assert_euler, assert_nothing_left, assert_reaped, held, leftovers,
+    points, processes_in, run, run_command, setup_of_flags, wait_for, wait_for_children,
+    wait_until_dead,
 };
 use formation::{SymmetryMeter, Vector2};
 use serde_json::Value;
 use wire::{Bus, Limits};
+
+/// A realtime run of 4 agents at 100 Hz that lasts longer than any test waits for it: it ends
+/// when the test stops or kills it.
+const REALTIME_N4_UNTIL_STOPPED: [&str; 8] = [
+    "--n",
+    "4",
+    "--mode",
+    "realtime",
+    "--rate-hz",
+    "100",
+    "--steps",
+    "100000",
+];
 
 fn u(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
@@ -128,17 +141,10 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
         "--steps",
         "150",
     ];
-    let child = run_command(&ns, &args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let supervisor_pid = child.id();
-    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
+    let running = Running::start(&ns, &args);
+    let supervisor_pid = running.pid();
     let processes = wait_for_children(supervisor_pid, n);
-    let output = child.wait_with_output().unwrap();
-    guard.disarm();
-    let done = parse_report(output);
+    let done = running.wait();
     let r = &done.report;
 
     // One OS process per agent: n processes at once, none of them the plant or the supervisor,
@@ -251,32 +257,10 @@ fn lockstep_n64_completes() {
 fn ctrl_c_stops_the_run_and_still_reports() {
     let ns = Namespace::unique();
     let steps = 100_000;
-    let child = run_command(
-        &ns,
-        &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "100000",
-        ],
-    )
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
-    let supervisor_pid = child.id();
-    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
-    let processes = wait_for_children(supervisor_pid, 4);
+    let running = Running::start(&ns, &REALTIME_N4_UNTIL_STOPPED);
+    let processes = wait_for_children(running.pid(), 4);
     // Stop once every child handles a stop request and the run has done some ticks.
-    for p in processes.all() {
-        wait_for(&format!("child {} to install its handler", p.pid), || {
-            catches_stop_signals(p.pid).then_some(())
-        });
-    }
+    processes.wait_for_stop_handlers();
     let ticked = 10;
     {
         let bus = Bus::open(&ns, "observer", Limits::for_n(4)).unwrap();
@@ -289,11 +273,7 @@ fn ctrl_c_stops_the_run_and_still_reports() {
             newest.filter(|&k| k >= ticked)
         });
     }
-    // The pid is our unreaped child: it cannot have been reused.
-    platform::signal::send(supervisor_pid, platform::Signal::Int).unwrap();
-    let output = child.wait_with_output().unwrap();
-    guard.disarm();
-    let done = parse_report(output);
+    let done = running.stop();
     let r = &done.report;
     assert_reaped(processes.all());
     assert_nothing_left(&ns);
@@ -311,28 +291,11 @@ fn ctrl_c_stops_the_run_and_still_reports() {
 #[test]
 fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
     let ns = Namespace::unique();
-    let mut child = run_command(
-        &ns,
-        &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "100000",
-        ],
-    )
-    .stdout(Stdio::null())
-    .stderr(Stdio::null())
-    .spawn()
-    .unwrap();
-    let mut guard = KillOnPanic::new(child.id(), &ns);
-    let processes = wait_for_children(child.id(), 4);
-    child.kill().unwrap();
-    child.wait().unwrap();
-    guard.disarm();
+    let mut command = run_command(&ns, &REALTIME_N4_UNTIL_STOPPED);
+    command.stdout(Stdio::null()).stderr(Stdio::null());
+    let running = Running::spawn(command, &ns);
+    let processes = wait_for_children(running.pid(), 4);
+    running.kill();
     wait_until_dead(processes.all());
     assert_eq!(processes_in(&ns), Vec::<Proc>::new());
     assert!(

@@ -3,11 +3,11 @@
 //! and where realtime scheduling is not permitted the run is refused with exit 2 before any
 //! process starts.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use e2e::{
-    KillOnPanic, Namespace, TempDir, assert_euler, assert_reaped, catches_stop_signals, leftovers,
-    parse_report, run_command, supervisor, wait_for, wait_for_children, wait_until_ticking,
+    Namespace, Running, TempDir, assert_euler, assert_reaped, leftovers, supervisor,
+    wait_for_children, wait_until_ticking,
 };
 
 /// `SCHED_FIFO` in `/proc/PID/stat`.
@@ -38,19 +38,10 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
         "fifo:20",
         "--sched-agents",
     ];
-    let child = run_command(&ns, &args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let supervisor_pid = child.id();
-    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
+    let running = Running::start(&ns, &args);
+    let supervisor_pid = running.pid();
     let processes = wait_for_children(supervisor_pid, n);
-    for p in processes.all() {
-        wait_for(&format!("child {} to install its handler", p.pid), || {
-            catches_stop_signals(p.pid).then_some(())
-        });
-    }
+    processes.wait_for_stop_handlers();
     wait_until_ticking(&ns, n);
     for p in processes.all() {
         assert_eq!(policy(p.pid), (SCHED_FIFO, 20), "process {}", p.pid);
@@ -77,11 +68,7 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
         "the run must still be going while the ordinary process ran"
     );
 
-    // The pid is our unreaped child: it cannot have been reused.
-    platform::signal::send(supervisor_pid, platform::Signal::Int).unwrap();
-    let output = child.wait_with_output().unwrap();
-    guard.disarm();
-    let done = parse_report(output);
+    let done = running.stop();
     let r = &done.report;
     assert_reaped(processes.all());
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());

@@ -5,12 +5,12 @@
 //! tick until the spares are ready, so which kill a spare serves is fixed by the scenario.
 
 use std::io::{BufRead as _, BufReader, Write as _};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, Reaper, agent_wrapper, assert_euler_with_held, assert_nothing_left,
+    Namespace, Reaper, Running, agent_wrapper, assert_euler_with_held, assert_nothing_left,
     assert_stopped_undisturbed, bin_dir, cmdline, fault_events, held, parse_report, processes_in,
-    run, run_command, wait_for,
+    run, wait_for,
 };
 use wire::spare::{Assignment, READY, SCENARIO_END};
 
@@ -140,21 +140,10 @@ fn stderr_of(child: &mut std::process::Child) -> String {
     text
 }
 
-fn sigint_and_wait(child: std::process::Child) -> Output {
-    // The pid is this test's unreaped child: it cannot have been reused.
-    platform::signal::send(child.id(), platform::Signal::Int).unwrap();
-    child.wait_with_output().unwrap()
-}
-
 #[test]
 fn a_spare_writes_for_no_agent_it_was_not_given() {
     let ns = Namespace::unique();
-    let child = run_command(&ns, &["--n", "6", "--steps", "1000000000", "--spares", "1"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut guard = KillOnPanic::new(child.id(), &ns);
+    let running = Running::start(&ns, &["--n", "6", "--steps", "1000000000", "--spares", "1"]);
     // The run's own spare is up (started once the run's services exist and its agents are
     // started), and once the run ticks, no board of any agent's next incarnation has a writer:
     // the spare claimed none while it waits.
@@ -212,9 +201,7 @@ fn a_spare_writes_for_no_agent_it_was_not_given() {
             (reader.read().kind == wire::Command::VELOCITY).then_some(())
         });
     }
-    let output = sigint_and_wait(child);
-    guard.disarm();
-    let r = &parse_report(output).report;
+    let r = &running.stop().report;
     assert_nothing_left(&ns);
     assert_stopped_undisturbed(r, &["--n", "6"]);
 }

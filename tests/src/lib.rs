@@ -1,6 +1,7 @@
-//! Helpers of the end-to-end tests: find the real binaries, run the supervisor, wait for what
-//! must happen, look at the run's processes in `/proc` ([`procs`]) and its files in shared
-//! memory, and recompute what the run must have computed ([`recompute`]).
+//! Helpers of the end-to-end tests: find the real binaries, run the supervisor (to its end, or
+//! in the background: [`running`]), wait for what must happen, look at the run's processes in
+//! `/proc` ([`procs`]) and its files in shared memory, and recompute what the run must have
+//! computed ([`recompute`]).
 //!
 //! The binaries are the ones cargo built for this test run: the test executable lives in
 //! `target/<profile>/deps/`, the binaries in `target/<profile>/`. `cargo test --workspace`
@@ -18,14 +19,17 @@ pub mod netns;
 pub mod procs;
 pub mod recompute;
 pub mod recording;
+pub mod running;
 
 pub use procs::{
     Proc, RunProcesses, assert_reaped, children_of, cmdline, processes_in, wait_for_children,
     wait_until_dead,
 };
 pub use recompute::{
-    assert_bitwise_equal, case, case_scenario, euler_with_held, held, points, setup_of_flags,
+    assert_bitwise_equal, assert_euler, assert_euler_with_held, assert_stopped_undisturbed, case,
+    case_scenario, euler_with_held, fault_events, held, points, setup_of_flags,
 };
+pub use running::Running;
 pub use wire::Namespace;
 
 /// How long a test waits for something that must happen (a process to appear or die, a tick
@@ -142,6 +146,40 @@ pub fn run(namespace: &Namespace, args: &[&str]) -> Finished {
 /// Files of `namespace` still in shared memory or in iceoryx2's directories.
 pub fn leftovers(namespace: &Namespace) -> Vec<PathBuf> {
     namespace.leftovers()
+}
+
+/// Asserts that nothing of the run in `namespace` is left: no process in its namespace (every
+/// incarnation, also those a report names only by pid) and no file in shared memory.
+pub fn assert_nothing_left(namespace: &Namespace) {
+    assert_eq!(
+        processes_in(namespace),
+        Vec::<Proc>::new(),
+        "processes of the run"
+    );
+    assert_eq!(
+        leftovers(namespace),
+        Vec::<PathBuf>::new(),
+        "files of the run"
+    );
+}
+
+/// An `--agent-exe` in `dir`: a shell script that runs `instead` for the agents whose command
+/// line matches `pattern` (a shell `case` pattern over the arguments, each between spaces, such
+/// as `*" --spare "*`) and the real agent (`supervisor agent`) for every other.
+pub fn agent_wrapper(dir: &Path, pattern: &str, instead: &str) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt as _;
+    let path = dir.join("agent");
+    std::fs::write(
+        &path,
+        format!(
+            "#!/bin/sh\ncase \" $* \" in {pattern}) {instead};; esac\nexec {} agent \"$@\"\n",
+            bin_dir().join("supervisor").display()
+        ),
+    )
+    .expect("the wrapper is written");
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))
+        .expect("the wrapper is made executable");
+    path
 }
 
 /// Cleans a namespace the test itself attached to, also when the test fails half-way

@@ -7,29 +7,18 @@
 //! deadline only bounds how long a test waits for something that must happen.
 
 use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 
 use e2e::{
-    KillOnPanic, Namespace, PATIENT, Proc, TempDir, assert_bitwise_equal as assert_close, bin_dir,
-    cmdline, euler_with_held, held, leftovers, parse_report, points, processes_in, run,
-    run_command, run_command_at, setup_of_flags as setup_of, wait_for, wait_for_children,
-    wait_until_dead,
+    Namespace, PATIENT, Proc, Running, TempDir, agent_wrapper, assert_euler,
+    assert_euler_with_held, assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline,
+    fault_events, held, leftovers, parse_report, points, processes_in, run, run_command_at,
+    setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
 };
 use serde_json::Value;
 use wire::boards::BoardWriterError;
 use wire::payload::RosterEntry;
 use wire::{Bus, Limits};
-
-fn events(report: &Value) -> Vec<Value> {
-    report["faults"]["events"].as_array().unwrap().clone()
-}
-
-/// Nothing of the run is left: no process in its namespace (every incarnation, also those the
-/// report names only by pid), no file in shared memory.
-fn no_leftovers(ns: &Namespace) {
-    assert_eq!(processes_in(ns), Vec::<Proc>::new());
-    assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
-}
 
 #[test]
 fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
@@ -39,11 +28,11 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
     let args = ["--steps", "100000", "--kill", "2@1000", "--kill", "5@2000"];
     let done = run(&ns, &args);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(100_000));
     assert_eq!(r["timing"]["telemetry_lost"].as_u64(), Some(0), "{r}");
 
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 2, "{r}");
     for (ev, (agent, tick)) in evs.iter().zip([(2, 1000), (5, 2000)]) {
         assert_eq!(ev["agent"].as_u64(), Some(agent), "{ev}");
@@ -83,9 +72,7 @@ fn killed_agents_are_restarted_and_the_run_is_euler_with_their_held_ticks() {
         r["symmetry"]
     );
 
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held(r), 100_000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 100_000);
 }
 
 #[test]
@@ -106,9 +93,9 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     ];
     let done = run(&ns, &args);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
 
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 1, "{r}");
     let ev = &evs[0];
     assert!(ev["agent"].is_null());
@@ -133,11 +120,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     }
 
     // The final state is the fault-free Euler result, bit for bit.
-    let setup = setup_of(&args);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.formation.dt, 3000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler(r, &args, 3000);
 
     // The log has every tick once, and every step is one Euler step of the logged commands.
     let lines: Vec<Value> = std::fs::read_to_string(&log)
@@ -148,7 +131,7 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
     let ticks: Vec<&Value> = lines[1..].iter().collect();
     let numbers: Vec<u64> = ticks.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
     assert_eq!(numbers, (0..=3000).collect::<Vec<u64>>());
-    let dt = setup.scenario.formation.dt;
+    let dt = setup_of(&args).scenario.formation.dt;
     for pair in ticks.windows(2) {
         let p = points(&pair[0]["positions"]);
         let u = points(&pair[0]["commands"]);
@@ -183,9 +166,9 @@ fn a_hung_agent_is_found_and_replaced() {
             .unwrap(),
     );
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["faults"]["hung_injected"].as_u64(), Some(1));
-    let evs = events(r);
+    let evs = fault_events(r);
     let hung: Vec<&Value> = evs
         .iter()
         .filter(|e| e["agent"].as_u64() == Some(3) && e["cause"] == "hung")
@@ -205,15 +188,7 @@ fn a_hung_agent_is_found_and_replaced() {
     assert!(a["held_ticks"].as_u64().unwrap() > 0);
     assert_eq!(r["ticks"].as_u64(), Some(20_000));
 
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held(r), 20_000);
-    assert_close(&points(&r["final_positions"]), &expected);
-}
-
-fn sigint_and_wait(child: std::process::Child) -> Output {
-    // The pid is this test's unreaped child: it cannot have been reused.
-    platform::signal::send(child.id(), platform::Signal::Int).unwrap();
-    child.wait_with_output().unwrap()
+    assert_euler_with_held(r, &args, 20_000);
 }
 
 #[test]
@@ -223,17 +198,11 @@ fn an_agent_that_never_connects_is_replaced() {
     // sleeps (it never says hello), every other process is the real agent. The startup timeout
     // is long enough for any healthy agent to connect on a loaded machine.
     let dir = TempDir::new("neverconnects");
-    let agent = dir.path().join("agent");
-    std::fs::write(
-        &agent,
-        format!(
-            "#!/bin/sh\ncase \" $* \" in *\" --id 3 \"*) [ \"$FORMATION_INCARNATION\" = 0 ] && exec sleep 600;; esac\nexec {} agent \"$@\"\n",
-            bin_dir().join("supervisor").display()
-        ),
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt as _;
-    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let agent = agent_wrapper(
+        dir.path(),
+        r#"*" --id 3 "*"#,
+        r#"[ "$FORMATION_INCARNATION" = 0 ] && exec sleep 600"#,
+    );
     let agent_arg = agent.to_str().unwrap();
     let args = [
         "--n",
@@ -252,9 +221,9 @@ fn an_agent_that_never_connects_is_replaced() {
         .unwrap();
     let done = parse_report(output);
     let r = &done.report;
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
     assert_eq!(r["ticks"].as_u64(), Some(20_000), "{r}");
-    let evs = events(r);
+    let evs = fault_events(r);
     assert_eq!(evs.len(), 1, "{r}");
     let ev = &evs[0];
     assert_eq!(ev["agent"].as_u64(), Some(3), "{ev}");
@@ -273,45 +242,26 @@ fn an_agent_that_never_connects_is_replaced() {
             assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
         }
     }
-    let setup = setup_of(&args);
-    let expected = euler_with_held(&setup, &held, 20_000);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_euler_with_held(r, &args, 20_000);
 }
 
 /// A run of 6 agents that lasts until it is stopped, with all its processes up and ticking (so
 /// every agent holds its command board before a test meddles with one).
-fn start_long_run(ns: &Namespace) -> (std::process::Child, KillOnPanic) {
-    let child = run_command(ns, &["--n", "6", "--steps", "1000000000"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let guard = KillOnPanic::new(child.id(), ns);
-    wait_for_children(child.id(), 6);
+fn start_long_run(ns: &Namespace) -> Running {
+    let run = Running::start(ns, &["--n", "6", "--steps", "1000000000"]);
+    wait_for_children(run.pid(), 6);
     e2e::wait_until_ticking(ns, 6);
-    (child, guard)
+    run
 }
 
 /// Stops the run and checks that nothing disturbed it: no message refused, nobody held or
 /// restarted, and the positions are forward Euler of the law, bit for bit.
-fn stop_and_check_untouched(child: std::process::Child, mut guard: KillOnPanic, ns: &Namespace) {
-    let output = sigint_and_wait(child);
-    guard.disarm();
-    let done = parse_report(output);
+fn stop_and_check_untouched(run: Running, ns: &Namespace) {
+    let done = run.stop();
     let r = &done.report;
-    no_leftovers(ns);
-    assert_eq!(r["stopped"], true);
+    assert_nothing_left(ns);
     assert_eq!(r["faults"]["rejected_commands"].as_u64(), Some(0));
-    assert!(events(r).is_empty(), "{}", r["faults"]);
-    for h in held(r) {
-        assert!(h.is_empty(), "nobody was held: {h:?}");
-    }
-    let ticks = r["ticks"].as_u64().unwrap();
-    let setup = setup_of(&["--n", "6"]);
-    let expected = setup
-        .formation
-        .euler(&setup.initial, setup.scenario.formation.dt, ticks);
-    assert_close(&points(&r["final_positions"]), &expected);
+    assert_stopped_undisturbed(r, &["--n", "6"]);
 }
 
 #[test]
@@ -320,7 +270,7 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
     let dir = TempDir::new("second");
     let scenario = dir.path().join("scenario.toml");
     std::fs::write(&scenario, "n = 6\n").unwrap();
-    let (child, guard) = start_long_run(&ns);
+    let running = start_long_run(&ns);
     {
         // A second `agent --id 3`, started by hand in the run's namespace: it gives up. (Killed
         // and reaped by the guard if it does not: a hang here is a failure, not a stuck test.)
@@ -352,13 +302,13 @@ fn a_second_agent_3_cannot_write_agent_3s_board() {
             Err(BoardWriterError::Taken(_))
         ));
     }
-    stop_and_check_untouched(child, guard, &ns);
+    stop_and_check_untouched(running, &ns);
 }
 
 #[test]
 fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
     let ns = Namespace::unique();
-    let (child, guard) = start_long_run(&ns);
+    let running = start_long_run(&ns);
     {
         // A rogue reads agent 3's token from the roster and writes huge commands as agent 3 on
         // the boards of agent 3's next incarnations and of agent 2's, for the current tick.
@@ -404,7 +354,7 @@ fn a_rogue_with_agent_3s_token_on_a_board_of_its_own_cannot_move_anyone() {
             (ticks.len() >= 200).then_some(())
         });
     }
-    stop_and_check_untouched(child, guard, &ns);
+    stop_and_check_untouched(running, &ns);
 }
 
 /// The namespace a supervisor picked for itself (`p<pid>n0t...`), found in shared memory.
@@ -424,19 +374,14 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     // The supervisor picks its own namespace: named after its pid, so that a later run can
     // tell that its owner is gone.
     let args = [&["--steps", "1000000000", "--n", "4"][..], &PATIENT[..]].concat();
-    let mut child = run_command_at(&bin_dir().join("supervisor"), None, &args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let pid = child.id();
+    let mut command = run_command_at(&bin_dir().join("supervisor"), None, &args);
+    command.stdout(Stdio::null()).stderr(Stdio::null());
     let placeholder = Namespace::unique();
-    let mut guard = KillOnPanic::new(pid, &placeholder);
+    let running = Running::spawn(command, &placeholder);
+    let pid = running.pid();
     let processes = wait_for_children(pid, 4);
     let crashed = wait_for("the run's namespace in shared memory", || namespace_of(pid));
-    child.kill().unwrap();
-    child.wait().unwrap();
-    guard.disarm();
+    running.kill();
 
     // The kernel kills every child with the supervisor (PR_SET_PDEATHSIG), even one that would
     // not handle a signal: each dies, and nothing else runs in the run's namespace.
@@ -452,5 +397,5 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     let done = run(&ns, &["--steps", "50"]);
     assert_eq!(done.report["ticks"].as_u64(), Some(50));
     assert_eq!(leftovers(&crashed), Vec::<PathBuf>::new());
-    no_leftovers(&ns);
+    assert_nothing_left(&ns);
 }

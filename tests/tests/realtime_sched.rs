@@ -3,12 +3,11 @@
 //! and where realtime scheduling is not permitted the run is refused with exit 2 before any
 //! process starts.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use e2e::{
-    KillOnPanic, Namespace, TempDir, assert_reaped, catches_stop_signals, leftovers, parse_report,
-    points, run_command, setup_of_flags, supervisor, wait_for, wait_for_children,
-    wait_until_ticking,
+    Namespace, Running, TempDir, assert_euler, assert_reaped, leftovers, supervisor,
+    wait_for_children, wait_until_ticking,
 };
 
 /// `SCHED_FIFO` in `/proc/PID/stat`.
@@ -39,19 +38,10 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
         "fifo:20",
         "--sched-agents",
     ];
-    let child = run_command(&ns, &args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let supervisor_pid = child.id();
-    let mut guard = KillOnPanic::new(supervisor_pid, &ns);
+    let running = Running::start(&ns, &args);
+    let supervisor_pid = running.pid();
     let processes = wait_for_children(supervisor_pid, n);
-    for p in processes.all() {
-        wait_for(&format!("child {} to install its handler", p.pid), || {
-            catches_stop_signals(p.pid).then_some(())
-        });
-    }
+    processes.wait_for_stop_handlers();
     wait_until_ticking(&ns, n);
     for p in processes.all() {
         assert_eq!(policy(p.pid), (SCHED_FIFO, 20), "process {}", p.pid);
@@ -78,11 +68,7 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
         "the run must still be going while the ordinary process ran"
     );
 
-    // The pid is our unreaped child: it cannot have been reused.
-    platform::signal::send(supervisor_pid, platform::Signal::Int).unwrap();
-    let output = child.wait_with_output().unwrap();
-    guard.disarm();
-    let done = parse_report(output);
+    let done = running.stop();
     let r = &done.report;
     assert_reaped(processes.all());
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
@@ -91,13 +77,7 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
     let ticks = r["ticks"].as_u64().unwrap();
     assert!(ticks >= 1, "{r}");
     // Forward Euler of the law for the ticks done, bit for bit.
-    let setup = setup_of_flags(&args);
-    e2e::assert_bitwise_equal(
-        &points(&r["final_positions"]),
-        &setup
-            .formation
-            .euler(&setup.initial, setup.scenario.formation.dt, ticks),
-    );
+    assert_euler(r, &args, ticks);
 }
 
 #[test]

@@ -60,6 +60,16 @@ pub fn session_config(side: Side, endpoint: &str) -> Result<Config, BridgeError>
         config
             .insert_json5("connect/timeout_ms", "-1")
             .map_err(fail)?;
+        // Retry every 100 ms at first, backing off to 1 s (Zenoh's default starts at 1 s and
+        // backs off to 4 s): a host started before its run joins within a tenth of a second of
+        // the run's listening, as does a second `join` of it, waiting as its standby, and a
+        // host comes back within a second of a healed partition.
+        config
+            .insert_json5(
+                "connect/retry",
+                "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }",
+            )
+            .map_err(fail)?;
     } else {
         config
             .insert_json5("listen/exit_on_failure", "true")
@@ -77,4 +87,25 @@ pub fn open(side: Side, endpoint: &str) -> Result<zenoh::Session, BridgeError> {
             endpoint: endpoint.to_string(),
             reason: e.to_string(),
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_connecting_host_retries_within_a_tenth_of_a_second_and_backs_off_to_one() {
+        let config = session_config(Side::Connect, "tcp/127.0.0.1:7447").unwrap();
+        let retry: serde_json::Value =
+            serde_json::from_str(&config.get_json("connect/retry").unwrap()).unwrap();
+        assert_eq!(retry["period_init_ms"], 100, "{retry}");
+        assert_eq!(retry["period_max_ms"], 1000, "{retry}");
+        assert_eq!(
+            config.get_json("connect/timeout_ms").unwrap(),
+            "-1",
+            "it waits for its run as long as it takes"
+        );
+        let listen = session_config(Side::Listen, "tcp/127.0.0.1:7447").unwrap();
+        assert_eq!(listen.get_json("listen/exit_on_failure").unwrap(), "true");
+    }
 }

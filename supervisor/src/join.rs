@@ -7,7 +7,8 @@
 //! agents as the run orders: the run's supervisor decides restarts (policy, backoff, hang and
 //! startup timeouts, with the same state machines as for its own agents) and gives every
 //! incarnation its token; this host carries them out and tells what became of each process.
-//! It ends when the run ends (or its host is gone), and removes what it left in shared memory.
+//! It ends when the run ends (or its host is gone), a standby the run never needed too, and
+//! removes what it left in shared memory.
 
 use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt as _;
@@ -113,7 +114,9 @@ impl Join {
             if signals::stop_requested() {
                 return Ok(());
             }
-            if self.bridge.run_gone() && self.joined.is_some() {
+            // Set up or still a standby: once the run it saw is gone, there is nothing to wait
+            // for (a standby the run never needed would otherwise wait for ever).
+            if self.bridge.run_gone() {
                 eprintln!("note: the run is over");
                 return Ok(());
             }

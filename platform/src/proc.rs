@@ -165,7 +165,14 @@ pub fn blocked_in_shared_futex_wait(pid: u32) -> Result<bool, ProcError> {
         source,
     })?;
     for task in tasks.flatten() {
-        let text = read(&task.path().join("syscall"))?;
+        let path = task.path().join("syscall");
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            // A thread that ended since the directory was listed blocks in nothing (a read of
+            // an ended thread's file fails with ESRCH, of a reaped one's with ENOENT).
+            Err(e) if matches!(e.raw_os_error(), Some(libc::ENOENT | libc::ESRCH)) => continue,
+            Err(source) => return Err(ProcError::Read { path, source }),
+        };
         if is_shared_futex_wait(&text) {
             return Ok(true);
         }
@@ -247,6 +254,27 @@ mod tests {
         assert!(!is_shared_futex_wait(&format!("{} 0x7f00 0x0", nr + 1)));
         assert!(!is_shared_futex_wait("running"));
         assert!(!is_shared_futex_wait("-1 0x7ffc 0x7f12"));
+    }
+
+    #[test]
+    fn threads_that_end_while_the_tasks_are_read_are_passed_over() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = Arc::new(AtomicBool::new(false));
+        let churn = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::spawn(|| {}).join().unwrap();
+                }
+            })
+        };
+        let me = std::process::id();
+        for _ in 0..2000 {
+            assert!(blocked_in_shared_futex_wait(me).is_ok());
+        }
+        stop.store(true, Ordering::Relaxed);
+        churn.join().unwrap();
     }
 
     #[test]

@@ -4,8 +4,8 @@
 //!
 //! A lockstep run leaves no CPU: its agents and its plant wait by yielding, so whatever else is
 //! runnable, at any priority, gets whole time slices between two ticks and delays them. There
-//! the writer only holds what it is handed, compact, and encodes it when the run has ended
-//! ([`Encode::End`]); a realtime run sleeps between its ticks, and the writer encodes as
+//! the writer only holds the plant's records as they came and encodes them when the run has
+//! ended ([`Encode::End`]); a realtime run sleeps between its ticks, and the writer encodes as
 //! the records come ([`Encode::Live`]). Past [`Encode::End`]'s memory budget the writer encodes
 //! the oldest records at once: the file stays whole, and only then does the run pay for it.
 //!

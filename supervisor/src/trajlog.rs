@@ -548,11 +548,14 @@ fn nan_point(p: [Option<f64>; 2]) -> [f64; 2] {
     p.map(|v| v.unwrap_or(f64::NAN))
 }
 
-fn point_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+/// A point `[x, y]` whose coordinates may be `null` (JSON has no NaN; serde_json writes NaN as
+/// `null`): `null` reads back as NaN. Also used by the recording's messages.
+pub(crate) fn point_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
     Ok(nan_point(<[Option<f64>; 2]>::deserialize(d)?))
 }
 
-fn points_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
+/// [`point_or_nan`] for a list of points.
+pub(crate) fn points_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
     let points = Vec::<[Option<f64>; 2]>::deserialize(d)?;
     Ok(points.into_iter().map(nan_point).collect())
 }

@@ -6,7 +6,7 @@
 //! not finite (a diverging run) is written as `null` and read back as NaN.
 
 use serde::ser::SerializeSeq as _;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize, Serializer};
 use wire::{AgentTelemetry, StepEntry};
 
 /// What the plant did with one agent in one tick.
@@ -59,7 +59,7 @@ pub struct StepAgent {
     /// 1-based label.
     pub id: usize,
     /// The `u` integrated, exact; `[0, 0]` when held.
-    #[serde(deserialize_with = "point_or_nan")]
+    #[serde(deserialize_with = "crate::trajlog::point_or_nan")]
     pub u: [f64; 2],
     pub status: StepStatus,
     /// The tick of the state the used command answered; `None` when held.
@@ -113,7 +113,7 @@ fn agents_of_wire<S: Serializer>(entries: &&[StepEntry], s: S) -> Result<S::Ok, 
 pub struct ReplayKeyframe {
     pub tick: u64,
     pub epoch: u32,
-    #[serde(deserialize_with = "points_or_nan")]
+    #[serde(deserialize_with = "crate::trajlog::points_or_nan")]
     pub positions: Vec<[f64; 2]>,
 }
 
@@ -132,19 +132,6 @@ fn pairs<S: Serializer>(xy: &&[f64], s: S) -> Result<S::Ok, S::Error> {
         seq.serialize_element(&[p[0], p[1]])?;
     }
     seq.end()
-}
-
-fn nan_point(p: [Option<f64>; 2]) -> [f64; 2] {
-    p.map(|v| v.unwrap_or(f64::NAN))
-}
-
-fn point_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
-    Ok(nan_point(<[Option<f64>; 2]>::deserialize(d)?))
-}
-
-fn points_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
-    let points = Vec::<[Option<f64>; 2]>::deserialize(d)?;
-    Ok(points.into_iter().map(nan_point).collect())
 }
 
 #[cfg(test)]

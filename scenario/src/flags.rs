@@ -31,10 +31,11 @@ impl ScenarioArgs {
             None => Scenario::default(),
         };
         let (kill, hang) = (s.run.kill.clone(), s.run.hang.clone());
-        let (hosts, partition, kill_host) = (
+        let (hosts, partition, kill_host, standby) = (
             s.run.hosts.clone(),
             s.run.partition.clone(),
             s.run.kill_host.clone(),
+            s.run.standby.clone(),
         );
         s.update_from_arg_matches(&self.matches)
             .map_err(|e| ScenarioError::Parse {
@@ -56,6 +57,9 @@ impl ScenarioArgs {
         }
         if self.matches.contains_id("kill_host") {
             s.run.kill_host = [kill_host, std::mem::take(&mut s.run.kill_host)].concat();
+        }
+        if self.matches.contains_id("standby") {
+            s.run.standby = [standby, std::mem::take(&mut s.run.standby)].concat();
         }
         Ok(s)
     }

@@ -150,6 +150,8 @@ pub struct Host {
     pub name: String,
     /// 0-based, sorted, each agent once.
     pub agents: Vec<usize>,
+    /// Standby `join`s to wait for before the host's agents are first started (`--standby`).
+    pub standbys: usize,
 }
 
 /// `--partition NAME@FROM..TO`: the host's traffic is cut for ticks `from..=to`.
@@ -200,6 +202,7 @@ pub fn plan(
     listen: Option<&str>,
     partitions: &[String],
     kills: &[String],
+    standby: &[String],
 ) -> Result<HostPlan, (&'static str, String)> {
     let mut hosts: Vec<Host> = Vec::new();
     let mut owner: Vec<Option<&str>> = vec![None; n];
@@ -232,7 +235,20 @@ pub fn plan(
         hosts.push(Host {
             name: spec.name.clone(),
             agents,
+            standbys: 0,
         });
+    }
+    for name in standby {
+        let h = hosts
+            .iter()
+            .position(|h| h.name == name.trim())
+            .ok_or_else(|| {
+                (
+                    "standby",
+                    format!("unknown host `{name}` (the hosts are the run's --remote)"),
+                )
+            })?;
+        hosts[h].standbys += 1;
     }
     let listen = match listen {
         Some(text) => Some(text.parse::<Endpoint>().map_err(|e| ("listen", e))?),
@@ -322,43 +338,78 @@ mod tests {
 
     #[test]
     fn a_plan_refuses_overlaps_ranges_and_unknown_hosts() {
-        let ok = plan(6, &[spec("far:4-6")], None, &["far@10..20".into()], &[]).unwrap();
+        let ok = plan(
+            6,
+            &[spec("far:4-6")],
+            None,
+            &["far@10..20".into()],
+            &[],
+            &[],
+        )
+        .unwrap();
         assert_eq!(ok.hosts[0].agents, [3, 4, 5]);
         assert_eq!(ok.listen, Some(DEFAULT_LISTEN.parse().unwrap()));
         assert_eq!(ok.host_of(4), Some(0));
         assert_eq!(ok.host_of(0), None);
         let err = |r: Result<HostPlan, (&'static str, String)>| r.unwrap_err();
-        let (field, why) = err(plan(6, &[spec("a:1-3"), spec("b:3-4")], None, &[], &[]));
+        let (field, why) = err(plan(
+            6,
+            &[spec("a:1-3"), spec("b:3-4")],
+            None,
+            &[],
+            &[],
+            &[],
+        ));
         assert_eq!(field, "hosts");
         assert!(why.contains("agent 3"), "{why}");
         assert!(
-            err(plan(6, &[spec("a:7")], None, &[], &[]))
+            err(plan(6, &[spec("a:7")], None, &[], &[], &[]))
                 .1
                 .contains("outside")
         );
         assert!(
-            err(plan(6, &[spec("a b:1")], None, &[], &[]))
+            err(plan(6, &[spec("a b:1")], None, &[], &[], &[]))
                 .1
                 .contains("host name")
         );
-        let (field, why) = err(plan(6, &[spec("a:1")], None, &["b@1..2".into()], &[]));
+        let (field, why) = err(plan(6, &[spec("a:1")], None, &["b@1..2".into()], &[], &[]));
         assert_eq!(field, "partition");
         assert!(why.contains("unknown host `b`"), "{why}");
         assert_eq!(
-            err(plan(6, &[spec("a:1")], None, &[], &["b@3".into()])).0,
+            err(plan(6, &[spec("a:1")], None, &[], &["b@3".into()], &[])).0,
             "kill_host"
         );
         assert_eq!(
-            err(plan(6, &[spec("a:1")], Some("1.2.3.4:5"), &[], &[])).0,
+            err(plan(6, &[spec("a:1")], Some("1.2.3.4:5"), &[], &[], &[])).0,
             "listen"
         );
         assert_eq!(
-            err(plan(6, &[spec("a:1")], Some("tcp/host:5"), &[], &[])).0,
+            err(plan(6, &[spec("a:1")], Some("tcp/host:5"), &[], &[], &[])).0,
             "listen"
         );
         assert_eq!(
-            err(plan(6, &[], Some("tcp/127.0.0.1:5"), &[], &[])).0,
+            err(plan(6, &[], Some("tcp/127.0.0.1:5"), &[], &[], &[])).0,
             "listen"
         );
+    }
+
+    #[test]
+    fn standbys_are_counted_per_host_and_must_name_one() {
+        let twice = ["far".to_string(), "far".to_string()];
+        let ok = plan(
+            6,
+            &[spec("near:1"), spec("far:4-6")],
+            None,
+            &[],
+            &[],
+            &twice,
+        )
+        .unwrap();
+        assert_eq!(ok.hosts[0].standbys, 0);
+        assert_eq!(ok.hosts[1].standbys, 2);
+        let (field, why) =
+            plan(6, &[spec("far:4-6")], None, &[], &[], &["near".into()]).unwrap_err();
+        assert_eq!(field, "standby");
+        assert!(why.contains("unknown host `near`"), "{why}");
     }
 }

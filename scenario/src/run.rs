@@ -148,6 +148,12 @@ pub struct RunSpec {
     /// `[[hosts]]` tables, each with `name` and `agents`).
     #[arg(long = "remote", value_name = "NAME:AGENTS", help_heading = "Hosts")]
     pub hosts: Vec<HostSpec>,
+    /// Before its agents start, wait for one more `join` of host NAME as a standby, which
+    /// takes over when the first is gone (a `--kill-host` then finds its successor waiting);
+    /// repeatable (flags add to the file's list).
+    #[arg(long, value_name = "NAME", help_heading = "Hosts")]
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub standby: Vec<String>,
     /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT` [default with
     /// remote hosts: tcp/127.0.0.1:7447, loopback only].
     #[arg(long, value_name = "tcp/ADDR:PORT", help_heading = "Hosts")]
@@ -178,6 +184,7 @@ impl Default for RunSpec {
             partition: Vec::new(),
             kill_host: Vec::new(),
             hosts: Vec::new(),
+            standby: Vec::new(),
             listen: None,
         }
     }
@@ -280,6 +287,7 @@ impl RunSpec {
             self.listen.as_deref(),
             &self.partition,
             &self.kill_host,
+            &self.standby,
         )
         .map_err(|(field, why)| SpecError::invalid(field, why))?;
         Ok(TickFaults {

@@ -226,11 +226,17 @@ fn a_partitioned_host_is_held_for_the_partition_and_resumes() {
 
 #[test]
 fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
-    // A second join of `far` waits as a standby; the first is killed at tick 1000. Lockstep
+    // A second join of `far` waits as a standby (`--standby far`: the agents start only once
+    // it is there, whichever join connected first); the first is killed at tick 1000. Lockstep
     // waits there until the standby has taken over and the agents' new incarnations have
     // connected through it, and the standby is sent the state of tick 1000 again: the new
     // incarnations answer it, so the agents are held at most there and at the next tick.
-    let run = two_hosts(3000, &["--kill-host", "far@1000"], 2, &[]);
+    let run = two_hosts(
+        3000,
+        &["--kill-host", "far@1000", "--standby", "far"],
+        2,
+        &[],
+    );
     let r = &run.report;
     assert_euler(&run);
     let far = far(r);

@@ -68,6 +68,10 @@ pub(super) struct HostSlot {
     pub instance: u64,
     /// Other `join`s of the host that wait.
     pub standby: Vec<u64>,
+    /// Standbys the run waits for before it first starts the host's agents (`--standby`).
+    pub standbys_wanted: usize,
+    /// The host's agents were started once: the standbys wanted no longer hold anything.
+    pub started: bool,
     /// The adopted `join`'s liveliness token is there.
     pub token: bool,
     /// The adopted `join` has the run's setup.
@@ -195,6 +199,8 @@ impl Supervisor<'_> {
                     agents: h.agents.clone(),
                     instance: 0,
                     standby: Vec::new(),
+                    standbys_wanted: h.standbys,
+                    started: false,
                     token: false,
                     set_up: false,
                     up: false,
@@ -247,11 +253,17 @@ impl Supervisor<'_> {
     }
 
     fn send_pending_starts(&mut self, h: usize) {
-        let Some(r) = &self.remote else { return };
-        let host = &r.hosts[h];
+        let Some(r) = &mut self.remote else { return };
+        let host = &mut r.hosts[h];
         if !(host.up && host.set_up) {
             return;
         }
+        // The first start waits for the standbys asked for, so that a fault on the host
+        // (`--kill-host`) finds its successor there whatever the order the `join`s came in.
+        if !host.started && host.standby.len() < host.standbys_wanted {
+            return;
+        }
+        host.started = true;
         let instance = host.instance;
         let agents = host.agents.clone();
         for i in agents {
@@ -364,6 +376,7 @@ impl Supervisor<'_> {
                     host.name
                 );
                 host.standby.push(instance);
+                self.send_pending_starts(h);
             }
             return Ok(());
         }
@@ -381,10 +394,20 @@ impl Supervisor<'_> {
         host.up = true;
         host.joins += 1;
         host.standby.retain(|&s| s != instance);
+        let missing = if host.started {
+            0
+        } else {
+            host.standbys_wanted.saturating_sub(host.standby.len())
+        };
         r.bridge.adopt(h, instance);
         let name = host.name.clone();
         let agents = host.agents.clone();
         eprintln!("note: host {name} joined");
+        if missing > 0 {
+            eprintln!(
+                "note: host {name}'s agents start once {missing} more join(s) of it wait as standbys (--standby)"
+            );
+        }
         self.send_host(
             h,
             &Control::Setup {

@@ -1,18 +1,20 @@
 //! The recording written on a thread of its own, at the least CPU share (`SCHED_IDLE`): the
-//! supervision loop only copies the plant's records off the bus and hands them over, once per
-//! drain, so that encoding and writing the file take the CPU the plant and the agents leave.
+//! supervision loop only copies the plant's records off the bus into a [`Batch`], and hands
+//! batches over, so that encoding and writing the file take the CPU the plant and the agents
+//! leave.
 //!
 //! A lockstep run leaves no CPU: its agents and its plant wait by yielding, so whatever else is
 //! runnable, at any priority, gets whole time slices between two ticks and delays them. There
-//! the writer only holds the plant's records as they came and encodes them when the run has
-//! ended ([`Encode::End`]); a realtime run sleeps between its ticks, and the writer encodes as
-//! the records come ([`Encode::Live`]). Past [`Encode::End`]'s memory budget the writer encodes
-//! the oldest records at once: the file stays whole, and only then does the run pay for it.
+//! the loop keeps its batch until the run has ended ([`Encode::End`]), in memory it touched
+//! before the first tick (a tick's step is copied into place, nothing is allocated, no page is
+//! faulted in), and the writer wakes only to encode the file; a realtime run sleeps between its
+//! ticks, and the batch goes over at every drain ([`Encode::Live`]). Past [`HELD_BYTES_BUDGET`]
+//! the batch goes over at once: the file stays whole, and only then does the run pay for it.
 //!
 //! No record is dropped on the way.
 
-use std::collections::VecDeque;
 use std::io::IsTerminal as _;
+use std::ops::Range;
 use std::path::Path;
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
@@ -46,13 +48,16 @@ impl Encode {
     }
 }
 
-/// The records an [`Encode::End`] writer holds before it starts encoding: about 40 bytes per
-/// agent and tick, so 1 GiB holds 400 000 ticks of 64 agents.
+/// The records an [`Encode::End`] run holds before they are encoded: about 40 bytes per agent
+/// and tick, so 1 GiB holds 400 000 ticks of 64 agents.
 pub const HELD_BYTES_BUDGET: usize = 1 << 30;
 
+/// One record, in the order it came; its numbers are in its [`Batch`]'s flat buffers.
 enum Message {
-    Step(StepHeader, Vec<StepEntry>),
-    Record(RecordHeader, Vec<f64>),
+    /// A tick's step: its entries are `Batch::entries[range]`.
+    Step(StepHeader, Range<usize>),
+    /// A trajectory record: its values are `Batch::values[range]`.
+    Record(RecordHeader, Range<usize>),
     Telemetry(TelemetryHeader),
     Events(Vec<FaultEvent>),
     Note(u64, u64, String),
@@ -63,17 +68,79 @@ enum Message {
     },
 }
 
-impl Message {
-    /// About what the message holds, in bytes.
-    fn bytes(&self) -> usize {
-        let payload = match self {
-            Self::Step(_, entries) => std::mem::size_of_val(entries.as_slice()),
-            Self::Record(_, values) => std::mem::size_of_val(values.as_slice()),
-            Self::Events(events) => events.len() * std::mem::size_of::<FaultEvent>(),
-            Self::Note(_, _, text) => text.len(),
-            Self::Telemetry(_) | Self::Finish { .. } => 0,
+/// Records gathered by the supervision loop: the messages in order, and the steps' entries
+/// and the records' values in two flat buffers that the messages index.
+#[derive(Default)]
+struct Batch {
+    messages: Vec<Message>,
+    entries: Vec<StepEntry>,
+    values: Vec<f64>,
+    /// What the events and the notes hold besides.
+    extra_bytes: usize,
+}
+
+impl Batch {
+    /// A batch with room for `ticks` ticks of `n` agents and a trajectory record every `every`
+    /// ticks (within `budget` bytes), every page of it written once now, so that filling it
+    /// allocates nothing and faults in no page.
+    fn touched(ticks: usize, n: usize, every: usize, budget: usize) -> Self {
+        use std::mem::size_of;
+        let records = ticks / every.max(1) + 2;
+        let entries = ticks.saturating_mul(n).min(budget / size_of::<StepEntry>());
+        let values = records.saturating_mul(4 * n).min(budget / size_of::<f64>());
+        let messages = (ticks + records + 64).min(budget / size_of::<Message>());
+        let mut batch = Self {
+            messages: Vec::with_capacity(messages),
+            entries: Vec::with_capacity(entries),
+            values: Vec::with_capacity(values),
+            extra_bytes: 0,
         };
-        std::mem::size_of::<Self>() + payload
+        batch.entries.resize(entries, StepEntry::default());
+        batch.values.resize(values, 0.0);
+        batch
+            .messages
+            .resize_with(messages, || Message::Telemetry(TelemetryHeader::default()));
+        std::hint::black_box(&mut batch);
+        batch.entries.clear();
+        batch.values.clear();
+        batch.messages.clear();
+        batch
+    }
+
+    fn is_empty(&self) -> bool {
+        self.messages.is_empty()
+    }
+
+    /// About what the batch holds, in bytes.
+    fn bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.messages.len() * size_of::<Message>()
+            + self.entries.len() * size_of::<StepEntry>()
+            + self.values.len() * size_of::<f64>()
+            + self.extra_bytes
+    }
+
+    fn step(&mut self, h: &StepHeader, entries: &[StepEntry]) {
+        let at = self.entries.len();
+        self.entries.extend_from_slice(entries);
+        self.messages
+            .push(Message::Step(*h, at..self.entries.len()));
+    }
+
+    fn record(&mut self, h: &RecordHeader, values: &[f64]) {
+        let at = self.values.len();
+        self.values.extend_from_slice(values);
+        self.messages
+            .push(Message::Record(*h, at..self.values.len()));
+    }
+
+    fn push(&mut self, message: Message) {
+        self.extra_bytes += match &message {
+            Message::Events(events) => events.len() * std::mem::size_of::<FaultEvent>(),
+            Message::Note(_, _, text) => text.len(),
+            _ => 0,
+        };
+        self.messages.push(message);
     }
 }
 
@@ -85,116 +152,126 @@ pub struct Written {
     pub missing: u64,
 }
 
+/// The supervision loop's side: the batch being gathered, and when it goes over.
+struct Gatherer {
+    batch: Batch,
+    encode: Encode,
+    budget: usize,
+}
+
+impl Gatherer {
+    /// The batch to hand over now, if any: every drain when live; when the run ends, only past
+    /// the budget.
+    fn take_due(&mut self) -> Option<Batch> {
+        let due = match self.encode {
+            Encode::End => self.batch.bytes() > self.budget,
+            _ => !self.batch.is_empty(),
+        };
+        due.then(|| std::mem::take(&mut self.batch))
+    }
+}
+
 /// A recording being written on its own thread.
 pub struct RecorderThread {
-    tx: Sender<Vec<Message>>,
-    /// Messages gathered since the last hand-over: one hand-over (one wake-up of the writer)
-    /// per drain of the supervision loop, not one per tick.
-    pending: Vec<Message>,
-    writer: JoinHandle<Result<Written, RecordError>>,
+    /// `None` once finished.
+    tx: Option<Sender<Batch>>,
+    gatherer: Gatherer,
+    writer: Option<JoinHandle<Result<Written, RecordError>>>,
     /// The events handed over so far: how many, how many of them recovered.
     events_sent: (usize, usize),
 }
 
-/// The writer's side: the file, and what it holds unencoded.
+/// The writer's side: the file.
 struct Writer {
     recorder: McapRecorder,
-    held: VecDeque<Message>,
-    held_bytes: usize,
-    budget: usize,
     /// A write that failed: what comes after is dropped, the error is told at the end.
     failed: Option<RecordError>,
 }
 
+/// What a batch asks of the writer once it is encoded.
+struct Finish {
+    tick: u64,
+    report_json: Option<Vec<u8>>,
+    failure: Option<String>,
+}
+
 impl Writer {
-    fn encode(&mut self, message: Message) {
+    fn encode(&mut self, batch: &Batch, message: Message) -> Option<Finish> {
         if self.failed.is_some() {
-            return;
+            return None;
         }
         let outcome = match message {
-            Message::Step(h, entries) => self.recorder.step(&h, &entries),
-            Message::Record(h, values) => self.recorder.record(&h, &values),
+            Message::Step(h, range) => self.recorder.step(&h, &batch.entries[range]),
+            Message::Record(h, range) => self.recorder.record(&h, &batch.values[range]),
             Message::Telemetry(h) => self.recorder.telemetry(&h),
             Message::Events(events) => self.recorder.events(&events),
             Message::Note(tick, at_ns, text) => self.recorder.note(tick, at_ns, &text),
-            Message::Finish { .. } => Ok(()),
+            Message::Finish {
+                tick,
+                report_json,
+                failure,
+            } => {
+                return Some(Finish {
+                    tick,
+                    report_json,
+                    failure,
+                });
+            }
         };
         if let Err(e) = outcome {
             self.failed = Some(e);
         }
+        None
     }
 
-    fn hold(&mut self, message: Message) {
-        self.held_bytes += message.bytes();
-        self.held.push_back(message);
-        if self.held_bytes > self.budget {
-            // Down to half the budget, so that the next records are held again for a while.
-            while self.held_bytes > self.budget / 2 {
-                let Some(oldest) = self.held.pop_front() else {
-                    break;
-                };
-                self.held_bytes -= oldest.bytes();
-                self.encode(oldest);
-            }
-        }
-    }
-
-    /// Encodes everything held; on a terminal, tells how far it is every second.
-    fn encode_held(&mut self) {
-        let total = self.held.len();
+    /// Encodes a batch in order; on a terminal, a large one tells how far it is every second.
+    fn encode_batch(&mut self, mut batch: Batch) -> Option<Finish> {
+        let messages = std::mem::take(&mut batch.messages);
+        let total = messages.len();
         let progress = std::io::stderr().is_terminal();
         let started = Instant::now();
         let mut told = started;
-        let mut done = 0usize;
-        while let Some(message) = self.held.pop_front() {
-            self.encode(message);
-            done += 1;
-            if progress && done.is_multiple_of(1024) && told.elapsed() >= Duration::from_secs(1) {
+        let mut finish = None;
+        for (done, message) in messages.into_iter().enumerate() {
+            if let Some(f) = self.encode(&batch, message) {
+                finish = Some(f);
+            }
+            if progress && done % 1024 == 1023 && told.elapsed() >= Duration::from_secs(1) {
                 told = Instant::now();
-                eprint!("\rwriting the recording: {}%", done * 100 / total.max(1));
+                eprint!(
+                    "\rwriting the recording: {}%",
+                    (done + 1) * 100 / total.max(1)
+                );
             }
         }
-        self.held_bytes = 0;
         if progress && told != started {
             eprintln!(
                 "\rwriting the recording: done in {:.1} s",
                 started.elapsed().as_secs_f64()
             );
         }
+        finish
     }
 }
 
-fn write(
-    recorder: McapRecorder,
-    encode: Encode,
-    rx: &Receiver<Vec<Message>>,
-) -> Result<Written, RecordError> {
+fn write(recorder: McapRecorder, rx: &Receiver<Batch>) -> Result<Written, RecordError> {
     // Without a lower priority the recording still works; it only competes for the CPU.
     if let Err(e) = platform::process::background_thread() {
         eprintln!("warning: the recording is written at normal priority: {e}");
     }
     let mut writer = Writer {
         recorder,
-        held: VecDeque::new(),
-        held_bytes: 0,
-        budget: if encode == Encode::Live {
-            0
-        } else {
-            HELD_BYTES_BUDGET
-        },
         failed: None,
     };
-    for message in rx.iter().flatten() {
-        let Message::Finish {
+    for batch in rx.iter() {
+        let Some(Finish {
             tick,
             report_json,
             failure,
-        } = message
+        }) = writer.encode_batch(batch)
         else {
-            writer.hold(message);
             continue;
         };
-        writer.encode_held();
         if let Some(e) = writer.failed {
             return Err(e);
         }
@@ -209,7 +286,6 @@ fn write(
     }
     // The supervisor went without finishing: what it handed over is written, the file is left
     // without its summary.
-    writer.encode_held();
     Err(writer.failed.unwrap_or(RecordError::Unfinished {
         path: writer.recorder.path.clone(),
     }))
@@ -226,45 +302,54 @@ impl RecorderThread {
     ) -> Result<Self, RecordError> {
         let recorder = McapRecorder::create(path, setup, every)?;
         let encode = encode.resolve(setup.scenario.run.mode);
+        let batch = match encode {
+            Encode::End => Batch::touched(
+                usize::try_from(setup.scenario.formation.steps).unwrap_or(usize::MAX),
+                setup.scenario.formation.n,
+                usize::try_from(every).unwrap_or(usize::MAX),
+                HELD_BYTES_BUDGET,
+            ),
+            _ => Batch::default(),
+        };
         let (tx, rx) = channel();
         let writer = std::thread::Builder::new()
             .name("recording".into())
-            .spawn(move || write(recorder, encode, &rx))
+            .spawn(move || write(recorder, &rx))
             .map_err(|source| RecordError::Create {
                 path: path.to_path_buf(),
                 source,
             })?;
         Ok(Self {
-            tx,
-            pending: Vec::new(),
-            writer,
+            tx: Some(tx),
+            gatherer: Gatherer {
+                batch,
+                encode,
+                budget: HELD_BYTES_BUDGET,
+            },
+            writer: Some(writer),
             events_sent: (0, 0),
         })
     }
 
-    fn send(&mut self, message: Message) {
-        self.pending.push(message);
-    }
-
-    /// Hands what was gathered over to the writer.
+    /// Hands what was gathered over to the writer when it is due (see [`Encode`]).
     pub fn flush(&mut self) {
-        if !self.pending.is_empty() {
+        if let (Some(batch), Some(tx)) = (self.gatherer.take_due(), &self.tx) {
             // A writer that stopped has its error waiting for `finish`.
-            self.tx.send(std::mem::take(&mut self.pending)).ok();
+            tx.send(batch).ok();
         }
     }
 
     pub fn step(&mut self, h: &StepHeader, entries: &[StepEntry]) {
-        self.send(Message::Step(*h, entries.to_vec()));
+        self.gatherer.batch.step(h, entries);
     }
 
     pub fn record(&mut self, h: &RecordHeader, values: &[f64]) {
-        self.send(Message::Record(*h, values.to_vec()));
+        self.gatherer.batch.record(h, values);
     }
 
     pub fn telemetry(&mut self, h: &TelemetryHeader) {
         if h.rejected_total > 0 {
-            self.send(Message::Telemetry(*h));
+            self.gatherer.batch.push(Message::Telemetry(*h));
         }
     }
 
@@ -276,12 +361,12 @@ impl RecorderThread {
         );
         if now != self.events_sent {
             self.events_sent = now;
-            self.send(Message::Events(events.to_vec()));
+            self.gatherer.batch.push(Message::Events(events.to_vec()));
         }
     }
 
     pub fn note(&mut self, tick: u64, at_ns: u64, text: String) {
-        self.send(Message::Note(tick, at_ns, text));
+        self.gatherer.batch.push(Message::Note(tick, at_ns, text));
     }
 
     /// Finishes the file (see [`McapRecorder::finish`]) and waits for the writer.
@@ -291,18 +376,36 @@ impl RecorderThread {
         report_json: Option<Vec<u8>>,
         failure: Option<String>,
     ) -> Result<Written, RecordError> {
-        self.send(Message::Finish {
+        let mut batch = std::mem::take(&mut self.gatherer.batch);
+        batch.push(Message::Finish {
             tick,
             report_json,
             failure,
         });
-        self.flush();
-        drop(self.tx);
-        self.writer.join().unwrap_or_else(|_| {
-            Err(RecordError::Unfinished {
-                path: std::path::PathBuf::from("(the recording's writer panicked)"),
-            })
-        })
+        if let Some(tx) = self.tx.take() {
+            tx.send(batch).ok();
+        }
+        let unfinished = || RecordError::Unfinished {
+            path: std::path::PathBuf::from("(the recording's writer panicked)"),
+        };
+        match self.writer.take() {
+            Some(writer) => writer.join().unwrap_or_else(|_| Err(unfinished())),
+            None => Err(unfinished()),
+        }
+    }
+}
+
+impl Drop for RecorderThread {
+    /// A recording dropped unfinished (the supervisor failed on its way) still gets what was
+    /// gathered written, without the file's summary.
+    fn drop(&mut self) {
+        if let Some(tx) = self.tx.take() {
+            tx.send(std::mem::take(&mut self.gatherer.batch)).ok();
+            drop(tx);
+            if let Some(writer) = self.writer.take() {
+                writer.join().ok();
+            }
+        }
     }
 }
 
@@ -332,74 +435,113 @@ mod tests {
         }
     }
 
-    fn writer(dir: &Path, budget: usize) -> (Writer, usize) {
+    fn writer(dir: &Path) -> (Writer, usize) {
         let setup = scenario::Scenario::default().build().unwrap();
         let n = setup.scenario.formation.n;
         let recorder = McapRecorder::create(&dir.join("held.mcap"), &setup, 10).unwrap();
         let writer = Writer {
             recorder,
-            held: VecDeque::new(),
-            held_bytes: 0,
-            budget,
             failed: None,
         };
         (writer, n)
     }
 
-    fn step(tick: u64, n: usize) -> Message {
+    fn step(batch: &mut Batch, tick: u64, n: usize) {
         let header = StepHeader {
             tick,
             n: n as u32,
             ..StepHeader::default()
         };
-        Message::Step(header, vec![StepEntry::default(); n])
+        let entries: Vec<StepEntry> = (0..n)
+            .map(|i| StepEntry {
+                u: [tick as f64, i as f64],
+                ..StepEntry::default()
+            })
+            .collect();
+        batch.step(&header, &entries);
     }
 
-    #[test]
-    fn an_end_writer_encodes_nothing_until_the_end_then_everything_in_order() {
-        let dir = Scratch::new("end");
-        let (mut w, n) = writer(dir.path(), HELD_BYTES_BUDGET);
-        for tick in 0..100 {
-            w.hold(step(tick, n));
+    fn gatherer(encode: Encode, budget: usize) -> Gatherer {
+        Gatherer {
+            batch: Batch::default(),
+            encode,
+            budget,
         }
-        assert_eq!(w.recorder.steps, 0);
-        assert_eq!(w.held.len(), 100);
-        w.encode_held();
-        assert_eq!((w.recorder.steps, w.recorder.missing), (100, 0));
-        assert_eq!(w.held_bytes, 0);
-        assert!(w.failed.is_none());
     }
 
     #[test]
-    fn past_its_budget_a_writer_encodes_its_oldest_records_down_to_half_the_budget() {
-        let dir = Scratch::new("budget");
-        let (probe, n) = writer(dir.path(), 0);
-        drop(probe);
-        let one = step(0, n).bytes();
-        let (mut w, _) = writer(dir.path(), 10 * one);
-        for tick in 0..10 {
-            w.hold(step(tick, n));
-        }
-        assert_eq!(w.recorder.steps, 0, "within the budget nothing is encoded");
-        w.hold(step(10, n));
-        // 11 held is past 10: down to 5, the oldest 6 encoded.
-        assert_eq!((w.recorder.steps, w.held.len()), (6, 5));
-        let Some(Message::Step(oldest_held, _)) = w.held.front() else {
-            panic!("a step is held");
-        };
-        assert_eq!(oldest_held.tick, 6);
-        w.encode_held();
-        assert_eq!((w.recorder.steps, w.recorder.missing), (11, 0));
-    }
-
-    #[test]
-    fn a_live_writer_holds_nothing() {
-        let dir = Scratch::new("live");
-        let (mut w, n) = writer(dir.path(), 0);
+    fn a_batch_keeps_each_steps_entries_in_place_in_order() {
+        let mut batch = Batch::touched(3, 4, 1, HELD_BYTES_BUDGET);
+        let room = (batch.entries.capacity(), batch.messages.capacity());
+        assert!(batch.is_empty() && batch.entries.is_empty());
         for tick in 0..3 {
-            w.hold(step(tick, n));
-            assert_eq!((w.recorder.steps, w.held.len()), (tick + 1, 0));
+            step(&mut batch, tick, 4);
         }
+        assert_eq!((batch.entries.capacity(), batch.messages.capacity()), room);
+        for (tick, message) in batch.messages.iter().enumerate() {
+            let Message::Step(h, range) = message else {
+                panic!("a step");
+            };
+            assert_eq!(h.tick, tick as u64);
+            let u: Vec<[f64; 2]> = batch.entries[range.clone()].iter().map(|e| e.u).collect();
+            assert_eq!(
+                u,
+                (0..4).map(|i| [tick as f64, i as f64]).collect::<Vec<_>>()
+            );
+        }
+        assert_eq!(
+            batch.bytes(),
+            3 * 4 * 40 + 3 * std::mem::size_of::<Message>()
+        );
+    }
+
+    #[test]
+    fn an_end_run_hands_nothing_over_until_its_budget_then_all_it_holds() {
+        let one = {
+            let mut b = Batch::default();
+            step(&mut b, 0, 6);
+            b.bytes()
+        };
+        let mut g = gatherer(Encode::End, 10 * one);
+        for tick in 0..10 {
+            step(&mut g.batch, tick, 6);
+            assert!(
+                g.take_due().is_none(),
+                "within the budget nothing goes over"
+            );
+        }
+        step(&mut g.batch, 10, 6);
+        let batch = g.take_due().expect("past the budget the batch goes over");
+        assert_eq!(batch.messages.len(), 11);
+        assert!(g.batch.is_empty() && g.take_due().is_none());
+    }
+
+    #[test]
+    fn a_live_run_hands_over_every_drain_with_something_in_it() {
+        let mut g = gatherer(Encode::Live, HELD_BYTES_BUDGET);
+        assert!(g.take_due().is_none());
+        step(&mut g.batch, 0, 6);
+        assert_eq!(g.take_due().map(|b| b.messages.len()), Some(1));
+        assert!(g.take_due().is_none());
+    }
+
+    #[test]
+    fn a_writer_encodes_a_batch_in_order_and_stops_at_its_finish() {
+        let dir = Scratch::new("batch");
+        let (mut w, n) = writer(dir.path());
+        let mut batch = Batch::default();
+        for tick in 0..100 {
+            step(&mut batch, tick, n);
+        }
+        batch.push(Message::Finish {
+            tick: 100,
+            report_json: None,
+            failure: None,
+        });
+        let finish = w.encode_batch(batch).expect("the finish is passed on");
+        assert_eq!(finish.tick, 100);
+        assert_eq!((w.recorder.steps, w.recorder.missing), (100, 0));
+        assert!(w.failed.is_none());
     }
 
     #[test]

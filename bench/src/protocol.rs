@@ -303,13 +303,15 @@ impl Default for Command {
 
 impl Command {
     /// Stores `u` answering tick `k` unless a newer answer is already there; `stamp` records
-    /// the arrival time.
-    pub fn offer(&mut self, k: u64, u: Vector2<f64>, stamp: bool) {
+    /// the arrival time. True when it is the first answer to `current`, the tick collected.
+    pub fn offer(&mut self, k: u64, u: Vector2<f64>, stamp: bool, current: u64) -> bool {
+        let first = self.tick != Some(current) && k == current;
         if self.tick.is_none_or(|held| held <= k) {
             self.tick = Some(k);
             self.u = u;
             self.arrived = stamp.then(Instant::now);
         }
+        first
     }
 }
 
@@ -567,4 +569,27 @@ fn realtime(
             deadline_misses: misses,
         }),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_offer_keeps_the_newest_answer_and_counts_a_tick_s_first_answer_once() {
+        let mut c = Command::default();
+        let u = |x: f64| Vector2::new(x, 0.0);
+        // A late answer to an older tick is kept (nothing newer yet) but is not tick 5's.
+        assert!(!c.offer(4, u(4.0), false, 5));
+        assert_eq!((c.tick, c.u), (Some(4), u(4.0)));
+        assert!(c.offer(5, u(5.0), false, 5), "tick 5's first answer");
+        assert!(!c.offer(5, u(5.5), false, 5), "counted once");
+        assert_eq!(c.u, u(5.5));
+        // An older answer never replaces a newer one.
+        assert!(!c.offer(3, u(3.0), false, 5));
+        assert_eq!((c.tick, c.u), (Some(5), u(5.5)));
+        assert!(c.arrived.is_none());
+        c.offer(6, u(6.0), true, 6);
+        assert!(c.arrived.is_some());
+    }
 }

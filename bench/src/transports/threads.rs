@@ -153,9 +153,7 @@ impl Link for ThreadsLink {
                 Ok(a) => {
                     self.received += 1;
                     if let Some(c) = commands.get_mut(a.id) {
-                        let new = c.tick != Some(k) && a.k == k;
-                        c.offer(a.k, a.u, self.stamp);
-                        got += usize::from(new);
+                        got += usize::from(c.offer(a.k, a.u, self.stamp, k));
                     }
                 }
                 Err(RecvTimeoutError::Timeout) => break,

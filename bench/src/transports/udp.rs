@@ -206,11 +206,7 @@ impl Link for UdpLink {
                         continue;
                     };
                     self.answers += 1;
-                    let new = c.tick != Some(k) && tick == k;
-                    c.offer(tick, Vector2::new(ux, uy), self.stamp);
-                    if new {
-                        got += 1;
-                    }
+                    got += usize::from(c.offer(tick, Vector2::new(ux, uy), self.stamp, k));
                 }
                 Err(e) if is_timeout(&e) => {}
                 Err(e) => return Err(RunError::io(NAME, "receive command", e)),

@@ -198,11 +198,7 @@ impl Link for ZenohLink {
                 continue;
             };
             self.answers += 1;
-            let new = c.tick != Some(k) && tick == k;
-            c.offer(tick, Vector2::new(ux, uy), self.stamp);
-            if new {
-                got += 1;
-            }
+            got += usize::from(c.offer(tick, Vector2::new(ux, uy), self.stamp, k));
         }
         Ok(got)
     }

@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use scenario::{Mode, Setup};
+use wire::step_log::StepLogWriter;
 use wire::{Bus, Limits, Namespace, WaitPolicy, Waiter};
 
 use inbox::Inbox;
@@ -109,6 +110,22 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         true => Some(bus.step_publisher(&bus.step_service()?)?),
         false => None,
     };
+    let start_tick = options.start_tick.min(setup.scenario.formation.steps);
+    let step_log = match options.record_steps {
+        true => {
+            let ticks = setup.scenario.formation.steps - start_tick;
+            let capacity = wire::step_log::capacity(n, ticks);
+            match StepLogWriter::create(namespace, options.epoch, n, start_tick, capacity) {
+                Ok(log) => Some(log),
+                Err(e) => {
+                    // The steps still reach the recording, as samples.
+                    eprintln!("warning: plant: no step log ({e}); the steps go as samples");
+                    None
+                }
+            }
+        }
+        false => None,
+    };
     if options.roster {
         inbox.obey(bus.roster_subscriber(&bus.roster_service()?)?);
     }
@@ -130,12 +147,13 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             record,
             record_every: options.record_every.filter(|&k| k > 0),
             step,
+            step_log,
             cycle_log,
         },
         waiter,
         startup_waiter,
         steps: s.formation.steps,
-        start_tick: options.start_tick.min(s.formation.steps),
+        start_tick,
         agent_timeout: Duration::from_millis(s.run.agent_timeout_ms),
         startup_timeout: Duration::from_millis(s.run.startup_timeout_ms),
         period: Duration::from_secs_f64(1.0 / s.run.rate_hz),

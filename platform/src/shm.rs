@@ -312,6 +312,167 @@ impl<T: Shared> Drop for SharedMap<T> {
     }
 }
 
+/// A `MAP_SHARED` mapping of a file of any length, read as words (`[AtomicU64]`): a log that
+/// one process appends to and others read, sized when it is made.
+///
+/// The file stays when the mapping is dropped: whoever names the files removes them.
+pub struct SharedWords {
+    ptr: NonNull<AtomicU64>,
+    len: usize,
+    path: PathBuf,
+    _file: File,
+}
+
+impl std::fmt::Debug for SharedWords {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SharedWords")
+            .field("path", &self.path)
+            .field("len", &self.len)
+            .finish_non_exhaustive()
+    }
+}
+
+// SAFETY: the mapping is only accessed through `&[AtomicU64]`, which is `Sync`; it lives as
+// long as the value, wherever it moves.
+unsafe impl Send for SharedWords {}
+// SAFETY: as above.
+unsafe impl Sync for SharedWords {}
+
+impl SharedWords {
+    /// Creates `path` (it must not exist) with `len` zero words, its space allocated now
+    /// (`posix_fallocate`: refused when the file system cannot hold it), maps it and faults
+    /// every page of it in now (`MAP_POPULATE`), so that writing it later costs no page fault.
+    pub fn create(path: &Path, len: usize) -> Result<Self, MapError> {
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(path)
+            .map_err(|source| MapError::Create {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        let bytes = len
+            .checked_mul(8)
+            .filter(|&b| b > 0)
+            .and_then(|b| libc::off_t::try_from(b).ok());
+        // The pages are taken now, so that a full tmpfs is an error here instead of a SIGBUS
+        // at the first write past what it holds.
+        let sized = match bytes {
+            // SAFETY: a plain system call on an open file descriptor.
+            Some(b) => match unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, b) } {
+                0 => Ok(()),
+                errno => Err(io::Error::from_raw_os_error(errno)),
+            },
+            None => Err(io::Error::from(io::ErrorKind::InvalidInput)),
+        };
+        if let Err(source) = sized {
+            fs::remove_file(path).ok();
+            return Err(MapError::Size {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+        match map_words(&file, path, len, libc::MAP_POPULATE) {
+            Ok(ptr) => Ok(Self {
+                ptr,
+                len,
+                path: path.to_path_buf(),
+                _file: file,
+            }),
+            Err(e) => {
+                fs::remove_file(path).ok();
+                Err(e)
+            }
+        }
+    }
+
+    /// Maps the existing file `path`, all its whole words.
+    pub fn open(path: &Path) -> Result<Self, MapError> {
+        let open_err = |source| MapError::Open {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(open_err)?;
+        let bytes = file.metadata().map_err(open_err)?.len();
+        let len = usize::try_from(bytes / 8).unwrap_or(0);
+        if len == 0 {
+            return Err(MapError::TooSmall {
+                path: path.to_path_buf(),
+                len: bytes,
+                need: 8,
+            });
+        }
+        Ok(Self {
+            ptr: map_words(&file, path, len, 0)?,
+            len,
+            path: path.to_path_buf(),
+            _file: file,
+        })
+    }
+
+    /// The mapped file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+/// Maps the first `len` words of `file` (which has at least that many), with `flags` added
+/// to `MAP_SHARED`.
+fn map_words(
+    file: &File,
+    path: &Path,
+    len: usize,
+    flags: libc::c_int,
+) -> Result<NonNull<AtomicU64>, MapError> {
+    let map_err = |source| MapError::Map {
+        path: path.to_path_buf(),
+        source,
+    };
+    // SAFETY: a new shared read-write mapping of an open file, at an address the kernel
+    // chooses (no existing memory is replaced); the file is at least `len * 8` bytes long.
+    let p = unsafe {
+        libc::mmap(
+            std::ptr::null_mut(),
+            len * 8,
+            libc::PROT_READ | libc::PROT_WRITE,
+            libc::MAP_SHARED | flags,
+            file.as_raw_fd(),
+            0,
+        )
+    };
+    if p == libc::MAP_FAILED {
+        return Err(map_err(io::Error::last_os_error()));
+    }
+    NonNull::new(p.cast::<AtomicU64>())
+        .ok_or_else(|| map_err(io::Error::other("mmap returned null")))
+}
+
+impl std::ops::Deref for SharedWords {
+    type Target = [AtomicU64];
+    fn deref(&self) -> &[AtomicU64] {
+        // SAFETY: the mapping is page-aligned (more than an `AtomicU64` asks for), `len * 8`
+        // bytes long and mapped as long as `self` lives; every bit pattern is a valid
+        // `AtomicU64`, and other processes change the words only through atomics.
+        unsafe { std::slice::from_raw_parts(self.ptr.as_ptr(), self.len) }
+    }
+}
+
+impl Drop for SharedWords {
+    fn drop(&mut self) {
+        // SAFETY: unmaps exactly the region `map_words` mapped; no reference into it outlives
+        // `self` (they borrow it).
+        unsafe {
+            libc::munmap(self.ptr.as_ptr().cast(), self.len * 8);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -385,5 +546,26 @@ mod tests {
         let path = temp_path("missing");
         let err = SharedMap::<Words>::open(&path).unwrap_err();
         assert!(err.to_string().contains(&*path.to_string_lossy()), "{err}");
+    }
+
+    #[test]
+    fn words_written_through_one_mapping_are_read_through_another_and_the_file_stays() {
+        let path = temp_path("words");
+        fs::remove_file(&path).ok();
+        let log = SharedWords::create(&path, 1000).unwrap();
+        assert_eq!(log.len(), 1000);
+        assert!(log.iter().all(|w| w.load(Ordering::Relaxed) == 0));
+        log[999].store(7, Ordering::Release);
+        let reader = SharedWords::open(&path).unwrap();
+        assert_eq!(reader.len(), 1000);
+        assert_eq!(reader[999].load(Ordering::Acquire), 7);
+        assert!(SharedWords::create(&path, 10).is_err(), "it must not exist");
+        drop(log);
+        drop(reader);
+        assert!(path.exists(), "whoever names the file removes it");
+        fs::remove_file(&path).unwrap();
+        assert!(SharedWords::open(&path).is_err());
+        assert!(SharedWords::create(&path, 0).is_err());
+        assert!(!path.exists(), "a file that could not be sized is removed");
     }
 }

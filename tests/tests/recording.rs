@@ -14,19 +14,25 @@ use serde_json::Value;
 /// Records a run of `args` (timeouts included) to `dir/run.mcap`; returns the file, the
 /// report and the report's file.
 fn record(dir: &Path, args: &[&str]) -> (PathBuf, Value, PathBuf) {
+    let (file, report, report_file, _) = record_in(&Namespace::unique(), dir, args);
+    (file, report, report_file)
+}
+
+/// [`record`] in namespace `ns`; also returns what the run wrote on stderr.
+fn record_in(ns: &Namespace, dir: &Path, args: &[&str]) -> (PathBuf, Value, PathBuf, String) {
     let file = dir.join("run.mcap");
-    let ns = Namespace::unique();
     let mut all = vec!["--record", file.to_str().unwrap()];
     all.extend_from_slice(args);
     let done = parse_report(
-        run_command_at(&bin_dir().join("supervisor"), Some(&ns), &all)
+        run_command_at(&bin_dir().join("supervisor"), Some(ns), &all)
             .output()
             .unwrap(),
     );
-    assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
+    assert_eq!(leftovers(ns), Vec::<PathBuf>::new());
     let report_file = dir.join("report.json");
     std::fs::write(&report_file, done.report.to_string()).unwrap();
-    (file, done.report, report_file)
+    let stderr = done.stderr();
+    (file, done.report, report_file, stderr)
 }
 
 fn replay(args: &[&str]) -> Output {
@@ -129,6 +135,43 @@ fn a_realtime_run_is_read_by_python_and_replays_bit_for_bit() {
     let summary = python_check(&file, &report_file);
     assert_eq!(summary["epochs"], serde_json::json!([0]));
     assert_eq!(summary["steps"].as_u64(), Some(500));
+    assert_replays(&file, &report);
+}
+
+/// The steps go to each plant's step log in shared memory; a plant that cannot make its log
+/// sends them as samples instead. Here the first plant's log is blocked (its file's temporary
+/// name is taken by a directory) and its successor's is not: the recording holds every step,
+/// from either way, and replays bit for bit.
+#[test]
+fn a_plant_without_a_step_log_sends_its_steps_as_samples_and_the_recording_is_whole() {
+    let dir = TempDir::new("rec-no-log");
+    let ns = Namespace::unique();
+    let blocked = wire::step_log::path(&ns, 0).with_extension("making");
+    std::fs::create_dir(&blocked).unwrap();
+    let args = [
+        "--steps",
+        "300",
+        "--kill-plant",
+        "120",
+        "--agent-timeout-ms",
+        "60000",
+        "--startup-timeout-ms",
+        "60000",
+    ];
+    let (file, report, report_file, stderr) = record_in(&ns, dir.path(), &args);
+    assert_eq!(
+        stderr.matches("no step log").count(),
+        1,
+        "the first plant, and only it, sends samples:\n{stderr}"
+    );
+    assert!(
+        !blocked.exists(),
+        "the run's files are removed, the blocking one too"
+    );
+    assert_eq!(report["faults"]["plant_restarts"].as_u64(), Some(1));
+    let summary = python_check(&file, &report_file);
+    assert_eq!(summary["epochs"], serde_json::json!([0, 1]), "{summary}");
+    assert_eq!(summary["steps"].as_u64(), Some(300), "{summary}");
     assert_replays(&file, &report);
 }
 

@@ -46,6 +46,7 @@ pub mod schedule;
 pub mod services;
 pub mod signals;
 pub mod spare;
+pub mod step_log;
 pub mod wake;
 
 pub use boards::StateRead;

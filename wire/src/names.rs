@@ -13,6 +13,7 @@
 //! | [`PLANT_EPOCH`] | blackboard | supervisor -> agents |
 //! | [`STATE_READY`] | doorbell | plant -> agents |
 //! | [`COMMAND_READY`] | doorbell | agents, supervisor -> plant |
+//! | [`step_log_file_name`] | a file of words per plant epoch (a recording's steps) | plant -> supervisor |
 //!
 //! Between hosts (Zenoh key expressions, see [`host_key`]; not in any namespace: a run's
 //! hosts meet on its listening address):
@@ -190,6 +191,15 @@ pub fn doorbell_file_name(prefix: &str, doorbell: &str) -> String {
         .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
         .collect();
     format!("{prefix}{name}{DOORBELL_SUFFIX}")
+}
+
+/// File-name suffix of a plant epoch's step log ([`crate::step_log`]).
+pub const STEP_LOG_SUFFIX: &str = ".steps";
+
+/// The file name (in [`SHM_DIR`]) of the step log of plant epoch `epoch` in the namespace with
+/// file-name prefix `prefix`: `<prefix>steps-<epoch>.steps`.
+pub fn step_log_file_name(prefix: &str, epoch: u32) -> String {
+    format!("{prefix}steps-{epoch}{STEP_LOG_SUFFIX}")
 }
 
 #[cfg(test)]

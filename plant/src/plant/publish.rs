@@ -11,6 +11,7 @@ use wire::services::{
     RECORD, RecordPublisher, STATE, STEP, StatePublisher, StepPublisher, TELEMETRY,
     TelemetryPublisher,
 };
+use wire::step_log::StepLogWriter;
 use wire::{
     AgentTelemetry, Doorbell, RecordHeader, SendError, StateHeader, StepEntry, StepHeader,
     TelemetryHeader, clock,
@@ -56,6 +57,9 @@ pub(super) struct Outbox {
     pub record_every: Option<u64>,
     /// With `--record-steps`: every tick's step, and the keyframe a plant starts from.
     pub step: Option<StepPublisher>,
+    /// With `--record-steps`: the step log the steps go to first (as samples once it is full,
+    /// or when it could not be made).
+    pub step_log: Option<StepLogWriter>,
     pub cycle_log: Option<BufWriter<File>>,
 }
 
@@ -204,15 +208,12 @@ impl Outbox {
 
     /// With `--record-steps`: the step of tick `k` (each agent's `u`, the tick it answered,
     /// why), sent before the step is taken.
-    pub fn step(&self, swarm: &Swarm, k: u64, times: &TickTimes) -> Result<()> {
+    pub fn step(&mut self, swarm: &Swarm, k: u64, times: &TickTimes) -> Result<()> {
         let Some(publisher) = &self.step else {
             return Ok(());
         };
-        let mut sample = publisher
-            .loan_slice_uninit(swarm.n())
-            .map_err(|e| SendError::new(STEP, e))?;
         let age_ns = times.published.elapsed().as_nanos() as u64;
-        *sample.user_header_mut() = StepHeader {
+        let header = StepHeader {
             tick: k,
             published_ns: clock::monotonic_ns().saturating_sub(age_ns),
             cycle_ns: times.cycle_ns,
@@ -222,7 +223,7 @@ impl Outbox {
             n: swarm.n() as u32,
         };
         let slots = swarm.slots.as_slice();
-        let sample = sample.write_from_fn(|i| {
+        let entry = |i: usize| {
             slots
                 .get(i)
                 .map_or_else(StepEntry::default, |slot| StepEntry {
@@ -233,7 +234,17 @@ impl Outbox {
                     incarnation: slot.incarnation(),
                     reserved: 0,
                 })
-        });
+        };
+        if let Some(log) = &mut self.step_log
+            && log.push(&header, entry)
+        {
+            return Ok(());
+        }
+        let mut sample = publisher
+            .loan_slice_uninit(swarm.n())
+            .map_err(|e| SendError::new(STEP, e))?;
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_fn(entry);
         sample.send().map_err(|e| SendError::new(STEP, e))?;
         Ok(())
     }

@@ -16,11 +16,13 @@
 use std::io::IsTerminal as _;
 use std::ops::Range;
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use scenario::{Mode, Setup};
+use wire::step_log::StepLogReader;
 use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
 use super::{McapRecorder, RecordError};
@@ -58,6 +60,8 @@ enum Message {
     Step(StepHeader, Range<usize>),
     /// A trajectory record: its values are `Batch::values[range]`.
     Record(RecordHeader, Range<usize>),
+    /// Steps the plant committed to its step log: slots `range` of it.
+    StepLog(Arc<StepLogReader>, Range<u64>),
     Telemetry(TelemetryHeader),
     Events(Vec<FaultEvent>),
     Note(u64, u64, String),
@@ -80,13 +84,14 @@ struct Batch {
 }
 
 impl Batch {
-    /// A batch with room for `ticks` ticks of `n` agents and a trajectory record every `every`
-    /// ticks (within `budget` bytes), every page of it written once now, so that filling it
-    /// allocates nothing and faults in no page.
+    /// A batch with room for `ticks` ticks of `n` agents, a trajectory record every `every`
+    /// ticks and a message a tick (within `budget` bytes), every page of it written once now,
+    /// so that filling it allocates nothing and faults in no page. The steps themselves stay
+    /// in the plant's step log; only a plant without one sends them, into `entries`.
     fn touched(ticks: usize, n: usize, every: usize, budget: usize) -> Self {
         use std::mem::size_of;
         let records = ticks / every.max(1) + 2;
-        let entries = ticks.saturating_mul(n).min(budget / size_of::<StepEntry>());
+        let entries = 0;
         let values = records.saturating_mul(4 * n).min(budget / size_of::<f64>());
         let messages = (ticks + records + 64).min(budget / size_of::<Message>());
         let mut batch = Self {
@@ -132,6 +137,10 @@ impl Batch {
         self.values.extend_from_slice(values);
         self.messages
             .push(Message::Record(*h, at..self.values.len()));
+    }
+
+    fn step_log(&mut self, log: &Arc<StepLogReader>, slots: Range<u64>) {
+        self.messages.push(Message::StepLog(Arc::clone(log), slots));
     }
 
     fn push(&mut self, message: Message) {
@@ -184,6 +193,8 @@ pub struct RecorderThread {
 /// The writer's side: the file.
 struct Writer {
     recorder: McapRecorder,
+    /// A step read from a step log.
+    entries: Vec<StepEntry>,
     /// A write that failed: what comes after is dropped, the error is told at the end.
     failed: Option<RecordError>,
 }
@@ -203,6 +214,10 @@ impl Writer {
         let outcome = match message {
             Message::Step(h, range) => self.recorder.step(&h, &batch.entries[range]),
             Message::Record(h, range) => self.recorder.record(&h, &batch.values[range]),
+            Message::StepLog(log, slots) => slots.into_iter().try_for_each(|slot| {
+                let h = log.read(slot, &mut self.entries);
+                self.recorder.step(&h, &self.entries)
+            }),
             Message::Telemetry(h) => self.recorder.telemetry(&h),
             Message::Events(events) => self.recorder.events(&events),
             Message::Note(tick, at_ns, text) => self.recorder.note(tick, at_ns, &text),
@@ -261,6 +276,7 @@ fn write(recorder: McapRecorder, rx: &Receiver<Batch>) -> Result<Written, Record
     }
     let mut writer = Writer {
         recorder,
+        entries: Vec::new(),
         failed: None,
     };
     for batch in rx.iter() {
@@ -345,6 +361,11 @@ impl RecorderThread {
 
     pub fn record(&mut self, h: &RecordHeader, values: &[f64]) {
         self.gatherer.batch.record(h, values);
+    }
+
+    /// Slots `slots` of a plant's step log, read when the batch is encoded.
+    pub fn step_log(&mut self, log: &Arc<StepLogReader>, slots: Range<u64>) {
+        self.gatherer.batch.step_log(log, slots);
     }
 
     pub fn telemetry(&mut self, h: &TelemetryHeader) {
@@ -441,6 +462,7 @@ mod tests {
         let recorder = McapRecorder::create(&dir.join("held.mcap"), &setup, 10).unwrap();
         let writer = Writer {
             recorder,
+            entries: Vec::new(),
             failed: None,
         };
         (writer, n)
@@ -472,12 +494,13 @@ mod tests {
     #[test]
     fn a_batch_keeps_each_steps_entries_in_place_in_order() {
         let mut batch = Batch::touched(3, 4, 1, HELD_BYTES_BUDGET);
-        let room = (batch.entries.capacity(), batch.messages.capacity());
+        let room = (batch.values.capacity(), batch.messages.capacity());
+        assert!(room.0 >= 5 * 4 * 4 && room.1 >= 3 + 5, "{room:?}");
         assert!(batch.is_empty() && batch.entries.is_empty());
         for tick in 0..3 {
             step(&mut batch, tick, 4);
         }
-        assert_eq!((batch.entries.capacity(), batch.messages.capacity()), room);
+        assert_eq!(batch.messages.capacity(), room.1);
         for (tick, message) in batch.messages.iter().enumerate() {
             let Message::Step(h, range) = message else {
                 panic!("a step");

@@ -156,6 +156,8 @@ pub fn supervise(
         .context("cannot serialize the scenario for the children")?;
     let spares = config.children.scenario.run.spares;
     let ports = Ports::open(namespace, n, spares, recording.records(), recording.steps())?;
+    let mut recording = recording;
+    recording.read_step_logs_of(namespace, n);
     let start = Instant::now();
     let (spare_ready_tx, spare_ready) = std::sync::mpsc::channel();
     let mut sup = Supervisor {
@@ -372,6 +374,7 @@ impl Supervisor<'_> {
             self.ports.step.as_ref(),
             self.ports.record.as_ref(),
             self.faults.events(),
+            self.plant.epoch,
         )
     }
 

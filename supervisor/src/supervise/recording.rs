@@ -2,9 +2,12 @@
 //! recording (`--record FILE.mcap`, or `--log FILE.mcap`), fed from the plant's trajectory and
 //! step records as the supervision loop drains them.
 
+use std::sync::Arc;
+
 use anyhow::Result;
 use wire::services::{RECORD, RecordSubscriber, STEP, StepSubscriber};
-use wire::{ReceiveError, TelemetryHeader};
+use wire::step_log::StepLogReader;
+use wire::{Namespace, ReceiveError, TelemetryHeader};
 
 use crate::record::RecorderThread;
 use crate::report::{FaultEvent, Report};
@@ -19,6 +22,47 @@ pub struct Recording {
     pub every: Option<u64>,
     /// Notes of the supervisor's own, written at the next drain: `(tick, at_ns, message)`.
     notes: Vec<(u64, u64, String)>,
+    step_logs: StepLogs,
+}
+
+/// The plants' step logs the recording reads its steps from: found as each plant makes its
+/// own, and at every drain only the count of what was committed since is passed on (the
+/// writer reads the steps when it encodes them).
+#[derive(Default)]
+struct StepLogs {
+    /// Where and of how many agents; `None` until the run's namespace is known.
+    of: Option<(Namespace, usize)>,
+    /// The logs found, with the slots passed on so far.
+    open: Vec<(Arc<StepLogReader>, u64)>,
+    /// The next plant epoch whose log is looked for.
+    next_epoch: u32,
+}
+
+impl StepLogs {
+    /// Looks for the logs of the plants up to epoch `epoch` (the current one): an older
+    /// plant's that is not there now never will be (it died before making it, or it sent its
+    /// steps as samples).
+    fn find(&mut self, epoch: u32) {
+        let Some((namespace, n)) = &self.of else {
+            return;
+        };
+        while self.next_epoch <= epoch {
+            match StepLogReader::open(namespace, self.next_epoch, *n) {
+                Ok(Some(log)) => self.open.push((Arc::new(log), 0)),
+                Ok(None) if self.next_epoch == epoch => return,
+                Ok(None) => {}
+                Err(e) => eprintln!("warning: the recording: {e}"),
+            }
+            self.next_epoch += 1;
+        }
+    }
+
+    /// Removes the logs' files (once the writer has read them).
+    fn remove(&mut self) {
+        for (log, _) in self.open.drain(..) {
+            std::fs::remove_file(log.path()).ok();
+        }
+    }
 }
 
 impl Recording {
@@ -30,6 +74,14 @@ impl Recording {
             mcap,
             every,
             notes: Vec::new(),
+            step_logs: StepLogs::default(),
+        }
+    }
+
+    /// The run's namespace and size: where the plants' step logs are.
+    pub fn read_step_logs_of(&mut self, namespace: &Namespace, n: usize) {
+        if self.mcap.is_some() {
+            self.step_logs.of = Some((namespace.clone(), n));
         }
     }
 
@@ -52,12 +104,24 @@ impl Recording {
     }
 
     /// Writes what is queued: the steps first, so that a logged tick's scene finds its step.
+    /// `epoch`: the current plant's.
     pub fn drain(
         &mut self,
         steps: Option<&StepSubscriber>,
         records: Option<&RecordSubscriber>,
         events: &[FaultEvent],
+        epoch: u32,
     ) -> Result<()> {
+        if let Some(m) = &mut self.mcap {
+            self.step_logs.find(epoch);
+            for (log, passed) in &mut self.step_logs.open {
+                let committed = log.committed();
+                if committed > *passed {
+                    m.step_log(log, *passed..committed);
+                    *passed = committed;
+                }
+            }
+        }
         if let (Some(m), Some(sub)) = (&mut self.mcap, steps) {
             while let Some(sample) = sub.receive().map_err(|e| ReceiveError::new(STEP, e))? {
                 m.step(sample.user_header(), sample.payload());
@@ -107,7 +171,8 @@ impl Recording {
         report: Option<&Report>,
         failure: Option<&str>,
     ) -> Result<()> {
-        let mut first_error = self.drain(None, None, &[]).err();
+        let epoch = self.step_logs.next_epoch;
+        let mut first_error = self.drain(None, None, &[], epoch).err();
         if let Some(log) = self.log {
             if log.lost > 0 {
                 eprintln!(
@@ -122,7 +187,9 @@ impl Recording {
         }
         if let Some(m) = self.mcap {
             let report_json = report.and_then(|r| serde_json::to_vec(r).ok());
-            match m.finish(tick, report_json, failure.map(str::to_string)) {
+            let finished = m.finish(tick, report_json, failure.map(str::to_string));
+            self.step_logs.remove();
+            match finished {
                 Ok(written) if written.missing > 0 => eprintln!(
                     "warning: the recording has gaps: {} steps never reached the supervisor \
                      (they are marked on /supervisor/events; replay stops at the first)",

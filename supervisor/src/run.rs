@@ -53,8 +53,9 @@ pub struct RunArgs {
     /// symmetry, the timing and the events, for Foxglove and for `supervisor replay FILE.mcap`.
     #[arg(long, value_name = "FILE.mcap", help_heading = "Run")]
     pub record: Option<PathBuf>,
-    /// When the recording is encoded: `end` holds the plant's records (about 40 bytes per agent
-    /// and tick, up to 1 GiB) and writes the file after the last tick, so that a lockstep run,
+    /// When the recording is encoded: `end` keeps the plant's records (the steps in the plant's
+    /// step log in shared memory, about 40 bytes per agent and tick) and writes the file after
+    /// the last tick, so that a lockstep run,
     /// which leaves no idle CPU, does not pay for it; `live` writes as the run goes; `auto` is
     /// `end` for lockstep and `live` for realtime.
     #[arg(long, value_enum, value_name = "WHEN", default_value_t = Encode::Auto, help_heading = "Run")]

@@ -166,16 +166,7 @@ impl<T: Shared> SharedMap<T> {
     /// Creates `path` (it must not exist), sized to a zero-filled `T`, and maps it. The file
     /// is removed when the mapping is dropped; other processes map it with [`SharedMap::open`].
     pub fn create(path: PathBuf) -> Result<Self, MapError> {
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create_new(true)
-            .mode(0o600)
-            .open(&path)
-            .map_err(|source| MapError::Create {
-                path: path.clone(),
-                source,
-            })?;
+        let file = create_new(&path)?;
         if let Err(source) = file.set_len(size_of::<T>() as u64) {
             fs::remove_file(&path).ok();
             return Err(MapError::Size { path, source });
@@ -196,16 +187,7 @@ impl<T: Shared> SharedMap<T> {
 
     /// Maps the existing file `path`, which must hold at least a `T`.
     pub fn open(path: &Path) -> Result<Self, MapError> {
-        let open_err = |source| MapError::Open {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .open(path)
-            .map_err(open_err)?;
-        let len = file.metadata().map_err(open_err)?.len();
+        let (file, len) = open_existing(path)?;
         if len < size_of::<T>() as u64 {
             return Err(MapError::TooSmall {
                 path: path.to_path_buf(),
@@ -259,6 +241,35 @@ impl<T: Shared> SharedMap<T> {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// Creates `path` (it must not exist), readable and writable by its owner only.
+fn create_new(path: &Path) -> Result<File, MapError> {
+    OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(|source| MapError::Create {
+            path: path.to_path_buf(),
+            source,
+        })
+}
+
+/// Opens the existing file `path` to read and write it; with its length in bytes.
+fn open_existing(path: &Path) -> Result<(File, u64), MapError> {
+    let open_err = |source| MapError::Open {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(path)
+        .map_err(open_err)?;
+    let len = file.metadata().map_err(open_err)?.len();
+    Ok((file, len))
 }
 
 /// Maps the first `size_of::<T>()` bytes of `file` (which has at least that many).
@@ -343,16 +354,7 @@ impl SharedWords {
     /// (`posix_fallocate`: refused when the file system cannot hold it), maps it and faults
     /// every page of it in now (`MAP_POPULATE`), so that writing it later costs no page fault.
     pub fn create(path: &Path, len: usize) -> Result<Self, MapError> {
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create_new(true)
-            .mode(0o600)
-            .open(path)
-            .map_err(|source| MapError::Create {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let file = create_new(path)?;
         let bytes = len
             .checked_mul(8)
             .filter(|&b| b > 0)
@@ -390,16 +392,7 @@ impl SharedWords {
 
     /// Maps the existing file `path`, all its whole words.
     pub fn open(path: &Path) -> Result<Self, MapError> {
-        let open_err = |source| MapError::Open {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .open(path)
-            .map_err(open_err)?;
-        let bytes = file.metadata().map_err(open_err)?.len();
+        let (file, bytes) = open_existing(path)?;
         let len = usize::try_from(bytes / 8).unwrap_or(0);
         if len == 0 {
             return Err(MapError::TooSmall {

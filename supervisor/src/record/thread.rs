@@ -84,29 +84,26 @@ struct Batch {
 }
 
 impl Batch {
-    /// A batch with room for `ticks` ticks of `n` agents, a trajectory record every `every`
-    /// ticks and a message a tick (within `budget` bytes), every page of it written once now,
-    /// so that filling it allocates nothing and faults in no page. The steps themselves stay
-    /// in the plant's step log; only a plant without one sends them, into `entries`.
+    /// A batch with room for the records of `ticks` ticks of `n` agents: a trajectory record
+    /// every `every` ticks and at most a message a tick (the step logs' counts), within
+    /// `budget` bytes, every page of it written once now, so that filling it allocates nothing
+    /// and faults in no page. The steps themselves stay in the plants' step logs; only a plant
+    /// without one sends them, into `entries`.
     fn touched(ticks: usize, n: usize, every: usize, budget: usize) -> Self {
         use std::mem::size_of;
         let records = ticks / every.max(1) + 2;
-        let entries = 0;
         let values = records.saturating_mul(4 * n).min(budget / size_of::<f64>());
         let messages = (ticks + records + 64).min(budget / size_of::<Message>());
         let mut batch = Self {
             messages: Vec::with_capacity(messages),
-            entries: Vec::with_capacity(entries),
             values: Vec::with_capacity(values),
-            extra_bytes: 0,
+            ..Self::default()
         };
-        batch.entries.resize(entries, StepEntry::default());
         batch.values.resize(values, 0.0);
         batch
             .messages
             .resize_with(messages, || Message::Telemetry(TelemetryHeader::default()));
         std::hint::black_box(&mut batch);
-        batch.entries.clear();
         batch.values.clear();
         batch.messages.clear();
         batch

@@ -171,6 +171,7 @@ impl Recording {
         report: Option<&Report>,
         failure: Option<&str>,
     ) -> Result<()> {
+        // No plant starts any more: the logs still looked for are those up to the next epoch.
         let epoch = self.step_logs.next_epoch;
         let mut first_error = self.drain(None, None, &[], epoch).err();
         if let Some(log) = self.log {

@@ -53,6 +53,15 @@ pub fn capacity(n: usize, ticks: u64) -> u64 {
     ticks.min(most)
 }
 
+/// The words of a log of `n` agents and `capacity` ticks, header included; `None` past what a
+/// `usize` counts.
+fn log_words(n: usize, capacity: u64) -> Option<usize> {
+    usize::try_from(capacity)
+        .ok()?
+        .checked_mul(slot_words(n))?
+        .checked_add(HEADER_WORDS)
+}
+
 fn split(word: u64) -> (u32, u32) {
     (word as u32, (word >> 32) as u32)
 }
@@ -83,12 +92,7 @@ impl StepLogWriter {
         let path = path(namespace, epoch);
         let making = path.with_extension("making");
         std::fs::remove_file(&making).ok();
-        let len = usize::try_from(capacity)
-            .ok()
-            .and_then(|c| c.checked_mul(slot_words(n)))
-            .and_then(|w| w.checked_add(HEADER_WORDS))
-            .unwrap_or(usize::MAX);
-        let words = SharedWords::create(&making, len)?;
+        let words = SharedWords::create(&making, log_words(n, capacity).unwrap_or(usize::MAX))?;
         for (at, value) in [MAGIC, n as u64, u64::from(epoch), first, capacity]
             .into_iter()
             .enumerate()
@@ -179,18 +183,13 @@ impl StepLogReader {
             return Ok(None);
         }
         let words = SharedWords::open(&path)?;
-        let header: Vec<u64> = words
-            .iter()
-            .take(HEADER_WORDS)
-            .map(|w| w.load(Acquire))
-            .collect();
-        let capacity = header.get(4).copied().unwrap_or(0);
-        let fits = usize::try_from(capacity)
-            .ok()
-            .and_then(|c| c.checked_mul(slot_words(n)))
-            .and_then(|w| w.checked_add(HEADER_WORDS))
-            .is_some_and(|need| need <= words.len());
-        if header.len() < HEADER_WORDS
+        let mut header = [0u64; HEADER_WORDS];
+        for (h, w) in header.iter_mut().zip(words.iter()) {
+            *h = w.load(Acquire);
+        }
+        let capacity = header[4];
+        let fits = log_words(n, capacity).is_some_and(|need| need <= words.len());
+        if words.len() < HEADER_WORDS
             || header[0] != MAGIC
             || header[1] != n as u64
             || header[2] != u64::from(epoch)

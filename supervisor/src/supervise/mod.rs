@@ -34,6 +34,7 @@ mod facts;
 mod hosts;
 mod live;
 mod liveness;
+mod next_boards;
 mod plant;
 mod ports;
 mod recording;
@@ -269,6 +270,9 @@ impl Supervisor<'_> {
                 self.restart_plant(now)?;
                 self.restart_agents(now)?;
                 self.refill_spares();
+                // While the agents run, so that a restart only opens its board.
+                let incarnations = self.agents.iter().map(|a| a.incarnation);
+                self.ports.make_next_board(incarnations);
             } else if !self.spares.is_empty() {
                 // Nothing more to take over: the idle spares exit.
                 self.release_spares();

@@ -11,6 +11,8 @@ use wire::services::{
 };
 use wire::{Bus, Doorbell, Limits, Namespace, SendError};
 
+use super::next_boards::NextBoards;
+
 /// The supervisor's ports. Fields drop in order: the node last.
 pub struct Ports {
     pub state: StateSubscriber,
@@ -24,8 +26,10 @@ pub struct Ports {
     command_bell: Doorbell,
     /// Names the current plant epoch: which state board the agents read.
     epoch: EpochWriter,
+    /// The command boards of the agents' next incarnations.
+    next_boards: NextBoards,
     _services: Services,
-    _bus: Bus,
+    bus: Bus,
 }
 
 impl Ports {
@@ -58,8 +62,9 @@ impl Ports {
             roster_version: 0,
             command_bell: bus.doorbell(&services.command_ready)?,
             epoch: bus.epoch_writer(&services.epoch)?,
+            next_boards: NextBoards::new(n),
             _services: services,
-            _bus: bus,
+            bus,
         })
     }
 
@@ -92,6 +97,25 @@ impl Ports {
     pub fn offer_roster(&self) -> Result<()> {
         wire::services::offer_roster(&self.roster)?;
         Ok(())
+    }
+
+    /// Makes one missing board of an agent's next incarnation, agents being in
+    /// `incarnations` now (see [`NextBoards`]).
+    pub fn make_next_board(&mut self, incarnations: impl IntoIterator<Item = u32>) {
+        let Some((i, incarnation)) = self.next_boards.wanted(incarnations) else {
+            return;
+        };
+        match self.bus.command_board(i, incarnation) {
+            Ok(board) => self.next_boards.made(i, incarnation, board),
+            Err(e) => {
+                eprintln!(
+                    "warning: cannot make agent {}'s next command board ahead (its restart \
+                     will): {e}",
+                    i + 1
+                );
+                self.next_boards.failed();
+            }
+        }
     }
 
     /// The agents follow the plant of `epoch` to its state board.

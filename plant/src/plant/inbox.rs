@@ -15,6 +15,8 @@ struct Board {
     incarnation: u32,
     /// `(token, seq)` of the last message read from it.
     read: (u64, u64),
+    /// The board of the next incarnation, opened ahead ([`Inbox::prepare`]).
+    next: Option<CommandReader>,
 }
 
 impl Board {
@@ -54,6 +56,13 @@ pub(super) struct Inbox {
     epoch: u32,
     /// `None`: no roster is obeyed.
     roster: Option<RosterSubscriber>,
+    /// Boards whose next incarnation's board is not opened ahead.
+    unprepared: usize,
+    /// Opening a board ahead failed once: boards are opened when the roster names them.
+    prepare_failed: bool,
+    /// Readers of boards the roster moved away from, closed in [`Inbox::prepare`]: closing
+    /// one takes about a tenth of a millisecond, which a tick need not wait for.
+    retired: Vec<CommandReader>,
 }
 
 impl Inbox {
@@ -65,6 +74,7 @@ impl Inbox {
                     reader: Board::open(bus, i, 0)?,
                     incarnation: 0,
                     read: (0, 0),
+                    next: None,
                 })
             })
             .collect::<Result<_, OpenError>>()?;
@@ -73,6 +83,9 @@ impl Inbox {
             boards_roster: None,
             epoch,
             roster: None,
+            unprepared: n,
+            prepare_failed: false,
+            retired: Vec::new(),
         })
     }
 
@@ -138,18 +151,69 @@ impl Inbox {
         Ok(swarm.all_answered())
     }
 
-    /// A roster names each agent's incarnation, and so the board to read.
+    /// A roster names each agent's incarnation, and so the board to read: the one opened
+    /// ahead if it is that incarnation's.
     fn follow_roster(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {
         for (i, (board, slot)) in self.boards.iter_mut().zip(swarm.slots.iter()).enumerate() {
             let incarnation = slot.roster.incarnation;
             if board.incarnation != incarnation {
-                board.reader =
-                    Board::open(bus, i, incarnation).map_err(|e| ReceiveError::new(COMMANDS, e))?;
+                let ahead = board.next.take();
+                if ahead.is_some() {
+                    self.unprepared += 1;
+                }
+                let reader = match ahead {
+                    Some(next) if board.incarnation.checked_add(1) == Some(incarnation) => next,
+                    _ => Board::open(bus, i, incarnation)
+                        .map_err(|e| ReceiveError::new(COMMANDS, e))?,
+                };
+                self.retired
+                    .push(std::mem::replace(&mut board.reader, reader));
                 board.incarnation = incarnation;
                 board.mark_unread(self.epoch);
             }
         }
         self.boards_roster = swarm.roster.version;
         Ok(())
+    }
+
+    /// Opens the boards of up to `most` agents' next incarnations ahead, so that following the
+    /// roster to a replacement takes no board opening (about half a millisecond here, and
+    /// more while the replacement makes it) in a tick; closes the boards the roster moved
+    /// away from. Returns whether some are still to open. Without a roster incarnations never
+    /// change, and nothing is opened.
+    pub fn prepare(&mut self, bus: &Bus, most: usize) -> bool {
+        self.retired.clear();
+        if self.roster.is_none() || self.prepare_failed || self.unprepared == 0 {
+            return false;
+        }
+        let mut opened = 0;
+        for (i, board) in self.boards.iter_mut().enumerate() {
+            if opened == most {
+                break;
+            }
+            if board.next.is_some() {
+                continue;
+            }
+            let Some(next) = board.incarnation.checked_add(1) else {
+                // The last incarnation there is: no next one to open.
+                self.unprepared -= 1;
+                continue;
+            };
+            match Board::open(bus, i, next) {
+                Ok(reader) => board.next = Some(reader),
+                Err(e) => {
+                    eprintln!(
+                        "warning: plant: cannot open agent {}'s next board ahead ({e}); boards \
+                         are opened when the roster names them",
+                        i + 1
+                    );
+                    self.prepare_failed = true;
+                    return false;
+                }
+            }
+            opened += 1;
+            self.unprepared -= 1;
+        }
+        self.unprepared > 0
     }
 }

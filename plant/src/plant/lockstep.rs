@@ -18,6 +18,8 @@ impl Plant {
             if !self.pause_if_asked(k)? {
                 return Ok(k);
             }
+            // While the agents answer: the plant would only wait.
+            self.inbox.prepare(&self.bus, 1);
             if self.collect(k, published + self.agent_timeout)? == Wait::Stopped {
                 return Ok(k);
             }

@@ -56,6 +56,8 @@ impl Plant {
             }
             let late = published.saturating_duration_since(scheduled);
             published_at.stamp(k, published);
+            // While the agents answer: the plant would only wait.
+            self.inbox.prepare(&self.bus, 1);
             match self.collect(k, next)? {
                 Wait::Stopped => return Ok(k),
                 Wait::Ready(()) => {

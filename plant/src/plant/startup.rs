@@ -12,13 +12,25 @@ use super::publish::TickTimes;
 
 /// While it waits for its agents before the first tick, the plant says so this often.
 const STARTUP_HEARTBEAT: Duration = Duration::from_millis(20);
+/// Boards of next incarnations opened between two looks at the hellos before the first tick.
+const PREPARED_PER_LOOK: usize = 8;
 
 impl Plant {
     /// Makes ready for the first tick; false on a stop. `resumed`: this plant takes over a
     /// run (a higher epoch, or a start tick past 0).
     pub(super) fn start(&mut self, resumed: bool) -> Result<bool> {
         self.inbox.mark_boards();
-        Ok(self.await_roster()? && (resumed || self.await_agents()?))
+        if !self.await_roster()? {
+            return Ok(false);
+        }
+        if resumed {
+            // The agents wait for this plant: it opens the next boards in its ticks instead.
+            return Ok(true);
+        }
+        let ready = self.await_agents()?;
+        // The first tick has every next board open.
+        self.inbox.prepare(&self.bus, usize::MAX);
+        Ok(ready)
     }
 
     /// With a roster: waits for the supervisor's first roster; false on a stop.
@@ -52,6 +64,7 @@ impl Plant {
         let start = Instant::now();
         let mut deadline = start + self.startup_timeout;
         let mut connected = self.swarm.slots.connected();
+        let mut last_heartbeat = start;
         let k = self.start_tick;
         loop {
             let (inbox, swarm, waiter, bus) = (
@@ -60,7 +73,15 @@ impl Plant {
                 &self.startup_waiter,
                 &self.bus,
             );
-            let slice = (Instant::now() + STARTUP_HEARTBEAT).min(deadline);
+            // The next incarnations' boards are opened while the agents start, a few at a
+            // time between looks at the hellos.
+            let unprepared = inbox.prepare(bus, PREPARED_PER_LOOK);
+            let now = Instant::now();
+            let slice = if unprepared {
+                now
+            } else {
+                (last_heartbeat + STARTUP_HEARTBEAT).min(deadline)
+            };
             let outcome = waiter.wait(Some(slice), || {
                 inbox.drain(bus, waiter, swarm, k)?;
                 Ok(swarm.all_connected().then_some(()))
@@ -73,9 +94,12 @@ impl Plant {
                 Wait::Ready(()) => return Ok(true),
                 Wait::Stopped => return Ok(false),
                 Wait::TimedOut if Instant::now() < deadline => {
-                    let times = TickTimes::unmeasured(start);
-                    self.outbox
-                        .telemetry(swarm, k, times, TelemetryHeader::STARTUP)?;
+                    if last_heartbeat.elapsed() >= STARTUP_HEARTBEAT {
+                        last_heartbeat = Instant::now();
+                        let times = TickTimes::unmeasured(start);
+                        self.outbox
+                            .telemetry(swarm, k, times, TelemetryHeader::STARTUP)?;
+                    }
                 }
                 Wait::TimedOut => {
                     eprintln!(

@@ -112,16 +112,19 @@ impl Slot {
     }
 
     /// Takes the roster's new word on the agent. An agent whose token changed (a new
-    /// incarnation) or that is down loses its registration and its last command.
-    pub fn follow_roster(&mut self, entry: RosterEntry, roster_enforced: bool) {
+    /// incarnation) or that is down loses its registration and its last command; returns
+    /// whether it did.
+    pub fn follow_roster(&mut self, entry: RosterEntry, roster_enforced: bool) -> bool {
         let old = self.roster;
         self.roster = entry;
-        if entry.token != old.token || entry.status == RosterEntry::DOWN {
+        let lost = entry.token != old.token || entry.status == RosterEntry::DOWN;
+        if lost {
             self.registered = None;
             self.latest = None;
             self.connected = false;
         }
         self.expected = self.should_expect(roster_enforced);
+        lost
     }
 
     /// The agent has written: without a roster (`registration` is `None`) it is connected;

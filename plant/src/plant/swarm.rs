@@ -3,12 +3,12 @@
 
 use std::time::Instant;
 
-use scenario::Setup;
+use scenario::{Mode, Setup};
 use wire::payload::{RejectCause, RosterEntry, RosterHeader};
 use wire::{AgentTelemetry, Command, TelemetryHeader};
 
 use super::admission::{self, Accepted, Message, Refused, Rules};
-use super::slot::{Slot, Slots};
+use super::slot::{Slot, Slots, TickState};
 
 /// Cumulative counters, as sent in every telemetry record.
 #[derive(Debug, Default, Clone, Copy)]
@@ -103,9 +103,16 @@ impl Swarm {
         self.roster.version = Some(header.version);
         self.roster.pause_at = header.pause_at;
         let enforced = self.rules.roster_enforced;
+        let realtime = self.rules.mode == Mode::Realtime;
         for (i, entry) in entries.iter().enumerate() {
-            self.slots
-                .update(i, |slot| slot.follow_roster(*entry, enforced));
+            self.slots.update(i, |slot| {
+                if slot.follow_roster(*entry, enforced) && realtime {
+                    // Realtime steps with each agent's newest command, which the agent just
+                    // lost: the tick is no longer answered, and the incarnation that replaces
+                    // the one gone may answer it (a spare does within the tick).
+                    slot.tick = TickState::NEW;
+                }
+            });
         }
     }
 
@@ -428,6 +435,47 @@ mod tests {
         let (h, e) = roster(2, [(11, 0, RosterEntry::DOWN), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
         assert_eq!(s.slots.get(0).latest, None);
+    }
+
+    #[test]
+    fn realtime_lets_a_new_incarnation_answer_the_tick_its_predecessor_answered() {
+        let mut s = swarm("realtime", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        s.handle(&velocity(0, 5, [0.1, 0.0], 11), 0, 5, Instant::now());
+        assert!(s.slots.get(0).tick.answered);
+        // Replaced mid-tick: the answer of the incarnation gone no longer counts...
+        let (h, e) = roster(
+            2,
+            [(44, 1, RosterEntry::STARTING), (22, 0, UP), (33, 0, UP)],
+        );
+        s.apply_roster(&h, &e);
+        assert!(!s.slots.get(0).tick.answered);
+        assert_eq!(u_tick(&s, 0), None);
+        // ...its old token is refused, and its successor's answer to the same tick is taken.
+        s.handle(&velocity(0, 5, [0.2, 0.0], 11), 0, 5, Instant::now());
+        assert_eq!(rejected(&s, RejectCause::WrongToken), 1);
+        s.handle(&velocity(0, 5, [0.3, 0.0], 44), 0, 5, Instant::now());
+        assert_eq!(rejected(&s, RejectCause::Duplicate), 0);
+        assert_eq!(s.slots.get(0).latest, Some((5, [0.3, 0.0])));
+        assert_eq!(s.slots.get(0).registered.map(|r| r.incarnation), Some(1));
+    }
+
+    #[test]
+    fn lockstep_keeps_the_answer_an_incarnation_gave_before_it_was_replaced() {
+        let mut s = swarm("lockstep", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        s.begin_tick();
+        s.handle(&velocity(0, 0, [0.1, 0.0], 11), 0, 0, Instant::now());
+        let (h, e) = roster(
+            2,
+            [(44, 1, RosterEntry::STARTING), (22, 0, UP), (33, 0, UP)],
+        );
+        s.apply_roster(&h, &e);
+        assert!(s.slots.get(0).tick.answered);
+        assert_eq!(u_tick(&s, 0), Some([0.1, 0.0]));
     }
 
     #[test]

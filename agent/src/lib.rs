@@ -170,16 +170,18 @@ fn run(args: &Args) -> Result<(), Failure> {
     let namespace = &args.namespace;
     let place = |agent: usize| wire::affinity::apply_from_env(Role::Agent(agent), namespace);
     let Some(id) = args.id else {
-        // A spare: the placement is checked now, and applied once it has answered.
+        // A spare: the placement is checked now, and applied once it has answered; until then
+        // it stays where the supervisor started it, off the plant's CPU.
         wire::affinity::Placement::from_env().map_err(|e| Failure::BadInput(e.to_string()))?;
         // Favoured by the scheduler while it waits (where allowed: root), so that it runs the
         // moment it is assigned, beside a dying agent's teardown and busy agents; back to the
-        // others' priority once it has answered.
-        let nice = platform::process::nice();
-        let favoured = platform::process::set_nice(SPARE_NICE).is_ok();
+        // others' priority once it has answered. Only once it has joined the run: favoured
+        // while it joined, it held a CPU for milliseconds at each refill of the pool.
         let mut connection =
             step::Connection::open(namespace, wire::names::SPARE_NODE, n, spares, wait)?;
         connection.prepare()?;
+        let nice = platform::process::nice();
+        let favoured = platform::process::set_nice(SPARE_NICE).is_ok();
         let Some(me) = await_assignment(&mut stdin, n)? else {
             // Given up on (or the run ended) before it was needed.
             return Ok(());

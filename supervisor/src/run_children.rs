@@ -146,6 +146,7 @@ fn spawn(
     env: &[(&str, String)],
     stdin_text: &[u8],
     wiring: Wiring,
+    cpu: Option<usize>,
 ) -> Result<Child> {
     let stdout = match wiring {
         Wiring::Plain => Stdio::from(
@@ -168,7 +169,7 @@ fn spawn(
         .process_group(0);
     // SIGKILL when the supervisor's main thread (which spawns every child) ends; a child whose
     // supervisor is gone before that took effect does not start.
-    platform::process::die_with_parent(&mut command, Signal::Kill, None)?;
+    platform::process::die_with_parent(&mut command, Signal::Kill, cpu)?;
     let mut child = command
         .spawn()
         .with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
@@ -197,22 +198,31 @@ impl Children {
         env: &[(&str, String)],
         stdin_text: &str,
     ) -> Result<u32> {
-        let child = spawn(program, args, env, stdin_text.as_bytes(), Wiring::Plain)
-            .with_context(|| format!("starting {role}"))?;
+        let child = spawn(
+            program,
+            args,
+            env,
+            stdin_text.as_bytes(),
+            Wiring::Plain,
+            None,
+        )
+        .with_context(|| format!("starting {role}"))?;
         Ok(self.add(role, child))
     }
 
-    /// Starts a spare: `stdin_text` and [`wire::spare::SCENARIO_END`] go to its stdin, which
-    /// stays open for [`Children::assign`]; returns its pid and its stdout.
+    /// Starts a spare, on `cpu` only from its first instruction if given
+    /// ([`wire::affinity::spare_cpu`]): `stdin_text` and [`wire::spare::SCENARIO_END`] go to
+    /// its stdin, which stays open for [`Children::assign`]; returns its pid and its stdout.
     pub fn start_spare(
         &mut self,
         program: &Program,
         args: &[String],
         stdin_text: &str,
+        cpu: Option<usize>,
     ) -> Result<(u32, Option<ChildStdout>)> {
         let mut text = stdin_text.as_bytes().to_vec();
         text.push(wire::spare::SCENARIO_END);
-        let mut child = spawn(program, args, &[], &text, Wiring::Spare)
+        let mut child = spawn(program, args, &[], &text, Wiring::Spare, cpu)
             .with_context(|| format!("starting {}", Role::Spare))?;
         let stdout = child.stdout.take();
         let stdin = child.stdin.take();

@@ -79,6 +79,25 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
     allowed.get(index).copied()
 }
 
+/// The CPU that a spare agent process of a run in `namespace` runs on from its start until it
+/// is given an agent and has answered (then it takes that agent's, [`Role::Agent`]): one that
+/// is not the plant's. This kernel preempts no process in the kernel ("Dynamic Preempt:
+/// none"), and a spare starting (fork, exec, mapping the run's memory) held the plant's CPU for
+/// up to 4.4 ms (`perf sched`) while the plant's tick was due. `None`: not pinned (as
+/// [`apply_from_env`]).
+pub fn spare_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+    if Placement::from_env()? == Placement::Off {
+        return Ok(None);
+    }
+    let Ok(allowed) = allowed_cpus() else {
+        return Ok(None);
+    };
+    if allowed.len() < 2 {
+        return Ok(None);
+    }
+    Ok(spread_cpu(Role::Agent(0), &allowed, offset_of(namespace)))
+}
+
 /// The offset of a namespace's runs: a hash of its name (FNV-1a).
 pub fn offset_of(namespace: &Namespace) -> usize {
     let hash = namespace
@@ -146,6 +165,18 @@ mod tests {
         used.dedup();
         assert_eq!(used.len(), 8);
         assert_eq!(spread_cpu(Role::Agent(0), &[], 0), None);
+    }
+
+    #[test]
+    fn a_spare_starts_off_the_plant_s_cpu() {
+        // `spare_cpu` takes agent 0's CPU, which is never the plant's when there are two.
+        for cpus in [&[0, 1][..], &[2, 3, 5]] {
+            for offset in [0, 1, 7] {
+                let spare = spread_cpu(Role::Agent(0), cpus, offset);
+                assert!(spare.is_some());
+                assert_ne!(spare, spread_cpu(Role::Plant, cpus, offset));
+            }
+        }
     }
 
     #[test]

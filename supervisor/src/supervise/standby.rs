@@ -19,9 +19,11 @@ impl Supervisor<'_> {
             return;
         }
         let args = self.command_lines().spare();
+        // Off the plant's CPU (a bad placement is the spare's own error to report).
+        let cpu = wire::affinity::spare_cpu(self.namespace).ok().flatten();
         match self
             .children
-            .start_spare(&self.binaries.agent, &args, &self.scenario_text)
+            .start_spare(&self.binaries.agent, &args, &self.scenario_text, cpu)
         {
             Ok((pid, stdout)) => {
                 self.spares.started(pid, super::now_ns());

@@ -143,17 +143,23 @@ fn run(args: &Args) -> Result<(), Failure> {
             "--id must be in 1..={n}, got {id}"
         )));
     }
-    let wait = args
-        .poll_us
-        .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us);
-    // Realtime states come on the plant's schedule: sleep between them, wake before the next.
-    let wait = match setup.scenario.run.mode {
-        Mode::Realtime => wait.paced(),
-        Mode::Lockstep => wait,
+    let run_spec = &setup.scenario.run;
+    let fifo_agents = run_spec.sched.fifo_priority().is_some() && run_spec.sched_agents;
+    let wait = match (run_spec.mode, args.poll_us) {
+        // A realtime agent under SCHED_FIFO wakes just before its state and looks (its early
+        // wake-up is not queued behind ordinary processes).
+        (Mode::Realtime, poll) if fifo_agents => poll
+            .map_or_else(|| WaitPolicy::for_agents(n), WaitPolicy::with_poll_us)
+            .paced(),
+        // An ordinary one blocks until its state comes, a period after the last: n agents
+        // waking before it (to look, or only to block again) took the CPUs from the plant
+        // just when its tick was due, and its period jitter p50 was 50 us instead of 1-5 us.
+        (Mode::Realtime, None) => WaitPolicy::with_poll_us(0),
+        (_, Some(poll_us)) => WaitPolicy::with_poll_us(poll_us),
+        (Mode::Lockstep, None) => WaitPolicy::for_agents(n),
     };
     // With `sched_agents` the agents take the plant's realtime priority (after `paced`: the
     // policy's lead is the realtime one). A spare takes it at once: it blocks until assigned.
-    let run_spec = &setup.scenario.run;
     let wait = match run_spec
         .sched
         .fifo_priority()

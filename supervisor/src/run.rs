@@ -204,12 +204,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let temporary_log = (args.plot.is_some() && args.log.is_none())
         .then(|| std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id())));
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
+    let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
+    // Before any thread starts (they inherit it): the supervisor's work stays off the plant's
+    // CPU; the plant and the agents place themselves.
+    wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
     let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;
     if let Some(exe) = &args.agent_exe {
         binaries.agent = Program::at(exe).map_err(|e| BadInput(e.into()))?;
     }
-    let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     wire::init_logging();
     let swept = crate::sweep::sweep(&namespace);
     if swept.namespaces > 0 {

@@ -211,7 +211,7 @@ impl Children {
     }
 
     /// Starts a spare, on `cpu` only from its first instruction if given
-    /// ([`wire::affinity::spare_cpu`]): `stdin_text` and [`wire::spare::SCENARIO_END`] go to
+    /// ([`wire::affinity::off_plant_cpu`]): `stdin_text` and [`wire::spare::SCENARIO_END`] go to
     /// its stdin, which stays open for [`Children::assign`]; returns its pid and its stdout.
     pub fn start_spare(
         &mut self,

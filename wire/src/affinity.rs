@@ -79,13 +79,14 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
     allowed.get(index).copied()
 }
 
-/// The CPU that a spare agent process of a run in `namespace` runs on from its start until it
-/// is given an agent and has answered (then it takes that agent's, [`Role::Agent`]): one that
-/// is not the plant's. This kernel preempts no process in the kernel ("Dynamic Preempt:
-/// none"), and a spare starting (fork, exec, mapping the run's memory) held the plant's CPU for
-/// up to 4.4 ms (`perf sched`) while the plant's tick was due. `None`: not pinned (as
-/// [`apply_from_env`]).
-pub fn spare_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+/// The CPU of the run's processes that must not disturb the plant: the supervisor, and a
+/// spare agent process from its start until it is given an agent and has answered (then it
+/// takes that agent's, [`Role::Agent`]). It is agent 1's, never the plant's. This kernel
+/// preempts no process in the kernel ("Dynamic Preempt: none"): a spare starting (fork, exec,
+/// mapping the run's memory) held the plant's CPU for up to 4.4 ms, and the supervisor's look
+/// for dead nodes for 2-5 ms, while the plant's tick was due (`perf sched`). `None`: not pinned
+/// (as [`apply_from_env`]).
+pub fn off_plant_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
     if Placement::from_env()? == Placement::Off {
         return Ok(None);
     }
@@ -96,6 +97,12 @@ pub fn spare_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
         return Ok(None);
     }
     Ok(spread_cpu(Role::Agent(0), &allowed, offset_of(namespace)))
+}
+
+/// Pins the calling thread (and the threads and processes it starts later) to
+/// [`off_plant_cpu`]; returns the CPU (`None`: not pinned, or the system refused).
+pub fn place_off_plant(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+    Ok(off_plant_cpu(namespace)?.filter(|&cpu| pin_to(cpu).is_ok()))
 }
 
 /// The offset of a namespace's runs: a hash of its name (FNV-1a).
@@ -168,8 +175,8 @@ mod tests {
     }
 
     #[test]
-    fn a_spare_starts_off_the_plant_s_cpu() {
-        // `spare_cpu` takes agent 0's CPU, which is never the plant's when there are two.
+    fn the_supervisor_and_the_spares_run_off_the_plant_s_cpu() {
+        // `off_plant_cpu` takes agent 1's CPU, which is never the plant's when there are two.
         for cpus in [&[0, 1][..], &[2, 3, 5]] {
             for offset in [0, 1, 7] {
                 let spare = spread_cpu(Role::Agent(0), cpus, offset);

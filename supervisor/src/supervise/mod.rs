@@ -124,6 +124,8 @@ struct Supervisor<'a> {
     roster_dirty: bool,
     dead_nodes: DeadNodes,
     spares: SparePool,
+    /// When a spare was last handed an agent.
+    handed_over: Option<Instant>,
     /// Pids of spares that said they are ready (a thread per spare reads its stdout).
     spare_ready: std::sync::mpsc::Receiver<u32>,
     spare_ready_tx: std::sync::mpsc::Sender<u32>,
@@ -183,6 +185,7 @@ pub fn supervise(
         roster_dirty: false,
         dead_nodes: DeadNodes::new(start),
         spares: SparePool::new(spares),
+        handed_over: None,
         spare_ready,
         spare_ready_tx,
         first_spawn_ns: None,
@@ -269,10 +272,12 @@ impl Supervisor<'_> {
                 let now = now_ns();
                 self.restart_plant(now)?;
                 self.restart_agents(now)?;
-                self.refill_spares();
-                // While the agents run, so that a restart only opens its board.
-                let incarnations = self.agents.iter().map(|a| a.incarnation);
-                self.ports.make_next_board(incarnations);
+                if !self.handing_over(Instant::now()) {
+                    self.refill_spares();
+                    // While the agents run, so that a restart only opens its board.
+                    let incarnations = self.agents.iter().map(|a| a.incarnation);
+                    self.ports.make_next_board(incarnations);
+                }
             } else if !self.spares.is_empty() {
                 // Nothing more to take over: the idle spares exit.
                 self.release_spares();
@@ -282,7 +287,9 @@ impl Supervisor<'_> {
                 self.publish_roster()?;
             }
             self.ports.offer_roster()?;
-            self.dead_nodes.clean(self.namespace);
+            if !self.handing_over(Instant::now()) {
+                self.dead_nodes.clean(self.namespace);
+            }
             self.draw_live_line();
             if !self.done {
                 // Sleeps until the next round, or until a child exits.
@@ -295,6 +302,14 @@ impl Supervisor<'_> {
         // Take what the last plant left in the buffers.
         self.drain()?;
         Ok(())
+    }
+
+    /// A spare was just handed an agent that has not answered yet: the supervisor's own heavy
+    /// work (starting a spare, making a board, looking for dead nodes: milliseconds in the
+    /// kernel, which this one does not preempt) waits, since it runs on the spare's CPU.
+    fn handing_over(&self, now: Instant) -> bool {
+        let recovering = self.agents.iter().any(|a| a.open_event.is_some());
+        standby::handing_over(self.handed_over, now, recovering)
     }
 
     fn draw_live_line(&mut self) {

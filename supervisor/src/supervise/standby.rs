@@ -4,6 +4,7 @@
 
 use std::io::BufRead as _;
 use std::process::{ChildStdout, ExitStatus};
+use std::time::{Duration, Instant};
 
 use wire::spare::{Assignment, READY};
 
@@ -19,8 +20,8 @@ impl Supervisor<'_> {
             return;
         }
         let args = self.command_lines().spare();
-        // Off the plant's CPU (a bad placement is the spare's own error to report).
-        let cpu = wire::affinity::spare_cpu(self.namespace).ok().flatten();
+        // Off the plant's CPU (a bad placement was refused at the start of the run).
+        let cpu = wire::affinity::off_plant_cpu(self.namespace).ok().flatten();
         match self
             .children
             .start_spare(&self.binaries.agent, &args, &self.scenario_text, cpu)
@@ -114,7 +115,10 @@ impl Supervisor<'_> {
             .children
             .assign(pid, Role::Agent(i), &assignment.line())
         {
-            Ok(()) => Some(pid),
+            Ok(()) => {
+                self.handed_over = Some(Instant::now());
+                Some(pid)
+            }
             Err(e) => {
                 // It died in between: its exit is handled as a spare's.
                 eprintln!("warning: {e:#}; starting agent {} afresh", i + 1);
@@ -122,5 +126,31 @@ impl Supervisor<'_> {
                 None
             }
         }
+    }
+}
+
+/// How long after a handover the supervisor's heavy work may wait for the agent's first
+/// answer at most (a spare answers within a few ticks; one that does not is handled by its
+/// liveness like any agent).
+pub(super) const HANDOVER_QUIET: Duration = Duration::from_millis(20);
+
+/// Whether the supervisor holds back its heavy work at `now`: a spare was handed an agent at
+/// `handed_over`, less than [`HANDOVER_QUIET`] ago, and an agent has yet to recover.
+pub(super) fn handing_over(handed_over: Option<Instant>, now: Instant, recovering: bool) -> bool {
+    recovering && handed_over.is_some_and(|at| now.saturating_duration_since(at) < HANDOVER_QUIET)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heavy_work_waits_for_a_handover_until_the_agent_answers_or_the_quiet_ends() {
+        let t0 = Instant::now();
+        let ms = |ms| t0 + Duration::from_millis(ms);
+        assert!(!handing_over(None, ms(0), true), "no handover yet");
+        assert!(handing_over(Some(t0), ms(1), true));
+        assert!(!handing_over(Some(t0), ms(1), false), "recovered");
+        assert!(!handing_over(Some(t0), ms(20), true), "quiet over");
     }
 }

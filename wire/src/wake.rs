@@ -35,7 +35,7 @@
 //!
 //! [`Waiter::wait_new`] is the same wait for a check that drains everything: it skips the first
 //! check when nothing rang since its last one. With a [`WaitPolicy::paced`] policy (an agent in
-//! realtime mode, whose states come one tick period apart) it also sleeps on the word until
+//! realtime mode under SCHED_FIFO, whose states come one tick period apart) it also sleeps on the word until
 //! [`WaitPolicy::lead`] before the next message is due and polls from there, instead of
 //! polling right after its answer and then sleeping through the next state's arrival.
 //!
@@ -165,7 +165,8 @@ impl WaitPolicy {
     pub const PACED_LEAD: Duration = Duration::from_micros(150);
 
     /// This policy for messages that come on a schedule, one period after the last (an agent
-    /// in realtime mode): between them the waiter sleeps, and it wakes
+    /// in realtime mode under SCHED_FIFO; an ordinary one blocks instead, since n of them
+    /// waking before the state took the CPUs from the plant when its tick was due): between them the waiter sleeps, and it wakes
     /// [`WaitPolicy::PACED_LEAD`] before the next is due (the shortest of the last 8 periods
     /// after the last message), instead of polling right after its answer and then sleeping
     /// through the next message's arrival (a blocked process takes 50-100 us to wake here).

@@ -87,16 +87,7 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
 /// for dead nodes for 2-5 ms, while the plant's tick was due (`perf sched`). `None`: not pinned
 /// (as [`apply_from_env`]).
 pub fn off_plant_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
-    if Placement::from_env()? == Placement::Off {
-        return Ok(None);
-    }
-    let Ok(allowed) = allowed_cpus() else {
-        return Ok(None);
-    };
-    if allowed.len() < 2 {
-        return Ok(None);
-    }
-    Ok(spread_cpu(Role::Agent(0), &allowed, offset_of(namespace)))
+    cpu_of(Role::Agent(0), namespace)
 }
 
 /// Pins the calling thread (and the threads and processes it starts later) to
@@ -124,6 +115,12 @@ pub use platform::affinity::{AffinityError, allowed_cpus, pin_to};
 /// returns the CPU it was pinned to (`None`: not pinned: `off`, a single CPU, or the system
 /// refused). Call it first thing, before threads start. Only a bad value is an error.
 pub fn apply_from_env(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+    Ok(cpu_of(role, namespace)?.filter(|&cpu| pin_to(cpu).is_ok()))
+}
+
+/// The CPU that `FORMATION_CPU_PIN` gives `role` of a run in `namespace`: `None` with `off`,
+/// with a single CPU, or when the CPUs cannot be read.
+fn cpu_of(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
     if Placement::from_env()? == Placement::Off {
         return Ok(None);
     }
@@ -133,7 +130,7 @@ pub fn apply_from_env(role: Role, namespace: &Namespace) -> Result<Option<usize>
     if allowed.len() < 2 {
         return Ok(None);
     }
-    Ok(spread_cpu(role, &allowed, offset_of(namespace)).filter(|&cpu| pin_to(cpu).is_ok()))
+    Ok(spread_cpu(role, &allowed, offset_of(namespace)))
 }
 
 #[cfg(test)]

@@ -206,7 +206,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
     // Before any thread starts (they inherit it): the supervisor's work stays off the plant's
-    // CPU; the plant and the agents place themselves.
+    // CPU; the plant and the agents place themselves over the CPUs it had.
+    if let Ok(cpus) = wire::affinity::allowed_cpus() {
+        crate::run_children::spread_children_over(&cpus);
+    }
     wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
     let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;

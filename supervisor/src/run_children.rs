@@ -140,6 +140,16 @@ enum Wiring {
 
 /// Starts `program` with `args` and `env` and writes `stdin_text` to its stdin (and closes it,
 /// unless it is a spare's).
+/// The CPUs the children spread over ([`wire::affinity::CPU_SET_VAR`]), once the supervisor
+/// runs pinned ([`spread_children_over`]).
+static CHILD_CPUS: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// The children spread over `cpus` (the supervisor's own set before it pinned itself), not
+/// over the one CPU they start on.
+pub fn spread_children_over(cpus: &[usize]) {
+    CHILD_CPUS.set(wire::affinity::cpu_set_value(cpus)).ok();
+}
+
 fn spawn(
     program: &Program,
     args: &[String],
@@ -158,6 +168,9 @@ fn spawn(
         Wiring::Spare => Stdio::piped(),
     };
     let mut command = Command::new(&program.exe);
+    if let Some(cpus) = CHILD_CPUS.get() {
+        command.env(wire::affinity::CPU_SET_VAR, cpus);
+    }
     command
         .arg0(&program.name)
         .args(&program.leading_args)

@@ -22,6 +22,8 @@ use crate::namespace::Namespace;
 
 /// The environment variable that selects the placement.
 pub const ENV: &str = crate::env::CPU_PIN_VAR;
+/// The environment variable that names the CPUs to spread over.
+pub use crate::env::CPU_SET_VAR;
 
 /// Which process of the run is being placed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -124,13 +126,37 @@ fn cpu_of(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlaceme
     if Placement::from_env()? == Placement::Off {
         return Ok(None);
     }
-    let Ok(allowed) = allowed_cpus() else {
+    let Some(allowed) = run_cpus() else {
         return Ok(None);
     };
     if allowed.len() < 2 {
         return Ok(None);
     }
     Ok(spread_cpu(role, &allowed, offset_of(namespace)))
+}
+
+/// The CPUs the run spreads over: those of [`CPU_SET_VAR`] (a child of the supervisor), or
+/// those the calling thread may run on; `None` if neither can be read.
+fn run_cpus() -> Option<Vec<usize>> {
+    let given = std::env::var(CPU_SET_VAR).ok().and_then(|v| parse_cpus(&v));
+    given.or_else(|| allowed_cpus().ok())
+}
+
+/// The value of [`CPU_SET_VAR`] for `cpus`.
+pub fn cpu_set_value(cpus: &[usize]) -> String {
+    cpus.iter()
+        .map(usize::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// `0,1,...` as CPUs; `None` if empty or not such a list.
+fn parse_cpus(value: &str) -> Option<Vec<usize>> {
+    let cpus = value
+        .split(',')
+        .map(|c| c.trim().parse().ok())
+        .collect::<Option<Vec<usize>>>()?;
+    (!cpus.is_empty()).then_some(cpus)
 }
 
 #[cfg(test)]
@@ -169,6 +195,15 @@ mod tests {
         used.dedup();
         assert_eq!(used.len(), 8);
         assert_eq!(spread_cpu(Role::Agent(0), &[], 0), None);
+    }
+
+    #[test]
+    fn a_cpu_set_is_written_and_read_back() {
+        assert_eq!(cpu_set_value(&[0, 1, 5]), "0,1,5");
+        assert_eq!(parse_cpus("0,1,5"), Some(vec![0, 1, 5]));
+        assert_eq!(parse_cpus(&cpu_set_value(&[3])), Some(vec![3]));
+        assert_eq!(parse_cpus(""), None);
+        assert_eq!(parse_cpus("0,x"), None);
     }
 
     #[test]

@@ -19,5 +19,9 @@ pub const INCARNATION_VAR: &str = "FORMATION_INCARNATION";
 /// `spread` (the default) or `off`: whether each process pins itself to one CPU.
 pub const CPU_PIN_VAR: &str = "FORMATION_CPU_PIN";
 
+/// The CPUs a run's processes spread over (`0,1`), which the supervisor gives its children: it
+/// runs pinned to one CPU itself, and a child starts with only that one.
+pub const CPU_SET_VAR: &str = "FORMATION_CPU_SET";
+
 /// iceoryx2's own log level variable (iceoryx2 reads it; the runtime only sets the default).
 pub const LOG_LEVEL_VAR: &str = "IOX2_LOG_LEVEL";

@@ -129,6 +129,9 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     if options.roster {
         inbox.obey(bus.roster_subscriber(&bus.roster_service()?)?);
     }
+    if spares > 0 {
+        inbox.open_ahead();
+    }
     let cycle_log = match &options.cycle_log {
         Some(path) => Some(BufWriter::new(File::create(path).with_context(|| {
             format!("cannot create the cycle log {}", path.display())

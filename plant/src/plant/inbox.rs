@@ -56,6 +56,8 @@ pub(super) struct Inbox {
     epoch: u32,
     /// `None`: no roster is obeyed.
     roster: Option<RosterSubscriber>,
+    /// Whether next incarnations' boards are opened ahead ([`Inbox::open_ahead`]).
+    ahead: bool,
     /// Boards whose next incarnation's board is not opened ahead.
     unprepared: usize,
     /// Opening a board ahead failed once: boards are opened when the roster names them.
@@ -83,6 +85,7 @@ impl Inbox {
             boards_roster: None,
             epoch,
             roster: None,
+            ahead: false,
             unprepared: n,
             prepare_failed: false,
             retired: Vec::new(),
@@ -92,6 +95,14 @@ impl Inbox {
     /// Obeys the supervisor's roster, as `subscriber` receives it.
     pub fn obey(&mut self, subscriber: RosterSubscriber) {
         self.roster = Some(subscriber);
+    }
+
+    /// Opens the boards of the agents' next incarnations ahead ([`Inbox::prepare`]): a run
+    /// with spares, whose recoveries take a few ticks. Each board open costs the plant about
+    /// 50 KiB (at n = 1024, 50 MiB), and a run without spares takes tens of milliseconds to
+    /// start a replacement anyway.
+    pub fn open_ahead(&mut self) {
+        self.ahead = true;
     }
 
     pub fn obeys_roster(&self) -> bool {
@@ -183,7 +194,7 @@ impl Inbox {
     /// change, and nothing is opened.
     pub fn prepare(&mut self, bus: &Bus, most: usize) -> bool {
         self.retired.clear();
-        if self.roster.is_none() || self.prepare_failed || self.unprepared == 0 {
+        if !self.ahead || self.roster.is_none() || self.prepare_failed || self.unprepared == 0 {
             return false;
         }
         let mut opened = 0;

@@ -5,7 +5,8 @@
 //! trying again a millisecond later: measured, the plant then stopped ticking for 0.5-4.7 ms
 //! at each recovery. Made in the supervision loop while the agent still runs, the next
 //! incarnation's board is only opened after a death. The supervisor holds no writer of it:
-//! the board's one writer is still the process given that incarnation.
+//! the board's one writer is still the process given that incarnation. Only in a run with
+//! spares, as the plant opens them ahead only then (`plant::inbox`).
 
 use wire::boards::CommandBoard;
 

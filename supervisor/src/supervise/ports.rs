@@ -62,7 +62,8 @@ impl Ports {
             roster_version: 0,
             command_bell: bus.doorbell(&services.command_ready)?,
             epoch: bus.epoch_writer(&services.epoch)?,
-            next_boards: NextBoards::new(n),
+            // With spares only: as the plant, which opens them (see `plant::inbox`).
+            next_boards: NextBoards::new(if spares > 0 { n } else { 0 }),
             _services: services,
             bus,
         })

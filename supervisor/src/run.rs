@@ -205,12 +205,18 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .then(|| std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id())));
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
-    // Before any thread starts (they inherit it): the supervisor's work stays off the plant's
-    // CPU; the plant and the agents place themselves over the CPUs it had.
-    if let Ok(cpus) = wire::affinity::allowed_cpus() {
-        crate::run_children::spread_children_over(&cpus);
+    // Realtime, before any thread starts (they inherit it): the supervisor's work stays off
+    // the plant's CPU, whose ticks are due at set times; the plant and the agents place
+    // themselves over the CPUs it had. In lockstep its work is spread as the scheduler likes:
+    // pinned, starting 1024 agents took 9 s instead of 6 and their cycle doubled.
+    if setup.scenario.run.mode == scenario::Mode::Realtime {
+        if let Ok(cpus) = wire::affinity::allowed_cpus() {
+            crate::run_children::spread_children_over(&cpus);
+        }
+        wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
+    } else {
+        wire::affinity::off_plant_cpu(&namespace).map_err(|e| BadInput(e.into()))?;
     }
-    wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
     let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;
     if let Some(exe) = &args.agent_exe {

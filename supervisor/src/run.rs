@@ -208,7 +208,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     // Realtime, before any thread starts (they inherit it): the supervisor's work stays off
     // the plant's CPU, whose ticks are due at set times; the plant and the agents place
     // themselves over the CPUs it had. In lockstep its work is spread as the scheduler likes:
-    // pinned, starting 1024 agents took 9 s instead of 6 and their cycle doubled.
+    // pinned, it started 1024 agents in 9 s instead of 6. A bad `FORMATION_CPU_PIN` is
+    // refused here in both modes, before anything starts.
     if setup.scenario.run.mode == scenario::Mode::Realtime {
         if let Ok(cpus) = wire::affinity::allowed_cpus() {
             crate::run_children::spread_children_over(&cpus);

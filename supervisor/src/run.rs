@@ -210,10 +210,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     // themselves over the CPUs it had. In lockstep its work is spread as the scheduler likes:
     // pinned, it started 1024 agents in 9 s instead of 6. A bad `FORMATION_CPU_PIN` is
     // refused here in both modes, before anything starts.
+    // The children spread over these CPUs in both modes: a spare starts pinned off the
+    // plant's CPU, and its agent's CPU is among them.
+    if let Ok(cpus) = wire::affinity::allowed_cpus() {
+        crate::run_children::spread_children_over(&cpus);
+    }
     if setup.scenario.run.mode == scenario::Mode::Realtime {
-        if let Ok(cpus) = wire::affinity::allowed_cpus() {
-            crate::run_children::spread_children_over(&cpus);
-        }
         wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
     } else {
         wire::affinity::off_plant_cpu(&namespace).map_err(|e| BadInput(e.into()))?;

@@ -1,8 +1,8 @@
-//! Where a run's processes run (`FORMATION_CPU_PIN` unset: spread): the plant and each agent
-//! pinned to one CPU, spread over the CPUs the run may use; the supervisor and a spare that
-//! waits on a CPU that is not the plant's; and a spare that took an agent over on that agent's
-//! CPU once it has settled, not on the one it waited on. Needs two CPUs or more (the CI
-//! machine has two): with one there is nothing to spread, and the test fails.
+//! Where a realtime run's processes run (`FORMATION_CPU_PIN` unset: spread): the plant and
+//! each agent pinned to one CPU, spread over the CPUs the run may use; the supervisor and a
+//! spare that waits on a CPU that is not the plant's; and a spare that took an agent over on
+//! that agent's CPU once it has settled, not on the one it waited on. Needs two CPUs or more
+//! (the CI machine has two): with one there is nothing to spread, and the test fails.
 
 use std::collections::BTreeSet;
 
@@ -48,6 +48,10 @@ fn the_plant_and_agents_spread_and_the_supervisor_and_waiting_spares_keep_off_th
         &[
             "--n",
             "4",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "500",
             "--steps",
             "1000000000",
             "--spares",

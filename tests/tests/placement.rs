@@ -32,7 +32,7 @@ fn cpus_of(pid: u32) -> Option<BTreeSet<usize>> {
 /// The one CPU of process `pid`, if it is pinned to one.
 fn pinned_cpu(pid: u32) -> Option<usize> {
     let cpus = cpus_of(pid)?;
-    (cpus.len() == 1).then(|| *cpus.first().unwrap())
+    cpus.first().copied().filter(|_| cpus.len() == 1)
 }
 
 #[test]

@@ -145,6 +145,12 @@ struct Common {
     /// modulo their number).
     #[arg(long)]
     no_pin: bool,
+    /// While the bench runs, ask that no CPU take longer than US microseconds to wake from idle
+    /// (PM QoS, /dev/cpu_dma_latency; root), so that every transport is measured under it;
+    /// 0 keeps idle CPUs polling instead of halting. The report's machine line says what was in
+    /// force.
+    #[arg(long, value_name = "US")]
+    cpu_latency_us: Option<u32>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -411,6 +417,15 @@ fn pin_cpus(common: &Common) -> anyhow::Result<Option<Vec<usize>>> {
     Ok((cpus.len() > 1).then_some(cpus))
 }
 
+/// The wake-up latency request of `--cpu-latency-us`, held until dropped.
+fn cpu_latency(common: &Common) -> anyhow::Result<Option<platform::power::CpuLatencyRequest>> {
+    common
+        .cpu_latency_us
+        .map(platform::power::CpuLatencyRequest::new)
+        .transpose()
+        .map_err(|e| usage(format!("--cpu-latency-us: {e}")))
+}
+
 fn check_common(common: &Common) -> anyhow::Result<()> {
     if common.rounds == Some(0) {
         return Err(usage("--rounds must be at least 1"));
@@ -478,6 +493,7 @@ fn latency(a: &LatencyArgs) -> anyhow::Result<()> {
         check_n(n)?;
     }
     check_common(&a.common)?;
+    let _cpu_latency = cpu_latency(&a.common)?;
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
@@ -546,6 +562,7 @@ fn scale(a: &ScaleArgs) -> anyhow::Result<()> {
         return Err(usage("--agents: name at least one n"));
     }
     check_common(&a.common)?;
+    let _cpu_latency = cpu_latency(&a.common)?;
     if a.ticks == 0 {
         return Err(usage("--ticks must be at least 1"));
     }
@@ -694,6 +711,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         return Err(usage("--seconds must be a positive number"));
     }
     check_common(&a.common)?;
+    let _cpu_latency = cpu_latency(&a.common)?;
     let ts = pick(&a.common, REALTIME_TRANSPORTS)?;
     let mut machine = Machine::probe();
     clean_stale();

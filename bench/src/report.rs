@@ -83,6 +83,9 @@ pub struct Machine {
     pub loadavg: String,
     /// `/proc/loadavg` when it ended.
     pub loadavg_end: String,
+    /// The CPUs' wake-up latency limit in force at the start (PM QoS, the least of every
+    /// process's request), microseconds; `None` when nobody asked for one (or it is unknown).
+    pub cpu_latency_us: Option<u32>,
 }
 
 impl Machine {
@@ -107,6 +110,9 @@ impl Machine {
             kernel: read("/proc/sys/kernel/osrelease"),
             loadavg: read("/proc/loadavg"),
             loadavg_end: String::new(),
+            // The kernel's value when no request is in force: 2000 s.
+            cpu_latency_us: platform::power::cpu_latency_in_force()
+                .filter(|&us| us < 2_000_000_000),
         }
     }
 
@@ -119,8 +125,12 @@ impl Machine {
 
     /// One markdown line.
     pub fn line(&self) -> String {
+        let latency = match self.cpu_latency_us {
+            Some(us) => format!("at most {us} us (PM QoS)"),
+            None => "unlimited".into(),
+        };
         format!(
-            "{} CPUs ({}), Linux {}, load average at start: {}, at end: {}",
+            "{} CPUs ({}), Linux {}, CPU wake-up latency {latency}, load average at start: {}, at end: {}",
             self.nproc, self.cpu, self.kernel, self.loadavg, self.loadavg_end
         )
     }

@@ -13,6 +13,7 @@
 //! - [`process`]: children that die with their parent, whether a process exists, reaping,
 //!   timer slack, the CPU time of reaped children;
 //! - [`sched`]: `SCHED_FIFO`, locked memory, and children that may not use them;
+//! - [`power`]: how deep idle CPUs may sleep (a wake-up latency request);
 //! - [`proc`]: what `/proc` says of a process (its state, parent, children, CPU time, whether
 //!   it blocks in a futex);
 //! - [`net`]: the socket option `std` does not offer.
@@ -26,6 +27,7 @@ pub mod clock;
 pub mod exits;
 pub mod futex;
 pub mod net;
+pub mod power;
 pub mod proc;
 pub mod process;
 pub mod sched;

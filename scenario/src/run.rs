@@ -86,6 +86,15 @@ pub struct RunSpec {
     )]
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub sched_agents: bool,
+    /// While the run lasts, ask that no CPU take longer than US microseconds to wake from
+    /// idle (a PM QoS request through /dev/cpu_dma_latency, as cyclictest makes one). 0 keeps
+    /// idle CPUs polling instead of halting: on a virtual machine a halted CPU wakes hundreds
+    /// of microseconds late, and so do the ticks and agents due on it. Polling CPUs draw power
+    /// (or their host's time) while idle. Needs root; refused (exit 2) where not permitted. The
+    /// request ends with the run, also if the supervisor is killed.
+    #[arg(long, value_name = "US", help_heading = "Runtime")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_latency_us: Option<u32>,
 
     /// Which dead agents are restarted.
     #[arg(long, required = false, value_enum, help_heading = "Supervision")]
@@ -170,6 +179,7 @@ impl Default for RunSpec {
             max_speed: 1e6,
             sched: Sched::Other,
             sched_agents: false,
+            cpu_latency_us: None,
             restart: RestartPolicy::OnFailure,
             max_restarts: 10,
             restart_backoff_ms: 20,

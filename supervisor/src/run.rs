@@ -191,6 +191,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
         platform::sched::check_realtime(priority)
             .map_err(|e| BadInput(format!("sched {sched}: {e}").into()))?;
     }
+    // Held until the run's report is out; the kernel drops it however the supervisor ends.
+    let _cpu_latency = setup
+        .scenario
+        .run
+        .cpu_latency_us
+        .map(platform::power::CpuLatencyRequest::new)
+        .transpose()
+        .map_err(|e| BadInput(format!("cpu_latency_us: {e}").into()))?;
     if let Some(out) = &args.plot {
         crate::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
     }

@@ -33,7 +33,8 @@ loopback), remote (the runtime with all agents on a second host through its Zeno
 `supervisor run --remote` and `supervisor join` on loopback; also reports the bridge's own \
 round trip), threads (agents are threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
 futex word, one wake for all, atomic answers; the best of its variants floor-poll (--poll-us), \
-floor-poll-per-agent (10 us per agent) and floor-poll-runtime (the runtime's own policy)), \
+floor-poll-per-agent (10 us per agent), floor-poll-runtime (the runtime's own policy) and \
+floor-packed (that policy, every process on the plant's CPU)), \
 floor-block (the same without polling) and, in realtime mode, timer (the runtime's tick schedule \
 with no agents: the machine alone; timer-fifo: the same under SCHED_FIFO)."
 )]
@@ -103,8 +104,8 @@ struct Common {
     /// runtime with --sched fifo --sched-agents), udp, zenoh (agent processes talking Zenoh
     /// directly, one key per agent), remote (the runtime with every agent on a second host
     /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
-    /// floor-poll-per-agent and floor-poll-runtime, the best of which is reported as the
-    /// floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
+    /// floor-poll-per-agent, floor-poll-runtime and floor-packed, the best of which is reported
+    /// as the floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
     /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].
     #[arg(long, value_delimiter = ',')]
     transports: Option<Vec<String>>,

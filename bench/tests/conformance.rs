@@ -184,6 +184,7 @@ macro_rules! conformance_for {
 conformance_for!(floor_poll, "floor-poll");
 conformance_for!(floor_poll_per_agent, "floor-poll-per-agent");
 conformance_for!(floor_poll_runtime, "floor-poll-runtime");
+conformance_for!(floor_packed, "floor-packed");
 conformance_for!(iceoryx2, "iceoryx2");
 conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
 conformance_for!(floor_block, "floor-block");

@@ -223,6 +223,20 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Ok(cpus) = wire::affinity::allowed_cpus() {
         crate::run_children::spread_children_over(&cpus);
     }
+    // Unless FORMATION_CPU_PIN says otherwise, a realtime run whose agents fit one CPU runs
+    // them on the plant's (see `wire::affinity`).
+    let placement = match wire::affinity::Placement::asked().map_err(|e| BadInput(e.into()))? {
+        Some(asked) => asked,
+        None if setup.scenario.run.mode == scenario::Mode::Realtime => {
+            wire::affinity::Placement::realtime(
+                setup.formation.n(),
+                std::time::Duration::try_from_secs_f64(1.0 / setup.scenario.run.rate_hz)
+                    .unwrap_or(std::time::Duration::MAX),
+            )
+        }
+        None => wire::affinity::Placement::Spread,
+    };
+    crate::run_children::place_children(placement);
     if setup.scenario.run.mode == scenario::Mode::Realtime {
         wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
     } else {

@@ -150,6 +150,14 @@ pub fn spread_children_over(cpus: &[usize]) {
     CHILD_CPUS.set(wire::affinity::cpu_set_value(cpus)).ok();
 }
 
+/// The placement every child is told (`FORMATION_CPU_PIN`), once the run has chosen it.
+static CHILD_PLACEMENT: std::sync::OnceLock<wire::affinity::Placement> = std::sync::OnceLock::new();
+
+/// Every child started from now on places itself as `placement` says.
+pub fn place_children(placement: wire::affinity::Placement) {
+    CHILD_PLACEMENT.set(placement).ok();
+}
+
 fn spawn(
     program: &Program,
     args: &[String],
@@ -170,6 +178,9 @@ fn spawn(
     let mut command = Command::new(&program.exe);
     if let Some(cpus) = CHILD_CPUS.get() {
         command.env(wire::affinity::CPU_SET_VAR, cpus);
+    }
+    if let Some(placement) = CHILD_PLACEMENT.get() {
+        command.env(wire::affinity::ENV, placement.name());
     }
     command
         .arg0(&program.name)

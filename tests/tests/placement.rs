@@ -1,14 +1,16 @@
-//! Where a realtime run's processes run (`FORMATION_CPU_PIN` unset: spread): the plant and
-//! each agent pinned to one CPU, spread over the CPUs the run may use; the supervisor and a
-//! spare that waits on a CPU that is not the plant's; and a spare that took an agent over on
-//! that agent's CPU once it has settled, not on the one it waited on. Needs two CPUs or more
-//! (the CI machine has two): with one there is nothing to spread, and the test fails.
+//! Where a realtime run's processes run. Spread (`FORMATION_CPU_PIN=spread`): the plant and
+//! each agent pinned to one CPU, spread over the CPUs the run may use. Packed (the default of
+//! a realtime run whose agents fit one CPU): the plant and every agent on the plant's CPU. In
+//! both, the supervisor and a spare that waits run on a CPU that is not the plant's, and a
+//! spare that took an agent over runs on that agent's CPU once it has settled, not on the one
+//! it waited on. Needs two CPUs or more (the CI machine has two): with one there is nothing to
+//! place, and the test fails.
 
 use std::collections::BTreeSet;
 
 use e2e::procs::role;
-use e2e::{Namespace, Running, assert_nothing_left, cmdline, processes_in, wait_for};
-use wire::affinity::{Role, offset_of, spread_cpu};
+use e2e::{Namespace, Running, assert_nothing_left, cmdline, processes_in, run_command, wait_for};
+use wire::affinity::{Placement, Role, offset_of, placed_cpu, spread_cpu};
 
 /// The CPUs process `pid` may run on (`Cpus_allowed_list` of `/proc/PID/status`).
 fn cpus_of(pid: u32) -> Option<BTreeSet<usize>> {
@@ -35,15 +37,26 @@ fn pinned_cpu(pid: u32) -> Option<usize> {
     cpus.first().copied().filter(|_| cpus.len() == 1)
 }
 
-#[test]
-fn the_plant_and_agents_spread_and_the_supervisor_and_waiting_spares_keep_off_the_plant_s_cpu() {
+/// Where a realtime run of 4 agents placed `placement` (`None`: FORMATION_CPU_PIN unset) put
+/// its processes once its spare has taken agent 2 over and a new spare waits.
+struct Placed {
+    plant: usize,
+    /// Agents 1, 3 and 4, the first processes.
+    agents: Vec<usize>,
+    supervisor: Option<usize>,
+    /// The CPUs the run's placement gives: off the plant's (agent 1's when spread), agent 2.
+    off_plant: usize,
+    agent_2: usize,
+}
+
+fn place(placement: Option<Placement>, expected: Placement) -> Placed {
     let allowed = wire::affinity::allowed_cpus().expect("this process's CPUs");
     assert!(
         allowed.len() >= 2,
         "placement needs two CPUs or more to be checked; this machine gives {allowed:?}"
     );
     let ns = Namespace::unique();
-    let running = Running::start(
+    let mut command = run_command(
         &ns,
         &[
             "--n",
@@ -60,13 +73,21 @@ fn the_plant_and_agents_spread_and_the_supervisor_and_waiting_spares_keep_off_th
             "2@300",
         ],
     );
+    command.env_remove(wire::affinity::ENV);
+    if let Some(p) = placement {
+        command.env(wire::affinity::ENV, p.name());
+    }
+    command
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let running = Running::spawn(command, &ns);
     let supervisor = running.pid();
     let offset = offset_of(&ns);
-    let expected = |role| spread_cpu(role, &allowed, offset).expect("a CPU");
-    let plant_cpu = expected(Role::Plant);
-    // The supervisor and waiting spares take agent 1's CPU, never the plant's.
-    let off_plant = expected(Role::Agent(0));
-    let agent_2 = expected(Role::Agent(1));
+    let cpu = |role| placed_cpu(expected, role, &allowed, offset).expect("a CPU");
+    let plant_cpu = cpu(Role::Plant);
+    // The supervisor and waiting spares take agent 1's CPU when spread, never the plant's.
+    let off_plant = spread_cpu(Role::Agent(0), &allowed, offset).expect("a CPU");
+    let agent_2 = cpu(Role::Agent(1));
     // Agent 2's incarnation 1 is the spare's process, settled on agent 2's CPU; a new spare
     // waits; the plant and the three other agents are the first ones.
     let agent_cpus = wait_for("the run placed, agent 2 taken over by its spare", || {
@@ -92,19 +113,56 @@ fn the_plant_and_agents_spread_and_the_supervisor_and_waiting_spares_keep_off_th
             .map(|a| pinned_cpu(a.pid))
             .collect::<Option<Vec<usize>>>()
     });
-    assert_ne!(off_plant, plant_cpu);
-    assert_ne!(off_plant, agent_2);
-    assert_eq!(
-        pinned_cpu(supervisor),
-        Some(off_plant),
-        "the supervisor keeps off the plant's CPU"
-    );
-    let used: BTreeSet<usize> = agent_cpus.iter().copied().chain([plant_cpu]).collect();
-    assert!(
-        used.len() >= 2,
-        "the plant and agents 1, 3, 4 spread over the CPUs: {agent_cpus:?}, plant {plant_cpu}"
-    );
+    let placed = Placed {
+        plant: plant_cpu,
+        agents: agent_cpus,
+        supervisor: pinned_cpu(supervisor),
+        off_plant,
+        agent_2,
+    };
     let done = running.stop();
     assert_eq!(done.report["faults"]["spares_used"].as_u64(), Some(1));
     assert_nothing_left(&ns);
+    placed
+}
+
+#[test]
+fn spread_the_plant_and_agents_share_the_cpus_and_the_supervisor_and_waiting_spares_keep_off_the_plant_s()
+ {
+    let p = place(Some(Placement::Spread), Placement::Spread);
+    assert_ne!(p.off_plant, p.plant);
+    assert_ne!(p.off_plant, p.agent_2);
+    assert_eq!(
+        p.supervisor,
+        Some(p.off_plant),
+        "the supervisor keeps off the plant's CPU"
+    );
+    let used: BTreeSet<usize> = p.agents.iter().copied().chain([p.plant]).collect();
+    assert!(
+        used.len() >= 2,
+        "the plant and agents 1, 3, 4 spread over the CPUs: {:?}, plant {}",
+        p.agents,
+        p.plant
+    );
+}
+
+#[test]
+fn a_realtime_run_packs_its_plant_and_agents_on_one_cpu_and_keeps_the_supervisor_off_it() {
+    let p = place(None, Placement::Pack);
+    assert_eq!(
+        p.plant, p.agent_2,
+        "packed, agent 2 runs on the plant's CPU"
+    );
+    assert_eq!(
+        p.agents,
+        vec![p.plant; 3],
+        "agents 1, 3, 4 on the plant's CPU {}",
+        p.plant
+    );
+    assert_ne!(p.off_plant, p.plant);
+    assert_eq!(
+        p.supervisor,
+        Some(p.off_plant),
+        "the supervisor keeps off the plant's CPU"
+    );
 }

@@ -15,6 +15,14 @@
 //! any other CPU has. `FORMATION_CPU_PIN=off` leaves placement to the scheduler (pinned
 //! processes cannot move away from a CPU that something else keeps busy). If the system refuses
 //! the affinity, the process runs unpinned.
+//!
+//! A realtime run is different: its processes block between ticks, and waking a process on
+//! the other CPU of these virtual machines costs more than sharing one. With the plant and its
+//! agents spread over two CPUs, the agents on the plant's CPU missed 1 % of their deadlines at
+//! 1 kHz (n = 8: 43-51 misses in 4000 ticks) and the others none; with every one of them on
+//! the plant's CPU, the run missed 0-6, and its cycle halved (25 against 47 us). So `pack`
+//! puts the plant and every agent on one CPU and the supervisor and waiting spares on another,
+//! and a realtime run packs by default when its agents fit one CPU ([`Placement::realtime`]).
 
 use thiserror::Error;
 
@@ -38,24 +46,41 @@ pub enum Role {
 pub enum Placement {
     /// Leave placement to the scheduler (`off`).
     Off,
-    /// One CPU per process, agents spread evenly (`spread`, unset or empty: the default).
+    /// One CPU per process, agents spread evenly (`spread`; the default in lockstep).
     Spread,
+    /// The plant and every agent on one CPU, the plant's (`pack`; the default of a realtime
+    /// run whose agents fit one CPU, see [`Placement::realtime`]).
+    Pack,
 }
 
 /// `FORMATION_CPU_PIN` has a value that is neither `off` nor `spread`.
 #[derive(Debug, Error, PartialEq, Eq)]
-#[error("{ENV} must be `spread` (the default) or `off`, got `{0}`")]
+#[error("{ENV} must be `spread`, `pack` or `off` (unset: the run's default), got `{0}`")]
 pub struct BadPlacement(pub String);
 
 impl Placement {
-    /// The placement the environment asks for.
+    /// Most time per tick that the agents of a packed run may take together, as a share of the
+    /// period: a packed run's agents answer one after another.
+    pub const PACKED_SHARE: f64 = 0.5;
+    /// What one agent's answer costs its CPU per tick, at most, on the machines measured: a
+    /// packed cycle of 25 us at n = 8 and 190 us at n = 64, about 3 us per agent.
+    pub const PACKED_COST_PER_AGENT_US: f64 = 5.0;
+
+    /// The placement the environment asks for (unset or empty: `spread`, the default of a
+    /// process started without the supervisor's word).
     pub fn from_env() -> Result<Self, BadPlacement> {
+        Ok(Self::asked()?.unwrap_or(Self::Spread))
+    }
+
+    /// The placement the environment names, `None` if it names none (unset or empty).
+    pub fn asked() -> Result<Option<Self>, BadPlacement> {
         match std::env::var(ENV) {
-            Err(std::env::VarError::NotPresent) => Ok(Self::Spread),
+            Err(std::env::VarError::NotPresent) => Ok(None),
             Err(std::env::VarError::NotUnicode(v)) => {
                 Err(BadPlacement(v.to_string_lossy().into_owned()))
             }
-            Ok(v) => Self::parse(&v),
+            Ok(v) if v.trim().is_empty() => Ok(None),
+            Ok(v) => Self::parse(&v).map(Some),
         }
     }
 
@@ -63,8 +88,45 @@ impl Placement {
         match value.trim() {
             "off" => Ok(Self::Off),
             "" | "spread" => Ok(Self::Spread),
+            "pack" => Ok(Self::Pack),
             other => Err(BadPlacement(other.to_string())),
         }
+    }
+
+    /// The value of [`ENV`] that asks for this placement.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Off => "off",
+            Self::Spread => "spread",
+            Self::Pack => "pack",
+        }
+    }
+
+    /// The default placement of a realtime run of `n` agents ticking every `period`: `pack`
+    /// when the agents' answers fit [`Self::PACKED_SHARE`] of the period on one CPU at
+    /// [`Self::PACKED_COST_PER_AGENT_US`] each (at 1 kHz up to 100 agents), else `spread`.
+    pub fn realtime(n: usize, period: std::time::Duration) -> Self {
+        let packed_us = n as f64 * Self::PACKED_COST_PER_AGENT_US;
+        if packed_us <= period.as_secs_f64() * 1e6 * Self::PACKED_SHARE {
+            Self::Pack
+        } else {
+            Self::Spread
+        }
+    }
+}
+
+/// The CPU of `allowed` that `placement` gives `role` with offset `offset` (`None` with `off`
+/// or no CPUs).
+pub fn placed_cpu(
+    placement: Placement,
+    role: Role,
+    allowed: &[usize],
+    offset: usize,
+) -> Option<usize> {
+    match placement {
+        Placement::Off => None,
+        Placement::Spread => spread_cpu(role, allowed, offset),
+        Placement::Pack => spread_cpu(Role::Plant, allowed, offset),
     }
 }
 
@@ -89,7 +151,8 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
 /// for dead nodes for 2-5 ms, while the plant's tick was due (`perf sched`). `None`: not pinned
 /// (as [`apply_from_env`]).
 pub fn off_plant_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
-    cpu_of(Role::Agent(0), namespace)
+    // Agent 1's CPU when spread; the same CPU, not the plant's, when packed.
+    cpu_of_with(Placement::Spread, Role::Agent(0), namespace)
 }
 
 /// Pins the calling thread (and the threads and processes it starts later) to
@@ -123,6 +186,16 @@ pub fn apply_from_env(role: Role, namespace: &Namespace) -> Result<Option<usize>
 /// The CPU that `FORMATION_CPU_PIN` gives `role` of a run in `namespace`: `None` with `off`,
 /// with a single CPU, or when the CPUs cannot be read.
 fn cpu_of(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
+    let placement = Placement::from_env()?;
+    cpu_of_with(placement, role, namespace)
+}
+
+/// [`cpu_of`] with `FORMATION_CPU_PIN` read (`off` is kept), then `placement` followed.
+fn cpu_of_with(
+    placement: Placement,
+    role: Role,
+    namespace: &Namespace,
+) -> Result<Option<usize>, BadPlacement> {
     if Placement::from_env()? == Placement::Off {
         return Ok(None);
     }
@@ -132,7 +205,7 @@ fn cpu_of(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlaceme
     if allowed.len() < 2 {
         return Ok(None);
     }
-    Ok(spread_cpu(role, &allowed, offset_of(namespace)))
+    Ok(placed_cpu(placement, role, &allowed, offset_of(namespace)))
 }
 
 /// The CPUs the run spreads over: those of [`CPU_SET_VAR`] (a child of the supervisor), or
@@ -216,6 +289,40 @@ mod tests {
                 assert_ne!(spare, spread_cpu(Role::Plant, cpus, offset));
             }
         }
+    }
+
+    #[test]
+    fn packed_the_plant_and_agents_share_one_cpu_and_the_supervisor_has_another() {
+        for cpus in [&[0, 1][..], &[2, 3, 5]] {
+            for offset in [0, 1, 7] {
+                let plant = placed_cpu(Placement::Pack, Role::Plant, cpus, offset);
+                assert!(plant.is_some());
+                for i in 0..9 {
+                    assert_eq!(
+                        placed_cpu(Placement::Pack, Role::Agent(i), cpus, offset),
+                        plant
+                    );
+                }
+                // `off_plant_cpu` spreads agent 1 whatever the placement.
+                assert_ne!(spread_cpu(Role::Agent(0), cpus, offset), plant);
+            }
+        }
+        assert_eq!(placed_cpu(Placement::Off, Role::Plant, &[0, 1], 0), None);
+        assert_eq!(Placement::parse("pack").unwrap(), Placement::Pack);
+        for p in [Placement::Off, Placement::Spread, Placement::Pack] {
+            assert_eq!(Placement::parse(p.name()).unwrap(), p);
+        }
+    }
+
+    #[test]
+    fn a_realtime_run_packs_while_its_agents_fit_half_a_period() {
+        let ms = std::time::Duration::from_millis(1);
+        assert_eq!(Placement::realtime(8, ms), Placement::Pack);
+        assert_eq!(Placement::realtime(64, ms), Placement::Pack);
+        assert_eq!(Placement::realtime(100, ms), Placement::Pack);
+        assert_eq!(Placement::realtime(101, ms), Placement::Spread);
+        assert_eq!(Placement::realtime(1000, 10 * ms), Placement::Pack);
+        assert_eq!(Placement::realtime(1024, 10 * ms), Placement::Spread);
     }
 
     #[test]

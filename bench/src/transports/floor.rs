@@ -12,8 +12,8 @@
 //! as a safety net (a timeout is known only from the call's own result). How long it polls
 //! is the variant ([`PollRule`]): `floor-poll` for `--poll-us` (50 us by default),
 //! `floor-poll-per-agent` for 10 us per agent, `floor-poll-runtime` for the runtime's own
-//! policy ([`wire::WaitPolicy::for_agents`]: `max(200 us, 10 us x n)`). `floor` on the command
-//! line runs all of them ([`VARIANTS`]) and reports the best as the floor (see
+//! policy ([`wire::WaitPolicy::for_agents`]: `max(200 us, 10 us x n)`), `floor-packed` for that
+//! policy with every process on the plant's CPU. `floor` on the command line runs all of them ([`VARIANTS`]) and reports the best as the floor (see
 //! [`crate::report::summarize`]). `floor-block` is the same with no polling phase.
 use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -83,22 +83,31 @@ impl PollRule {
 }
 
 /// The variants `floor` stands for on the command line, in report order.
-pub const VARIANTS: [&str; 3] = ["floor-poll", "floor-poll-per-agent", "floor-poll-runtime"];
+pub const VARIANTS: [&str; 4] = [
+    "floor-poll",
+    "floor-poll-per-agent",
+    "floor-poll-runtime",
+    "floor-packed",
+];
 
 /// The `floor` variants (poll as [`PollRule`] says, then block) or `floor-block` (`None`:
-/// block at once).
+/// block at once). `packed`: the plant and every agent on the plant's CPU (`floor-packed`,
+/// with the runtime's poll rule), as the runtime packs a realtime run: waking a process on
+/// the other CPU of these virtual machines costs more than sharing one.
 #[derive(Debug, Clone, Copy)]
 pub struct Floor {
     pub poll: Option<PollRule>,
+    pub packed: bool,
 }
 
 impl Transport for Floor {
     fn name(&self) -> &'static str {
-        match self.poll {
-            None => "floor-block",
-            Some(PollRule::Fixed) => VARIANTS[0],
-            Some(PollRule::PerAgent) => VARIANTS[1],
-            Some(PollRule::Runtime) => VARIANTS[2],
+        match (self.poll, self.packed) {
+            (_, true) => VARIANTS[3],
+            (None, false) => "floor-block",
+            (Some(PollRule::Fixed), false) => VARIANTS[0],
+            (Some(PollRule::PerAgent), false) => VARIANTS[1],
+            (Some(PollRule::Runtime), false) => VARIANTS[2],
         }
     }
 
@@ -138,7 +147,14 @@ impl Transport for Floor {
                     "--parent".into(),
                     parent.clone(),
                 ],
-                pin::cpu(spec, Role::Agent(i)),
+                pin::cpu(
+                    spec,
+                    if self.packed {
+                        Role::Plant
+                    } else {
+                        Role::Agent(i)
+                    },
+                ),
             )
             .map_err(|e| RunError::failed(name, e))?;
         }

@@ -452,12 +452,12 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let cpu0 = platform::process::children_cpu_time().unwrap_or_default();
     let started = Instant::now();
     let mut kids = Children::with_death_signal(Signal::Term);
-    // The supervisor's children inherit it: pinned, they place themselves as the runtime
-    // does by default (a build of the runtime that does not pin runs unpinned).
-    kids.set_env(
-        wire::affinity::ENV,
-        if spec.pin.is_some() { "spread" } else { "off" },
-    );
+    // Pinned, the supervisor places its children as the runtime does by default (packed on
+    // the plant's CPU while the agents fit it, see `wire::affinity`), unless the bench's own
+    // environment names a placement; a build of the runtime that does not pin runs unpinned.
+    if spec.pin.is_none() {
+        kids.set_env(wire::affinity::ENV, "off");
+    }
     kids.spawn_to(&supervisor, args, stdout)
         .map_err(|e| fail(e.into()))?;
     let limit = Duration::from_secs(60) + spec.tick_timeout * 2 + {

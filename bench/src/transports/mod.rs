@@ -11,7 +11,7 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 14] = [
+pub const NAMES: [&str; 15] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
@@ -23,6 +23,7 @@ pub const NAMES: [&str; 14] = [
     "floor-poll",
     "floor-poll-per-agent",
     "floor-poll-runtime",
+    "floor-packed",
     "floor-block",
     "timer",
     "timer-fifo",
@@ -58,14 +59,24 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
         "threads" => Box::new(threads::Threads),
         "floor-poll" => Box::new(Floor {
             poll: Some(PollRule::Fixed),
+            packed: false,
         }),
         "floor-poll-per-agent" => Box::new(Floor {
             poll: Some(PollRule::PerAgent),
+            packed: false,
         }),
         "floor-poll-runtime" => Box::new(Floor {
             poll: Some(PollRule::Runtime),
+            packed: false,
         }),
-        "floor-block" => Box::new(Floor { poll: None }),
+        "floor-packed" => Box::new(Floor {
+            poll: Some(PollRule::Runtime),
+            packed: true,
+        }),
+        "floor-block" => Box::new(Floor {
+            poll: None,
+            packed: false,
+        }),
         "timer" => Box::new(timer::Timer { fifo: false }),
         "timer-fifo" => Box::new(timer::Timer { fifo: true }),
         _ => return None,

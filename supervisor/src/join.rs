@@ -52,6 +52,8 @@ struct Joined {
     poll_us: Option<u64>,
     agents: Vec<usize>,
     table: Arc<AgentTable>,
+    /// The run's `cpu_latency_us`, asked of this host's CPUs too while it serves the run.
+    _cpu_latency: Option<platform::power::CpuLatencyRequest>,
 }
 
 struct Join {
@@ -190,12 +192,22 @@ impl Join {
             "note: joined the run: agents {} of {n}, namespace {namespace}",
             labels.join(",")
         );
+        // The run was refused on its own host where the request is not permitted; here the
+        // run is under way, so a host that does not permit it serves without.
+        let cpu_latency = scenario.run.cpu_latency_us.and_then(|us| {
+            platform::power::CpuLatencyRequest::new(us)
+                .map_err(|e| {
+                    eprintln!("warning: cpu_latency_us: {e}; this host's CPUs sleep as they like")
+                })
+                .ok()
+        });
         self.joined = Some(Joined {
             namespace,
             scenario_text: setup.scenario.clone(),
             poll_us: setup.poll_us,
             agents,
             table,
+            _cpu_latency: cpu_latency,
         });
         Ok(())
     }

@@ -133,7 +133,7 @@ fn run(args: &Args) -> Result<(), Failure> {
         Scenario::load(&args.scenario).map_err(|e| Failure::BadInput(e.to_string()))?
     };
     let setup = scenario
-        .build()
+        .build_trusted()
         .map_err(|e| Failure::BadInput(e.to_string()))?;
     let n = setup.formation.n();
     if let Some(id) = args.id

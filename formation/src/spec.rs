@@ -10,6 +10,8 @@
 //! With the `cli` feature every field is also a command-line flag (`--n 8`, `--dt 0.01`, ...),
 //! defined here with the field, so that the file and the flags cannot drift apart.
 
+use std::sync::OnceLock;
+
 use nalgebra::Vector2;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -171,7 +173,28 @@ pub struct FormationSetup {
     pub spec: FormationSpec,
     pub formation: Formation,
     pub initial: Vec<Vector2<f64>>,
-    pub spectrum: Spectrum,
+    /// Computed by [`FormationSpec::build`]; by [`FormationSpec::build_trusted`] only when
+    /// asked for.
+    spectrum: OnceLock<Spectrum>,
+}
+
+impl FormationSetup {
+    /// The spectrum of the law's `Q` (O(n) per eigenvalue, the first time it is asked for).
+    pub fn spectrum(&self) -> &Spectrum {
+        self.spectrum.get_or_init(|| spectrum(&self.formation))
+    }
+
+    /// The setup's spectrum cell, moved out (computed or not).
+    pub fn into_parts(
+        self,
+    ) -> (
+        FormationSpec,
+        Formation,
+        Vec<Vector2<f64>>,
+        OnceLock<Spectrum>,
+    ) {
+        (self.spec, self.formation, self.initial, self.spectrum)
+    }
 }
 
 /// Parses `A,B` (two 1-based agents), the flag form of `removed_edge`.
@@ -217,6 +240,29 @@ impl FormationSpec {
 
     /// Validates every field and builds the formation, its initial positions and spectrum.
     pub fn build(&self) -> Result<FormationSetup, SpecError> {
+        let setup = self.build_trusted()?;
+        let spectrum = setup.spectrum();
+        if self.dt >= spectrum.dt_max() && !self.allow_unstable {
+            return Err(SpecError::invalid(
+                "dt",
+                format!(
+                    "{} >= dt_max = 2/lambda_max = {:.6} for the {} law: forward Euler diverges \
+                     (set allow_unstable = true to run it anyway)",
+                    self.dt,
+                    spectrum.dt_max(),
+                    self.law
+                ),
+            ));
+        }
+        Ok(setup)
+    }
+
+    /// [`FormationSpec::build`] without its one check that needs the spectrum (that forward
+    /// Euler is stable at `dt`), whose Sturm bisection costs O(n) per eigenvalue: for the
+    /// processes of a run, whose supervisor has built the same spec with [`Self::build`]
+    /// before starting them (at n = 1024, a thousand agents computing it took a tenth of the
+    /// startup). The spectrum is computed when asked for.
+    pub fn build_trusted(&self) -> Result<FormationSetup, SpecError> {
         let n = self.n;
         if !N_RANGE.contains(&n) {
             return Err(SpecError::invalid(
@@ -277,24 +323,11 @@ impl FormationSpec {
         };
         let formation = Formation::new(polygon, self.law, self.leader - 1, tree)
             .with_maneuver(self.reference.clone(), self.maneuver_anchor);
-        let spectrum = spectrum(&formation);
-        if self.dt >= spectrum.dt_max() && !self.allow_unstable {
-            return Err(SpecError::invalid(
-                "dt",
-                format!(
-                    "{} >= dt_max = 2/lambda_max = {:.6} for the {} law: forward Euler diverges \
-                     (set allow_unstable = true to run it anyway)",
-                    self.dt,
-                    spectrum.dt_max(),
-                    self.law
-                ),
-            ));
-        }
         Ok(FormationSetup {
             spec: self.clone(),
             formation,
             initial,
-            spectrum,
+            spectrum: OnceLock::new(),
         })
     }
 

@@ -154,22 +154,22 @@ fn check_static_case(name: &str) {
     }
 
     assert_eq!(
-        setup.spectrum.null_dim as u64,
+        setup.spectrum().null_dim as u64,
         exp["null_dim"].as_u64().unwrap(),
         "{name}: null_dim"
     );
     assert_close(
         &format!("{name}: lambda_min"),
-        setup.spectrum.lambda_min,
+        setup.spectrum().lambda_min,
         &exp["lambda_min_pos"],
     );
     assert_close(
         &format!("{name}: lambda_max"),
-        setup.spectrum.lambda_max,
+        setup.spectrum().lambda_max,
         &exp["lambda_max"],
     );
     assert_eq!(
-        case.spec.dt < setup.spectrum.dt_max(),
+        case.spec.dt < setup.spectrum().dt_max(),
         exp["euler_stable"].as_bool().unwrap(),
         "{name}: euler_stable"
     );

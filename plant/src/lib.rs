@@ -78,7 +78,7 @@ pub fn main(args: Args) -> ExitCode {
         return ExitCode::FAILURE;
     }
     wire::init_logging();
-    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build()) {
+    let setup = match Scenario::load(&args.scenario).and_then(|s| s.build_trusted()) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: plant: {e}");

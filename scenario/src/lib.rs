@@ -14,6 +14,7 @@ mod run;
 
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::OnceLock;
 
 use formation::{Formation, FormationSpec, SpecError, Spectrum, Vector2};
 use serde::{Deserialize, Serialize};
@@ -77,11 +78,20 @@ pub struct Setup {
     pub scenario: Scenario,
     pub formation: Formation,
     pub initial: Vec<Vector2<f64>>,
-    pub spectrum: Spectrum,
+    /// Computed by [`Scenario::build`]; by [`Scenario::build_trusted`] only when asked for.
+    spectrum: OnceLock<Spectrum>,
     pub kills: Vec<TickFault>,
     pub hangs: Vec<TickFault>,
     /// The remote hosts and their network faults (none: every agent runs on the plant's host).
     pub hosts: hosts::HostPlan,
+}
+
+impl Setup {
+    /// The spectrum of the law's `Q` (O(n) per eigenvalue, the first time it is asked for).
+    pub fn spectrum(&self) -> &Spectrum {
+        self.spectrum
+            .get_or_init(|| formation::analysis::spectrum(&self.formation))
+    }
 }
 
 impl Scenario {
@@ -141,13 +151,24 @@ impl Scenario {
 
     /// Validates every field and builds the formation, initial positions, spectrum and faults.
     pub fn build(&self) -> Result<Setup, ScenarioError> {
-        let formation = self.formation.build()?;
+        self.setup(self.formation.build()?)
+    }
+
+    /// [`Scenario::build`] without the check that `dt` keeps forward Euler stable, which needs
+    /// the spectrum (O(n) per eigenvalue): what the plant and the agents do with the scenario
+    /// their supervisor built and checked (see [`FormationSpec::build_trusted`]).
+    pub fn build_trusted(&self) -> Result<Setup, ScenarioError> {
+        self.setup(self.formation.build_trusted()?)
+    }
+
+    fn setup(&self, formation: formation::spec::FormationSetup) -> Result<Setup, ScenarioError> {
         let faults = self.run.validate(self.formation.n)?;
+        let (_, formation, initial, spectrum) = formation.into_parts();
         Ok(Setup {
             scenario: self.clone(),
-            formation: formation.formation,
-            initial: formation.initial,
-            spectrum: formation.spectrum,
+            formation,
+            initial,
+            spectrum,
             kills: faults.kills,
             hangs: faults.hangs,
             hosts: faults.hosts,

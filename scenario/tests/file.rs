@@ -249,3 +249,27 @@ fn hosts_tables_parse_and_survive_the_trip_to_the_children() {
     assert_eq!(field_of("kill_host = [\"a@3\"]\n"), Some("kill_host"));
     assert_eq!(field_of("listen = \"tcp/127.0.0.1:1\"\n"), Some("listen"));
 }
+
+#[test]
+fn a_trusted_build_skips_only_the_stability_check_and_computes_the_same_spectrum_on_demand() {
+    let unstable = Scenario::from_toml("dt = 0.6").unwrap();
+    assert!(unstable.build().is_err());
+    // What the supervisor refuses, a child trusting it would run: children get only checked
+    // scenarios.
+    assert!(unstable.build_trusted().is_ok());
+    // Every other check still holds.
+    let bad_leader = Scenario::from_toml("leader = 9").unwrap();
+    assert_eq!(
+        bad_leader.build_trusted().err().and_then(|e| e.field()),
+        Some("leader")
+    );
+    let s = Scenario::from_toml("n = 12\nleader = 3").unwrap();
+    let (checked, trusted) = (s.build().unwrap(), s.build_trusted().unwrap());
+    let (a, b) = (checked.spectrum(), trusted.spectrum());
+    assert_eq!(
+        (a.null_dim, a.lambda_min.to_bits(), a.lambda_max.to_bits()),
+        (b.null_dim, b.lambda_min.to_bits(), b.lambda_max.to_bits())
+    );
+    assert_eq!(checked.formation.n(), trusted.formation.n());
+    assert_eq!(checked.initial, trusted.initial);
+}

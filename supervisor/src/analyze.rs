@@ -40,17 +40,17 @@ impl Analysis {
         let s = &setup.scenario;
         let f = &setup.formation;
         let limit = analysis::steady_state(f, &setup.initial);
-        let time_to_1e6 = setup.spectrum.time_to_1e6();
+        let time_to_1e6 = setup.spectrum().time_to_1e6();
         Self {
             n: f.n(),
             law: f.law().name().to_string(),
             leader: f.law().is_anchored().then_some(f.leader() + 1),
             removed_edge: s.formation.removed_edge(),
             links: f.tree().edges().len(),
-            null_dim: setup.spectrum.null_dim,
-            lambda_min: setup.spectrum.lambda_min,
-            lambda_max: setup.spectrum.lambda_max,
-            dt_max: setup.spectrum.dt_max(),
+            null_dim: setup.spectrum().null_dim,
+            lambda_min: setup.spectrum().lambda_min,
+            lambda_max: setup.spectrum().lambda_max,
+            dt_max: setup.spectrum().dt_max(),
             dt: s.formation.dt,
             steady_state: limit
                 .as_ref()

@@ -90,7 +90,7 @@ impl LogHeader {
             dt: s.formation.dt,
             steps: s.formation.steps,
             log_every,
-            lambda_min: setup.spectrum.lambda_min,
+            lambda_min: setup.spectrum().lambda_min,
             mode: s.run.mode,
             maneuver_anchor: maneuver.then_some(f.maneuver_anchor()),
             reference: maneuver.then(|| f.reference().clone()),

@@ -93,7 +93,7 @@ fn check_no_faults(r: &Value) {
 /// its final positions, to the bit.
 fn check_figures(r: &Value, args: &[&str]) {
     let setup = setup_of_flags(args);
-    let s = &setup.spectrum;
+    let s = setup.spectrum();
     let theory = &r["theory"];
     assert_eq!(u(&theory["null_dim"]), s.null_dim as u64, "{theory}");
     assert_eq!(

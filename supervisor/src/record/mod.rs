@@ -141,7 +141,7 @@ impl McapRecorder {
             dt: s.formation.dt,
             every,
             nominal_period_ns: (s.run.mode == Mode::Realtime).then(|| 1e9 / s.run.rate_hz),
-            lambda_min: setup.spectrum.lambda_min,
+            lambda_min: setup.spectrum().lambda_min,
             meter: LogMeter::new(f),
             reference: (f.law() == Law::Maneuver).then(|| f.reference().clone()),
             scene: SceneSpec::new(setup),

@@ -125,10 +125,10 @@ impl Facts<'_> {
                 cnv_reduction,
             },
             theory: TheoryReport {
-                null_dim: setup.spectrum.null_dim,
-                lambda_min: setup.spectrum.lambda_min,
-                lambda_max: setup.spectrum.lambda_max,
-                dt_max: setup.spectrum.dt_max(),
+                null_dim: setup.spectrum().null_dim,
+                lambda_min: setup.spectrum().lambda_min,
+                lambda_max: setup.spectrum().lambda_max,
+                dt_max: setup.spectrum().dt_max(),
             },
             timing: TimingReport {
                 cycle_us: Percentiles::of(&stats.cycle),

@@ -1,6 +1,13 @@
 //! The build's identity for a recording's `formation.build` metadata: the git commit (when the
 //! source is a git checkout; `unknown` in a tarball or a copy without `.git`), the compiler and
 //! the target. Nothing here may fail the build.
+//!
+//! On Linux the `supervisor` executable is linked at a fixed address (`-no-pie`). Every plant
+//! and agent of a run is this image, and a position-independent one is relocated in each
+//! process at its start: the loader writes its 30 000 relocations into private copies of half a
+//! megabyte of pages. Linked at a fixed address, those pages stay the file's, shared by every
+//! process: an agent's PSS was 632 KiB instead of 1153 KiB at n = 1024. The code stays
+//! position independent; only the executable's own base address is no longer randomized.
 
 use std::process::Command;
 
@@ -32,4 +39,7 @@ fn main() {
     println!("cargo:rustc-env=FORMATION_GIT_COMMIT={commit}");
     println!("cargo:rustc-env=FORMATION_RUSTC={rustc_version}");
     println!("cargo:rustc-env=FORMATION_TARGET={target}");
+    if target.contains("-linux-") {
+        println!("cargo:rustc-link-arg-bins=-no-pie");
+    }
 }

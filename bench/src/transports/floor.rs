@@ -244,7 +244,9 @@ impl Link for FloorLink {
                 m.done.load(Ordering::Acquire) == target
             }
         };
-        let poll_until = Instant::now() + self.poll;
+        // The poll ends at the deadline too: an answer that comes after it is late, as it is
+        // for the runtime's plant (after a stalled tick the next one is due at once).
+        let poll_until = (Instant::now() + self.poll).min(deadline);
         let mut complete_now = complete(self);
         while !complete_now && Instant::now() < poll_until {
             std::thread::yield_now();
@@ -374,5 +376,56 @@ fn wait_for_change(
         if woke == Wake::TimedOut && std::os::unix::process::parent_id() != parent {
             anyhow::bail!("the plant is gone");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A link of `n` agents that never answer (none is started), polling `poll`.
+    fn silent_link(n: u32, poll: Duration) -> FloorLink {
+        let map = SharedMap::<FloorShm>::create(shm::unique_path("floor-test"))
+            .expect("a floor mapping in /dev/shm");
+        map.realtime.store(1, Ordering::SeqCst);
+        FloorLink {
+            map,
+            kids: None,
+            n,
+            poll,
+            realtime: true,
+            s: 0,
+            answers: 0,
+            name: "floor-test",
+        }
+    }
+
+    #[test]
+    fn collecting_ends_at_the_deadline_even_while_polling() {
+        // Polling would last a minute; the tick's deadline has passed already (a tick published
+        // late, after a stall): the collection ends at once, and what is missing is missing.
+        let mut link = silent_link(3, Duration::from_secs(60));
+        link.publish(0, 0.0, &[]).expect("publish");
+        let started = Instant::now();
+        let got = link.collect(0, &mut [], started).expect("collect");
+        assert_eq!(got, 0);
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "collect polled past its deadline for {:?}",
+            started.elapsed()
+        );
+    }
+
+    #[test]
+    fn answers_in_before_the_deadline_are_counted() {
+        let mut link = silent_link(2, Duration::from_secs(60));
+        link.publish(0, 0.0, &[]).expect("publish");
+        for slot in &link.map.answered[..2] {
+            slot.store(link.s, Ordering::Release);
+        }
+        let got = link
+            .collect(0, &mut [], Instant::now() + Duration::from_secs(60))
+            .expect("collect");
+        assert_eq!(got, 2);
     }
 }

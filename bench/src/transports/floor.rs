@@ -9,7 +9,8 @@
 //!
 //! Waiting (agents and plant) first polls the word, yielding the core between polls, then
 //! announces itself as a sleeper, re-checks the word and blocks in `FUTEX_WAIT` with a timeout
-//! as a safety net (a timeout is known only from the call's own result). How long it polls
+//! as a safety net (a timeout is known only from the call's own result); the plant's wait for
+//! the answers ends at the tick's deadline, in the polling phase too. How long it polls
 //! is the variant ([`PollRule`]): `floor-poll` for `--poll-us` (50 us by default),
 //! `floor-poll-per-agent` for 10 us per agent, `floor-poll-runtime` for the runtime's own
 //! policy ([`wire::WaitPolicy::for_agents`]: `max(200 us, 10 us x n)`), `floor-packed` for that

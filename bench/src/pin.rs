@@ -4,7 +4,6 @@
 //! `(i + 1) mod m`-th), so that the runtime is compared with baselines placed alike;
 //! `--no-pin` leaves every transport to the scheduler.
 
-use platform::affinity::{AffinityError, CpuSet};
 use wire::affinity::{Role, spread_cpu};
 
 use crate::protocol::Spec;
@@ -16,29 +15,5 @@ pub fn cpu(spec: &Spec, role: Role) -> Option<usize> {
         .and_then(|cpus| spread_cpu(role, cpus, 0))
 }
 
-/// Pins the calling thread to `cpu` (if any) until dropped; then its former CPU set is back.
-pub struct ThreadPin {
-    previous: Option<CpuSet>,
-}
-
-impl ThreadPin {
-    pub fn new(cpu: Option<usize>) -> Result<Self, AffinityError> {
-        let Some(cpu) = cpu else {
-            return Ok(Self { previous: None });
-        };
-        let previous = CpuSet::of_this_thread()?;
-        platform::affinity::pin_to(cpu)?;
-        Ok(Self {
-            previous: Some(previous),
-        })
-    }
-}
-
-impl Drop for ThreadPin {
-    fn drop(&mut self) {
-        if let Some(previous) = &self.previous {
-            // A set this thread had: it can only fail if the CPUs went offline since.
-            previous.apply_to_this_thread().ok();
-        }
-    }
-}
+/// Pins the calling thread to `cpu` (if any) until dropped.
+pub use platform::affinity::ThreadPin;

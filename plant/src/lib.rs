@@ -72,7 +72,12 @@ const EXIT_BAD_INPUT: u8 = 2;
 
 /// Runs the plant process with `args`; the exit code says how it ended (2: bad input).
 pub fn main(args: Args) -> ExitCode {
-    // First, so that a stop request that comes early is a clean stop, not a kill.
+    // First: a process whose supervisor is gone must not run, and it dies with it.
+    if let Err(e) = wire::parent::tie_to_supervisor() {
+        eprintln!("error: plant: {e}");
+        return ExitCode::FAILURE;
+    }
+    // Next, so that a stop request that comes early is a clean stop, not a kill.
     if let Err(e) = wire::signals::install_stop_handler() {
         eprintln!("error: plant: {e}");
         return ExitCode::FAILURE;

@@ -103,9 +103,56 @@ pub fn pin_to(cpu: usize) -> Result<(), AffinityError> {
     CpuSet::single(cpu)?.apply_to_this_thread()
 }
 
+/// Pins the calling thread to a CPU until dropped; then its former CPU set is back. A process
+/// the thread starts meanwhile starts on that CPU from its first instruction (a child inherits
+/// the CPU set of the thread that spawns it), with no work between fork and exec.
+pub struct ThreadPin {
+    previous: Option<CpuSet>,
+}
+
+impl ThreadPin {
+    /// Pins the calling thread to `cpu`; `None` changes nothing.
+    pub fn new(cpu: Option<usize>) -> Result<Self, AffinityError> {
+        let Some(cpu) = cpu else {
+            return Ok(Self { previous: None });
+        };
+        let previous = CpuSet::of_this_thread()?;
+        pin_to(cpu)?;
+        Ok(Self {
+            previous: Some(previous),
+        })
+    }
+}
+
+impl Drop for ThreadPin {
+    fn drop(&mut self) {
+        if let Some(previous) = &self.previous {
+            // A set this thread had: it can only fail if the CPUs went offline since.
+            previous.apply_to_this_thread().ok();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_thread_pin_holds_while_it_lives() {
+        let before = CpuSet::of_this_thread().unwrap().cpus();
+        let last = *before.last().unwrap();
+        std::thread::spawn(move || {
+            {
+                let _pin = ThreadPin::new(Some(last)).unwrap();
+                assert_eq!(allowed_cpus().unwrap(), vec![last]);
+            }
+            assert_eq!(allowed_cpus().unwrap(), before);
+            let _none = ThreadPin::new(None).unwrap();
+            assert_eq!(allowed_cpus().unwrap(), before);
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn this_thread_may_run_somewhere_and_can_be_pinned_and_restored() {

@@ -190,13 +190,19 @@ fn spawn(
         .stdin(Stdio::piped())
         .stdout(stdout)
         .stderr(Stdio::inherit())
-        .process_group(0);
-    // SIGKILL when the supervisor's main thread (which spawns every child) ends; a child whose
-    // supervisor is gone before that took effect does not start.
-    platform::process::die_with_parent(&mut command, Signal::Kill, cpu)?;
-    let mut child = command
-        .spawn()
-        .with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
+        .process_group(0)
+        // The child asks for SIGKILL when the supervisor's main thread (which spawns every
+        // child) ends, and does not run if the supervisor is gone by then (`wire::parent`).
+        .env(wire::parent::PARENT_VAR, wire::parent::var_value());
+    // Nothing runs between fork and exec, so that the child is started with `posix_spawn`: a
+    // `fork` copied the supervisor's thousands of mappings for every child. The child starts
+    // on `cpu` from its first instruction: it takes the CPU set of the thread that starts it.
+    let pin = platform::affinity::ThreadPin::new(cpu)
+        .context("cannot pin the supervisor's thread for a child's start")?;
+    let child = command.spawn();
+    drop(pin);
+    let mut child =
+        child.with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
     if let Some(stdin) = child.stdin.as_mut() {
         // A child that exits at once (bad flag) closes its end: that shows in its exit status.
         stdin.write_all(stdin_text).ok();

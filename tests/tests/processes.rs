@@ -305,3 +305,31 @@ fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
     ns.cleanup().unwrap();
     assert_eq!(leftovers(&ns), Vec::<std::path::PathBuf>::new());
 }
+
+/// A plant or agent told that its supervisor is a process that is not its parent (the
+/// supervisor died before the child asked to die with it) does not run, and says why; a value
+/// that is no pid is named.
+#[test]
+fn a_child_whose_supervisor_is_gone_does_not_run() {
+    for (role, value, says) in [
+        ("plant", "1", "is gone"),
+        ("agent", "1", "is gone"),
+        ("plant", "not-a-pid", "FORMATION_PARENT_PID"),
+    ] {
+        let ns = Namespace::unique();
+        let mut args = vec![role, "--namespace", ns.name(), "--scenario", "-"];
+        if role == "agent" {
+            args.extend(["--id", "1"]);
+        }
+        let out = std::process::Command::new(e2e::bin_dir().join("supervisor"))
+            .args(&args)
+            .env(wire::parent::PARENT_VAR, value)
+            .stdin(Stdio::null())
+            .output()
+            .expect("the supervisor binary starts");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{role} ran: {stderr}");
+        assert!(stderr.contains(says), "{role} with {value}: {stderr}");
+        assert_nothing_left(&ns);
+    }
+}

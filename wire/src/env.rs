@@ -5,6 +5,8 @@
 //! | [`TOKEN_VAR`] | agent | supervisor | the secret of the agent's incarnation (a `u64`) |
 //! | [`INCARNATION_VAR`] | agent | supervisor | the agent's incarnation (a `u32`): the command board it writes |
 //! | [`CPU_PIN_VAR`] | plant, agent, bench | user, bench | CPU placement, see [`crate::affinity`] |
+//! | [`CPU_SET_VAR`] | plant, agent | supervisor | the CPUs a run's processes spread over |
+//! | [`PARENT_VAR`] | plant, agent | supervisor | the supervisor's pid: the child dies with it, see [`crate::parent`] |
 //! | [`LOG_LEVEL_VAR`] | iceoryx2, in every process | user | iceoryx2's log level, see [`crate::init_logging`] |
 
 /// The secret of an agent's incarnation (a `u64`, 0 when unset), given to it by the supervisor:
@@ -22,6 +24,10 @@ pub const CPU_PIN_VAR: &str = "FORMATION_CPU_PIN";
 /// The CPUs a run's processes spread over (`0,1`), which the supervisor gives its children: it
 /// runs pinned to one CPU itself, and a child starts with only that one.
 pub const CPU_SET_VAR: &str = "FORMATION_CPU_SET";
+
+/// The pid of the supervisor that started the process: the process asks for SIGKILL when that
+/// supervisor's spawning thread ends, and does not run if the supervisor is gone already.
+pub const PARENT_VAR: &str = "FORMATION_PARENT_PID";
 
 /// iceoryx2's own log level variable (iceoryx2 reads it; the runtime only sets the default).
 pub const LOG_LEVEL_VAR: &str = "IOX2_LOG_LEVEL";

@@ -41,6 +41,7 @@ pub mod futex;
 pub mod limits;
 pub mod names;
 pub mod namespace;
+pub mod parent;
 pub mod payload;
 pub mod schedule;
 pub mod services;

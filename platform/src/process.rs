@@ -219,9 +219,90 @@ pub fn nice() -> i32 {
     unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
 }
 
+/// How many files the calling process may hold open: the soft and the hard limit
+/// (`RLIMIT_NOFILE`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OpenFilesLimit {
+    pub soft: u64,
+    pub hard: u64,
+}
+
+/// The open-files limit could not be read or raised.
+#[derive(Debug, Error)]
+#[error("cannot {what} the open-files limit: {source}")]
+pub struct OpenFilesLimitError {
+    pub what: &'static str,
+    #[source]
+    pub source: io::Error,
+}
+
+/// The calling process's open-files limit.
+pub fn open_files_limit() -> Result<OpenFilesLimit, OpenFilesLimitError> {
+    let mut limit = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes one `rlimit` into the valid, exclusively borrowed `limit`.
+    if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit) } != 0 {
+        return Err(OpenFilesLimitError {
+            what: "read",
+            source: io::Error::last_os_error(),
+        });
+    }
+    Ok(OpenFilesLimit {
+        soft: limit.rlim_cur,
+        hard: limit.rlim_max,
+    })
+}
+
+/// Raises the calling process's soft open-files limit to its hard limit (which any process may
+/// do) and returns the limit now in force; the processes it starts later inherit it.
+pub fn raise_open_files_limit() -> Result<OpenFilesLimit, OpenFilesLimitError> {
+    let limit = open_files_limit()?;
+    if limit.soft >= limit.hard {
+        return Ok(limit);
+    }
+    let raised = libc::rlimit {
+        rlim_cur: limit.hard,
+        rlim_max: limit.hard,
+    };
+    // SAFETY: setrlimit reads one valid `rlimit`; a soft limit up to the hard one is allowed
+    // to every process.
+    if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &raised) } != 0 {
+        return Err(OpenFilesLimitError {
+            what: "raise",
+            source: io::Error::last_os_error(),
+        });
+    }
+    open_files_limit()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_open_files_limit_is_raised_to_the_hard_one() {
+        let before = open_files_limit().unwrap();
+        assert!(before.hard > 64, "a hard limit of {} files", before.hard);
+        // One below the hard limit: the process-wide change leaves the other tests' files
+        // alone.
+        let lowered = libc::rlimit {
+            rlim_cur: before.hard - 1,
+            rlim_max: before.hard,
+        };
+        // SAFETY: setrlimit reads one valid `rlimit`, whose soft limit is below the hard one.
+        assert_eq!(unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &lowered) }, 0);
+        assert_eq!(open_files_limit().unwrap().soft, before.hard - 1);
+        let raised = raise_open_files_limit().unwrap();
+        assert_eq!(
+            raised,
+            OpenFilesLimit {
+                soft: before.hard,
+                hard: before.hard
+            }
+        );
+    }
 
     #[test]
     fn a_background_thread_is_sched_idle_at_nice_19_and_the_others_keep_theirs() {

@@ -73,6 +73,10 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     check_host_name(&args.host).map_err(|e| BadInput(format!("--host: {e}").into()))?;
     signals::install_stop_handler()?;
     wire::init_logging();
+    // The run's size is not known yet: the limit is raised, and the run's side warns.
+    if let Err(e) = platform::process::raise_open_files_limit() {
+        eprintln!("warning: {e}");
+    }
     let instance = crate::faults::token();
     let bridge = HostBridge::connect(&args.connect, &args.host, instance)?;
     eprintln!(

@@ -185,6 +185,7 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
+    crate::run_children::raise_open_files(setup.formation.n(), setup.scenario.run.spares);
     // A realtime run that the machine does not permit is refused before any process starts.
     let sched = setup.scenario.run.sched;
     if let Some(priority) = sched.fifo_priority() {

@@ -150,6 +150,30 @@ pub fn spread_children_over(cpus: &[usize]) {
     CHILD_CPUS.set(wire::affinity::cpu_set_value(cpus)).ok();
 }
 
+/// Open files a run of `n` agents takes in its busiest process (the plant, which holds every
+/// agent's command board: 6 per agent at n = 1024, 3 more with spares, whose next boards it
+/// opens ahead), with room for the rest.
+fn open_files_needed(n: usize, spares: usize) -> u64 {
+    let per_agent = if spares > 0 { 9 } else { 6 };
+    (n as u64) * per_agent + 256
+}
+
+/// Raises the open-files limit that the supervisor and its children share to the hard limit:
+/// a common soft limit of 1024 is too low for a run of a few hundred agents, whose ports then
+/// fail to open. Says so when even the hard limit may be too low for `n` agents.
+pub fn raise_open_files(n: usize, spares: usize) {
+    let needed = open_files_needed(n, spares);
+    match platform::process::raise_open_files_limit() {
+        Ok(limit) if limit.soft < needed => eprintln!(
+            "warning: {n} agents need about {needed} open files, and a process of this run may \
+             hold {} (the hard limit, `ulimit -Hn`): ports may fail to open",
+            limit.soft
+        ),
+        Ok(_) => {}
+        Err(e) => eprintln!("warning: {e}"),
+    }
+}
+
 /// The placement every child is told (`FORMATION_CPU_PIN`), once the run has chosen it.
 static CHILD_PLACEMENT: std::sync::OnceLock<wire::affinity::Placement> = std::sync::OnceLock::new();
 

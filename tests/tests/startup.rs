@@ -29,3 +29,30 @@ fn every_agent_of_a_larger_swarm_connects_and_the_report_gives_startup_and_memor
     }
     assert!(m["agent_pss_kib"].as_u64() <= m["agent_pss_kib_max"].as_u64());
 }
+
+/// A run of 128 agents needs more than 256 open files in its plant and its supervisor: it runs
+/// all the same under a soft limit of 256 (the supervisor raises it to the hard limit, which
+/// its children inherit), and every agent connects.
+#[test]
+fn a_run_whose_soft_open_files_limit_is_too_low_raises_it() {
+    let ns = Namespace::unique();
+    let supervisor = e2e::bin_dir().join("supervisor");
+    let out = std::process::Command::new("sh")
+        .arg("-c")
+        .arg("ulimit -Sn 256 && exec \"$0\" \"$@\"")
+        .arg(&supervisor)
+        .args(["run", "--json", "--live", "never", "--namespace", ns.name()])
+        .args(e2e::PATIENT)
+        .args(["--n", "128", "--steps", "20"])
+        .output()
+        .expect("sh starts the supervisor");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the run failed: {stderr}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("the report is JSON");
+    assert_eq!(report["ticks"].as_u64(), Some(20), "{stderr}");
+    for (i, h) in held(&report).iter().enumerate() {
+        assert!(h.is_empty(), "agent {} was held: {h:?}", i + 1);
+    }
+    e2e::assert_nothing_left(&ns);
+}

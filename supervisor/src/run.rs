@@ -214,34 +214,26 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .then(|| std::env::temp_dir().join(format!("formation-run-{}.jsonl", std::process::id())));
     let log_path = args.log.as_ref().or(temporary_log.as_ref());
     let namespace = args.namespace.clone().unwrap_or_else(Namespace::unique);
-    // Realtime, before any thread starts (they inherit it): the supervisor's work stays off
-    // the plant's CPU, whose ticks are due at set times; the plant and the agents place
-    // themselves over the CPUs it had. In lockstep its work is spread as the scheduler likes:
-    // pinned, it started 1024 agents in 9 s instead of 6. A bad `FORMATION_CPU_PIN` is
-    // refused here in both modes, before anything starts.
-    // The children spread over these CPUs in both modes: a spare starts pinned off the
-    // plant's CPU, and its agent's CPU is among them.
+    // The children spread over the CPUs the supervisor has now, in both modes: a spare starts
+    // pinned off the plant's CPU, and its agent's CPU is among them.
     if let Ok(cpus) = wire::affinity::allowed_cpus() {
         crate::run_children::spread_children_over(&cpus);
     }
     // Unless FORMATION_CPU_PIN says otherwise, a realtime run whose agents fit one CPU runs
-    // them on the plant's (see `wire::affinity`).
-    let placement = match wire::affinity::Placement::asked().map_err(|e| BadInput(e.into()))? {
-        Some(asked) => asked,
-        None if setup.scenario.run.mode == scenario::Mode::Realtime => {
-            wire::affinity::Placement::realtime(
-                setup.formation.n(),
-                std::time::Duration::try_from_secs_f64(1.0 / setup.scenario.run.rate_hz)
-                    .unwrap_or(std::time::Duration::MAX),
-            )
-        }
-        None => wire::affinity::Placement::Spread,
-    };
+    // them on the plant's (see `wire::affinity`); a bad value is refused before anything starts.
+    let realtime = setup.scenario.run.mode == scenario::Mode::Realtime;
+    let period = realtime.then(|| {
+        std::time::Duration::try_from_secs_f64(1.0 / setup.scenario.run.rate_hz)
+            .unwrap_or(std::time::Duration::MAX)
+    });
+    let placement = wire::affinity::Placement::of_run(setup.formation.n(), period)
+        .map_err(|e| BadInput(e.into()))?;
     crate::run_children::place_children(placement);
-    if setup.scenario.run.mode == scenario::Mode::Realtime {
+    // Realtime, before any thread starts (they inherit it): the supervisor's work stays off
+    // the plant's CPU, whose ticks are due at set times. In lockstep it is left to the
+    // scheduler: pinned, it started 1024 agents in 9 s instead of 6.
+    if realtime {
         wire::affinity::place_off_plant(&namespace).map_err(|e| BadInput(e.into()))?;
-    } else {
-        wire::affinity::off_plant_cpu(&namespace).map_err(|e| BadInput(e.into()))?;
     }
     let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;

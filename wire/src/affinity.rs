@@ -53,7 +53,7 @@ pub enum Placement {
     Pack,
 }
 
-/// `FORMATION_CPU_PIN` has a value that is neither `off` nor `spread`.
+/// `FORMATION_CPU_PIN` has a value that is not `spread`, `pack` or `off`.
 #[derive(Debug, Error, PartialEq, Eq)]
 #[error("{ENV} must be `spread`, `pack` or `off` (unset: the run's default), got `{0}`")]
 pub struct BadPlacement(pub String);
@@ -100,6 +100,20 @@ impl Placement {
             Self::Spread => "spread",
             Self::Pack => "pack",
         }
+    }
+
+    /// The placement of a run of `n` agents: the one `FORMATION_CPU_PIN` names, else
+    /// [`Placement::realtime`] for a realtime run ticking every `realtime_period`, else
+    /// `spread` (lockstep).
+    pub fn of_run(
+        n: usize,
+        realtime_period: Option<std::time::Duration>,
+    ) -> Result<Self, BadPlacement> {
+        Ok(match (Self::asked()?, realtime_period) {
+            (Some(asked), _) => asked,
+            (None, Some(period)) => Self::realtime(n, period),
+            (None, None) => Self::Spread,
+        })
     }
 
     /// The default placement of a realtime run of `n` agents ticking every `period`: `pack`
@@ -151,8 +165,12 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
 /// for dead nodes for 2-5 ms, while the plant's tick was due (`perf sched`). `None`: not pinned
 /// (as [`apply_from_env`]).
 pub fn off_plant_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
-    // Agent 1's CPU when spread; the same CPU, not the plant's, when packed.
-    cpu_of_with(Placement::Spread, Role::Agent(0), namespace)
+    // Agent 1's CPU when spread; the same CPU, not the plant's, when packed; none when off.
+    let placement = match Placement::from_env()? {
+        Placement::Off => Placement::Off,
+        Placement::Spread | Placement::Pack => Placement::Spread,
+    };
+    cpu_with(placement, Role::Agent(0), namespace)
 }
 
 /// Pins the calling thread (and the threads and processes it starts later) to
@@ -186,17 +204,17 @@ pub fn apply_from_env(role: Role, namespace: &Namespace) -> Result<Option<usize>
 /// The CPU that `FORMATION_CPU_PIN` gives `role` of a run in `namespace`: `None` with `off`,
 /// with a single CPU, or when the CPUs cannot be read.
 fn cpu_of(role: Role, namespace: &Namespace) -> Result<Option<usize>, BadPlacement> {
-    let placement = Placement::from_env()?;
-    cpu_of_with(placement, role, namespace)
+    cpu_with(Placement::from_env()?, role, namespace)
 }
 
-/// [`cpu_of`] with `FORMATION_CPU_PIN` read (`off` is kept), then `placement` followed.
-fn cpu_of_with(
+/// The CPU that `placement` gives `role` of a run in `namespace`: `None` with `off`, with a
+/// single CPU, or when the CPUs cannot be read.
+fn cpu_with(
     placement: Placement,
     role: Role,
     namespace: &Namespace,
 ) -> Result<Option<usize>, BadPlacement> {
-    if Placement::from_env()? == Placement::Off {
+    if placement == Placement::Off {
         return Ok(None);
     }
     let Some(allowed) = run_cpus() else {

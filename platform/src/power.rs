@@ -22,13 +22,19 @@ pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
 
 /// A wake-up latency request could not be made.
 #[derive(Debug, Error)]
-#[error(
-    "cannot ask for a CPU wake-up latency of {us} us ({source}): it needs write access to \
-     {CPU_LATENCY_DEVICE} (root's)"
-)]
-pub struct CpuLatencyError {
-    pub us: u32,
-    pub source: io::Error,
+pub enum CpuLatencyError {
+    /// The device takes a signed 32-bit value.
+    #[error(
+        "a CPU wake-up latency of {us} us is more than the device takes (at most {} us)",
+        i32::MAX
+    )]
+    TooLarge { us: u32 },
+    /// The device could not be opened or written.
+    #[error(
+        "cannot ask for a CPU wake-up latency of {us} us ({source}): it needs write access to \
+         {CPU_LATENCY_DEVICE} (root's)"
+    )]
+    Device { us: u32, source: io::Error },
 }
 
 /// A wake-up latency request in force; it ends when this is dropped.
@@ -42,14 +48,9 @@ impl CpuLatencyRequest {
     /// Asks that no CPU take longer than `us` microseconds to wake from idle, until the request
     /// is dropped. The kernel takes the least of all requests in force.
     pub fn new(us: u32) -> Result<Self, CpuLatencyError> {
-        let fail = |source| CpuLatencyError { us, source };
-        // The device takes the request as a native-endian s32, at most i32::MAX.
-        let value = i32::try_from(us).map_err(|_| {
-            fail(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "at most 2147483647 us",
-            ))
-        })?;
+        let fail = |source| CpuLatencyError::Device { us, source };
+        // The device takes the request as a native-endian s32.
+        let value = i32::try_from(us).map_err(|_| CpuLatencyError::TooLarge { us })?;
         let mut device = OpenOptions::new()
             .write(true)
             .open(CPU_LATENCY_DEVICE)
@@ -90,6 +91,10 @@ mod tests {
         let in_force = cpu_latency_in_force().expect("readable where writable");
         assert!(in_force <= 7, "in force: {in_force} us");
         drop(request);
+        assert!(matches!(
+            CpuLatencyRequest::new(u32::MAX),
+            Err(CpuLatencyError::TooLarge { us: u32::MAX })
+        ));
         // Another process may hold a request of its own, at most as low as ours was.
         let after = cpu_latency_in_force().expect("readable");
         assert!(after >= in_force, "after: {after} us, before {in_force} us");

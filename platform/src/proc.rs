@@ -146,6 +146,14 @@ pub fn pss_kib(pid: u32) -> Option<u64> {
     parse_pss_kib(&text)
 }
 
+/// How many files `pid` holds open (the entries of `/proc/PID/fd`); `None` for a process
+/// that is gone or not readable, or that holds none (as one that has exited and is not yet
+/// reaped).
+pub fn open_files(pid: u32) -> Option<usize> {
+    let count = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
+    (count > 0).then_some(count)
+}
+
 fn parse_pss_kib(smaps_rollup: &str) -> Option<u64> {
     smaps_rollup
         .lines()
@@ -222,6 +230,17 @@ mod tests {
         let text = "55d0-7ffd ---p 00000000 00:00 0 [rollup]\nRss:  1234 kB\nPss:   567 kB\nPss_Anon: 12 kB\n";
         assert_eq!(parse_pss_kib(text), Some(567));
         assert_eq!(parse_pss_kib("Rss: 1 kB\n"), None);
+    }
+
+    #[test]
+    fn the_files_a_process_holds_are_counted() {
+        let files: Vec<_> = (0..64)
+            .map(|_| std::fs::File::open("/proc/self/status").unwrap())
+            .collect();
+        let held = open_files(std::process::id()).unwrap();
+        drop(files);
+        assert!(held >= 64, "{held}");
+        assert_eq!(open_files(u32::MAX), None);
     }
 
     #[test]

@@ -219,6 +219,26 @@ pub fn nice() -> i32 {
     unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
 }
 
+/// The calling thread's table of open files could not be made its own.
+#[derive(Debug, Error)]
+#[error("cannot give the thread a table of open files of its own: {0}")]
+pub struct UnshareFilesError(#[source] pub io::Error);
+
+/// Gives the calling thread (only) a table of open files of its own: a copy of the process's
+/// table as it is now. Files the other threads open or close from then on are not in it, and
+/// files it opens are not in theirs. A child it starts copies this table, not the process's:
+/// a thread that starts children early keeps their start cheap however many files the
+/// process opens later.
+pub fn unshare_open_files() -> Result<(), UnshareFilesError> {
+    // SAFETY: unshare(CLONE_FILES) takes a flag and touches no memory; it replaces only the
+    // calling thread's file table, with a copy in which every descriptor stays valid.
+    if unsafe { libc::unshare(libc::CLONE_FILES) } == 0 {
+        Ok(())
+    } else {
+        Err(UnshareFilesError(io::Error::last_os_error()))
+    }
+}
+
 /// How many files the calling process may hold open: the soft and the hard limit
 /// (`RLIMIT_NOFILE`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -339,6 +359,39 @@ mod tests {
         });
         let (before, after) = child.join().unwrap();
         assert_eq!(after, before + 1);
+    }
+
+    #[test]
+    fn a_thread_with_its_own_file_table_does_not_see_files_opened_later() {
+        use std::os::fd::AsRawFd as _;
+        use std::os::unix::fs::MetadataExt as _;
+        /// The inode that descriptor `fd` of the calling thread's table names, if any.
+        fn inode_of(fd: i32) -> Option<u64> {
+            // SAFETY: an all-zero stat is a valid value of the plain C struct.
+            let mut st: libc::stat = unsafe { std::mem::zeroed() };
+            // SAFETY: fstat writes only into `st`, which lives across the call.
+            (unsafe { libc::fstat(fd, &mut st) } == 0).then_some(st.st_ino)
+        }
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (fd_tx, fd_rx) = std::sync::mpsc::channel::<i32>();
+        let own = std::thread::spawn(move || {
+            unshare_open_files().unwrap();
+            ready_tx.send(()).unwrap();
+            inode_of(fd_rx.recv().unwrap())
+        });
+        ready_rx.recv().unwrap();
+        let path = std::env::temp_dir().join(format!("platform_unshare_{}", std::process::id()));
+        let file = std::fs::File::create(&path).unwrap();
+        let inode = file.metadata().unwrap().ino();
+        assert_eq!(inode_of(file.as_raw_fd()), Some(inode));
+        fd_tx.send(file.as_raw_fd()).unwrap();
+        let seen = own.join().unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_ne!(
+            seen,
+            Some(inode),
+            "the file opened later is not in the thread's table"
+        );
     }
 
     #[test]

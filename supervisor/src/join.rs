@@ -77,6 +77,8 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     if let Err(e) = platform::process::raise_open_files_limit() {
         eprintln!("warning: {e}");
     }
+    // Before the bridge's sockets and the run's ports exist (see `run_children`).
+    let children = Children::default();
     let instance = crate::faults::token();
     let bridge = HostBridge::connect(&args.connect, &args.host, instance)?;
     eprintln!(
@@ -86,7 +88,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     let mut join = Join {
         bridge,
         binaries: Binaries::own()?,
-        children: Children::default(),
+        children,
         joined: None,
         running: BTreeMap::new(),
         given_namespace: args.namespace.clone(),

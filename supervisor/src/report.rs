@@ -78,7 +78,8 @@ pub struct TimingReport {
 }
 
 /// The memory of the run's processes at its first tick: proportional set sizes (`Pss` of
-/// `/proc/PID/smaps_rollup`: private pages plus a share of every page mapped with others), KiB.
+/// `/proc/PID/smaps_rollup`: private pages plus a share of every page mapped with others), KiB;
+/// and the files they hold open.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct MemoryReport {
     /// The median of the agents sampled (`null` if none could be read).
@@ -89,6 +90,13 @@ pub struct MemoryReport {
     pub agents_sampled: usize,
     pub plant_pss_kib: Option<u64>,
     pub supervisor_pss_kib: Option<u64>,
+    /// Files one agent holds open: the median of the agents sampled, and the most. Its own
+    /// ports take a few dozen, whatever the run's size.
+    pub agent_open_files: Option<usize>,
+    pub agent_open_files_max: Option<usize>,
+    /// The plant holds about six per agent (nine with spares), the supervisor about five.
+    pub plant_open_files: Option<usize>,
+    pub supervisor_open_files: Option<usize>,
 }
 
 #[derive(Debug, Clone, Serialize)]

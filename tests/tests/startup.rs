@@ -30,6 +30,24 @@ fn every_agent_of_a_larger_swarm_connects_and_the_report_gives_startup_and_memor
     assert!(m["agent_pss_kib"].as_u64() <= m["agent_pss_kib_max"].as_u64());
 }
 
+/// The supervisor holds about five files per agent once the run's services exist, and
+/// iceoryx2 opens some of them without close-on-exec; an agent started with a copy of them
+/// kept about one per agent of the run for its whole life. Started from the thread that took
+/// its copy of the supervisor's files before the services existed, an agent holds only its
+/// own, a few dozen, whatever the run's size.
+#[test]
+fn an_agent_holds_only_its_own_files_however_many_the_supervisor_holds() {
+    let ns = Namespace::unique();
+    let n = 160;
+    let done = run(&ns, &["--n", &n.to_string(), "--steps", "1000"]);
+    let m = &done.report["memory"];
+    let supervisor = m["supervisor_open_files"].as_u64().expect("supervisor_open_files");
+    assert!(supervisor > 4 * n, "the supervisor holds {supervisor} files: {m}");
+    let agent = m["agent_open_files_max"].as_u64().expect("agent_open_files_max");
+    assert!(agent < 64, "an agent holds {agent} files in a run of {n}: {m}");
+    assert_eq!(m["agents_sampled"].as_u64(), Some(16), "{m}");
+}
+
 /// A run of 128 agents needs more than 256 open files in its plant and its supervisor: it runs
 /// all the same under a soft limit of 256 (the supervisor raises it to the hard limit, which
 /// its children inherit), and every agent connects.

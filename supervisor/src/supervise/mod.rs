@@ -158,6 +158,9 @@ pub fn supervise(
     let scenario_text = command_line::scenario_text(&config.children.scenario)
         .context("cannot serialize the scenario for the children")?;
     let spares = config.children.scenario.run.spares;
+    // Before the run's services exist: the thread that starts the children keeps a copy of the
+    // files open now, not of the thousands the services add (see `run_children`).
+    let children = Children::default();
     let ports = Ports::open(namespace, n, spares, recording.records(), recording.steps())?;
     let mut recording = recording;
     recording.read_step_logs_of(namespace, n);
@@ -172,7 +175,7 @@ pub fn supervise(
         n,
         start,
         ports,
-        children: Children::default(),
+        children,
         agents: (0..n).map(|_| AgentSlot::new()).collect(),
         plant: PlantSlot::default(),
         plan: Plan::of(&config.faults),
@@ -402,20 +405,32 @@ impl Supervisor<'_> {
     fn sample_memory(&mut self) {
         self.memory_sampled = true;
         let step = self.n.div_ceil(MEMORY_SAMPLES).max(1);
-        let mut agents: Vec<u64> = self
+        let sampled: Vec<u32> = self
             .agents
             .iter()
             .step_by(step)
             .filter_map(|a| a.pid)
-            .filter_map(platform::proc::pss_kib)
+            .collect();
+        let mut agents: Vec<u64> = sampled
+            .iter()
+            .filter_map(|&pid| platform::proc::pss_kib(pid))
             .collect();
         agents.sort_unstable();
+        let mut files: Vec<usize> = sampled
+            .iter()
+            .filter_map(|&pid| platform::proc::open_files(pid))
+            .collect();
+        files.sort_unstable();
         self.memory = crate::report::MemoryReport {
             agent_pss_kib: agents.get(agents.len() / 2).copied(),
             agent_pss_kib_max: agents.last().copied(),
             agents_sampled: agents.len(),
             plant_pss_kib: self.plant.pid.and_then(platform::proc::pss_kib),
             supervisor_pss_kib: platform::proc::pss_kib(std::process::id()),
+            agent_open_files: files.get(files.len() / 2).copied(),
+            agent_open_files_max: files.last().copied(),
+            plant_open_files: self.plant.pid.and_then(platform::proc::open_files),
+            supervisor_open_files: platform::proc::open_files(std::process::id()),
         };
     }
 

@@ -18,6 +18,9 @@ use anyhow::{Context as _, Result};
 use platform::Signal;
 use platform::exits::ExitWatch;
 
+mod spawner;
+use spawner::Spawner;
+
 /// How to start one kind of child: an executable and the arguments that come before the
 /// child's own.
 #[derive(Debug, Clone)]
@@ -114,6 +117,9 @@ pub struct Children {
     exits: Option<ExitWatch>,
     /// Children the watch reported exited, not yet reaped.
     exited: Vec<u32>,
+    /// Starts the plant and the agents; dropped after every child is reaped (the fields drop
+    /// after [`Children`]'s `drop`).
+    spawner: Spawner,
 }
 
 impl Default for Children {
@@ -125,6 +131,7 @@ impl Default for Children {
             list: Vec::new(),
             exits,
             exited: Vec::new(),
+            spawner: Spawner::start(),
         }
     }
 }
@@ -182,23 +189,8 @@ pub fn place_children(placement: wire::affinity::Placement) {
     CHILD_PLACEMENT.set(placement).ok();
 }
 
-fn spawn(
-    program: &Program,
-    args: &[String],
-    env: &[(&str, String)],
-    stdin_text: &[u8],
-    wiring: Wiring,
-    cpu: Option<usize>,
-) -> Result<Child> {
-    let stdout = match wiring {
-        Wiring::Plain => Stdio::from(
-            std::io::stderr()
-                .as_fd()
-                .try_clone_to_owned()
-                .context("cannot duplicate stderr for a child")?,
-        ),
-        Wiring::Spare => Stdio::piped(),
-    };
+/// The command that starts `program` with `args` and `env`, its stdio not yet wired.
+fn command(program: &Program, args: &[String], env: &[(&str, String)]) -> Command {
     let mut command = Command::new(&program.exe);
     if let Some(cpus) = CHILD_CPUS.get() {
         command.env(wire::affinity::CPU_SET_VAR, cpus);
@@ -211,13 +203,35 @@ fn spawn(
         .args(&program.leading_args)
         .args(args)
         .envs(env.iter().map(|(k, v)| (k, v)))
+        .process_group(0)
+        // The child asks for SIGKILL when the thread that starts it ends, and does not run if
+        // the supervisor is gone by then (`wire::parent`).
+        .env(wire::parent::PARENT_VAR, wire::parent::var_value());
+    command
+}
+
+/// Starts `command` from the calling thread, its stdin and stdout wired as `wiring` says,
+/// writes `stdin_text` to its stdin (and closes it, unless it is a spare's).
+fn start_here(
+    mut command: Command,
+    name: &std::ffi::OsStr,
+    wiring: Wiring,
+    stdin_text: &[u8],
+    cpu: Option<usize>,
+) -> Result<Child> {
+    let stdout = match wiring {
+        Wiring::Plain => Stdio::from(
+            std::io::stderr()
+                .as_fd()
+                .try_clone_to_owned()
+                .context("cannot duplicate stderr for a child")?,
+        ),
+        Wiring::Spare => Stdio::piped(),
+    };
+    command
         .stdin(Stdio::piped())
         .stdout(stdout)
-        .stderr(Stdio::inherit())
-        .process_group(0)
-        // The child asks for SIGKILL when the supervisor's main thread (which spawns every
-        // child) ends, and does not run if the supervisor is gone by then (`wire::parent`).
-        .env(wire::parent::PARENT_VAR, wire::parent::var_value());
+        .stderr(Stdio::inherit());
     // Nothing runs between fork and exec, so that the child is started with `posix_spawn`: a
     // `fork` copied the supervisor's thousands of mappings for every child. The child starts
     // on `cpu` from its first instruction: it takes the CPU set of the thread that starts it.
@@ -225,8 +239,7 @@ fn spawn(
         .context("cannot pin the supervisor's thread for a child's start")?;
     let child = command.spawn();
     drop(pin);
-    let mut child =
-        child.with_context(|| format!("cannot start {}", program.name.to_string_lossy()))?;
+    let mut child = child.with_context(|| format!("cannot start {}", name.to_string_lossy()))?;
     if let Some(stdin) = child.stdin.as_mut() {
         // A child that exits at once (bad flag) closes its end: that shows in its exit status.
         stdin.write_all(stdin_text).ok();
@@ -252,15 +265,15 @@ impl Children {
         env: &[(&str, String)],
         stdin_text: &str,
     ) -> Result<u32> {
-        let child = spawn(
-            program,
-            args,
-            env,
-            stdin_text.as_bytes(),
-            Wiring::Plain,
-            None,
-        )
-        .with_context(|| format!("starting {role}"))?;
+        let child = self
+            .spawner
+            .start_child(
+                command(program, args, env),
+                &program.name,
+                stdin_text.as_bytes(),
+                None,
+            )
+            .with_context(|| format!("starting {role}"))?;
         Ok(self.add(role, child))
     }
 
@@ -276,8 +289,15 @@ impl Children {
     ) -> Result<(u32, Option<ChildStdout>)> {
         let mut text = stdin_text.as_bytes().to_vec();
         text.push(wire::spare::SCENARIO_END);
-        let mut child = spawn(program, args, &[], &text, Wiring::Spare, cpu)
-            .with_context(|| format!("starting {}", Role::Spare))?;
+        // From this thread: the pipes it keeps must be files of the loop's table.
+        let mut child = start_here(
+            command(program, args, &[]),
+            &program.name,
+            Wiring::Spare,
+            &text,
+            cpu,
+        )
+        .with_context(|| format!("starting {}", Role::Spare))?;
         let stdout = child.stdout.take();
         let stdin = child.stdin.take();
         let pid = self.add(Role::Spare, child);

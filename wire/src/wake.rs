@@ -436,10 +436,11 @@ impl Waiter {
         }
         // Poll: a ring moves the word; only then is the data checked again. The clock is
         // first read after the first yield: a process that has just answered gives up the
-        // core at once (the others on its CPU wait for that turn).
+        // core at once (the others on its CPU wait for that turn). With no poll at all it
+        // blocks at once: a yield first would only add a switch to each wait.
         let mut poll_until: Option<Instant> = None;
         let mut turns = 0u32;
-        loop {
+        while !poll.is_zero() {
             if signals::stop_requested() {
                 return Ok(Wait::Stopped);
             }

@@ -79,8 +79,20 @@ const PLANT_STOP_GRACE: Duration = Duration::from_secs(5);
 const MEMORY_SAMPLES: usize = 16;
 /// How long children may take to exit on their own at the end, and again after SIGTERM.
 const EXIT_GRACE: Duration = Duration::from_secs(2);
-/// The supervisor's loop period (telemetry and state are drained this often).
+/// The supervisor's loop period (telemetry and state are drained this often), at most; see
+/// [`round_period`].
 const LOOP_PERIOD: Duration = Duration::from_millis(2);
+
+/// How long a round of the supervision loop waits for a child's exit: [`LOOP_PERIOD`], or half
+/// a tick in a realtime run whose ticks are further apart (what the loop drains comes once a
+/// tick). At 100 Hz a round every 2 ms took the supervisor about 2 % of a CPU, a tenth of the
+/// whole run's. An exit ends the wait at once whatever its length.
+fn round_period(nominal_period_ns: Option<f64>) -> Duration {
+    let half_tick = nominal_period_ns
+        .filter(|ns| ns.is_finite() && *ns > 0.0)
+        .map_or(Duration::ZERO, |ns| Duration::from_secs_f64(ns / 2e9));
+    LOOP_PERIOD.max(half_tick.min(Duration::from_millis(50)))
+}
 /// With the children's exits watched, every child is still asked this often whether it has
 /// exited (a safety net; the watch reports each exit at once).
 const FULL_CHILD_POLL: Duration = Duration::from_secs(1);
@@ -255,6 +267,7 @@ impl Supervisor<'_> {
         };
         let mut last_child_poll = Instant::now();
         let mut exit_seen = false;
+        let round = round_period(self.config.nominal_period_ns());
         while !self.done {
             self.drain()?;
             if exit_seen {
@@ -296,7 +309,7 @@ impl Supervisor<'_> {
             self.draw_live_line();
             if !self.done {
                 // Sleeps until the next round, or until a child exits.
-                exit_seen = self.children.wait_for_exit(LOOP_PERIOD);
+                exit_seen = self.children.wait_for_exit(round);
             }
         }
         if let Some(live) = &self.live {
@@ -618,5 +631,20 @@ impl Supervisor<'_> {
             spares_used: self.spares.used,
         };
         Ok(facts.report()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{LOOP_PERIOD, round_period};
+    use std::time::Duration;
+
+    #[test]
+    fn a_round_lasts_half_a_slow_tick_and_never_less_than_the_loop_period() {
+        assert_eq!(round_period(None), LOOP_PERIOD);
+        assert_eq!(round_period(Some(1e6)), LOOP_PERIOD);
+        assert_eq!(round_period(Some(1e7)), Duration::from_millis(5));
+        assert_eq!(round_period(Some(1e12)), Duration::from_millis(50));
+        assert_eq!(round_period(Some(f64::NAN)), LOOP_PERIOD);
     }
 }

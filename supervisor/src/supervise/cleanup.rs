@@ -1,5 +1,5 @@
 //! Removal of the resources of the namespace's dead nodes: right after a process of the run
-//! died (before its successor opens its own ports), and about once a second for processes the
+//! died (before its successor opens its own ports), and every few seconds for processes the
 //! supervisor did not start, with a bounded share of the supervisor's time.
 
 use std::time::{Duration, Instant};
@@ -7,8 +7,13 @@ use std::time::{Duration, Instant};
 use wire::Namespace;
 
 /// Dead nodes are looked for at least this often...
-const PERIOD: Duration = Duration::from_secs(1);
-/// ...and at most this share of the time goes into it (listing nodes costs ~10 ms at n = 64).
+///
+/// Listing the nodes reads and parses a file per process of the run: about 10 ms at n = 64,
+/// once a second half of what the supervisor spent in a realtime run at 100 Hz. The deaths it
+/// finds this way are only those of processes the supervisor did not start (an observer, a
+/// tool); its own children's are cleaned at once.
+const PERIOD: Duration = Duration::from_secs(5);
+/// ...and at most this share of the time goes into it.
 const DUTY: u32 = 50;
 
 /// When the dead nodes are cleaned next.
@@ -74,14 +79,14 @@ mod tests {
         let t0 = Instant::now();
         let ms = |ms| t0 + Duration::from_millis(ms);
         let mut d = DeadNodes::new(t0);
-        assert!(!d.wanted(ms(999)));
-        assert!(d.wanted(ms(1_000)));
+        assert!(!d.wanted(ms(4_999)));
+        assert!(d.wanted(ms(5_000)));
         d.died();
         assert!(d.due() && d.wanted(ms(1)));
         d.cleaned(ms(1), ms(3));
         assert!(!d.due());
-        assert!(!d.wanted(ms(1_002)));
-        assert!(d.wanted(ms(1_003)));
+        assert!(!d.wanted(ms(5_002)));
+        assert!(d.wanted(ms(5_003)));
     }
 
     #[test]
@@ -89,9 +94,9 @@ mod tests {
         let t0 = Instant::now();
         let ms = |ms| t0 + Duration::from_millis(ms);
         let mut d = DeadNodes::new(t0);
-        // 40 ms of cleaning: the next one 50 times that later.
-        d.cleaned(ms(0), ms(40));
-        assert!(!d.wanted(ms(2_039)));
-        assert!(d.wanted(ms(2_040)));
+        // 200 ms of cleaning: the next one 50 times that later.
+        d.cleaned(ms(0), ms(200));
+        assert!(!d.wanted(ms(10_199)));
+        assert!(d.wanted(ms(10_200)));
     }
 }

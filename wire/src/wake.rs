@@ -116,6 +116,11 @@ mod sleeper_word {
 /// Most ringers [`Doorbell::ring_as`] tells apart; others ring as [`Doorbell::ring`] does.
 pub const MAX_RINGERS: usize = RINGER_WORDS * 32;
 
+/// The ringer the supervisor rings as when it publishes a roster. No agent has its number (a
+/// run has at most 1024), so a waiter tells a roster's ring from the agents' with one load
+/// ([`Waiter::take_rang`]) instead of asking the roster's subscriber at every ring.
+pub const ROSTER_RINGER: usize = MAX_RINGERS - 1;
+
 /// How long to poll before blocking, and the longest single block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WaitPolicy {
@@ -370,6 +375,18 @@ impl Waiter {
             }
         }
         found
+    }
+
+    /// Takes ringer `i`'s bit alone (see [`Doorbell::ring_as`]): true if `i` rang since it was
+    /// last taken. [`Waiter::take_ringers`] of `n` ringers never takes the bit of a ringer
+    /// numbered `n` or more in a word past those of the first `n`, as [`ROSTER_RINGER`]'s is.
+    pub fn take_rang(&self, i: usize) -> bool {
+        if i >= MAX_RINGERS {
+            return false;
+        }
+        let word = self.bell.ringers(i / 32);
+        let bit = 1 << (i % 32);
+        word.load(Ordering::Relaxed) & bit != 0 && word.fetch_and(!bit, Ordering::AcqRel) & bit != 0
     }
 
     /// How many blocking slices of this waiter ended by their timeout so far (the safety net:

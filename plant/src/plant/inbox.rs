@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use wire::boards::{COMMANDS, CommandReader};
 use wire::services::{ROSTER, RosterSubscriber};
+use wire::wake::ROSTER_RINGER;
 use wire::{Bus, Command, OpenError, ReceiveError, Waiter};
 
 use super::swarm::Swarm;
@@ -65,6 +66,8 @@ pub(super) struct Inbox {
     /// Readers of boards the roster moved away from, closed in [`Inbox::prepare`]: closing
     /// one takes about a tenth of a millisecond, which a tick need not wait for.
     retired: Vec<CommandReader>,
+    /// The tick whose first check drained the roster (see [`Inbox::drain`]).
+    roster_drained_at: Option<u64>,
 }
 
 impl Inbox {
@@ -89,6 +92,7 @@ impl Inbox {
             unprepared: n,
             prepare_failed: false,
             retired: Vec::new(),
+            roster_drained_at: None,
         })
     }
 
@@ -127,8 +131,14 @@ impl Inbox {
         Ok(())
     }
 
-    /// Drains the roster, then reads the board of every agent that has not answered tick `k`
-    /// and takes each new message; true once every expected agent has answered.
+    /// Drains the roster if it rang or at the first check of tick `k`, then reads the board of
+    /// every agent that has not answered tick `k` and takes each new message; true once every
+    /// expected agent has answered.
+    ///
+    /// The roster's subscriber is asked only then: asked at every ring (one per agent per
+    /// tick), it took a sixth of the plant's time in lockstep at n = 64. The supervisor rings
+    /// as [`ROSTER_RINGER`] after each roster it publishes; one that reaches a restarted plant
+    /// by the subscriber's history alone is taken at the next tick's first check.
     pub fn drain(
         &mut self,
         bus: &Bus,
@@ -136,7 +146,11 @@ impl Inbox {
         swarm: &mut Swarm,
         k: u64,
     ) -> Result<bool, ReceiveError> {
-        self.drain_roster(swarm)?;
+        let roster_rang = waiter.take_rang(ROSTER_RINGER);
+        if roster_rang || self.roster_drained_at != Some(k) {
+            self.roster_drained_at = Some(k);
+            self.drain_roster(swarm)?;
+        }
         if self.boards_roster != swarm.roster.version {
             self.follow_roster(bus, swarm)?;
         }

@@ -70,7 +70,8 @@ impl Ports {
     }
 
     /// Publishes a new version of the roster of `n` agents (`entry(i)` for agent `i`) and
-    /// rings the plant's doorbell; the plant stops after the tick `pause_at`.
+    /// rings the plant's doorbell as [`wire::wake::ROSTER_RINGER`]; the plant stops after the
+    /// tick `pause_at`.
     pub fn publish_roster(
         &mut self,
         n: usize,
@@ -90,7 +91,8 @@ impl Ports {
         };
         let sample = sample.write_from_fn(entry);
         sample.send().map_err(|e| SendError::new(ROSTER, e))?;
-        self.command_bell.ring()?;
+        // As the roster's ringer: the plant asks its roster subscriber only after this ring.
+        self.command_bell.ring_as(wire::wake::ROSTER_RINGER)?;
         Ok(())
     }
 

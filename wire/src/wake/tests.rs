@@ -78,6 +78,25 @@ fn the_waiter_learns_who_rang_once() {
     assert_eq!(waiter.bell.seq().load(Ordering::SeqCst), 9);
 }
 
+#[test]
+fn the_roster_s_ring_is_told_apart_and_taken_alone() {
+    let ns = Namespace::unique();
+    let _clean = Clean(ns.clone());
+    let bell = Doorbell::open(&ns, "svc").unwrap();
+    let waiter = Waiter::open(&ns, "svc", WaitPolicy::default()).unwrap();
+    assert!(!waiter.take_rang(ROSTER_RINGER));
+    bell.ring_as(ROSTER_RINGER).unwrap();
+    bell.ring_as(3).unwrap();
+    // The agents' bits do not take the roster's, nor the roster's theirs.
+    assert_eq!(waiter.take_ringers(1024, |i| assert_eq!(i, 3)), 1);
+    assert!(waiter.take_rang(ROSTER_RINGER));
+    assert!(!waiter.take_rang(ROSTER_RINGER), "taken already");
+    bell.ring_as(5).unwrap();
+    assert!(!waiter.take_rang(ROSTER_RINGER));
+    assert!(!waiter.take_rang(MAX_RINGERS));
+    assert_eq!(waiter.take_ringers(1024, |i| assert_eq!(i, 5)), 1);
+}
+
 /// No polling and one long slice: a waiter blocks at once, and a lost wake-up would let its
 /// slice run out.
 fn block_at_once() -> WaitPolicy {

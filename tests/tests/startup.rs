@@ -41,10 +41,20 @@ fn an_agent_holds_only_its_own_files_however_many_the_supervisor_holds() {
     let n = 160;
     let done = run(&ns, &["--n", &n.to_string(), "--steps", "1000"]);
     let m = &done.report["memory"];
-    let supervisor = m["supervisor_open_files"].as_u64().expect("supervisor_open_files");
-    assert!(supervisor > 4 * n, "the supervisor holds {supervisor} files: {m}");
-    let agent = m["agent_open_files_max"].as_u64().expect("agent_open_files_max");
-    assert!(agent < 64, "an agent holds {agent} files in a run of {n}: {m}");
+    let supervisor = m["supervisor_open_files"]
+        .as_u64()
+        .expect("supervisor_open_files");
+    assert!(
+        supervisor > 4 * n,
+        "the supervisor holds {supervisor} files: {m}"
+    );
+    let agent = m["agent_open_files_max"]
+        .as_u64()
+        .expect("agent_open_files_max");
+    assert!(
+        agent < 64,
+        "an agent holds {agent} files in a run of {n}: {m}"
+    );
     assert_eq!(m["agents_sampled"].as_u64(), Some(16), "{m}");
 }
 

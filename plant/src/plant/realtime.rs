@@ -58,18 +58,21 @@ impl Plant {
             published_at.stamp(k, published);
             // While the agents answer: the plant would only wait.
             self.inbox.prepare(&self.bus, 1);
-            match self.collect(k, next)? {
+            let all_in = match self.collect(k, next)? {
                 Wait::Stopped => return Ok(k),
-                Wait::Ready(()) => {
-                    if schedule.wait_until(next) == Wait::Stopped {
-                        return Ok(k);
-                    }
-                }
-                Wait::TimedOut => {}
-            }
-            // The tick is due: the last commands, then the step with each agent's newest one.
+                Wait::Ready(()) => true,
+                Wait::TimedOut => false,
+            };
+            // With every command in, no newer one can come before the next state: the step is
+            // taken now, and the next state goes out when it is due, not after the step's work
+            // (the integration and two samples, for observers and for telemetry: tens of
+            // microseconds, hundreds from cold caches after a long sleep, all of it in the
+            // period jitter when it came after the wait). Otherwise the tick is due: the last
+            // commands, then the step with each agent's newest one.
             let swarm = &mut self.swarm;
-            self.inbox.drain(&self.bus, &self.waiter, swarm, k)?;
+            if !all_in {
+                self.inbox.drain(&self.bus, &self.waiter, swarm, k)?;
+            }
             let cycle = swarm.cycle_ns();
             if !swarm.all_answered() {
                 swarm.totals.deadline_misses += 1;
@@ -82,6 +85,9 @@ impl Plant {
             });
             swarm.totals.stale += stale as u64;
             self.end_tick(k, published, cycle, late.as_nanos() as u64)?;
+            if all_in && schedule.wait_until(next) == Wait::Stopped {
+                return Ok(k + 1);
+            }
         }
         Ok(self.steps)
     }

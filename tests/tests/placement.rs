@@ -166,3 +166,59 @@ fn a_realtime_run_packs_its_plant_and_agents_on_one_cpu_and_keeps_the_supervisor
         "the supervisor keeps off the plant's CPU"
     );
 }
+
+/// Beside a plant under SCHED_FIFO an answer costs its CPU about three times as much (the
+/// plant takes the CPU at every answer): 40 agents at 1 kHz do not fit the plant's CPU then,
+/// and the run spreads them, while 40 agents of a plant under SCHED_OTHER are packed. Needs
+/// the right to use SCHED_FIFO (root, as in CI): without it the run exits 2 and the test fails.
+#[test]
+fn a_realtime_plant_under_sched_fifo_gets_fewer_agents_on_its_cpu() {
+    let allowed = wire::affinity::allowed_cpus().expect("this process's CPUs");
+    assert!(
+        allowed.len() >= 2,
+        "needs two CPUs; this machine gives {allowed:?}"
+    );
+    let cpus_of_run = |sched: &[&str]| {
+        let ns = Namespace::unique();
+        let mut args = vec![
+            "--n",
+            "40",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--steps",
+            "1000000000",
+        ];
+        args.extend_from_slice(sched);
+        let mut command = run_command(&ns, &args);
+        command.env_remove(wire::affinity::ENV);
+        command
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        let running = Running::spawn(command, &ns);
+        let used = wait_for("the plant and its 40 agents pinned", || {
+            let procs = processes_in(&ns);
+            let placed: Vec<usize> = procs
+                .iter()
+                .filter(|p| matches!(role(p), Some("plant" | "agent")))
+                .map(|p| pinned_cpu(p.pid))
+                .collect::<Option<_>>()?;
+            (placed.len() == 41).then(|| placed.into_iter().collect::<BTreeSet<usize>>())
+        });
+        running.stop();
+        assert_nothing_left(&ns);
+        used
+    };
+    let packed = cpus_of_run(&[]);
+    assert_eq!(
+        packed.len(),
+        1,
+        "under SCHED_OTHER the run packs: {packed:?}"
+    );
+    let spread = cpus_of_run(&["--sched", "fifo"]);
+    assert!(
+        spread.len() >= 2,
+        "beside a SCHED_FIFO plant the agents spread: {spread:?}"
+    );
+}

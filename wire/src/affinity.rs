@@ -23,6 +23,7 @@
 //! the plant's CPU, the run missed 0-6, and its cycle halved (25 against 47 us). So `pack`
 //! puts the plant and every agent on one CPU and the supervisor and waiting spares on another,
 //! and a realtime run packs by default when its agents fit one CPU ([`Placement::realtime`]).
+//! Beside a plant under SCHED_FIFO fewer fit: every answer hands the CPU to the plant and back.
 
 use thiserror::Error;
 
@@ -65,6 +66,12 @@ impl Placement {
     /// What one agent's answer costs its CPU per tick, at most, on the machines measured: a
     /// packed cycle of 25 us at n = 8 and 190 us at n = 64, about 3 us per agent.
     pub const PACKED_COST_PER_AGENT_US: f64 = 5.0;
+    /// The same beside a plant under SCHED_FIFO: each answer wakes the plant, which takes the
+    /// CPU from the agent at once, and the agent gets it back only once the plant blocks
+    /// again. Packed, a cycle at 1 kHz took 131 us at n = 8 and 985 us at n = 64 (3995 missed
+    /// deadlines in 4000 ticks, against 21 spread); with the agents under SCHED_FIFO too,
+    /// 580-622 us at n = 64 against 348-426 us spread.
+    pub const PACKED_COST_PER_AGENT_FIFO_US: f64 = 16.0;
 
     /// The placement the environment asks for (unset or empty: `spread`, the default of a
     /// process started without the supervisor's word).
@@ -103,24 +110,32 @@ impl Placement {
     }
 
     /// The placement of a run of `n` agents: the one `FORMATION_CPU_PIN` names, else
-    /// [`Placement::realtime`] for a realtime run ticking every `realtime_period`, else
-    /// `spread` (lockstep).
+    /// [`Placement::realtime`] for a realtime run ticking every `realtime_period` (its plant
+    /// under SCHED_FIFO if `plant_fifo`), else `spread` (lockstep).
     pub fn of_run(
         n: usize,
         realtime_period: Option<std::time::Duration>,
+        plant_fifo: bool,
     ) -> Result<Self, BadPlacement> {
         Ok(match (Self::asked()?, realtime_period) {
             (Some(asked), _) => asked,
-            (None, Some(period)) => Self::realtime(n, period),
+            (None, Some(period)) => Self::realtime(n, period, plant_fifo),
             (None, None) => Self::Spread,
         })
     }
 
     /// The default placement of a realtime run of `n` agents ticking every `period`: `pack`
     /// when the agents' answers fit [`Self::PACKED_SHARE`] of the period on one CPU at
-    /// [`Self::PACKED_COST_PER_AGENT_US`] each (at 1 kHz up to 100 agents), else `spread`.
-    pub fn realtime(n: usize, period: std::time::Duration) -> Self {
-        let packed_us = n as f64 * Self::PACKED_COST_PER_AGENT_US;
+    /// [`Self::PACKED_COST_PER_AGENT_US`] each (at 1 kHz up to 100 agents), or
+    /// [`Self::PACKED_COST_PER_AGENT_FIFO_US`] beside a plant under SCHED_FIFO (up to 31),
+    /// else `spread`.
+    pub fn realtime(n: usize, period: std::time::Duration, plant_fifo: bool) -> Self {
+        let per_agent_us = if plant_fifo {
+            Self::PACKED_COST_PER_AGENT_FIFO_US
+        } else {
+            Self::PACKED_COST_PER_AGENT_US
+        };
+        let packed_us = n as f64 * per_agent_us;
         if packed_us <= period.as_secs_f64() * 1e6 * Self::PACKED_SHARE {
             Self::Pack
         } else {
@@ -335,12 +350,22 @@ mod tests {
     #[test]
     fn a_realtime_run_packs_while_its_agents_fit_half_a_period() {
         let ms = std::time::Duration::from_millis(1);
-        assert_eq!(Placement::realtime(8, ms), Placement::Pack);
-        assert_eq!(Placement::realtime(64, ms), Placement::Pack);
-        assert_eq!(Placement::realtime(100, ms), Placement::Pack);
-        assert_eq!(Placement::realtime(101, ms), Placement::Spread);
-        assert_eq!(Placement::realtime(1000, 10 * ms), Placement::Pack);
-        assert_eq!(Placement::realtime(1024, 10 * ms), Placement::Spread);
+        assert_eq!(Placement::realtime(8, ms, false), Placement::Pack);
+        assert_eq!(Placement::realtime(64, ms, false), Placement::Pack);
+        assert_eq!(Placement::realtime(100, ms, false), Placement::Pack);
+        assert_eq!(Placement::realtime(101, ms, false), Placement::Spread);
+        assert_eq!(Placement::realtime(1000, 10 * ms, false), Placement::Pack);
+        assert_eq!(Placement::realtime(1024, 10 * ms, false), Placement::Spread);
+    }
+
+    #[test]
+    fn beside_a_realtime_plant_fewer_agents_fit_one_cpu() {
+        let ms = std::time::Duration::from_millis(1);
+        assert_eq!(Placement::realtime(8, ms, true), Placement::Pack);
+        assert_eq!(Placement::realtime(31, ms, true), Placement::Pack);
+        assert_eq!(Placement::realtime(32, ms, true), Placement::Spread);
+        assert_eq!(Placement::realtime(64, ms, true), Placement::Spread);
+        assert_eq!(Placement::realtime(64, 10 * ms, true), Placement::Pack);
     }
 
     #[test]

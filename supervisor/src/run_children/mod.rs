@@ -145,8 +145,6 @@ enum Wiring {
     Spare,
 }
 
-/// Starts `program` with `args` and `env` and writes `stdin_text` to its stdin (and closes it,
-/// unless it is a spare's).
 /// The CPUs the children spread over ([`wire::affinity::CPU_SET_VAR`]), once the supervisor
 /// runs pinned ([`spread_children_over`]).
 static CHILD_CPUS: std::sync::OnceLock<String> = std::sync::OnceLock::new();

@@ -37,6 +37,8 @@ fn the_wake_up_latency_asked_for_holds_while_the_run_lasts_and_ends_with_it() {
         (agents == 4).then_some(())?;
         cpu_latency_in_force().filter(|&us| us == 7)
     });
+    // A run stopped before its first tick fails (exit 1): stop it once it ticks.
+    e2e::wait_until_ticking(&ns, 4);
     let done = running.stop();
     assert!(done.report["ticks"].as_u64().is_some(), "the run reported");
     assert_eq!(

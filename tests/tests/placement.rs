@@ -206,6 +206,8 @@ fn a_realtime_plant_under_sched_fifo_gets_fewer_agents_on_its_cpu() {
                 .collect::<Option<_>>()?;
             (placed.len() == 41).then(|| placed.into_iter().collect::<BTreeSet<usize>>())
         });
+        // A run stopped before its first tick fails (exit 1): stop it once it ticks.
+        e2e::wait_until_ticking(&ns, 40);
         running.stop();
         assert_nothing_left(&ns);
         used

@@ -352,6 +352,14 @@ impl Report {
             kib(r.memory.plant_pss_kib),
             kib(r.memory.supervisor_pss_kib)
         );
+        let files = |v: Option<usize>| v.map_or("-".into(), |f| f.to_string());
+        println!(
+            "open files  agent {} (max {}), plant {}, supervisor {}",
+            files(r.memory.agent_open_files),
+            files(r.memory.agent_open_files_max),
+            files(r.memory.plant_open_files),
+            files(r.memory.supervisor_open_files)
+        );
         println!(
             "symmetry    cnv_full {:.3e} ({:.3e} of the initial)  edge_max {:.3e}  self_max {:.3e}",
             r.symmetry.cnv_full, r.symmetry.cnv_reduction, r.symmetry.edge_max, r.symmetry.self_max

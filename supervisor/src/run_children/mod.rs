@@ -269,7 +269,6 @@ impl Children {
                 command(program, args, env),
                 &program.name,
                 stdin_text.as_bytes(),
-                None,
             )
             .with_context(|| format!("starting {role}"))?;
         Ok(self.add(role, child))

@@ -28,12 +28,11 @@ use anyhow::{Context as _, Result, anyhow};
 
 use super::{Wiring, start_here};
 
-/// A child to start: its command, what goes to its stdin, the CPU it starts on.
+/// A child to start: its command, its name in errors, what goes to its stdin.
 struct Request {
     command: Command,
     name: OsString,
     stdin_text: Vec<u8>,
-    cpu: Option<usize>,
     started: mpsc::SyncSender<Result<Child>>,
 }
 
@@ -64,7 +63,7 @@ impl Spawner {
                         &request.name,
                         Wiring::Plain,
                         &request.stdin_text,
-                        request.cpu,
+                        None,
                     );
                     request.started.send(child).ok();
                 }
@@ -96,17 +95,10 @@ impl Spawner {
     }
 
     /// Starts `command` (`name` in errors) with its stdin and stdout wired as
-    /// [`Wiring::Plain`] says, writing `stdin_text` to its stdin, on `cpu` from its first
-    /// instruction if given.
-    pub fn start_child(
-        &self,
-        command: Command,
-        name: &OsStr,
-        stdin_text: &[u8],
-        cpu: Option<usize>,
-    ) -> Result<Child> {
+    /// [`Wiring::Plain`] says, writing `stdin_text` to its stdin.
+    pub fn start_child(&self, command: Command, name: &OsStr, stdin_text: &[u8]) -> Result<Child> {
         let Some(requests) = &self.requests else {
-            return start_here(command, name, Wiring::Plain, stdin_text, cpu);
+            return start_here(command, name, Wiring::Plain, stdin_text, None);
         };
         let (started, child) = mpsc::sync_channel(1);
         requests
@@ -114,7 +106,6 @@ impl Spawner {
                 command,
                 name: name.to_os_string(),
                 stdin_text: stdin_text.to_vec(),
-                cpu,
                 started,
             })
             .map_err(|_| anyhow!("the thread that starts the children has ended"))?;

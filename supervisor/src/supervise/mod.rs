@@ -84,9 +84,9 @@ const EXIT_GRACE: Duration = Duration::from_secs(2);
 const LOOP_PERIOD: Duration = Duration::from_millis(2);
 
 /// How long a round of the supervision loop waits for a child's exit: [`LOOP_PERIOD`], or half
-/// a tick in a realtime run whose ticks are further apart (what the loop drains comes once a
-/// tick). At 100 Hz a round every 2 ms took the supervisor about 2 % of a CPU, a tenth of the
-/// whole run's. An exit ends the wait at once whatever its length.
+/// a tick in a realtime run whose ticks are further apart: what the loop drains comes once a
+/// tick, and a round more often than twice a tick finds nothing new. An exit ends the wait at
+/// once whatever its length.
 fn round_period(nominal_period_ns: Option<f64>) -> Duration {
     let half_tick = nominal_period_ns
         .filter(|ns| ns.is_finite() && *ns > 0.0)

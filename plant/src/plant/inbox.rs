@@ -136,7 +136,8 @@ impl Inbox {
     /// expected agent has answered.
     ///
     /// The roster's subscriber is asked only then: asked at every ring (one per agent per
-    /// tick), it took a sixth of the plant's time in lockstep at n = 64. The supervisor rings
+    /// tick), it took a sixth of the plant's CPU in lockstep at n = 64, while the plant waited
+    /// for the other agents (the cycle was the same). The supervisor rings
     /// as [`ROSTER_RINGER`] after each roster it publishes; one that reaches a restarted plant
     /// by the subscriber's history alone is taken at the next tick's first check.
     pub fn drain(

@@ -264,6 +264,38 @@ fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
     }
 }
 
+#[test]
+fn a_standby_set_up_before_the_restarts_are_due_starts_only_the_new_incarnations() {
+    // The restarts wait 300 ms (`--restart-backoff-ms`), so the standby is adopted and set up
+    // long before they are due. It must not be told to start the killed join's incarnations
+    // again: those would write with tokens the roster no longer lists, the plant would take
+    // the fault as done, and the agents would be held until the real restarts connected.
+    let run = two_hosts(
+        3000,
+        &[
+            "--kill-host",
+            "far@1000",
+            "--standby",
+            "far",
+            "--restart-backoff-ms",
+            "300",
+        ],
+        2,
+        &[],
+    );
+    let r = &run.report;
+    assert_euler(&run);
+    for id in 4..=6 {
+        assert_eq!(agent(r, id)["restarts"], 1, "agent {id}");
+        let h = held(r)[id - 1].clone();
+        assert!(
+            h.iter().all(|r| 1000 <= r[0] && r[1] <= 1001),
+            "agent {id}: {h:?}"
+        );
+    }
+    assert_eq!(r["faults"]["restarted"], 3, "{}", r["faults"]);
+}
+
 /// Bad input exits 2 with a clear error before any process starts.
 #[test]
 fn bad_hosts_are_refused_before_anything_starts() {

@@ -48,7 +48,8 @@ pub(super) struct AgentSlot {
     pub held_by_host: bool,
     /// Remote: a start waits for its host.
     pub start_pending: bool,
-    /// Remote: the `join` its last start was sent to.
+    /// Remote: the `join` its current incarnation's start was sent to, until that `join`
+    /// says the process started (0: no start is outstanding).
     pub start_sent_to: u64,
 }
 

@@ -434,7 +434,9 @@ impl Supervisor<'_> {
         for &i in &agents {
             let a = &mut self.agents[i];
             a.held_by_host = false;
-            // A start the old `join` never carried out goes to the new one.
+            // A start the old `join` never carried out goes to the new one. The processes it
+            // did start were taken as killed above, and their restarts (new incarnations,
+            // new tokens) are the restart policy's.
             if a.pid.is_none() && a.start_sent_to != 0 && a.start_sent_to != instance {
                 a.start_pending = true;
             }
@@ -526,6 +528,8 @@ impl Supervisor<'_> {
                 {
                     a.pid = Some(pid);
                     a.last_pid = pid;
+                    // Carried out: a `join` adopted after this one does not start it again.
+                    a.start_sent_to = 0;
                     a.liveness.started(now_ns());
                     if let Some(e) = a.open_event {
                         self.faults.replaced(e, pid);

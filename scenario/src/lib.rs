@@ -163,6 +163,16 @@ impl Scenario {
 
     fn setup(&self, formation: formation::spec::FormationSetup) -> Result<Setup, ScenarioError> {
         let faults = self.run.validate(self.formation.n)?;
+        if self.run.warmup_ticks > 0 && self.run.warmup_ticks >= self.formation.steps {
+            return Err(SpecError::invalid(
+                "warmup_ticks",
+                format!(
+                    "must be below steps ({}): the timing figures would have no tick",
+                    self.formation.steps
+                ),
+            )
+            .into());
+        }
         let (_, formation, initial, spectrum) = formation.into_parts();
         Ok(Setup {
             scenario: self.clone(),

@@ -95,6 +95,13 @@ pub struct RunSpec {
     #[arg(long, value_name = "US", help_heading = "Runtime")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cpu_latency_us: Option<u32>,
+    /// The first TICKS ticks are left out of the report's timing figures (cycle time, period
+    /// jitter, command latency), as a benchmark leaves out its warm-up: in them every process
+    /// touches its memory and its peers' for the first time. They are run, held and counted
+    /// like any other tick. Below `steps`.
+    #[arg(long, required = false, value_name = "TICKS", help_heading = "Runtime")]
+    #[serde(skip_serializing_if = "is_zero_u64")]
+    pub warmup_ticks: u64,
 
     /// Which dead agents are restarted.
     #[arg(long, required = false, value_enum, help_heading = "Supervision")]
@@ -180,6 +187,7 @@ impl Default for RunSpec {
             sched: Sched::Other,
             sched_agents: false,
             cpu_latency_us: None,
+            warmup_ticks: 0,
             restart: RestartPolicy::OnFailure,
             max_restarts: 10,
             restart_backoff_ms: 20,
@@ -203,6 +211,11 @@ impl Default for RunSpec {
 /// Left out of a written scenario when 0, so that a scenario without spares reads as it did
 /// before the key existed (a build from then refuses keys it does not know).
 fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+
+/// [`is_zero`] of a count of ticks.
+fn is_zero_u64(v: &u64) -> bool {
     *v == 0
 }
 

@@ -90,6 +90,7 @@ fn bad_scenarios_name_their_field() {
         ("startup_timeout_ms = 0", "startup_timeout_ms"),
         ("chaos_kill_every_ms = 0", "chaos_kill_every_ms"),
         ("spares = 7", "spares"),
+        ("steps = 100\nwarmup_ticks = 100", "warmup_ticks"),
         (
             "restart_backoff_ms = 50\nrestart_backoff_max_ms = 10",
             "restart_backoff_max_ms",
@@ -110,6 +111,11 @@ fn bad_scenarios_name_their_field() {
     for (toml, field) in cases {
         assert_eq!(field_of(toml), Some(*field), "scenario `{toml}`");
     }
+}
+
+#[test]
+fn a_warm_up_below_the_run_is_accepted() {
+    assert_eq!(field_of("steps = 100\nwarmup_ticks = 99"), None);
 }
 
 #[test]

@@ -70,6 +70,9 @@ pub struct TimingReport {
     pub ticks_per_s: f64,
     /// Telemetry records the supervisor missed (the figures above are then a sample).
     pub telemetry_lost: u64,
+    /// The first ticks left out of `cycle_us`, `period_jitter_us` and `command_latency_us`
+    /// (`warmup_ticks`; 0: none).
+    pub warmup_ticks: u64,
     /// The start of the first process (the plant) -> the first tick's state published, ms:
     /// spawning every agent, their connecting and the plant's admission of each.
     pub startup_ms: Option<f64>,
@@ -374,6 +377,12 @@ impl Report {
             "theory      null_dim {}  lambda_min {:.6}  lambda_max {:.6}  dt_max {:.6}",
             r.theory.null_dim, r.theory.lambda_min, r.theory.lambda_max, r.theory.dt_max
         );
+        if t.warmup_ticks > 0 {
+            println!(
+                "timing      from tick {} (the ticks before are warm-up: --warmup-ticks)",
+                t.warmup_ticks
+            );
+        }
         println!("cycle       {}", line(&t.cycle_us));
         println!("jitter      {}", line(&t.period_jitter_us));
         println!("latency     {}", line(&t.command_latency_us));

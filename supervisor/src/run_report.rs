@@ -94,6 +94,9 @@ pub struct TimingStats {
     pub latency: Histogram<u64>,
     /// The tick periods, for their jitter.
     periods: Periods,
+    /// Ticks below this one are left out of `cycle`, `latency` and the periods
+    /// (`warmup_ticks`).
+    warmup: u64,
     /// The newest committed header.
     pub last: Option<TelemetryHeader>,
     /// Per agent: velocity commands the plants accepted (committed ticks; summed by
@@ -169,6 +172,7 @@ impl TimingStats {
             cycle: histogram()?,
             latency: histogram()?,
             periods: Periods::new(nominal_period_ns)?,
+            warmup: 0,
             last: None,
             commands: vec![0; n],
             held: vec![Vec::new(); n],
@@ -185,6 +189,11 @@ impl TimingStats {
             pending: None,
             spare: Vec::new(),
         })
+    }
+
+    /// The same statistics, with the timing figures of the ticks before `warmup` left out.
+    pub fn with_warmup(self, warmup: u64) -> Self {
+        Self { warmup, ..self }
     }
 
     /// Takes one record (startup records are not ticks and are skipped).
@@ -253,17 +262,18 @@ impl TimingStats {
         }
         self.next_tick = Some(k + 1);
         self.records += 1;
-        if header.cycle_ns != TelemetryHeader::NONE {
+        let timed = k >= self.warmup;
+        if timed && header.cycle_ns != TelemetryHeader::NONE {
             self.cycle.saturating_record(header.cycle_ns.max(1));
         }
-        if header.period_ns != TelemetryHeader::NONE {
+        if timed && header.period_ns != TelemetryHeader::NONE {
             self.periods.record(header.period_ns);
         }
         if header.is_degraded() {
             self.degraded_ticks += 1;
         }
         for (ranges, a) in self.held.iter_mut().zip(agents) {
-            if a.latency_ns != AgentTelemetry::NONE {
+            if timed && a.latency_ns != AgentTelemetry::NONE {
                 self.latency
                     .saturating_record(u64::from(a.latency_ns).max(1));
             }
@@ -336,6 +346,43 @@ mod tests {
         assert_eq!(s.held, vec![vec![], vec![[0, 0], [3, 3]]]);
         let p = Percentiles::of(&s.cycle);
         assert!((p.p50.unwrap() - 10.0).abs() < 0.1);
+    }
+
+    #[test]
+    fn the_warm_up_is_left_out_of_the_timing_figures_and_nothing_else() {
+        let mut s = TimingStats::new(1, Some(1e6)).unwrap().with_warmup(3);
+        let mut h = TelemetryHeader::default();
+        for k in 0..8u64 {
+            h.tick = k;
+            // The warm-up's ticks are slow and late; the others on time.
+            let slow = k < 3;
+            h.cycle_ns = if slow { 900_000 } else { 100_000 };
+            h.period_ns = if slow { 3_000_000 } else { 1_000_000 };
+            let status = if k == 1 || k == 5 {
+                AgentTelemetry::HELD_MISSING
+            } else {
+                AgentTelemetry::USED
+            };
+            let a = AgentTelemetry {
+                latency_ns: if slow { 800_000 } else { 50_000 },
+                ..agent(k as u32 + 1, status)
+            };
+            s.record(&h, &[a]);
+        }
+        s.flush();
+        assert_eq!((s.cycle.len(), s.latency.len()), (5, 5), "ticks 3..=7");
+        assert!(s.cycle.max() < 200_000, "only the fast ones");
+        let jitter = s.jitter().unwrap();
+        assert_eq!(
+            (jitter.len(), jitter.max()),
+            (5, 1),
+            "on time: 1 ns at least"
+        );
+        assert!(s.latency.max() < 60_000);
+        // Ticks, holds and commands are counted over the whole run.
+        assert_eq!(s.records, 8);
+        assert_eq!(s.held, vec![vec![[1, 1], [5, 5]]]);
+        assert_eq!(s.commands, vec![8]);
     }
 
     fn agent(commands_total: u32, status: u32) -> AgentTelemetry {

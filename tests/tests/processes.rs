@@ -219,6 +219,51 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
 }
 
 #[test]
+fn a_warm_up_is_left_out_of_the_timing_figures_only() {
+    let ns = Namespace::unique();
+    let (n, steps, warmup) = (4, 300, 100);
+    let args = [
+        "--n",
+        "4",
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "1000",
+        "--steps",
+        "300",
+        "--warmup-ticks",
+        "100",
+    ];
+    let done = Running::start(&ns, &args).wait();
+    let r = &done.report;
+    assert_nothing_left(&ns);
+    let t = &r["timing"];
+    assert_eq!(u(&t["warmup_ticks"]), warmup, "{t}");
+    assert_eq!(u(&r["ticks"]), steps);
+    // Every tick from the warm-up's end has a period (tick 100's counted from tick 99).
+    assert_eq!(
+        percentiles(&t["period_jitter_us"], "period_jitter_us"),
+        steps - warmup,
+        "{t}"
+    );
+    let cycles = percentiles(&t["cycle_us"], "cycle_us");
+    assert!(0 < cycles && cycles <= steps - warmup, "{t}");
+    let latencies = percentiles(&t["command_latency_us"], "command_latency_us");
+    assert!(latencies <= n * (steps - warmup), "{t}");
+    // The commands are counted over the whole run.
+    let commands: u64 = r["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| u(&a["commands"]))
+        .sum();
+    assert!(
+        commands > latencies,
+        "commands {commands}, latencies {latencies}"
+    );
+}
+
+#[test]
 fn lockstep_n64_completes() {
     let ns = Namespace::unique();
     let (n, steps) = (64, 40);

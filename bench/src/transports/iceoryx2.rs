@@ -430,10 +430,11 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
-    let (supervisor, mut args) = t.command(spec, Process::Supervisor);
+    let (supervisor, mut run) = t.command(spec, Process::Supervisor);
+    run.push("run".to_string());
+    let mut args = run.clone();
     args.extend([
-        "run".to_string(),
-        "--scenario".into(),
+        "--scenario".to_string(),
         scenario_file.0.display().to_string(),
         "--namespace".into(),
         ns.name().to_string(),
@@ -445,6 +446,11 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     ]);
     if let Some(p) = spec.runtime_poll_us {
         args.extend(["--poll-us".to_string(), p.to_string()]);
+    }
+    // The report's timing figures over the ticks the bench records, as every other transport
+    // counts them (a build without the flag counts its warm-up too).
+    if spec.warmup > 0 && accepts(&supervisor, &run, "--warmup-ticks") {
+        args.extend(["--warmup-ticks".to_string(), spec.warmup.to_string()]);
     }
     let report = TempFile::new("report.json");
     let stdout = File::create(&report.0).map_err(|e| RunError::io(name, "create the report", e))?;

@@ -144,6 +144,7 @@ impl Facts<'_> {
                     0.0
                 },
                 telemetry_lost: stats.lost,
+                warmup_ticks: setup.scenario.run.warmup_ticks,
                 startup_ms: ms_since_first_spawn(stats.first_published_ns),
                 spawn_ms: ms_since_first_spawn(self.agents_spawned_ns),
             },

@@ -194,7 +194,8 @@ pub fn supervise(
         chaos: config.faults.chaos.map(|c| Chaos::new(c, n, start)),
         faults: FaultLog::default(),
         watch: Watch::new(&setup.initial),
-        stats: TimingStats::new(n, config.nominal_period_ns())?,
+        stats: TimingStats::new(n, config.nominal_period_ns())?
+            .with_warmup(setup.scenario.run.warmup_ticks),
         recording,
         live: config.live.then(|| LiveLine::new(&setup.formation)),
         roster_dirty: false,

@@ -16,9 +16,10 @@ struct Published {
 }
 
 impl Published {
-    fn new(start: Instant) -> Self {
+    /// No tick published yet (`filler` stands in for the instants).
+    fn new(filler: Instant) -> Self {
         Self {
-            at: vec![(u64::MAX, start); PUBLISH_RING],
+            at: vec![(u64::MAX, filler); PUBLISH_RING],
         }
     }
 
@@ -39,18 +40,24 @@ impl Plant {
     /// unless it is older than `max_command_age` (then its `u` is 0).
     /// Returns the number of ticks done.
     pub(super) fn run_realtime(&mut self) -> Result<u64> {
-        let start = Instant::now();
-        let schedule = Schedule::new(start, self.period).with_spin(self.schedule_spin);
         let first = self.start_tick;
-        let mut published_at = Published::new(start);
+        let mut published_at = Published::new(Instant::now());
         if first < self.steps {
             self.outbox.observe(&self.swarm, first, 0)?;
             self.outbox.keyframe(&self.swarm, first)?;
         }
+        // After the samples above and the ring's first touch (about 100 us together): counted
+        // from before them, the first tick went out that late, and the second period was that
+        // much short.
+        let start = Instant::now();
+        let schedule = Schedule::new(start, self.period).with_spin(self.schedule_spin);
+        self.open_tick();
         for k in first..self.steps {
+            // Opened before the wait, and the schedule read after: nothing but the state's
+            // write comes between the tick's due time and its publication.
+            let published = self.publish_tick(k, 0)?;
             let scheduled = schedule.due(k - first);
             let next = schedule.due(k - first + 1);
-            let published = self.begin_tick(k, 0)?;
             if !self.pause_if_asked(k)? {
                 return Ok(k);
             }
@@ -85,6 +92,7 @@ impl Plant {
             });
             swarm.totals.stale += stale as u64;
             self.end_tick(k, published, cycle, late.as_nanos() as u64)?;
+            self.open_tick();
             if all_in && schedule.wait_until(next) == Wait::Stopped {
                 return Ok(k + 1);
             }

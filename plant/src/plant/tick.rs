@@ -10,10 +10,21 @@ use super::Plant;
 use super::publish::TickTimes;
 
 impl Plant {
-    /// Tick `k` begins: nobody has answered it yet, and its state goes out to the agents.
-    /// Returns the publish instant.
+    /// Tick `k` begins: nobody has answered it yet ([`Plant::open_tick`]), and its state goes
+    /// out to the agents ([`Plant::publish_tick`]). Returns the publish instant.
     pub(super) fn begin_tick(&mut self, k: u64, flags: u32) -> Result<Instant> {
+        self.open_tick();
+        self.publish_tick(k, flags)
+    }
+
+    /// Nobody has answered the next tick yet: every slot's answer is cleared (a pass over the
+    /// swarm, which realtime makes before it waits for the tick to be due).
+    pub(super) fn open_tick(&mut self) {
         self.swarm.begin_tick();
+    }
+
+    /// The state of tick `k`, opened, goes out to the agents; returns the publish instant.
+    pub(super) fn publish_tick(&mut self, k: u64, flags: u32) -> Result<Instant> {
         let published = self.outbox.state(&self.swarm, k, flags)?;
         self.swarm.published_at = published;
         Ok(published)

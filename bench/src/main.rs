@@ -758,7 +758,7 @@ fn realtime(a: &RealtimeArgs) -> anyhow::Result<()> {
         println!("`{}`\n", command_line());
         println!("Machine: {}\n", machine.line());
         println!(
-            "{} s recorded per transport, rate and n. Every transport's plant keeps the runtime's schedule (sleep, wake 300 us early, or 100 us under SCHED_FIFO, spin; timer: that alone). Period jitter = |tick period - nominal period|; command latency = state published -> one agent's command in; command age = time of use - publication of the state the command answers (not reported by the runtime); a deadline miss = a tick whose commands were not all in when the next tick was due; CPU = all processes of the run (for iceoryx2 the supervisor too) over the recorded time, 2 cores = 200 %.\n",
+            "{} s recorded per transport, rate and n. Every transport's plant keeps the runtime's schedule (sleep, wake 300 us early, or 100 us under SCHED_FIFO, spin; timer: that alone). Period jitter = |tick period - nominal period| over the ticks after each round's warm-up (all rounds' ticks together; for iceoryx2, whose report gives percentiles, the worst round's; the median of the rounds' p99s counts every transport alike); command latency = state published -> one agent's command in; command age = time of use - publication of the state the command answers (not reported by the runtime); a deadline miss = a tick whose commands were not all in when the next tick was due; CPU = all processes of the run (for iceoryx2 the supervisor too) over the recorded time, 2 cores = 200 %.\n",
             a.seconds
         );
         print!("{}", report::realtime_table(&points));

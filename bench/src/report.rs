@@ -18,8 +18,14 @@ pub struct Ratio {
 /// Realtime figures, microseconds; `None` where not measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct RealtimeSummary {
-    /// `|tick period - nominal period|`.
+    /// `|tick period - nominal period|`, over the ticks of every round (for the runtime, whose
+    /// report gives percentiles and not its samples: the worst round's).
     pub period_jitter_p99_us: Option<f64>,
+    /// The median of the rounds' own p99s: a burst of the machine's that fell in one round,
+    /// or on one transport's plant, does not decide it.
+    pub period_jitter_p99_round_median_us: Option<f64>,
+    /// Each round's p99.
+    pub period_jitter_p99_rounds_us: Vec<f64>,
     pub period_jitter_max_us: Option<f64>,
     /// State published -> one agent's command in.
     pub command_latency_p99_us: Option<f64>,
@@ -192,6 +198,8 @@ pub fn summarize(ms: &[Measurement]) -> Vec<Summary> {
                     let jitter = rt.period_jitter.percentiles();
                     RealtimeSummary {
                         period_jitter_p99_us: jitter.map(|p| p.p99 / 1e3),
+                        period_jitter_p99_round_median_us: median(&m.round_jitter_p99),
+                        period_jitter_p99_rounds_us: m.round_jitter_p99.clone(),
                         period_jitter_max_us: jitter.map(|p| p.max / 1e3),
                         command_latency_p99_us: rt
                             .command_latency
@@ -286,6 +294,18 @@ pub fn floor_row(rows: &[Summary]) -> Option<Summary> {
         if let Some(w) = least("period_jitter_p99", &jitter) {
             rt.period_jitter_p99_us = jitter(w);
         }
+        let median = |r: &Summary| {
+            r.realtime
+                .as_ref()
+                .and_then(|x| x.period_jitter_p99_round_median_us)
+        };
+        if let Some(w) = least("period_jitter_p99_round_median", &median) {
+            rt.period_jitter_p99_round_median_us = median(w);
+            rt.period_jitter_p99_rounds_us = w
+                .realtime
+                .as_ref()
+                .map_or_else(Vec::new, |x| x.period_jitter_p99_rounds_us.clone());
+        }
         rt.period_jitter_max_us = variants
             .iter()
             .filter_map(|r| r.realtime.as_ref()?.period_jitter_max_us)
@@ -299,6 +319,18 @@ pub fn floor_row(rows: &[Summary]) -> Option<Summary> {
     Some(row)
 }
 
+/// The median of `values` (the mean of the middle two of an even count); `None` if empty.
+fn median(values: &[f64]) -> Option<f64> {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let mid = v.len() / 2;
+    match v.len() {
+        0 => None,
+        len if len % 2 == 1 => Some(v[mid]),
+        _ => Some((v[mid - 1] + v[mid]) / 2.0),
+    }
+}
+
 /// The name of a row in a table: the floor with the variants that gave its figures.
 fn label(r: &Summary) -> String {
     match &r.floor_best {
@@ -308,6 +340,7 @@ fn label(r: &Summary) -> String {
             if r.realtime.is_some() {
                 keys = vec![
                     ("period_jitter_p99", "jitter"),
+                    ("period_jitter_p99_round_median", "median"),
                     ("deadline_misses", "misses"),
                 ];
             }
@@ -453,14 +486,14 @@ pub fn scale_table(points: &[(usize, Vec<Summary>)]) -> String {
 /// The realtime table: one row per (rate, n, transport).
 pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
     let mut s = String::from(
-        "| rate Hz | n | transport | period jitter p99 us | jitter max us | command latency p99 us | command age p99 us | deadline misses | ticks | cycle p50 / p99 us | CPU % |\n\
-         |---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| rate Hz | n | transport | period jitter p99 us | jitter p99, median of the rounds us | jitter max us | command latency p99 us | command age p99 us | deadline misses | ticks | cycle p50 / p99 us | CPU % |\n\
+         |---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (rate, n, rows) in points {
         for r in rows {
             if r.status != "ok" {
                 s.push_str(&format!(
-                    "| {rate} | {n} | {} | {}: {} | | | | | | | |\n",
+                    "| {rate} | {n} | {} | {}: {} | | | | | | | | |\n",
                     r.transport,
                     r.status,
                     r.reason.as_deref().unwrap_or("")
@@ -469,9 +502,10 @@ pub fn realtime_table(points: &[(f64, usize, Vec<Summary>)]) -> String {
             }
             let rt = r.realtime.as_ref();
             s.push_str(&format!(
-                "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
+                "| {rate} | {n} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} |\n",
                 label(r),
                 fmt_us(rt.and_then(|x| x.period_jitter_p99_us)),
+                fmt_us(rt.and_then(|x| x.period_jitter_p99_round_median_us)),
                 fmt_us(rt.and_then(|x| x.period_jitter_max_us)),
                 fmt_us(rt.and_then(|x| x.command_latency_p99_us)),
                 fmt_us(rt.and_then(|x| x.command_age_p99_us)),
@@ -507,6 +541,7 @@ mod tests {
             cpu: None,
             rounds: 1,
             round_quantiles: Vec::new(),
+            round_jitter_p99: Vec::new(),
             realtime: None,
             link_rtt: None,
         }
@@ -554,6 +589,58 @@ mod tests {
         assert_eq!(label(floor), "floor (p50 poll, p99 poll-per-agent)");
         // floor-block is no variant: its faster figures do not make the floor.
         assert!(rows[5].ratio_to_floor.unwrap().p50 < 1.0);
+    }
+
+    /// A realtime measurement whose rounds had these period jitter p99s, us (each round's
+    /// samples all at its p99, so that the pooled p99 is the worst round's).
+    fn realtime(transport: &'static str, round_p99_us: &[u64]) -> Measurement {
+        let mut jitter = protocol::ns_histogram();
+        for &us in round_p99_us {
+            for _ in 0..100 {
+                jitter.record(us * 1000).unwrap();
+            }
+        }
+        Measurement {
+            realtime: Some(protocol::RealtimeStats {
+                period_jitter: Figures::Samples(jitter),
+                command_latency: Figures::empty(),
+                command_age: None,
+                deadline_misses: 0,
+            }),
+            round_jitter_p99: round_p99_us.iter().map(|&us| us as f64).collect(),
+            ..measured(transport, &[10])
+        }
+    }
+
+    #[test]
+    fn a_round_s_burst_decides_the_pooled_jitter_but_not_the_median_of_the_rounds() {
+        let ms = vec![
+            // One round of three hit by a burst.
+            realtime("iceoryx2", &[1, 900, 2]),
+            realtime("floor-poll", &[3, 3, 4]),
+            realtime("floor-poll-per-agent", &[500, 1, 1, 1]),
+        ];
+        let rows = summarize(&ms);
+        let rt = |i: usize| rows[i].realtime.clone().unwrap();
+        let near = |v: Option<f64>, want: f64| (v.unwrap() - want).abs() < 0.05 * want;
+        assert!(near(rt(0).period_jitter_p99_us, 900.0), "{:?}", rt(0));
+        assert_eq!(rt(0).period_jitter_p99_round_median_us, Some(2.0));
+        // The floor: the pooled p99 of one variant, the median of another.
+        let floor = &rows[1];
+        assert!(near(rt(1).period_jitter_p99_us, 4.0), "{:?}", rt(1));
+        assert_eq!(rt(1).period_jitter_p99_round_median_us, Some(1.0));
+        assert_eq!(
+            rt(1).period_jitter_p99_rounds_us,
+            vec![500.0, 1.0, 1.0, 1.0]
+        );
+        let best = floor.floor_best.as_ref().unwrap();
+        assert_eq!(best["period_jitter_p99"], "floor-poll");
+        assert_eq!(
+            best["period_jitter_p99_round_median"],
+            "floor-poll-per-agent"
+        );
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
     }
 
     #[test]

@@ -33,6 +33,8 @@ pub struct Measurement {
     pub rounds: u32,
     /// p50 and p99 of each round, us (how much the machine drifted between rounds).
     pub round_quantiles: Vec<(f64, f64)>,
+    /// Realtime: the period jitter p99 of each round, us.
+    pub round_jitter_p99: Vec<f64>,
     pub realtime: Option<RealtimeStats>,
     /// The link's own round trip between hosts (`remote`), the worst round's figures.
     pub link_rtt: Option<RoundTrip>,
@@ -51,6 +53,7 @@ impl Measurement {
             cpu: Some(Duration::ZERO),
             rounds: 0,
             round_quantiles: Vec::new(),
+            round_jitter_p99: Vec::new(),
             realtime: None,
             link_rtt: None,
         }
@@ -124,7 +127,12 @@ pub fn run_rounds(
                             us(run.cycle.value_at_quantile(0.99)),
                         ));
                     }
+                    let mut jitter = String::new();
                     if let Some(rt) = run.realtime {
+                        if let Some(p) = rt.period_jitter.percentiles() {
+                            m.round_jitter_p99.push(p.p99 / 1e3);
+                            jitter = format!("  period jitter p99 {:.1} us", p.p99 / 1e3);
+                        }
                         merge_realtime(&mut m.realtime, rt);
                     }
                     let rtt = run.link_rtt.map_or(String::new(), |rtt| {
@@ -138,7 +146,7 @@ pub fn run_rounds(
                         m.link_rtt.get_or_insert(rtt).merge(&rtt);
                     }
                     progress(&format!(
-                        "round {}/{rounds} {:<11} n={:<4} {ticks} ticks  p50 {:.1} us  p99 {:.1} us{rtt}",
+                        "round {}/{rounds} {:<11} n={:<4} {ticks} ticks  p50 {:.1} us  p99 {:.1} us{jitter}{rtt}",
                         r + 1,
                         m.transport,
                         spec.n,

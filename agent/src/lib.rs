@@ -17,6 +17,7 @@ mod step;
 
 use std::io::{BufRead, Write as _};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use scenario::{Mode, Scenario};
 use wire::affinity::Role;
@@ -162,6 +163,10 @@ fn run(args: &Args) -> Result<(), Failure> {
         (Mode::Realtime, None) => WaitPolicy::with_poll_us(0),
         (_, Some(poll_us)) => WaitPolicy::with_poll_us(poll_us),
         (Mode::Lockstep, None) => WaitPolicy::for_agents(n),
+    };
+    let wait = match run_spec.mode {
+        Mode::Realtime => wait.for_period(Duration::from_secs_f64(1.0 / run_spec.rate_hz)),
+        Mode::Lockstep => wait,
     };
     // With `sched_agents` the agents take the plant's realtime priority (after `paced`: the
     // policy's lead is the realtime one). A spare takes it at once: it blocks until assigned.

@@ -219,6 +219,22 @@ impl WaitPolicy {
         Self { poll, lead, ..self }
     }
 
+    /// Blocking slices of a waiter for messages `period` apart last at least this many periods.
+    pub const SLICE_PERIODS: u32 = 10;
+
+    /// This policy for messages that come every `period` (realtime ticks): its blocking slices
+    /// last at least [`WaitPolicy::SLICE_PERIODS`] periods. A slice of about a period ends about
+    /// when the next message is due: at 100 Hz, where the default slice is the period, every
+    /// agent that had answered sooner than the next state came late woke at once at its
+    /// slice's end, and the plant, due on the same CPU, waited for all of them (a tick 1.4-2.4
+    /// ms late at n = 64, a few times in 300 ticks).
+    pub fn for_period(self, period: Duration) -> Self {
+        Self {
+            block: self.block.max(period.saturating_mul(Self::SLICE_PERIODS)),
+            ..self
+        }
+    }
+
     /// The default policy with `poll_us` microseconds of polling.
     pub fn with_poll_us(poll_us: u64) -> Self {
         Self {

@@ -27,6 +27,17 @@ fn polling_grows_with_the_swarm() {
 }
 
 #[test]
+fn a_waiter_for_ticks_blocks_in_slices_well_past_the_next_tick() {
+    let at_100_hz = WaitPolicy::with_poll_us(0).for_period(Duration::from_millis(10));
+    assert_eq!(at_100_hz.block, Duration::from_millis(100));
+    assert_eq!(at_100_hz.poll, Duration::ZERO);
+    // Never shorter than the default slice; kept under SCHED_FIFO.
+    let at_1_khz = WaitPolicy::default().for_period(Duration::from_millis(1));
+    assert_eq!(at_1_khz.block, WaitPolicy::default().block);
+    assert_eq!(at_100_hz.paced().under_fifo(true).block, at_100_hz.block);
+}
+
+#[test]
 fn a_realtime_waiter_polls_briefly_among_realtime_peers_and_not_at_all_among_others() {
     let lockstep = WaitPolicy::for_agents(64);
     assert_eq!(lockstep.under_fifo(true).poll, WaitPolicy::FIFO_POLL);

@@ -474,6 +474,16 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         Duration::from_secs_f64(2.0 * run)
     };
     let supervisor = kids.pids();
+    // The polling below (two reads of /proc per process every 50 ms) runs off the plant's CPU,
+    // where the runtime runs its supervisor: a thread that runs is not preempted by the
+    // plant's timed wake-up, and at 100 Hz the plant waited for it when its tick was due.
+    // Pinned only after the supervisor started, which takes its CPUs from this thread's.
+    let off_plant = if spec.pin.is_some() {
+        wire::affinity::off_plant_cpu(&ns).ok().flatten()
+    } else {
+        None
+    };
+    let _off_plant = crate::pin::ThreadPin::new(off_plant).map_err(|e| fail(e.into()))?;
     let mut family: Vec<u32> = Vec::new();
     // (when, CPU of the supervisor and its children) while every process of the run is alive.
     let mut samples: Vec<(Instant, Duration)> = Vec::new();

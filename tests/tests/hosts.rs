@@ -237,8 +237,41 @@ fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
         2,
         &[],
     );
+    assert_taken_over_at_the_kill(&run);
+}
+
+#[test]
+fn a_standby_set_up_before_the_restarts_are_due_starts_only_the_new_incarnations() {
+    // The restarts wait 300 ms (`--restart-backoff-ms`), so the standby is adopted and set up
+    // long before they are due. It must not be told to start the killed join's incarnations
+    // again: those would write with tokens the roster no longer lists, the plant would take
+    // the fault as done, and the agents would be held until the real restarts connected.
+    let run = two_hosts(
+        3000,
+        &[
+            "--kill-host",
+            "far@1000",
+            "--standby",
+            "far",
+            "--restart-backoff-ms",
+            "300",
+        ],
+        2,
+        &[],
+    );
+    assert_taken_over_at_the_kill(&run);
+    assert_eq!(
+        run.report["faults"]["restarted"], 3,
+        "{}",
+        run.report["faults"]
+    );
+}
+
+/// `far`'s `join` killed at tick 1000 and replaced by its standby: its agents restarted once
+/// through it, held at most at ticks 1000 and 1001, the others never.
+fn assert_taken_over_at_the_kill(run: &TwoHosts) {
     let r = &run.report;
-    assert_euler(&run);
+    assert_euler(run);
     let far = far(r);
     assert_eq!(far["joins"], 2, "{far}");
     assert_eq!(far["losses"], 1, "{far}");
@@ -262,38 +295,6 @@ fn a_killed_join_is_replaced_by_the_next_and_its_agents_come_back() {
     for id in 1..=3 {
         assert_eq!(held_ticks(r, id), 0, "agent {id}");
     }
-}
-
-#[test]
-fn a_standby_set_up_before_the_restarts_are_due_starts_only_the_new_incarnations() {
-    // The restarts wait 300 ms (`--restart-backoff-ms`), so the standby is adopted and set up
-    // long before they are due. It must not be told to start the killed join's incarnations
-    // again: those would write with tokens the roster no longer lists, the plant would take
-    // the fault as done, and the agents would be held until the real restarts connected.
-    let run = two_hosts(
-        3000,
-        &[
-            "--kill-host",
-            "far@1000",
-            "--standby",
-            "far",
-            "--restart-backoff-ms",
-            "300",
-        ],
-        2,
-        &[],
-    );
-    let r = &run.report;
-    assert_euler(&run);
-    for id in 4..=6 {
-        assert_eq!(agent(r, id)["restarts"], 1, "agent {id}");
-        let h = held(r)[id - 1].clone();
-        assert!(
-            h.iter().all(|r| 1000 <= r[0] && r[1] <= 1001),
-            "agent {id}: {h:?}"
-        );
-    }
-    assert_eq!(r["faults"]["restarted"], 3, "{}", r["faults"]);
 }
 
 /// Bad input exits 2 with a clear error before any process starts.

@@ -100,7 +100,7 @@ pub struct RunSpec {
     /// touches its memory and its peers' for the first time. They are run, held and counted
     /// like any other tick. Below `steps`.
     #[arg(long, required = false, value_name = "TICKS", help_heading = "Runtime")]
-    #[serde(skip_serializing_if = "is_zero_u64")]
+    #[serde(skip_serializing_if = "is_zero")]
     pub warmup_ticks: u64,
 
     /// Which dead agents are restarted.
@@ -210,13 +210,8 @@ impl Default for RunSpec {
 
 /// Left out of a written scenario when 0, so that a scenario without spares reads as it did
 /// before the key existed (a build from then refuses keys it does not know).
-fn is_zero(v: &usize) -> bool {
-    *v == 0
-}
-
-/// [`is_zero`] of a count of ticks.
-fn is_zero_u64(v: &u64) -> bool {
-    *v == 0
+fn is_zero<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 /// A fault scheduled for a given tick: `AGENT@TICK` with a 1-based agent.

@@ -348,24 +348,30 @@ mod tests {
     }
 
     #[test]
-    fn a_realtime_run_packs_while_its_agents_fit_half_a_period() {
+    fn a_realtime_run_packs_while_its_agents_fit_half_a_period_fewer_beside_a_realtime_plant() {
         let ms = std::time::Duration::from_millis(1);
-        assert_eq!(Placement::realtime(8, ms, false), Placement::Pack);
-        assert_eq!(Placement::realtime(64, ms, false), Placement::Pack);
-        assert_eq!(Placement::realtime(100, ms, false), Placement::Pack);
-        assert_eq!(Placement::realtime(101, ms, false), Placement::Spread);
-        assert_eq!(Placement::realtime(1000, 10 * ms, false), Placement::Pack);
-        assert_eq!(Placement::realtime(1024, 10 * ms, false), Placement::Spread);
-    }
-
-    #[test]
-    fn beside_a_realtime_plant_fewer_agents_fit_one_cpu() {
-        let ms = std::time::Duration::from_millis(1);
-        assert_eq!(Placement::realtime(8, ms, true), Placement::Pack);
-        assert_eq!(Placement::realtime(31, ms, true), Placement::Pack);
-        assert_eq!(Placement::realtime(32, ms, true), Placement::Spread);
-        assert_eq!(Placement::realtime(64, ms, true), Placement::Spread);
-        assert_eq!(Placement::realtime(64, 10 * ms, true), Placement::Pack);
+        use Placement::{Pack, Spread};
+        // (n, period, plant under SCHED_FIFO, placement): 5 us per agent, 16 beside such a plant.
+        let cases = [
+            (8, ms, false, Pack),
+            (64, ms, false, Pack),
+            (100, ms, false, Pack),
+            (101, ms, false, Spread),
+            (1000, 10 * ms, false, Pack),
+            (1024, 10 * ms, false, Spread),
+            (8, ms, true, Pack),
+            (31, ms, true, Pack),
+            (32, ms, true, Spread),
+            (64, ms, true, Spread),
+            (64, 10 * ms, true, Pack),
+        ];
+        for (n, period, fifo, want) in cases {
+            assert_eq!(
+                Placement::realtime(n, period, fifo),
+                want,
+                "n = {n}, {period:?}, fifo {fifo}"
+            );
+        }
     }
 
     #[test]

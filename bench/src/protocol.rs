@@ -18,7 +18,7 @@ use formation::spec::random_positions;
 use formation::{Formation, FormationSpec, Law, Orientation, Polygon, Vector2};
 use hdrhistogram::Histogram;
 use thiserror::Error;
-use wire::Schedule;
+use wire::{Schedule, Wait};
 
 /// Seed of the initial positions of every run (the scenario default).
 pub const SEED: u64 = 1;
@@ -515,8 +515,11 @@ fn realtime(
     let mut watch = Stopwatch::start(link);
     for k in 0..spec.total_ticks() {
         let due = schedule.due(k);
-        schedule.wait_until(due);
-        let now = Instant::now();
+        // Stamped as the runtime's plant stamps its ticks: when the wait found the tick due.
+        let now = match schedule.wait_until(due) {
+            Wait::Ready(woke) => woke,
+            Wait::TimedOut | Wait::Stopped => Instant::now(),
+        };
         if k == spec.warmup {
             watch = Stopwatch::start(link);
         }

@@ -61,14 +61,15 @@ impl Schedule {
     }
 
     /// Waits until tick `k` is due: sleeps until [`Schedule::spin`] before it (with 1 ns timer
-    /// slack), then spins until it is due. [`Wait::Stopped`] if SIGINT or SIGTERM
-    /// came first.
-    pub fn wait_for(&self, k: u64) -> Wait<()> {
+    /// slack), then spins until it is due. [`Wait::Ready`] carries the instant the wait found
+    /// the tick due (see [`Waiter::sleep_until`]); [`Wait::Stopped`] if SIGINT or SIGTERM came
+    /// first.
+    pub fn wait_for(&self, k: u64) -> Wait<Instant> {
         self.wait_until(self.due(k))
     }
 
     /// [`Schedule::wait_for`] an instant of this schedule's making.
-    pub fn wait_until(&self, due: Instant) -> Wait<()> {
+    pub fn wait_until(&self, due: Instant) -> Wait<Instant> {
         Waiter::sleep_until(due, self.spin)
     }
 }
@@ -90,7 +91,10 @@ mod tests {
     #[test]
     fn a_wait_ends_at_or_after_the_tick() {
         let s = Schedule::new(Instant::now(), Duration::from_millis(2));
-        assert_eq!(s.wait_for(1), Wait::Ready(()));
-        assert!(Instant::now() >= s.due(1));
+        let Wait::Ready(woke) = s.wait_for(1) else {
+            panic!("the wait was stopped");
+        };
+        assert!(woke >= s.due(1));
+        assert!(Instant::now() >= woke);
     }
 }

@@ -614,7 +614,13 @@ impl Waiter {
     /// on a loaded machine a yield gives it to a busy process for a whole time slice
     /// (measured with the bench's `timer` at 1 kHz beside two compilers: period jitter p99
     /// 3.3-3.4 ms and 135-204 missed ticks in 2000 yielding, 0.1-0.5 ms and 6-12 spinning).
-    pub fn sleep_until(deadline: Instant, spin: Duration) -> Wait<()> {
+    ///
+    /// [`Wait::Ready`] carries the clock reading that found the deadline reached: the instant
+    /// the wait ended. A caller that stamps what it does next with it counts from the wait's
+    /// end, not from the end of its own way back, which after a sleep runs from cold caches
+    /// (here the first few memory accesses after the spin took 0.2-2 us, varying from tick to
+    /// tick, against 50 ns for a clock reading).
+    pub fn sleep_until(deadline: Instant, spin: Duration) -> Wait<Instant> {
         thread_local! {
             static PRECISE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
         }
@@ -627,7 +633,7 @@ impl Waiter {
             }
             let now = Instant::now();
             if now >= deadline {
-                return Wait::Ready(());
+                return Wait::Ready(now);
             }
             let left = deadline - now;
             if left > spin {

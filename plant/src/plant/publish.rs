@@ -3,7 +3,7 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use wire::boards::StateBoardWriter;
@@ -63,12 +63,12 @@ pub(super) struct Outbox {
     pub cycle_log: Option<BufWriter<File>>,
 }
 
-/// The header of the state of tick `k`, stamped now.
-fn state_header(swarm: &Swarm, k: u64, flags: u32) -> StateHeader {
+/// The header of the state of tick `k`, stamped as published `age` ago.
+fn state_header(swarm: &Swarm, k: u64, flags: u32, age: Duration) -> StateHeader {
     StateHeader {
         tick: k,
         t: k as f64 * swarm.dt,
-        published_ns: clock::monotonic_ns(),
+        published_ns: clock::monotonic_ns().saturating_sub(age.as_nanos() as u64),
         epoch: swarm.rules.epoch,
         flags,
         n: swarm.n() as u32,
@@ -77,14 +77,13 @@ fn state_header(swarm: &Swarm, k: u64, flags: u32) -> StateHeader {
 }
 
 impl Outbox {
-    /// Publishes the state of tick `k` to the agents and rings the doorbell; returns the
-    /// publish instant.
-    pub fn state(&self, swarm: &Swarm, k: u64, flags: u32) -> Result<Instant> {
-        let published = Instant::now();
-        let header = state_header(swarm, k, flags);
+    /// Publishes the state of tick `k` to the agents, stamped as published at `published`, and
+    /// rings the doorbell.
+    pub fn state(&self, swarm: &Swarm, k: u64, flags: u32, published: Instant) -> Result<()> {
+        let header = state_header(swarm, k, flags, published.elapsed());
         self.state_board.write(header, &swarm.p);
         self.state_bell.ring()?;
-        Ok(published)
+        Ok(())
     }
 
     /// Publishes the state of tick `k` (the positions now) as a sample for observers (the
@@ -97,7 +96,7 @@ impl Outbox {
             .state
             .loan_slice_uninit(2 * swarm.n())
             .map_err(|e| SendError::new(STATE, e))?;
-        *sample.user_header_mut() = state_header(swarm, k, flags);
+        *sample.user_header_mut() = state_header(swarm, k, flags, Duration::ZERO);
         let sample = sample.write_from_slice(&swarm.p);
         sample.send().map_err(|e| SendError::new(STATE, e))?;
         Ok(())

@@ -52,10 +52,17 @@ impl Plant {
         let start = Instant::now();
         let schedule = Schedule::new(start, self.period).with_spin(self.schedule_spin);
         self.open_tick();
+        // When the wait for the next tick ended (the first is due at `start`); `None` after a
+        // missed deadline, when the next tick is due already and not waited for.
+        let mut woke = Some(start);
         for k in first..self.steps {
             // Opened before the wait, and the schedule read after: nothing but the state's
-            // write comes between the tick's due time and its publication.
-            let published = self.publish_tick(k, 0)?;
+            // write comes between the tick's due time and its publication. It is stamped with
+            // the instant the wait ended, as the bench's floor and timer stamp theirs: the same
+            // clock reading of the same code, before the way back from the wait, which runs
+            // from cold caches after a sleep (0.2-2 us at 100 Hz here, from tick to tick).
+            let begun = woke.take().unwrap_or_else(Instant::now);
+            let published = self.publish_tick(k, 0, begun)?;
             let scheduled = schedule.due(k - first);
             let next = schedule.due(k - first + 1);
             if !self.pause_if_asked(k)? {
@@ -93,8 +100,12 @@ impl Plant {
             swarm.totals.stale += stale as u64;
             self.end_tick(k, published, cycle, late.as_nanos() as u64)?;
             self.open_tick();
-            if all_in && schedule.wait_until(next) == Wait::Stopped {
-                return Ok(k + 1);
+            if all_in {
+                match schedule.wait_until(next) {
+                    Wait::Ready(at) => woke = Some(at),
+                    Wait::Stopped => return Ok(k + 1),
+                    Wait::TimedOut => {}
+                }
             }
         }
         Ok(self.steps)

@@ -10,11 +10,11 @@ use super::Plant;
 use super::publish::TickTimes;
 
 impl Plant {
-    /// Tick `k` begins: nobody has answered it yet ([`Plant::open_tick`]), and its state goes
-    /// out to the agents ([`Plant::publish_tick`]). Returns the publish instant.
+    /// Tick `k` begins now: nobody has answered it yet ([`Plant::open_tick`]), and its state
+    /// goes out to the agents ([`Plant::publish_tick`]). Returns the publish instant.
     pub(super) fn begin_tick(&mut self, k: u64, flags: u32) -> Result<Instant> {
         self.open_tick();
-        self.publish_tick(k, flags)
+        self.publish_tick(k, flags, Instant::now())
     }
 
     /// Nobody has answered the next tick yet: every slot's answer is cleared (a pass over the
@@ -23,9 +23,15 @@ impl Plant {
         self.swarm.begin_tick();
     }
 
-    /// The state of tick `k`, opened, goes out to the agents; returns the publish instant.
-    pub(super) fn publish_tick(&mut self, k: u64, flags: u32) -> Result<Instant> {
-        let published = self.outbox.state(&self.swarm, k, flags)?;
+    /// The state of tick `k`, opened, goes out to the agents, stamped as published at
+    /// `published` (the tick's begin: now, or when the wait for it ended); returns it.
+    pub(super) fn publish_tick(
+        &mut self,
+        k: u64,
+        flags: u32,
+        published: Instant,
+    ) -> Result<Instant> {
+        self.outbox.state(&self.swarm, k, flags, published)?;
         self.swarm.published_at = published;
         Ok(published)
     }

@@ -18,8 +18,9 @@ pub struct Ratio {
 /// Realtime figures, microseconds; `None` where not measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct RealtimeSummary {
-    /// `|tick period - nominal period|`, over the ticks of every round (for the runtime, whose
-    /// report gives percentiles and not its samples: the worst round's).
+    /// `|tick period - nominal period|`, over the ticks of every round (for a build of the
+    /// runtime without `--period-log`, whose report gives percentiles and not its samples:
+    /// the worst round's).
     pub period_jitter_p99_us: Option<f64>,
     /// The median of the rounds' own p99s: a burst of the machine's that fell in one round,
     /// or on one transport's plant, does not decide it.

@@ -49,6 +49,11 @@ pub struct Args {
     /// were not all in (lockstep timeout, realtime deadline).
     #[arg(long, value_name = "FILE")]
     pub cycle_log: Option<PathBuf>,
+    /// Write every tick's period (its state's stamp since the previous tick's) to FILE: one
+    /// line per tick in tick order, the time in integer nanoseconds, `-` for the first tick.
+    /// In realtime mode a tick is stamped when the wait for it ended.
+    #[arg(long, value_name = "FILE")]
+    pub period_log: Option<PathBuf>,
     /// Publish every K-th tick's positions and commands, and the final state, on the trajectory
     /// record service (the supervisor writes them to its `--log`).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
@@ -114,6 +119,7 @@ pub fn main(args: Args) -> ExitCode {
         wait,
         schedule_spin,
         cycle_log: args.cycle_log,
+        period_log: args.period_log,
         record_every: args.record_every,
         record_steps: args.record_steps,
         roster: args.roster,

@@ -46,6 +46,7 @@ pub struct Options {
     /// ([`wire::Schedule::spin`]).
     pub schedule_spin: Duration,
     pub cycle_log: Option<PathBuf>,
+    pub period_log: Option<PathBuf>,
     /// Publish a trajectory record every this many ticks (and of the final state).
     pub record_every: Option<u64>,
     /// Publish every tick's step and the keyframe this plant starts from (a recording).
@@ -132,12 +133,16 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
     if spares > 0 {
         inbox.open_ahead();
     }
-    let cycle_log = match &options.cycle_log {
-        Some(path) => Some(BufWriter::new(File::create(path).with_context(|| {
-            format!("cannot create the cycle log {}", path.display())
-        })?)),
-        None => None,
+    let create = |path: &Option<PathBuf>, what: &str| -> Result<Option<BufWriter<File>>> {
+        let Some(path) = path else {
+            return Ok(None);
+        };
+        let file = File::create(path)
+            .with_context(|| format!("cannot create the {what} {}", path.display()))?;
+        Ok(Some(BufWriter::new(file)))
     };
+    let cycle_log = create(&options.cycle_log, "cycle log")?;
+    let period_log = create(&options.period_log, "period log")?;
     let s = &setup.scenario;
     let mut plant = Plant {
         swarm: Swarm::new(setup, options.epoch, options.roster),
@@ -152,6 +157,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
             step,
             step_log,
             cycle_log,
+            period_log,
         },
         waiter,
         startup_waiter,

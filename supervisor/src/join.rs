@@ -244,6 +244,7 @@ impl Join {
             namespace: joined.namespace.name(),
             poll_us: joined.poll_us,
             cycle_log: None,
+            period_log: None,
             record_every: None,
             record_steps: false,
         };

@@ -44,6 +44,12 @@ pub struct RunArgs {
     /// plant's ticks.
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub cycle_log: Option<PathBuf>,
+    /// Have the plant write every tick's period to FILE (ns from the previous tick's stamp to
+    /// this one's, one line per tick, `-` for the first; a realtime tick is stamped when the
+    /// plant's wait for it ended): the samples of `timing.period_jitter_us`. If the plant is
+    /// restarted, FILE holds the first plant's ticks.
+    #[arg(long, value_name = "FILE", help_heading = "Run")]
+    pub period_log: Option<PathBuf>,
     /// Write a trajectory log to FILE, in the format its extension names: `.mcap` writes the
     /// recording `--record` writes, anything else JSON lines (`supervisor plot --out OUT.svg
     /// FILE` draws either).
@@ -127,6 +133,7 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
             scenario: s.clone(),
             poll_us: args.poll_us,
             cycle_log: args.cycle_log.clone(),
+            period_log: args.period_log.clone(),
         },
         live: match args.live {
             Live::Always => true,
@@ -203,11 +210,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(out) = &args.plot {
         crate::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
     }
-    // The plant writes the cycle log; a path it cannot create is refused before it starts.
-    if let Some(path) = &args.cycle_log {
-        std::fs::File::create(path)
-            .with_context(|| format!("cannot create the cycle log {}", path.display()))
-            .map_err(|e| BadInput(e.into()))?;
+    // The plant writes the per-tick logs; a path it cannot create is refused before it starts.
+    for (path, what) in [
+        (&args.cycle_log, "cycle log"),
+        (&args.period_log, "period log"),
+    ] {
+        if let Some(path) = path {
+            std::fs::File::create(path)
+                .with_context(|| format!("cannot create the {what} {}", path.display()))
+                .map_err(|e| BadInput(e.into()))?;
+        }
     }
     // `--plot` without `--log` logs to a temporary file.
     let temporary_log = (args.plot.is_some() && args.log.is_none())

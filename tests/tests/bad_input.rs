@@ -44,7 +44,7 @@ fn a_bad_scenario_file_exits_2() {
 fn output_files_that_cannot_be_created_exit_2_with_the_reason() {
     let dir = TempDir::new("outputs");
     let path = dir.path().join("no-such-dir").join("out.txt");
-    for flag in ["--log", "--cycle-log"] {
+    for flag in ["--log", "--cycle-log", "--period-log"] {
         assert_refused(
             &[flag, path.to_str().unwrap()],
             "out.txt: No such file or directory",

@@ -219,8 +219,10 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
 }
 
 #[test]
-fn a_warm_up_is_left_out_of_the_timing_figures_only() {
+fn a_warm_up_is_left_out_of_the_timing_figures_only_and_the_period_log_holds_their_samples() {
     let ns = Namespace::unique();
+    let dir = e2e::TempDir::new("period-log");
+    let log = dir.path().join("periods.txt");
     let (n, steps, warmup) = (4, 300, 100);
     let args = [
         "--n",
@@ -233,6 +235,8 @@ fn a_warm_up_is_left_out_of_the_timing_figures_only() {
         "300",
         "--warmup-ticks",
         "100",
+        "--period-log",
+        log.to_str().unwrap(),
     ];
     let done = Running::start(&ns, &args).wait();
     let r = &done.report;
@@ -241,10 +245,34 @@ fn a_warm_up_is_left_out_of_the_timing_figures_only() {
     assert_eq!(u(&t["warmup_ticks"]), warmup, "{t}");
     assert_eq!(u(&r["ticks"]), steps);
     // Every tick from the warm-up's end has a period (tick 100's counted from tick 99).
+    let jitter = &t["period_jitter_us"];
     assert_eq!(
-        percentiles(&t["period_jitter_us"], "period_jitter_us"),
+        percentiles(jitter, "period_jitter_us"),
         steps - warmup,
         "{t}"
+    );
+    // The plant's period log: every tick's period, none for the first; the report's figures
+    // are those of its ticks from the warm-up on.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len() as u64, steps, "{text}");
+    assert_eq!(lines[0], "-");
+    let periods: Vec<f64> = lines[1..]
+        .iter()
+        .map(|l| {
+            l.parse::<u64>()
+                .unwrap_or_else(|_| panic!("not a period: {l}")) as f64
+        })
+        .collect();
+    let worst_us = periods[warmup as usize - 1..]
+        .iter()
+        .map(|p| (p - 1e6).abs() / 1e3)
+        .fold(0.0, f64::max);
+    let reported_us = jitter["max"].as_f64().unwrap();
+    // The report's histogram keeps 3 significant digits, its microseconds 3 decimals.
+    assert!(
+        (worst_us - reported_us).abs() <= worst_us * 1e-3 + 1e-3,
+        "the log's worst {worst_us} us, the report's {reported_us} us"
     );
     let cycles = percentiles(&t["cycle_us"], "cycle_us");
     assert!(0 < cycles && cycles <= steps - warmup, "{t}");

@@ -11,11 +11,13 @@
 //! between the first and the last time the log grew (the plant writes it through a buffer);
 //! runs too short for two writes have neither.
 //!
-//! Realtime: `supervisor run --json --cycle-log FILE` (in a namespace of the bench): the cycle
-//! times and deadline misses come from the plant's cycle log, the period jitter and command
-//! latency from the supervisor's report (percentiles; it computes them from the plant's
-//! telemetry), CPU from the rusage of the supervisor and everything it reaped, over the whole
-//! run. The runtime does not report command ages.
+//! Realtime: `supervisor run --json --cycle-log FILE --period-log FILE` (in a namespace of the
+//! bench): the cycle times and deadline misses come from the plant's cycle log, the period
+//! jitter from its period log (every tick's period, pooled over the rounds as every other
+//! transport's; from the supervisor's report, percentiles, for a build without the log), the
+//! command latency from the supervisor's report (percentiles; it computes them from the
+//! plant's telemetry), CPU from the rusage of the supervisor and everything it reaped, over
+//! the whole run. The runtime does not report command ages.
 
 use std::fs::File;
 use std::io::Read as _;
@@ -420,6 +422,25 @@ pub(crate) fn parse_log(text: &str, warmup: u64) -> (Histogram<u64>, Vec<u64>, u
     (h, degraded, count)
 }
 
+/// The period jitter `|period - nominal|` of the period log's ticks from `warmup` on (the period
+/// that ends at tick `warmup` too, as the bench counts every transport's), and the number of
+/// lines.
+pub(crate) fn parse_period_log(
+    text: &str,
+    warmup: u64,
+    nominal: Duration,
+) -> (Histogram<u64>, u64) {
+    let mut h = protocol::ns_histogram();
+    let mut count = 0;
+    for (k, line) in text.lines().enumerate() {
+        count += 1;
+        if let (true, Ok(ns)) = (k as u64 >= warmup, line.trim().parse::<u64>()) {
+            protocol::record(&mut h, Duration::from_nanos(ns).abs_diff(nominal));
+        }
+    }
+    (h, count)
+}
+
 /// Realtime through `supervisor run --json --cycle-log`.
 fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     let name = t.name();
@@ -430,6 +451,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
+    let period_log = TempFile::new("period.log");
     let (supervisor, mut run) = t.command(spec, Process::Supervisor);
     run.push("run".to_string());
     let mut args = run.clone();
@@ -451,6 +473,13 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     // counts them (a build without the flag counts its warm-up too).
     if spec.warmup > 0 && accepts(&supervisor, &run, "--warmup-ticks") {
         args.extend(["--warmup-ticks".to_string(), spec.warmup.to_string()]);
+    }
+    let logs_periods = accepts(&supervisor, &run, "--period-log");
+    if logs_periods {
+        args.extend([
+            "--period-log".to_string(),
+            period_log.0.display().to_string(),
+        ]);
     }
     let report = TempFile::new("report.json");
     let stdout = File::create(&report.0).map_err(|e| RunError::io(name, "create the report", e))?;
@@ -555,6 +584,22 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         )));
     }
     let misses = missed.iter().filter(|&&k| k >= spec.warmup).count() as u64;
+    let period_jitter = match spec.mode {
+        Mode::Realtime { rate_hz } if logs_periods => {
+            let text = std::fs::read_to_string(&period_log.0)
+                .map_err(|e| RunError::io(name, "read the period log", e))?;
+            let period = Duration::from_secs_f64(1.0 / rate_hz);
+            let (jitter, lines) = parse_period_log(&text, spec.warmup, period);
+            if lines != spec.total_ticks() {
+                return Err(fail(anyhow::anyhow!(
+                    "the period log has {lines} ticks, expected {}",
+                    spec.total_ticks()
+                )));
+            }
+            Figures::Samples(jitter)
+        }
+        _ => reported("period_jitter_us"),
+    };
     // CPU use over the last `ticks / rate` seconds in which every process was alive (the
     // recorded ticks end there); the whole run's, start-up included, if the run was too short.
     let recorded = match spec.mode {
@@ -583,7 +628,7 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         final_positions: None,
         cpu: Some(cpu),
         realtime: Some(RealtimeStats {
-            period_jitter: reported("period_jitter_us"),
+            period_jitter,
             command_latency: reported("command_latency_us"),
             command_age: None,
             deadline_misses: misses,
@@ -595,6 +640,20 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn periods_after_warmup_count_by_their_distance_from_the_nominal_one() {
+        let ms = Duration::from_millis(1);
+        let (h, lines) = parse_period_log("-\n1000500\n999000\n1000000\n1002000\n", 2, ms);
+        assert_eq!(lines, 5);
+        // Ticks 2..=4: 1000 ns early, on time (counted as 1 ns), 2000 ns late.
+        assert_eq!(h.len(), 3);
+        assert_eq!(h.min(), 1);
+        assert!(h.equivalent(h.max(), 2000));
+        assert!(h.equivalent(h.value_at_quantile(0.5), 1000));
+        let (all, _) = parse_period_log("-\n1000500\n", 0, ms);
+        assert_eq!(all.len(), 1, "the first tick has no period");
+    }
 
     #[test]
     fn log_lines_after_warmup_are_recorded_and_gaps_reported() {

@@ -61,6 +61,7 @@ pub(super) struct Outbox {
     /// or when it could not be made).
     pub step_log: Option<StepLogWriter>,
     pub cycle_log: Option<BufWriter<File>>,
+    pub period_log: Option<BufWriter<File>>,
 }
 
 /// The header of the state of tick `k`, stamped as published `age` ago.
@@ -250,22 +251,31 @@ impl Outbox {
 
     /// The cycle log's line of a tick: its cycle time in ns, `-` if some command was not in.
     pub fn log_cycle(&mut self, cycle_ns: u64) -> Result<()> {
-        if let Some(log) = &mut self.cycle_log {
-            let written = if cycle_ns == TelemetryHeader::NONE {
-                writeln!(log, "-")
-            } else {
-                writeln!(log, "{cycle_ns}")
-            };
-            written.context("cannot write the cycle log")?;
-        }
-        Ok(())
+        log_line(&mut self.cycle_log, cycle_ns).context("cannot write the cycle log")
+    }
+
+    /// The period log's line of a tick: its period in ns, `-` for the first.
+    pub fn log_period(&mut self, period_ns: u64) -> Result<()> {
+        log_line(&mut self.period_log, period_ns).context("cannot write the period log")
     }
 
     pub fn flush(&mut self) -> Result<()> {
         if let Some(log) = &mut self.cycle_log {
             log.flush().context("cannot write the cycle log")?;
         }
+        if let Some(log) = &mut self.period_log {
+            log.flush().context("cannot write the period log")?;
+        }
         Ok(())
+    }
+}
+
+/// One line of a per-tick log: `ns`, or `-` for [`TelemetryHeader::NONE`] (nothing measured).
+fn log_line(log: &mut Option<BufWriter<File>>, ns: u64) -> std::io::Result<()> {
+    match log {
+        None => Ok(()),
+        Some(log) if ns == TelemetryHeader::NONE => writeln!(log, "-"),
+        Some(log) => writeln!(log, "{ns}"),
     }
 }
 

@@ -92,7 +92,8 @@ impl Plant {
             self.outbox.observe(&self.swarm, k + 1, 0)?;
         }
         self.outbox.telemetry(&self.swarm, k, times, 0)?;
-        self.outbox.log_cycle(cycle_ns)
+        self.outbox.log_cycle(cycle_ns)?;
+        self.outbox.log_period(period_ns)
     }
 
     /// The last state (agents exit on it), the last trajectory and telemetry records.

@@ -14,6 +14,8 @@ pub struct CommandLines<'a> {
     pub poll_us: Option<u64>,
     /// `--cycle-log` of the first plant.
     pub cycle_log: Option<&'a Path>,
+    /// `--period-log` of the first plant.
+    pub period_log: Option<&'a Path>,
     /// `--record-every` of every plant (with a trajectory log).
     pub record_every: Option<u64>,
     /// `--record-steps` of every plant (with a recording).
@@ -40,11 +42,16 @@ impl CommandLines<'_> {
         let mut args = self.common();
         args.extend(["--roster".to_string(), "--epoch".to_string()]);
         args.push(epoch.to_string());
-        if let Some(path) = self.cycle_log
-            && resume_tick.is_none()
-        {
-            args.push("--cycle-log".to_string());
-            args.push(path.display().to_string());
+        if resume_tick.is_none() {
+            for (flag, path) in [
+                ("--cycle-log", self.cycle_log),
+                ("--period-log", self.period_log),
+            ] {
+                if let Some(path) = path {
+                    args.push(flag.to_string());
+                    args.push(path.display().to_string());
+                }
+            }
         }
         if let Some(every) = self.record_every {
             args.push("--record-every".to_string());
@@ -103,18 +110,20 @@ pub fn resumed_scenario_text(
 mod tests {
     use super::*;
 
-    fn lines(cycle_log: Option<&Path>, record_every: Option<u64>) -> CommandLines<'_> {
+    /// With `log`: the cycle log there, the period log at `/tmp/periods.txt`.
+    fn lines(log: Option<&Path>, record_every: Option<u64>) -> CommandLines<'_> {
         CommandLines {
             namespace: "run1",
             poll_us: Some(50),
-            cycle_log,
+            cycle_log: log,
+            period_log: log.map(|_| Path::new("/tmp/periods.txt")),
             record_every,
             record_steps: false,
         }
     }
 
     #[test]
-    fn the_first_plant_writes_the_cycle_log_and_a_resumed_one_says_where_it_starts() {
+    fn the_first_plant_writes_the_per_tick_logs_and_a_resumed_one_says_where_it_starts() {
         let log = Path::new("/tmp/cycles.txt");
         assert_eq!(
             lines(Some(log), Some(10)).plant(0, None),
@@ -130,6 +139,8 @@ mod tests {
                 "0",
                 "--cycle-log",
                 "/tmp/cycles.txt",
+                "--period-log",
+                "/tmp/periods.txt",
                 "--record-every",
                 "10"
             ]

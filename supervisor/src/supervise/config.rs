@@ -36,6 +36,8 @@ pub struct ChildOptions {
     pub poll_us: Option<u64>,
     /// The first plant writes every tick's cycle time to this file.
     pub cycle_log: Option<PathBuf>,
+    /// The first plant writes every tick's period to this file.
+    pub period_log: Option<PathBuf>,
 }
 
 impl RunConfig {

@@ -243,6 +243,7 @@ impl Supervisor<'_> {
             namespace: self.namespace.name(),
             poll_us: self.config.children.poll_us,
             cycle_log: self.config.children.cycle_log.as_deref(),
+            period_log: self.config.children.period_log.as_deref(),
             record_every: self.recording.every,
             record_steps: self.recording.steps(),
         }

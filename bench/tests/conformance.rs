@@ -118,11 +118,17 @@ fn realtime_runs(t: &dyn Transport, n: usize) {
     assert_available(t, &s);
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     let rt = run.realtime.expect("realtime figures");
+    if matches!(t.name(), "iceoryx2" | "iceoryx2-fifo") {
+        assert!(
+            matches!(rt.period_jitter, Figures::Samples(_)),
+            "this build's plant logs every tick's period"
+        );
+    }
     match &rt.period_jitter {
         Figures::Samples(jitter) => {
             assert_eq!(jitter.len(), 40, "one jitter sample per recorded tick")
         }
-        // The runtime reports percentiles of its own.
+        // A build of the runtime without `--period-log` reports percentiles of its own.
         Figures::Reported(p) => assert!(p.max >= p.p50),
     }
     assert_eq!(
@@ -132,9 +138,13 @@ fn realtime_runs(t: &dyn Transport, n: usize) {
     );
     if t.carries_law() {
         assert!(rt.command_latency.percentiles().is_some());
-        if let Figures::Samples(_) = rt.period_jitter {
-            assert!(rt.command_age.and_then(|a| a.percentiles()).is_some());
-        }
+        // Every in-bench plant ages the commands it uses; the runtime does not report ages.
+        let runtime = t.name().starts_with("iceoryx2");
+        assert_eq!(
+            rt.command_age.and_then(|a| a.percentiles()).is_some(),
+            !runtime,
+            "command ages"
+        );
     }
     assert_eq!(run.final_positions.is_some(), t.reports_positions());
 }

@@ -122,14 +122,19 @@ pub fn clean_stale_namespaces() -> usize {
         .count()
 }
 
-/// True if `exe lead... --help` mentions `flag`.
-fn accepts(exe: &Path, lead: &[String], flag: &str) -> bool {
+/// What `exe lead... --help` prints (empty if it cannot be run).
+fn help_text(exe: &Path, lead: &[String]) -> String {
     std::process::Command::new(exe)
         .args(lead)
         .arg("--help")
         .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).contains(flag))
-        .unwrap_or(false)
+        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+        .unwrap_or_default()
+}
+
+/// True if `exe lead... --help` mentions `flag`.
+fn accepts(exe: &Path, lead: &[String], flag: &str) -> bool {
+    help_text(exe, lead).contains(flag)
 }
 
 impl Transport for Iceoryx2 {
@@ -471,10 +476,12 @@ fn realtime(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     }
     // The report's timing figures over the ticks the bench records, as every other transport
     // counts them (a build without the flag counts its warm-up too).
-    if spec.warmup > 0 && accepts(&supervisor, &run, "--warmup-ticks") {
+    // Flags a build before them does not have (one look at its help for both).
+    let help = help_text(&supervisor, &run);
+    if spec.warmup > 0 && help.contains("--warmup-ticks") {
         args.extend(["--warmup-ticks".to_string(), spec.warmup.to_string()]);
     }
-    let logs_periods = accepts(&supervisor, &run, "--period-log");
+    let logs_periods = help.contains("--period-log");
     if logs_periods {
         args.extend([
             "--period-log".to_string(),

@@ -355,10 +355,12 @@ fn label(r: &Summary) -> String {
     }
 }
 
-/// A microsecond figure for a table: one decimal below 100 us.
+/// A microsecond figure for a table: three decimals below 1 us (a realtime period's jitter is
+/// tens of nanoseconds where the machine allows it), one below 100 us.
 pub fn fmt_us(v: Option<f64>) -> String {
     match v {
         None => "-".into(),
+        Some(v) if v < 1.0 => format!("{v:.3}"),
         Some(v) if v < 100.0 => format!("{v:.1}"),
         Some(v) => format!("{v:.0}"),
     }
@@ -546,6 +548,22 @@ mod tests {
             realtime: None,
             link_rtt: None,
         }
+    }
+
+    #[test]
+    fn a_table_keeps_three_digits_of_a_figure_below_a_microsecond() {
+        let shown: Vec<String> = [
+            None,
+            Some(0.0625),
+            Some(0.9994),
+            Some(1.04),
+            Some(99.94),
+            Some(417.6),
+        ]
+        .into_iter()
+        .map(fmt_us)
+        .collect();
+        assert_eq!(shown, ["-", "0.062", "0.999", "1.0", "99.9", "418"]);
     }
 
     #[test]

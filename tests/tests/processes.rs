@@ -127,6 +127,70 @@ fn check_figures(r: &Value, args: &[&str]) {
     );
 }
 
+/// The voluntary context switches of process `pid` so far (`/proc/PID/status`).
+fn voluntary_switches(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("voluntary_ctxt_switches:"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no voluntary switches in {status}"))
+}
+
+#[test]
+fn a_realtime_plant_sleeps_until_its_last_answer_not_at_every_one() {
+    // Under SCHED_FIFO the plant does not poll, and a ring that wakes it takes the CPU from the
+    // agent that rang: a plant woken by every answer would switch in and out n times a tick;
+    // one that waits for the last answer, about twice (that wait, and the one for the next
+    // tick).
+    let ns = Namespace::unique();
+    let n = 16;
+    let args = [
+        "--n",
+        "16",
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "100",
+        "--steps",
+        "100000",
+        "--sched",
+        "fifo",
+    ];
+    let running = Running::start(&ns, &args);
+    let processes = wait_for_children(running.pid(), n);
+    processes.wait_for_stop_handlers();
+    let bus = Bus::open(&ns, "watcher", Limits::for_n(n)).unwrap();
+    let service = bus.state_service().unwrap();
+    let state = bus.state_subscriber(&service).unwrap();
+    let newest_tick = || {
+        wait_for("a state", || {
+            let mut newest = None;
+            while let Some(s) = state.receive().unwrap() {
+                newest = Some(s.user_header().tick);
+            }
+            newest
+        })
+    };
+    // Past the start, where agents still connect.
+    let from = wait_for("tick 50", || Some(newest_tick()).filter(|&k| k >= 50));
+    let switched = voluntary_switches(processes.plant.pid);
+    let to = wait_for("50 ticks more", || {
+        Some(newest_tick()).filter(|&k| k >= from + 50)
+    });
+    let per_tick = (voluntary_switches(processes.plant.pid) - switched) as f64 / (to - from) as f64;
+    // The watcher's node leaves the run before the run ends.
+    drop((state, service, bus));
+    let done = running.stop();
+    assert_reaped(processes.all());
+    assert_nothing_left(&ns);
+    assert_eq!(done.report["stopped"], true);
+    assert!(
+        per_tick < n as f64 / 4.0,
+        "the plant switched {per_tick:.1} times a tick with {n} agents"
+    );
+}
+
 #[test]
 fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
     let ns = Namespace::unique();

@@ -43,10 +43,20 @@
 //! ringers (the plant, of the agents) reads only what the ones that rang wrote
 //! ([`Waiter::take_ringers`]) instead of looking at every one of them after each ring.
 //!
+//! [`Waiter::wait_for_rings`] is a wait that needs a known number of rings before its check
+//! can succeed (a realtime plant, of the agents still to answer a tick): it blocks at once,
+//! and it opens the `gate` at the value of `seq` that the last of those rings makes. A ring
+//! of [`Doorbell::ring_as`] (but that of [`ROSTER_RINGER`]) before the gate wakes nobody: on
+//! the plant's CPU, n agents then answer one after another, instead of each answer waking the
+//! plant for a look. Every other ring counts toward the gate too, so a gate is only ever
+//! reached early (a look too many, never a wake-up lost): the waiter sets it from `seq` as
+//! read before its last check, plus the rings it still needs, before it counts itself a
+//! sleeper; a ringer that sees it counted sees that gate.
+//!
 //! Under SCHED_FIFO (`--sched fifo`) a yield gives the core only to realtime threads, so a
 //! realtime waiter polls briefly or not at all before it blocks ([`WaitPolicy::under_fifo`]).
 //!
-//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`],
+//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] / [`Waiter::wait_for_rings`],
 //! [`Waiter::take_ringers`], [`Doorbell::ring`] and [`Doorbell::ring_as`].
 
 use std::path::{Path, PathBuf};
@@ -63,8 +73,8 @@ use crate::names::{SHM_DIR, doorbell_file_name};
 use crate::namespace::Namespace;
 use crate::signals;
 
-/// Ringer words on `seq`'s cache line.
-const RINGERS_HEAD: usize = 15;
+/// Ringer words on `seq`'s cache line (after `seq` and `gate`).
+const RINGERS_HEAD: usize = 14;
 /// Ringer words after the line of `sleepers`, to the end of the page.
 const RINGERS_TAIL: usize = (futex::PAGE - 128) / 4;
 /// The "who rang" bits of [`Doorbell::ring_as`]: ringer `i` sets bit `i % 32` of ringer word
@@ -76,6 +86,10 @@ platform::shared_struct! {
     struct BellWords {
         /// Bumped once per ring: the futex word waiters block on.
         seq: AtomicU32,
+        /// While a [`Waiter::wait_for_rings`] sleeps: the value of `seq` from which on the rings
+        /// of [`Doorbell::ring_as`] wake it; [`GATE_OPEN`] (every ring wakes) otherwise. On
+        /// `seq`'s line: a ringer reads it with the line it has just written.
+        gate: AtomicU32,
         /// The first ringer words, on `seq`'s cache line (a ringer's two atomic operations
         /// then take one line transfer).
         ringers_head: [AtomicU32; RINGERS_HEAD],
@@ -88,6 +102,25 @@ platform::shared_struct! {
 }
 
 const _: () = assert!(size_of::<BellWords>() == futex::PAGE);
+
+/// The `gate` of a doorbell whose every ring wakes its sleepers.
+const GATE_OPEN: u32 = 0;
+
+/// The `gate` that lets a ring that makes `seq` equal `at`, and every later one, wake the
+/// sleepers. `at` may wrap to [`GATE_OPEN`]; the gate is then one ring early, which wakes the
+/// waiter for one more look, never later than it needs.
+fn gate_at(at: u32) -> u32 {
+    if at == GATE_OPEN {
+        at.wrapping_sub(1)
+    } else {
+        at
+    }
+}
+
+/// Whether a ring that made `seq` equal `seq` passes `gate` (wraps like `seq`).
+fn passes(seq: u32, gate: u32) -> bool {
+    gate == GATE_OPEN || seq.wrapping_sub(gate) as i32 >= 0
+}
 
 /// The `sleepers` word: how many waiters are counted as blocked on `seq` (low 32 bits) and the
 /// epoch of that count (high 32 bits); see the module's documentation.
@@ -303,6 +336,11 @@ impl Bell {
         &self.page.seq
     }
 
+    /// From which `seq` on a counted ring wakes the sleepers.
+    fn gate(&self) -> &AtomicU32 {
+        &self.page.gate
+    }
+
     /// Waiters that are blocked (or about to block) on `seq`, and the count's epoch.
     fn sleepers(&self) -> &AtomicU64 {
         &self.page.sleepers
@@ -418,9 +456,9 @@ impl Waiter {
     pub fn wait<T>(
         &self,
         deadline: Option<Instant>,
-        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, false, check)
+        self.wait_impl(deadline, false, self.policy.poll, |_| check())
     }
 
     /// [`Waiter::wait`] for a `check` that takes everything available each time it runs (drains
@@ -433,16 +471,47 @@ impl Waiter {
     pub fn wait_new<T>(
         &self,
         deadline: Option<Instant>,
-        check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, true, check)
+        self.wait_impl(deadline, true, self.policy.poll, |_| check())
     }
 
+    /// [`Waiter::wait`] for a `check` that says how many more rings it needs when it finds
+    /// nothing yet (`Err(rings)`: the realtime plant, the agents that still owe it an answer).
+    /// It blocks at once, without polling, and only a ring that can complete the check wakes
+    /// it (see the module's documentation), a ring of [`Doorbell::ring`] or of
+    /// [`ROSTER_RINGER`], the deadline or a stop. Polling was what let a plant that shares its
+    /// CPU with its agents take a turn between their answers.
+    ///
+    /// Its first check always runs, as [`Waiter::wait`]'s does: skipped, it would set no gate,
+    /// and the first ring would wake the waiter only to set one.
+    pub fn wait_for_rings<T>(
+        &self,
+        deadline: Option<Instant>,
+        mut check: impl FnMut() -> Result<Result<T, u32>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        let gate = self.bell.gate();
+        let outcome = self.wait_impl(deadline, false, Duration::ZERO, |seen| {
+            Ok(match check()? {
+                Ok(v) => Some(v),
+                Err(rings) => {
+                    gate.store(gate_at(seen.wrapping_add(rings)), Ordering::SeqCst);
+                    None
+                }
+            })
+        });
+        gate.store(GATE_OPEN, Ordering::SeqCst);
+        outcome
+    }
+
+    /// The wait of them all: polls for `poll` (then blocks), and calls `check` with the value
+    /// of `seq` read before it.
     fn wait_impl<T>(
         &self,
         deadline: Option<Instant>,
         exhaustive: bool,
-        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+        mut poll: Duration,
+        mut check: impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         let seq = self.bell.seq();
         // `seen` is always read before the check it stands for; with `exhaustive`, the last
@@ -452,13 +521,12 @@ impl Waiter {
             if exhaustive {
                 self.drained.store(u64::from(seen), Ordering::Relaxed);
             }
-            check()
+            check(seen)
         };
         let nothing_new = exhaustive && self.drained.load(Ordering::Relaxed) == u64::from(seen);
         if !nothing_new && let Some(v) = run_check(seen)? {
             return Ok(self.record(exhaustive, Wait::Ready(v)));
         }
-        let mut poll = self.policy.poll;
         // Anticipate: the next message is not due for a while (see `WaitPolicy::lead`).
         if let Some(until) = self.wake_up_at(exhaustive) {
             let until = deadline.map_or(until, |d| until.min(d));
@@ -671,13 +739,27 @@ impl Doorbell {
     /// [`Doorbell::ring`] that also says who rings: ringer `i` (`< MAX_RINGERS`) sets its bit
     /// first, so a waiter that takes the bits ([`Waiter::take_ringers`]) finds what `i` wrote
     /// before it rang.
+    ///
+    /// A ring before the `gate` of a [`Waiter::wait_for_rings`] wakes nobody, unless it is
+    /// [`ROSTER_RINGER`]'s.
     pub fn ring_as(&self, i: usize) -> Result<usize, RingError> {
         if i < MAX_RINGERS {
             self.bell
                 .ringers(i / 32)
                 .fetch_or(1 << (i % 32), Ordering::SeqCst);
         }
-        self.ring()
+        let seq = self
+            .bell
+            .seq()
+            .fetch_add(1, Ordering::SeqCst)
+            .wrapping_add(1);
+        if i != ROSTER_RINGER
+            && sleeper_word::count(self.bell.sleepers().load(Ordering::SeqCst)) > 0
+            && !passes(seq, self.bell.gate().load(Ordering::SeqCst))
+        {
+            return Ok(0);
+        }
+        Ok(self.wake_sleepers())
     }
 
     /// Wakes the waiters (call it after every send): one atomic increment, and one

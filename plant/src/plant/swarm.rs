@@ -83,6 +83,11 @@ impl Swarm {
         self.slots.awaited() == 0
     }
 
+    /// How many expected agents have not answered this tick yet.
+    pub fn unanswered(&self) -> usize {
+        self.slots.awaited()
+    }
+
     /// True once every agent that should be there has said hello: all of them without a
     /// roster, the ones the roster says are up with one.
     pub fn all_connected(&self) -> bool {

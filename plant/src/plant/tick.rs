@@ -62,6 +62,23 @@ impl Plant {
         Ok(outcome)
     }
 
+    /// [`Plant::collect`] for realtime: blocks until the last expected command comes (no poll,
+    /// and the answers before it wake nobody: `Waiter::wait_for_rings`), `deadline` passes or
+    /// a stop is asked. The plant's turns between its agents' answers, on the CPU they share,
+    /// are gone: where an answer took longer than the poll, each woke the plant for a look.
+    pub(super) fn collect_until_all_in(&mut self, k: u64, deadline: Instant) -> Result<Wait<()>> {
+        let (inbox, swarm, waiter, bus) =
+            (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);
+        let outcome = waiter.wait_for_rings(Some(deadline), || {
+            Ok(if inbox.drain(bus, waiter, swarm, k)? {
+                Ok(())
+            } else {
+                Err(u32::try_from(swarm.unanswered()).unwrap_or(u32::MAX))
+            })
+        })?;
+        Ok(outcome)
+    }
+
     /// The end of tick `k`, its commands chosen: the trajectory record (if one is due), the
     /// step, the telemetry record and the cycle-log line.
     pub(super) fn end_tick(

@@ -78,13 +78,13 @@ fn the_waiter_learns_who_rang_once() {
     let n = 1000;
     // Both sides of a word boundary, the last word in seq's cache line and the first one
     // after sleepers' line, twice one of them, and a ringer past n.
-    for i in [0, 31, 32, 479, 480, 999, 31, 1001] {
+    for i in [0, 31, 32, 447, 448, 999, 31, 1001] {
         bell.ring_as(i).unwrap();
     }
     bell.ring().unwrap();
     let mut rang = Vec::new();
     assert_eq!(waiter.take_ringers(n, |i| rang.push(i)), 6);
-    assert_eq!(rang, vec![0, 31, 32, 479, 480, 999]);
+    assert_eq!(rang, vec![0, 31, 32, 447, 448, 999]);
     assert_eq!(waiter.take_ringers(n, |_| panic!("taken already")), 0);
     assert_eq!(waiter.bell.seq().load(Ordering::SeqCst), 9);
 }
@@ -356,4 +356,96 @@ fn forgetting_sleepers_never_costs_a_live_waiter_its_wake_up() {
         sleeper_word::count(bell.bell.sleepers().load(Ordering::SeqCst)),
         0
     );
+}
+
+#[test]
+fn a_gate_lets_no_ring_before_it_through_and_is_only_ever_reached_early() {
+    assert!(passes(7, GATE_OPEN) && passes(7, 7) && passes(8, 7) && !passes(6, 7));
+    // Across the wrap of `seq`.
+    assert!(passes(2, u32::MAX - 1) && !passes(u32::MAX - 2, 1));
+    // A gate that wraps onto the open value closes one ring early instead.
+    assert_eq!(gate_at(0), u32::MAX);
+    assert_eq!(gate_at(5), 5);
+}
+
+/// Blocks in a `wait_for_rings` on another thread until `answers` reaches `needed`; gives
+/// the thread and the doorbell, once the waiter counts itself a sleeper.
+fn gated_waiter(
+    ns: &Namespace,
+    needed: u32,
+    answers: &Arc<AtomicU32>,
+) -> (std::thread::JoinHandle<(Wait<()>, u64)>, Doorbell) {
+    let waiter = Waiter::open(ns, "svc", block_at_once()).unwrap();
+    let bell = Doorbell::open(ns, "svc").unwrap();
+    let answers = answers.clone();
+    let thread = std::thread::spawn(move || {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let got = waiter
+            .wait_for_rings(Some(deadline), || {
+                let have = answers.load(Ordering::SeqCst);
+                Ok(if have >= needed {
+                    Ok(())
+                } else {
+                    Err(needed - have)
+                })
+            })
+            .unwrap();
+        (got, waiter.timed_out_slices())
+    });
+    while sleeper_word::count(bell.bell.sleepers().load(Ordering::SeqCst)) == 0 {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (thread, bell)
+}
+
+#[test]
+fn a_waiter_for_rings_is_woken_by_the_last_one_it_needs_only() {
+    let ns = Namespace::unique();
+    let _clean = Clean(ns.clone());
+    let answers = Arc::new(AtomicU32::new(0));
+    let (waiter, bell) = gated_waiter(&ns, 3, &answers);
+    for agent in [4, 9] {
+        answers.fetch_add(1, Ordering::SeqCst);
+        assert_eq!(bell.ring_as(agent).unwrap(), 0);
+    }
+    assert_eq!(
+        bell.wake_calls(),
+        0,
+        "the answers before the last woke nobody"
+    );
+    answers.fetch_add(1, Ordering::SeqCst);
+    bell.ring_as(2).unwrap();
+    let (got, timed_out) = waiter.join().unwrap();
+    assert_eq!(got, Wait::Ready(()));
+    assert_eq!(timed_out, 0, "the last ring ended the wait, not its slice");
+    assert!(bell.wake_calls() >= 1);
+    assert_eq!(
+        bell.bell.gate().load(Ordering::SeqCst),
+        GATE_OPEN,
+        "the gate is open once the wait is over"
+    );
+}
+
+#[test]
+fn the_roster_and_an_unnamed_ring_pass_any_gate() {
+    let ns = Namespace::unique();
+    let _clean = Clean(ns.clone());
+    for roster in [true, false] {
+        let answers = Arc::new(AtomicU32::new(0));
+        let (waiter, bell) = gated_waiter(&ns, 2, &answers);
+        // The waiter looks, finds one answer short, and sleeps again behind its gate.
+        answers.fetch_add(1, Ordering::SeqCst);
+        if roster {
+            bell.ring_as(ROSTER_RINGER).unwrap();
+        } else {
+            bell.ring().unwrap();
+        }
+        assert!(
+            bell.wake_calls() >= 1,
+            "roster {roster}: the ring woke the waiter"
+        );
+        answers.fetch_add(1, Ordering::SeqCst);
+        bell.ring_as(0).unwrap();
+        assert_eq!(waiter.join().unwrap(), (Wait::Ready(()), 0));
+    }
 }

@@ -238,8 +238,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         std::time::Duration::try_from_secs_f64(1.0 / setup.scenario.run.rate_hz)
             .unwrap_or(std::time::Duration::MAX)
     });
-    let plant_fifo = !setup.scenario.run.sched.is_other();
-    let placement = wire::affinity::Placement::of_run(setup.formation.n(), period, plant_fifo)
+    let run = &setup.scenario.run;
+    let agents_fifo = run.sched_agents && !run.sched.is_other();
+    let placement = wire::affinity::Placement::of_run(setup.formation.n(), period, agents_fifo)
         .map_err(|e| BadInput(e.into()))?;
     crate::run_children::place_children(placement);
     // Realtime, before any thread starts (they inherit it): the supervisor's work stays off

@@ -167,12 +167,13 @@ fn a_realtime_run_packs_its_plant_and_agents_on_one_cpu_and_keeps_the_supervisor
     );
 }
 
-/// Beside a plant under SCHED_FIFO an answer costs its CPU about three times as much (the
-/// plant takes the CPU at every answer): 40 agents at 1 kHz do not fit the plant's CPU then,
-/// and the run spreads them, while 40 agents of a plant under SCHED_OTHER are packed. Needs
-/// the right to use SCHED_FIFO (root, as in CI): without it the run exits 2 and the test fails.
+/// Agents under SCHED_FIFO (`--sched-agents`) wake before their state and look for it, and an
+/// answer costs their CPU about three times as much: 40 of them at 1 kHz do not fit the plant's
+/// CPU, and the run spreads them. 40 ordinary agents are packed, beside an ordinary plant or
+/// one under SCHED_FIFO (whose sleep their answers before the last do not end). Needs the right
+/// to use SCHED_FIFO (root, as in CI): without it the run exits 2 and the test fails.
 #[test]
-fn a_realtime_plant_under_sched_fifo_gets_fewer_agents_on_its_cpu() {
+fn realtime_agents_under_sched_fifo_are_fewer_on_the_plant_s_cpu() {
     let allowed = wire::affinity::allowed_cpus().expect("this process's CPUs");
     assert!(
         allowed.len() >= 2,
@@ -212,15 +213,13 @@ fn a_realtime_plant_under_sched_fifo_gets_fewer_agents_on_its_cpu() {
         assert_nothing_left(&ns);
         used
     };
-    let packed = cpus_of_run(&[]);
-    assert_eq!(
-        packed.len(),
-        1,
-        "under SCHED_OTHER the run packs: {packed:?}"
-    );
-    let spread = cpus_of_run(&["--sched", "fifo"]);
+    for sched in [&[][..], &["--sched", "fifo"]] {
+        let packed = cpus_of_run(sched);
+        assert_eq!(packed.len(), 1, "{sched:?}: the run packs: {packed:?}");
+    }
+    let spread = cpus_of_run(&["--sched", "fifo", "--sched-agents"]);
     assert!(
         spread.len() >= 2,
-        "beside a SCHED_FIFO plant the agents spread: {spread:?}"
+        "agents under SCHED_FIFO spread: {spread:?}"
     );
 }

@@ -23,7 +23,7 @@
 //! the plant's CPU, the run missed 0-6, and its cycle halved (25 against 47 us). So `pack`
 //! puts the plant and every agent on one CPU and the supervisor and waiting spares on another,
 //! and a realtime run packs by default when its agents fit one CPU ([`Placement::realtime`]).
-//! Beside a plant under SCHED_FIFO fewer fit: every answer hands the CPU to the plant and back.
+//! Fewer agents under SCHED_FIFO fit: they wake before their state and look for it.
 
 use thiserror::Error;
 
@@ -66,11 +66,13 @@ impl Placement {
     /// What one agent's answer costs its CPU per tick, at most, on the machines measured: a
     /// packed cycle of 25 us at n = 8 and 190 us at n = 64, about 3 us per agent.
     pub const PACKED_COST_PER_AGENT_US: f64 = 5.0;
-    /// The same beside a plant under SCHED_FIFO: each answer wakes the plant, which takes the
-    /// CPU from the agent at once, and the agent gets it back only once the plant blocks
-    /// again. Packed, a cycle at 1 kHz took 131 us at n = 8 and 985 us at n = 64 (3995 missed
-    /// deadlines in 4000 ticks, against 21 spread); with the agents under SCHED_FIFO too,
-    /// 580-622 us at n = 64 against 348-426 us spread.
+    /// The same for agents under SCHED_FIFO (`--sched-agents`), which wake before their state
+    /// and look for it: packed at 1 kHz, n = 64, a cycle took 694-758 us at the median (1.1-1.2
+    /// ms at p99), against 509-550 us spread, and the period jitter's median was 5-8 us
+    /// against 2. Ordinary agents beside a plant under SCHED_FIFO cost what they cost beside
+    /// an ordinary one, now that their answers before the last do not wake it
+    /// (`Waiter::wait_for_rings`): packed at n = 64 they missed 5-35 deadlines in 4000 ticks,
+    /// spread 8-45.
     pub const PACKED_COST_PER_AGENT_FIFO_US: f64 = 16.0;
 
     /// The placement the environment asks for (unset or empty: `spread`, the default of a
@@ -110,16 +112,16 @@ impl Placement {
     }
 
     /// The placement of a run of `n` agents: the one `FORMATION_CPU_PIN` names, else
-    /// [`Placement::realtime`] for a realtime run ticking every `realtime_period` (its plant
-    /// under SCHED_FIFO if `plant_fifo`), else `spread` (lockstep).
+    /// [`Placement::realtime`] for a realtime run ticking every `realtime_period` (its agents
+    /// under SCHED_FIFO if `agents_fifo`), else `spread` (lockstep).
     pub fn of_run(
         n: usize,
         realtime_period: Option<std::time::Duration>,
-        plant_fifo: bool,
+        agents_fifo: bool,
     ) -> Result<Self, BadPlacement> {
         Ok(match (Self::asked()?, realtime_period) {
             (Some(asked), _) => asked,
-            (None, Some(period)) => Self::realtime(n, period, plant_fifo),
+            (None, Some(period)) => Self::realtime(n, period, agents_fifo),
             (None, None) => Self::Spread,
         })
     }
@@ -127,10 +129,10 @@ impl Placement {
     /// The default placement of a realtime run of `n` agents ticking every `period`: `pack`
     /// when the agents' answers fit [`Self::PACKED_SHARE`] of the period on one CPU at
     /// [`Self::PACKED_COST_PER_AGENT_US`] each (at 1 kHz up to 100 agents), or
-    /// [`Self::PACKED_COST_PER_AGENT_FIFO_US`] beside a plant under SCHED_FIFO (up to 31),
-    /// else `spread`.
-    pub fn realtime(n: usize, period: std::time::Duration, plant_fifo: bool) -> Self {
-        let per_agent_us = if plant_fifo {
+    /// [`Self::PACKED_COST_PER_AGENT_FIFO_US`] for agents under SCHED_FIFO (up to 31), else
+    /// `spread`.
+    pub fn realtime(n: usize, period: std::time::Duration, agents_fifo: bool) -> Self {
+        let per_agent_us = if agents_fifo {
             Self::PACKED_COST_PER_AGENT_FIFO_US
         } else {
             Self::PACKED_COST_PER_AGENT_US
@@ -348,10 +350,10 @@ mod tests {
     }
 
     #[test]
-    fn a_realtime_run_packs_while_its_agents_fit_half_a_period_fewer_beside_a_realtime_plant() {
+    fn a_realtime_run_packs_while_its_agents_fit_half_a_period_fewer_of_realtime_agents() {
         let ms = std::time::Duration::from_millis(1);
         use Placement::{Pack, Spread};
-        // (n, period, plant under SCHED_FIFO, placement): 5 us per agent, 16 beside such a plant.
+        // (n, period, agents under SCHED_FIFO, placement): 5 us per agent, 16 for such agents.
         let cases = [
             (8, ms, false, Pack),
             (64, ms, false, Pack),

@@ -73,6 +73,9 @@ struct Plant {
     startup_timeout: Duration,
     period: Duration,
     schedule_spin: Duration,
+    /// Realtime, under SCHED_FIFO: wait for the agents' commands asleep until the last one
+    /// (`Waiter::wait_for_rings`) instead of polling, then blocking on every ring.
+    wait_for_last_answer: bool,
     max_command_age: Duration,
     /// When the state of the last tick was published.
     last_published: Option<Instant>,
@@ -167,6 +170,7 @@ pub fn run(namespace: &Namespace, setup: &Setup, options: &Options) -> Result<()
         startup_timeout: Duration::from_millis(s.run.startup_timeout_ms),
         period: Duration::from_secs_f64(1.0 / s.run.rate_hz),
         schedule_spin: options.schedule_spin,
+        wait_for_last_answer: s.run.sched.fifo_priority().is_some(),
         max_command_age: Duration::from_secs_f64(s.run.max_command_age_ms / 1000.0),
         last_published: None,
         bus,

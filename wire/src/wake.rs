@@ -44,7 +44,7 @@
 //! ([`Waiter::take_ringers`]) instead of looking at every one of them after each ring.
 //!
 //! [`Waiter::wait_for_rings`] is a wait that needs a known number of rings before its check
-//! can succeed (a realtime plant, of the agents still to answer a tick): it blocks at once,
+//! can succeed (a realtime plant under SCHED_FIFO, of the agents still to answer a tick): it blocks at once,
 //! and it opens the `gate` at the value of `seq` that the last of those rings makes. A ring
 //! of [`Doorbell::ring_as`] (but that of [`ROSTER_RINGER`]) before the gate wakes nobody: on
 //! the plant's CPU, n agents then answer one after another, instead of each answer waking the
@@ -477,11 +477,12 @@ impl Waiter {
     }
 
     /// [`Waiter::wait`] for a `check` that says how many more rings it needs when it finds
-    /// nothing yet (`Err(rings)`: the realtime plant, the agents that still owe it an answer).
+    /// nothing yet (`Err(rings)`: a realtime plant under SCHED_FIFO, the agents that still owe it
+    /// an answer).
     /// It blocks at once, without polling, and only a ring that can complete the check wakes
     /// it (see the module's documentation), a ring of [`Doorbell::ring`] or of
-    /// [`ROSTER_RINGER`], the deadline or a stop. Polling was what let a plant that shares its
-    /// CPU with its agents take a turn between their answers.
+    /// [`ROSTER_RINGER`], the deadline or a stop. A waiter that takes the CPU from whoever rang
+    /// (under SCHED_FIFO) otherwise takes it once per answer.
     ///
     /// Its first check always runs, as [`Waiter::wait`]'s does: skipped, it would set no gate,
     /// and the first ring would wake the waiter only to set one.

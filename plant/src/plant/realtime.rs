@@ -72,7 +72,12 @@ impl Plant {
             published_at.stamp(k, published);
             // While the agents answer: the plant would only wait.
             self.inbox.prepare(&self.bus, 1);
-            let all_in = match self.collect_until_all_in(k, next)? {
+            let collected = if self.wait_for_last_answer {
+                self.collect_until_all_in(k, next)?
+            } else {
+                self.collect(k, next)?
+            };
+            let all_in = match collected {
                 Wait::Stopped => return Ok(k),
                 Wait::Ready(()) => true,
                 Wait::TimedOut => false,

@@ -62,10 +62,16 @@ impl Plant {
         Ok(outcome)
     }
 
-    /// [`Plant::collect`] for realtime: blocks until the last expected command comes (no poll,
-    /// and the answers before it wake nobody: `Waiter::wait_for_rings`), `deadline` passes or
-    /// a stop is asked. The plant's turns between its agents' answers, on the CPU they share,
-    /// are gone: where an answer took longer than the poll, each woke the plant for a look.
+    /// [`Plant::collect`] for a realtime plant under SCHED_FIFO: blocks until the last expected
+    /// command comes (no poll, and the answers before it wake nobody:
+    /// `Waiter::wait_for_rings`), `deadline` passes or a stop is asked.
+    ///
+    /// Such a plant does not poll (its yield would give the CPU to no ordinary process), and
+    /// when a ring woke it, it took the CPU from the agent that rang: two switches per answer,
+    /// and beside 64 agents at 1 kHz it missed 3000 deadlines in 3000 ticks. An ordinary plant
+    /// keeps [`Plant::collect`]: woken at the deadline, it waited behind the agents still
+    /// answering (tens to hundreds of microseconds when their answers overran the period),
+    /// where a polling one, among them already, takes its turn sooner.
     pub(super) fn collect_until_all_in(&mut self, k: u64, deadline: Instant) -> Result<Wait<()>> {
         let (inbox, swarm, waiter, bus) =
             (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);

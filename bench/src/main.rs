@@ -26,7 +26,8 @@ formation law and answers; when all n commands are in the plant integrates p += 
 the next tick. The cycle time (state sent -> last command in) of every tick after a warm-up goes \
 into an HdrHistogram. Transports run in interleaved rounds so that machine drift hits all alike.\n\n\
 Transports: iceoryx2 (the runtime's plant and agent binaries; iceoryx2-before: those of \
---before-dir, another build to compare with; iceoryx2-fifo: the runtime under SCHED_FIFO), udp \
+--before-dir, another build to compare with; iceoryx2-fifo: the runtime under SCHED_FIFO; \
+iceoryx2-fifo-plant: its plant alone under SCHED_FIFO), udp \
 (blocking loopback sockets, one datagram each way, agents are processes), zenoh (agents are \
 processes talking Zenoh directly to the plant, one key per agent, the bridge's session: TCP on \
 loopback), remote (the runtime with all agents on a second host through its Zenoh bridge: \
@@ -101,7 +102,8 @@ enum Cmd {
 #[derive(Debug, Clone, Args)]
 struct Common {
     /// Transports to run, comma-separated: iceoryx2, iceoryx2-before, iceoryx2-fifo (the
-    /// runtime with --sched fifo --sched-agents), udp, zenoh (agent processes talking Zenoh
+    /// runtime with --sched fifo --sched-agents), iceoryx2-fifo-plant (the runtime with --sched
+    /// fifo: its plant alone under SCHED_FIFO), udp, zenoh (agent processes talking Zenoh
     /// directly, one key per agent), remote (the runtime with every agent on a second host
     /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
     /// floor-poll-per-agent, floor-poll-runtime and floor-packed, the best of which is reported

@@ -118,7 +118,10 @@ fn realtime_runs(t: &dyn Transport, n: usize) {
     assert_available(t, &s);
     let run = t.run(&s).unwrap_or_else(|e| panic!("{e}"));
     let rt = run.realtime.expect("realtime figures");
-    if matches!(t.name(), "iceoryx2" | "iceoryx2-fifo") {
+    if matches!(
+        t.name(),
+        "iceoryx2" | "iceoryx2-fifo" | "iceoryx2-fifo-plant"
+    ) {
         assert!(
             matches!(rt.period_jitter, Figures::Samples(_)),
             "this build's plant logs every tick's period"
@@ -197,6 +200,7 @@ conformance_for!(floor_poll_runtime, "floor-poll-runtime");
 conformance_for!(floor_packed, "floor-packed");
 conformance_for!(iceoryx2, "iceoryx2");
 conformance_for!(iceoryx2_fifo, "iceoryx2-fifo");
+conformance_for!(iceoryx2_fifo_plant, "iceoryx2-fifo-plant");
 conformance_for!(floor_block, "floor-block");
 conformance_for!(udp, "udp");
 conformance_for!(zenoh, "zenoh");

@@ -40,13 +40,25 @@ use crate::protocol::{
 use crate::runtime::{Process, Runtime};
 
 /// The `iceoryx2` transport: the runtime of [`Spec::runtime`], or (`before`) that of
-/// [`Spec::before`], to compare two builds of the runtime in one invocation; `fifo`
-/// (`iceoryx2-fifo`): the runtime with `sched = "fifo"` and `sched_agents` (its plant and agents
-/// under SCHED_FIFO at [`Sched::DEFAULT_FIFO_PRIORITY`], memory locked).
+/// [`Spec::before`], to compare two builds of the runtime in one invocation; with `fifo`, some
+/// of its processes under SCHED_FIFO.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Iceoryx2 {
     pub before: bool,
-    pub fifo: bool,
+    pub fifo: Fifo,
+}
+
+/// Which of the runtime's processes run under SCHED_FIFO (at [`Sched::DEFAULT_FIFO_PRIORITY`],
+/// memory locked).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Fifo {
+    /// None (`iceoryx2`).
+    #[default]
+    Off,
+    /// The plant (`iceoryx2-fifo-plant`: `sched = "fifo"`).
+    Plant,
+    /// The plant and the agents (`iceoryx2-fifo`: `sched = "fifo"` and `sched_agents`).
+    PlantAndAgents,
 }
 
 impl Iceoryx2 {
@@ -141,8 +153,9 @@ impl Transport for Iceoryx2 {
     fn name(&self) -> &'static str {
         match (self.before, self.fifo) {
             (true, _) => "iceoryx2-before",
-            (false, true) => "iceoryx2-fifo",
-            (false, false) => "iceoryx2",
+            (false, Fifo::PlantAndAgents) => "iceoryx2-fifo",
+            (false, Fifo::Plant) => "iceoryx2-fifo-plant",
+            (false, Fifo::Off) => "iceoryx2",
         }
     }
 
@@ -218,12 +231,12 @@ pub(crate) fn scenario(t: &Iceoryx2, spec: &Spec) -> Scenario {
             rate_hz,
             agent_timeout_ms: u64::try_from(spec.tick_timeout.as_millis()).unwrap_or(u64::MAX),
             startup_timeout_ms: 20_000,
-            sched: if t.fifo {
-                Sched::Fifo(Sched::DEFAULT_FIFO_PRIORITY)
-            } else {
+            sched: if t.fifo == Fifo::Off {
                 Sched::Other
+            } else {
+                Sched::Fifo(Sched::DEFAULT_FIFO_PRIORITY)
             },
-            sched_agents: t.fifo,
+            sched_agents: t.fifo == Fifo::PlantAndAgents,
             ..defaults.run
         },
     )

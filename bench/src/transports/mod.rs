@@ -11,10 +11,11 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 15] = [
+pub const NAMES: [&str; 16] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
+    "iceoryx2-fifo-plant",
     "udp",
     "zenoh",
     "remote",
@@ -50,7 +51,11 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
             ..Default::default()
         }),
         "iceoryx2-fifo" => Box::new(iceoryx2::Iceoryx2 {
-            fifo: true,
+            fifo: iceoryx2::Fifo::PlantAndAgents,
+            ..Default::default()
+        }),
+        "iceoryx2-fifo-plant" => Box::new(iceoryx2::Iceoryx2 {
+            fifo: iceoryx2::Fifo::Plant,
             ..Default::default()
         }),
         "udp" => Box::new(udp::Udp),

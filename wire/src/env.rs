@@ -8,6 +8,7 @@
 //! | [`CPU_SET_VAR`] | plant, agent | supervisor | the CPUs a run's processes spread over |
 //! | [`PARENT_VAR`] | plant, agent | supervisor | the supervisor's pid: the child dies with it, see [`crate::parent`] |
 //! | [`LOG_LEVEL_VAR`] | iceoryx2, in every process | user | iceoryx2's log level, see [`crate::init_logging`] |
+//! | [`GLIBC_TUNABLES_VAR`] | glibc, in the plant and the agents | supervisor (the user's own kept) | without rseq, see [`tunables_without_rseq`] |
 
 /// The secret of an agent's incarnation (a `u64`, 0 when unset), given to it by the supervisor:
 /// the agent stamps every message with it, and a plant run by the supervisor refuses messages
@@ -31,3 +32,67 @@ pub const PARENT_VAR: &str = "FORMATION_PARENT_PID";
 
 /// iceoryx2's own log level variable (iceoryx2 reads it; the runtime only sets the default).
 pub const LOG_LEVEL_VAR: &str = "IOX2_LOG_LEVEL";
+
+/// glibc's tunables, which it reads once, when a process starts.
+pub const GLIBC_TUNABLES_VAR: &str = "GLIBC_TUNABLES";
+
+/// The tunable for glibc's registration of a restartable-sequence area (rseq) per thread.
+pub const RSEQ_TUNABLE: &str = "glibc.pthread.rseq";
+
+/// The [`GLIBC_TUNABLES_VAR`] value that the supervisor gives the plant and the agents: the one
+/// it has itself (`inherited`), with rseq off unless that one says otherwise (the user's choice
+/// stands).
+///
+/// A thread with an rseq area registered gets it updated by the kernel on its way back to user
+/// space after every context switch. The runtime's processes switch at every poll and every
+/// wake-up, and none of them uses rseq; without it a lockstep cycle of 64 agents took 108-120 us
+/// instead of 117-130 (n = 8: 11.8 against 12.7).
+pub fn tunables_without_rseq(inherited: Option<&str>) -> String {
+    let inherited = inherited.unwrap_or_default();
+    let sets_rseq = inherited.split(':').any(|tunable| {
+        tunable
+            .split_once('=')
+            .is_some_and(|(name, _)| name == RSEQ_TUNABLE)
+    });
+    match (sets_rseq, inherited.is_empty()) {
+        (true, _) => inherited.to_string(),
+        (false, true) => format!("{RSEQ_TUNABLE}=0"),
+        (false, false) => format!("{inherited}:{RSEQ_TUNABLE}=0"),
+    }
+}
+
+/// [`tunables_without_rseq`] of this process's own [`GLIBC_TUNABLES_VAR`]; `None` when that
+/// is not Unicode (it is then passed on as it is).
+pub fn child_tunables() -> Option<String> {
+    match std::env::var(GLIBC_TUNABLES_VAR) {
+        Ok(inherited) => Some(tunables_without_rseq(Some(&inherited))),
+        Err(std::env::VarError::NotPresent) => Some(tunables_without_rseq(None)),
+        Err(std::env::VarError::NotUnicode(_)) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rseq_is_turned_off_beside_the_user_s_tunables_unless_the_user_set_it() {
+        assert_eq!(tunables_without_rseq(None), "glibc.pthread.rseq=0");
+        assert_eq!(tunables_without_rseq(Some("")), "glibc.pthread.rseq=0");
+        assert_eq!(
+            tunables_without_rseq(Some("glibc.malloc.arena_max=2")),
+            "glibc.malloc.arena_max=2:glibc.pthread.rseq=0"
+        );
+        for own in [
+            "glibc.pthread.rseq=1",
+            "glibc.malloc.arena_max=2:glibc.pthread.rseq=1:glibc.malloc.check=3",
+        ] {
+            assert_eq!(tunables_without_rseq(Some(own)), own);
+        }
+        // A name that only begins like it is another tunable.
+        assert_eq!(
+            tunables_without_rseq(Some("glibc.pthread.rseq_x=1")),
+            "glibc.pthread.rseq_x=1:glibc.pthread.rseq=0"
+        );
+    }
+}

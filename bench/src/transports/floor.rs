@@ -130,6 +130,11 @@ impl Transport for Floor {
         let realtime = matches!(spec.mode, protocol::Mode::Realtime { .. });
         map.realtime.store(u32::from(realtime), Ordering::SeqCst);
         let mut kids = Children::new();
+        // Started as the runtime starts its agents: without glibc's rseq area, which the kernel
+        // updates after every switch (`wire::env::tunables_without_rseq`).
+        if let Some(tunables) = wire::env::child_tunables() {
+            kids.set_env(wire::env::GLIBC_TUNABLES_VAR, tunables);
+        }
         let parent = std::process::id().to_string();
         let poll_us = u64::try_from(poll.as_micros()).unwrap_or(u64::MAX);
         for i in 0..spec.n {

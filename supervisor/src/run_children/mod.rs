@@ -196,6 +196,9 @@ fn command(program: &Program, args: &[String], env: &[(&str, String)]) -> Comman
     if let Some(placement) = CHILD_PLACEMENT.get() {
         command.env(wire::affinity::ENV, placement.name());
     }
+    if let Some(tunables) = wire::env::child_tunables() {
+        command.env(wire::env::GLIBC_TUNABLES_VAR, tunables);
+    }
     command
         .arg0(&program.name)
         .args(&program.leading_args)

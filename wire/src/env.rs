@@ -45,8 +45,9 @@ pub const RSEQ_TUNABLE: &str = "glibc.pthread.rseq";
 ///
 /// A thread with an rseq area registered gets it updated by the kernel on its way back to user
 /// space after every context switch. The runtime's processes switch at every poll and every
-/// wake-up, and none of them uses rseq; without it a lockstep cycle of 64 agents took 108-120 us
-/// instead of 117-130 (n = 8: 11.8 against 12.7).
+/// wake-up, and none of them uses rseq. Without it, the lockstep cycle of 64 agents was shorter
+/// in every round of a `bench latency` run (p50 113 against 116 us); at n = 8 no difference
+/// showed.
 pub fn tunables_without_rseq(inherited: Option<&str>) -> String {
     let inherited = inherited.unwrap_or_default();
     let sets_rseq = inherited.split(':').any(|tunable| {

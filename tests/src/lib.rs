@@ -36,6 +36,19 @@ pub use wire::Namespace;
 /// to come): only a hang reaches it, however slow or loaded the machine.
 pub const HANG_GUARD: Duration = Duration::from_secs(120);
 
+/// A realtime run of 4 agents at 100 Hz that lasts longer than any test waits for it: it ends
+/// when the test stops or kills it.
+pub const REALTIME_N4_UNTIL_STOPPED: [&str; 8] = [
+    "--n",
+    "4",
+    "--mode",
+    "realtime",
+    "--rate-hz",
+    "100",
+    "--steps",
+    "100000",
+];
+
 /// Polls `probe` every few milliseconds until it yields a value; panics naming `what` if it
 /// has not after [`HANG_GUARD`].
 pub fn wait_for<T>(what: &str, mut probe: impl FnMut() -> Option<T>) -> T {

@@ -5,7 +5,10 @@
 use std::collections::BTreeSet;
 
 use e2e::procs::role;
-use e2e::{Namespace, Running, assert_nothing_left, processes_in, run_command, wait_for};
+use e2e::{
+    Namespace, REALTIME_N4_UNTIL_STOPPED, Running, assert_nothing_left, processes_in, run_command,
+    wait_for,
+};
 
 /// The tunables that process `pid` started with. glibc ends each of them with a NUL in place
 /// (its own copy of the environment is what it reads later), so the pieces after the variable's
@@ -36,19 +39,7 @@ fn tunables_of(pid: u32) -> Option<BTreeSet<String>> {
 /// `GLIBC_TUNABLES=inherited`, one set per process.
 fn children_tunables(inherited: &str) -> Vec<Option<BTreeSet<String>>> {
     let ns = Namespace::unique();
-    let mut command = run_command(
-        &ns,
-        &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "100000",
-        ],
-    );
+    let mut command = run_command(&ns, &REALTIME_N4_UNTIL_STOPPED);
     command
         .env(wire::env::GLIBC_TUNABLES_VAR, inherited)
         .stdout(std::process::Stdio::piped())

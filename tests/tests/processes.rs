@@ -7,26 +7,13 @@ use std::collections::BTreeSet;
 use std::process::Stdio;
 
 use e2e::{
-    Namespace, Proc, Running, assert_euler, assert_nothing_left, assert_reaped, held, leftovers,
-    points, processes_in, run, run_command, setup_of_flags, wait_for, wait_for_children,
-    wait_until_dead,
+    Namespace, Proc, REALTIME_N4_UNTIL_STOPPED, Running, assert_euler, assert_nothing_left,
+    assert_reaped, held, leftovers, points, processes_in, run, run_command, setup_of_flags,
+    wait_for, wait_for_children, wait_until_dead,
 };
 use formation::{SymmetryMeter, Vector2};
 use serde_json::Value;
 use wire::{Bus, Limits};
-
-/// A realtime run of 4 agents at 100 Hz that lasts longer than any test waits for it: it ends
-/// when the test stops or kills it.
-const REALTIME_N4_UNTIL_STOPPED: [&str; 8] = [
-    "--n",
-    "4",
-    "--mode",
-    "realtime",
-    "--rate-hz",
-    "100",
-    "--steps",
-    "100000",
-];
 
 fn u(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))

@@ -749,15 +749,10 @@ impl Doorbell {
                 .ringers(i / 32)
                 .fetch_or(1 << (i % 32), Ordering::SeqCst);
         }
-        let seq = self
-            .bell
-            .seq()
-            .fetch_add(1, Ordering::SeqCst)
-            .wrapping_add(1);
-        if i != ROSTER_RINGER
-            && sleeper_word::count(self.bell.sleepers().load(Ordering::SeqCst)) > 0
-            && !passes(seq, self.bell.gate().load(Ordering::SeqCst))
-        {
+        let seq = self.bump();
+        // Before the gate nobody is woken, whether or not a sleeper is counted: with none
+        // counted `wake_sleepers` would wake nobody either, so the count need not be read.
+        if i != ROSTER_RINGER && !passes(seq, self.bell.gate().load(Ordering::SeqCst)) {
             return Ok(0);
         }
         Ok(self.wake_sleepers())
@@ -771,8 +766,17 @@ impl Doorbell {
     /// `FUTEX_WAKE` make sure none of them still blocks unwoken (see the module's
     /// documentation).
     pub fn ring(&self) -> Result<usize, RingError> {
-        self.bell.seq().fetch_add(1, Ordering::SeqCst);
+        self.bump();
         Ok(self.wake_sleepers())
+    }
+
+    /// A ring's bump of `seq`; returns the value it made.
+    #[inline]
+    fn bump(&self) -> u32 {
+        self.bell
+            .seq()
+            .fetch_add(1, Ordering::SeqCst)
+            .wrapping_add(1)
     }
 
     /// A ring after its bump of `seq`: wakes the counted sleepers, and forgets them if none

@@ -47,35 +47,52 @@ struct StateView {
 impl StateView {
     /// The newest state of the current plant and the watched positions, unless it is the one
     /// answered last.
+    ///
+    /// The epoch board is read only when the board in use has nothing new: a plant is replaced
+    /// only once it is dead, so a board with a new state is the current plant's. Reading it at
+    /// every check cost each agent a second board's lines per tick, on the cycle's path.
     fn newest_unanswered(
         &mut self,
         bus: &Bus,
         last: Option<(u32, u64)>,
         out: &mut Positions,
     ) -> Result<Option<StateHeader>, ReceiveError> {
-        let epoch = self.epochs.read().epoch;
-        if self.board.as_ref().is_none_or(|(e, _)| *e != epoch) {
-            // A new plant: its own board (the old one's writer may be dead).
-            let board = match self.prepared.take() {
-                Some((e, board)) if e == epoch => Ok(board),
-                _ => bus.state_board(epoch),
-            };
-            let reader = board
-                .and_then(|board| bus.state_board_reader(&board, &self.watched))
-                .map_err(|e| ReceiveError::new(STATE_BOARD, e))?;
-            self.board = Some((epoch, reader));
+        if let Some((_, reader)) = &self.board
+            && let Some(header) = Self::unanswered(reader, last, out, &mut self.torn_reads)
+        {
+            return Ok(Some(header));
         }
-        let Some((_, reader)) = &self.board else {
+        let epoch = self.epochs.read().epoch;
+        if self.board.as_ref().is_some_and(|(e, _)| *e == epoch) {
             return Ok(None);
+        }
+        // A new plant: its own board (the old one's writer is dead).
+        let board = match self.prepared.take() {
+            Some((e, board)) if e == epoch => Ok(board),
+            _ => bus.state_board(epoch),
         };
-        Ok(match reader.read(out) {
+        let reader = board
+            .and_then(|board| bus.state_board_reader(&board, &self.watched))
+            .map_err(|e| ReceiveError::new(STATE_BOARD, e))?;
+        let (_, reader) = self.board.insert((epoch, reader));
+        Ok(Self::unanswered(reader, last, out, &mut self.torn_reads))
+    }
+
+    /// The state on `reader` and the watched positions, unless it is the one answered last.
+    fn unanswered(
+        reader: &StateBoardReader,
+        last: Option<(u32, u64)>,
+        out: &mut Positions,
+        torn_reads: &mut u64,
+    ) -> Option<StateHeader> {
+        match reader.read(out) {
             StateRead::State(header) => Some(header).filter(|h| last != Some((h.epoch, h.tick))),
             StateRead::Empty => None,
             StateRead::Torn => {
-                self.torn_reads += 1;
+                *torn_reads += 1;
                 None
             }
-        })
+        }
     }
 }
 

@@ -296,6 +296,7 @@ impl Agent {
             pid: self.pid,
             token: self.token,
             kind: Command::VELOCITY,
+            cpu: Command::cpu_word(wire::affinity::current_cpu()),
             ..Command::default()
         }
     }

@@ -79,6 +79,9 @@ impl RemoteCommand {
             epoch: self.epoch,
             pid: self.pid,
             token: self.token,
+            // The sender's CPU is another host's: it says nothing of this one's.
+            cpu: Command::CPU_UNKNOWN,
+            reserved: 0,
         }
     }
 }
@@ -245,7 +248,7 @@ mod tests {
     }
 
     #[test]
-    fn a_command_crosses_whole() {
+    fn a_command_crosses_whole_but_for_its_cpu() {
         let c = Command {
             tick: 4,
             u: [0.5, -0.25],
@@ -255,9 +258,16 @@ mod tests {
             epoch: 2,
             pid: 77,
             token: u64::MAX,
+            cpu: Command::cpu_word(Some(1)),
+            reserved: 0,
         };
         let r = RemoteCommand::new(5, &c);
         let back: RemoteCommand = decode(&encode(&r)).unwrap();
-        assert_eq!((back.incarnation, back.command()), (5, c));
+        // All but the sender's CPU, which is another host's.
+        let sent_here = Command {
+            cpu: Command::CPU_UNKNOWN,
+            ..c
+        };
+        assert_eq!((back.incarnation, back.command()), (5, sent_here));
     }
 }

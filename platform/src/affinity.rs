@@ -98,6 +98,14 @@ pub fn allowed_cpus() -> Result<Vec<usize>, AffinityError> {
     Ok(CpuSet::of_this_thread()?.cpus())
 }
 
+/// The CPU the calling thread runs on now (`None` if the system cannot say). A read of the
+/// vDSO, no system call on x86-64: cheap enough for every message.
+pub fn current_cpu() -> Option<usize> {
+    // SAFETY: sched_getcpu takes no arguments and touches no memory of the caller's.
+    let cpu = unsafe { libc::sched_getcpu() };
+    usize::try_from(cpu).ok()
+}
+
 /// Pins the calling thread (and the threads it starts later) to `cpu`.
 pub fn pin_to(cpu: usize) -> Result<(), AffinityError> {
     CpuSet::single(cpu)?.apply_to_this_thread()

@@ -209,7 +209,7 @@ pub fn offset_of(namespace: &Namespace) -> usize {
 
 /// The CPUs the calling thread may run on, and pinning it (and the threads it starts later) to
 /// one of them.
-pub use platform::affinity::{AffinityError, allowed_cpus, pin_to};
+pub use platform::affinity::{AffinityError, allowed_cpus, current_cpu, pin_to};
 
 /// Places the calling process, as `role` of a run in `namespace`, as `FORMATION_CPU_PIN` asks;
 /// returns the CPU it was pinned to (`None`: not pinned: `off`, a single CPU, or the system

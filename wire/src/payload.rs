@@ -98,11 +98,25 @@ pub struct Command {
     /// The secret of the sender's incarnation, given to it by the supervisor (see
     /// [`RosterEntry::token`]); 0 when it was started without one.
     pub token: u64,
+    /// 1 + the CPU the sender wrote the message on; [`Command::CPU_UNKNOWN`] when not known
+    /// (a message that crossed from another host). The plant keeps its core while the agents
+    /// still to answer run on other CPUs.
+    pub cpu: u32,
+    pub reserved: u32,
 }
 
 impl Command {
     pub const VELOCITY: u32 = 0;
     pub const HELLO: u32 = 1;
+    /// The [`Command::cpu`] of a message whose CPU is not known.
+    pub const CPU_UNKNOWN: u32 = 0;
+
+    /// The [`Command::cpu`] of a message written on `cpu` (`None`: not known).
+    pub fn cpu_word(cpu: Option<usize>) -> u32 {
+        cpu.and_then(|c| u32::try_from(c).ok())
+            .and_then(|c| c.checked_add(1))
+            .unwrap_or(Self::CPU_UNKNOWN)
+    }
 
     /// The kind, or `None` for a value this build does not know.
     pub fn kind(&self) -> Option<CommandKind> {
@@ -409,6 +423,18 @@ impl RosterEntry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_command_s_cpu_word_is_one_more_than_the_cpu_and_zero_when_unknown() {
+        assert_eq!(Command::cpu_word(Some(0)), 1);
+        assert_eq!(Command::cpu_word(Some(5)), 6);
+        assert_eq!(Command::cpu_word(None), Command::CPU_UNKNOWN);
+        assert_eq!(
+            Command::cpu_word(Some(u32::MAX as usize)),
+            Command::CPU_UNKNOWN
+        );
+        assert_eq!(Command::default().cpu, Command::CPU_UNKNOWN);
+    }
 
     #[test]
     fn type_names_are_stable() {

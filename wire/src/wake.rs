@@ -59,6 +59,7 @@
 //! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] / [`Waiter::wait_for_rings`],
 //! [`Waiter::take_ringers`], [`Doorbell::ring`] and [`Doorbell::ring_as`].
 
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
@@ -458,7 +459,7 @@ impl Waiter {
         deadline: Option<Instant>,
         mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, false, self.policy.poll, |_| check())
+        self.wait_impl(deadline, false, self.policy.poll, None, |_| check())
     }
 
     /// [`Waiter::wait`] for a `check` that takes everything available each time it runs (drains
@@ -473,7 +474,26 @@ impl Waiter {
         deadline: Option<Instant>,
         mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
-        self.wait_impl(deadline, true, self.policy.poll, |_| check())
+        self.wait_impl(deadline, true, self.policy.poll, None, |_| check())
+    }
+
+    /// [`Waiter::wait_new`] that, while it polls, keeps the core between its looks (spins)
+    /// instead of yielding it whenever `keep_core` is true; `check` sets it.
+    ///
+    /// A lockstep plant polls among the agents of its CPU, so a yield gives the core to each of
+    /// them in turn: about a whole cycle before its next look. Once every agent still to answer
+    /// runs on another CPU, those of its own CPU have nothing to do, and a plant that yields
+    /// then sees the last answer a round late (at n = 64, one tick in six or seven took two
+    /// rounds, about 200 us against 105).
+    pub fn wait_new_keeping_core<T>(
+        &self,
+        deadline: Option<Instant>,
+        keep_core: &Cell<bool>,
+        mut check: impl FnMut() -> Result<Option<T>, ReceiveError>,
+    ) -> Result<Wait<T>, WaitError> {
+        self.wait_impl(deadline, true, self.policy.poll, Some(keep_core), |_| {
+            check()
+        })
     }
 
     /// [`Waiter::wait`] for a `check` that says how many more rings it needs when it finds
@@ -492,7 +512,7 @@ impl Waiter {
         mut check: impl FnMut() -> Result<Result<T, u32>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         let gate = self.bell.gate();
-        let outcome = self.wait_impl(deadline, false, Duration::ZERO, |seen| {
+        let outcome = self.wait_impl(deadline, false, Duration::ZERO, None, |seen| {
             Ok(match check()? {
                 Ok(v) => Some(v),
                 Err(rings) => {
@@ -512,6 +532,7 @@ impl Waiter {
         deadline: Option<Instant>,
         exhaustive: bool,
         mut poll: Duration,
+        keep_core: Option<&Cell<bool>>,
         mut check: impl FnMut(u32) -> Result<Option<T>, ReceiveError>,
     ) -> Result<Wait<T>, WaitError> {
         let seq = self.bell.seq();
@@ -563,7 +584,11 @@ impl Waiter {
                 }
             }
             turns = turns.saturating_add(1);
-            std::thread::yield_now();
+            if keep_core.is_some_and(Cell::get) {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
         }
         // Block, in slices; the data is checked after each.
         match self.sleep(&mut seen, deadline, false, &mut run_check)? {

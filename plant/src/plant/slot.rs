@@ -1,8 +1,8 @@
 //! What the plant knows of one agent ([`Slot`]), and the slots of the swarm ([`Slots`]) with
 //! the two counts the tick loop reads on every wake-up, kept in step with the slots.
 
-use wire::AgentTelemetry;
 use wire::payload::RosterEntry;
+use wire::{AgentTelemetry, Command};
 
 /// The incarnation of an agent that has written to the plant with its current token.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,6 +70,9 @@ pub(super) struct Slot {
     pub registered: Option<Registration>,
     /// Realtime: the agent's newest accepted command `(tick, u)`.
     pub latest: Option<(u64, [f64; 2])>,
+    /// The CPU its last accepted message was written on, as a [`Command::cpu`] word
+    /// ([`Command::CPU_UNKNOWN`] before the first, and for an agent on another host).
+    pub cpu: u32,
 }
 
 impl Slot {
@@ -79,6 +82,7 @@ impl Slot {
             roster: RosterEntry::default(),
             registered: None,
             connected: false,
+            cpu: Command::CPU_UNKNOWN,
             expected: !roster_enforced,
             commands_total: 0,
             latest: None,
@@ -95,6 +99,17 @@ impl Slot {
     #[inline]
     pub fn awaited(&self) -> bool {
         self.expected && !self.tick.answered
+    }
+
+    /// The plant, on `plant_cpu` (a [`Command::cpu`] word), is still waiting for this agent's
+    /// answer, and the agent may need the plant's CPU to give it: it last wrote there, or
+    /// either CPU is not known.
+    #[inline]
+    fn awaited_beside(&self, plant_cpu: u32) -> bool {
+        self.awaited()
+            && (plant_cpu == Command::CPU_UNKNOWN
+                || self.cpu == Command::CPU_UNKNOWN
+                || self.cpu == plant_cpu)
     }
 
     /// Whether the plant should wait for the agent, as the roster and its registration say.
@@ -183,7 +198,8 @@ impl Slot {
     }
 }
 
-/// The slots of the swarm, and how many of them are connected and awaited.
+/// The slots of the swarm, and how many of them are connected and awaited (and awaited on
+/// the plant's CPU).
 ///
 /// Slots are changed only through [`Slots::update`], [`Slots::begin_tick`] and
 /// [`Slots::choose`], which keep the two counts in step with them.
@@ -192,23 +208,30 @@ pub(super) struct Slots {
     slots: Vec<Slot>,
     connected: usize,
     awaited: usize,
+    awaited_beside: usize,
+    /// The plant's CPU as of the tick's start, as a [`Command::cpu`] word.
+    plant_cpu: u32,
 }
 
 impl Slots {
     pub fn new(n: usize, roster_enforced: bool) -> Self {
         let slots = vec![Slot::new(roster_enforced); n];
-        let (connected, awaited) = Self::count(&slots);
+        let plant_cpu = Command::CPU_UNKNOWN;
+        let (connected, awaited, awaited_beside) = Self::count(&slots, plant_cpu);
         Self {
             slots,
             connected,
             awaited,
+            awaited_beside,
+            plant_cpu,
         }
     }
 
-    fn count(slots: &[Slot]) -> (usize, usize) {
+    fn count(slots: &[Slot], plant_cpu: u32) -> (usize, usize, usize) {
         let connected = slots.iter().filter(|s| s.connected).count();
         let awaited = slots.iter().filter(|s| s.awaited()).count();
-        (connected, awaited)
+        let awaited_beside = slots.iter().filter(|s| s.awaited_beside(plant_cpu)).count();
+        (connected, awaited, awaited_beside)
     }
 
     pub fn len(&self) -> usize {
@@ -237,25 +260,38 @@ impl Slots {
         self.awaited
     }
 
+    /// Expected agents that have not answered this tick and run on the plant's CPU (or may).
+    pub fn awaited_beside(&self) -> usize {
+        self.awaited_beside
+    }
+
     /// Changes slot `i` with `change`, and the counts with it.
     #[inline]
     pub fn update<R>(&mut self, i: usize, change: impl FnOnce(&mut Slot) -> R) -> R {
         let slot = &mut self.slots[i];
+        let plant_cpu = self.plant_cpu;
         let (connected, awaited) = (slot.connected, slot.awaited());
+        let beside = slot.awaited_beside(plant_cpu);
         let result = change(slot);
         self.connected = self.connected + usize::from(slot.connected) - usize::from(connected);
         self.awaited = self.awaited + usize::from(slot.awaited()) - usize::from(awaited);
+        self.awaited_beside =
+            self.awaited_beside + usize::from(slot.awaited_beside(plant_cpu)) - usize::from(beside);
         result
     }
 
-    /// A new tick: nobody has answered it.
-    pub fn begin_tick(&mut self) {
-        let mut awaited = 0;
+    /// A new tick, with the plant on `plant_cpu` (a [`Command::cpu`] word): nobody has
+    /// answered it.
+    pub fn begin_tick(&mut self, plant_cpu: u32) {
+        self.plant_cpu = plant_cpu;
+        let (mut awaited, mut awaited_beside) = (0, 0);
         for slot in &mut self.slots {
             slot.tick = TickState::NEW;
             awaited += usize::from(slot.expected);
+            awaited_beside += usize::from(slot.awaited_beside(plant_cpu));
         }
         self.awaited = awaited;
+        self.awaited_beside = awaited_beside;
     }
 
     /// Picks each agent's `u` for the step of tick `k` (0 where `u` gives none), with the
@@ -272,8 +308,8 @@ impl Slots {
 
     /// The counts, recounted from the slots.
     #[cfg(test)]
-    pub fn recount(&self) -> (usize, usize) {
-        Self::count(&self.slots)
+    pub fn recount(&self) -> (usize, usize, usize) {
+        Self::count(&self.slots, self.plant_cpu)
     }
 }
 
@@ -321,9 +357,12 @@ mod tests {
             s.follow_roster(entry(22, 0, RosterEntry::DOWN), true)
         });
         assert_eq!((slots.connected(), slots.awaited()), (0, 0));
-        slots.begin_tick();
+        slots.begin_tick(Command::CPU_UNKNOWN);
         assert_eq!(slots.awaited(), 1);
-        assert_eq!(slots.recount(), (slots.connected(), slots.awaited()));
+        assert_eq!(
+            slots.recount(),
+            (slots.connected(), slots.awaited(), slots.awaited_beside())
+        );
     }
 
     #[test]

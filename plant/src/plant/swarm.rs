@@ -72,10 +72,11 @@ impl Swarm {
         self.slots.len()
     }
 
-    /// A new tick: nobody has answered it yet.
-    pub fn begin_tick(&mut self) {
+    /// A new tick: nobody has answered it yet. `plant_cpu`: the plant's CPU now, as a
+    /// [`Command::cpu`] word.
+    pub fn begin_tick(&mut self, plant_cpu: u32) {
         self.last_in = None;
-        self.slots.begin_tick();
+        self.slots.begin_tick(plant_cpu);
     }
 
     /// Every expected agent has answered the tick.
@@ -127,19 +128,21 @@ impl Swarm {
     #[inline]
     pub fn handle(&mut self, cmd: &Command, board: usize, k: u64, now: Instant) {
         match admission::admit(&self.rules, self.slots.as_slice(), cmd, board, k) {
-            Ok(accepted) => self.accept(accepted, now),
+            Ok(accepted) => self.accept(accepted, cmd.cpu, now),
             Err(refused) => self.refuse(refused, now),
         }
     }
 
+    /// Takes an accepted message, written on CPU `cpu` (a [`Command::cpu`] word).
     #[inline]
-    fn accept(&mut self, accepted: Accepted, now: Instant) {
+    fn accept(&mut self, accepted: Accepted, cpu: u32, now: Instant) {
         let Accepted { sender, message } = accepted;
         let enforced = self.rules.roster_enforced;
         let published_at = self.published_at;
         let last_in = &mut self.last_in;
         self.slots.update(sender.agent, |slot| {
             slot.register(sender.registration, enforced);
+            slot.cpu = cpu;
             let Message::Velocity { tick, u, current } = message else {
                 return;
             };
@@ -259,18 +262,58 @@ mod tests {
 
     /// The counts the swarm keeps are those of its slots.
     fn counted(s: &Swarm) -> usize {
-        assert_eq!(s.slots.recount(), (s.slots.connected(), s.slots.awaited()));
+        assert_eq!(
+            s.slots.recount(),
+            (
+                s.slots.connected(),
+                s.slots.awaited(),
+                s.slots.awaited_beside()
+            )
+        );
         s.slots.awaited()
     }
 
     const UP: u32 = RosterEntry::UP;
 
     #[test]
+    fn agents_still_to_answer_on_the_plant_s_cpu_are_counted_from_their_last_message() {
+        let mut s = swarm("lockstep", true);
+        let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
+        s.apply_roster(&h, &e);
+        let plant_cpu = Command::cpu_word(Some(0));
+        s.begin_tick(plant_cpu);
+        // Not heard from yet: any of them may need the plant's CPU.
+        assert_eq!(s.slots.awaited_beside(), 3);
+        let on = |cpu, agent: u32, tick, token| Command {
+            cpu: Command::cpu_word(cpu),
+            ..velocity(agent, tick, [0.1, 0.0], token)
+        };
+        s.handle(&on(Some(1), 0, 0, 11), 0, 0, Instant::now());
+        s.handle(&on(Some(0), 1, 0, 22), 1, 0, Instant::now());
+        s.handle(&on(None, 2, 0, 33), 2, 0, Instant::now());
+        assert_eq!((counted(&s), s.slots.awaited_beside()), (0, 0));
+        // The next tick: agent 1 last wrote on CPU 1, so only agents 2 (on the plant's CPU)
+        // and 3 (CPU not known) may need the plant's.
+        s.begin_tick(plant_cpu);
+        assert_eq!((counted(&s), s.slots.awaited_beside()), (3, 2));
+        s.handle(&on(Some(0), 1, 1, 22), 1, 1, Instant::now());
+        s.handle(&on(Some(1), 2, 1, 33), 2, 1, Instant::now());
+        assert_eq!((counted(&s), s.slots.awaited_beside()), (1, 0));
+        // A refused message says nothing of where its agent runs.
+        s.begin_tick(plant_cpu);
+        s.handle(&on(Some(1), 1, 2, 999), 1, 2, Instant::now());
+        assert_eq!(s.slots.awaited_beside(), 1);
+        // A plant that does not know its own CPU counts every agent as beside it.
+        s.begin_tick(Command::CPU_UNKNOWN);
+        assert_eq!(s.slots.awaited_beside(), 3);
+    }
+
+    #[test]
     fn only_the_current_token_on_the_agents_own_board_moves_it() {
         let mut s = swarm("lockstep", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         assert_eq!(counted(&s), 3);
         // Agent 3 without its token, and agent 3's token on agent 2's board.
         s.handle(&velocity(2, 0, [100.0, 0.0], 0), 2, 0, Instant::now());
@@ -294,7 +337,7 @@ mod tests {
         let mut s = swarm("lockstep", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         s.handle(&velocity(0, 5, [f64::NAN, 0.0], 11), 0, 5, Instant::now());
         s.handle(&velocity(1, 5, [20.0, 0.0], 22), 1, 5, Instant::now());
         s.handle(&velocity(2, 4, [0.1, 0.0], 33), 2, 5, Instant::now());
@@ -347,7 +390,7 @@ mod tests {
         let mut s = swarm("lockstep", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, RosterEntry::DOWN), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         assert_eq!(counted(&s), 2);
         // The dead incarnation's last command is refused.
         s.handle(&velocity(1, 0, [0.1, 0.0], 22), 1, 0, Instant::now());
@@ -393,7 +436,7 @@ mod tests {
             [(11, 0, UP), (22, 0, UP), (33, 0, RosterEntry::STARTING)],
         );
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         assert_eq!(counted(&s), 2);
         s.handle(
             &Command {
@@ -413,7 +456,7 @@ mod tests {
     #[test]
     fn without_a_roster_every_agent_is_expected_and_believed() {
         let mut s = swarm("lockstep", false);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         assert_eq!(counted(&s), 3);
         s.handle(&velocity(0, 0, [0.1, 0.0], 0), 0, 0, Instant::now());
         assert_eq!(u_tick(&s, 0), Some([0.1, 0.0]));
@@ -426,7 +469,7 @@ mod tests {
         let mut s = swarm("realtime", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         s.handle(&velocity(0, 4, [0.1, 0.0], 11), 0, 5, Instant::now());
         assert_eq!(s.slots.get(0).latest, Some((4, [0.1, 0.0])));
         s.handle(&velocity(0, 4, [0.2, 0.0], 11), 0, 5, Instant::now());
@@ -447,7 +490,7 @@ mod tests {
         let mut s = swarm("realtime", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         s.handle(&velocity(0, 5, [0.1, 0.0], 11), 0, 5, Instant::now());
         assert!(s.slots.get(0).tick.answered);
         // Replaced mid-tick: the answer of the incarnation gone no longer counts...
@@ -472,7 +515,7 @@ mod tests {
         let mut s = swarm("lockstep", true);
         let (h, e) = roster(1, [(11, 0, UP), (22, 0, UP), (33, 0, UP)]);
         s.apply_roster(&h, &e);
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         s.handle(&velocity(0, 0, [0.1, 0.0], 11), 0, 0, Instant::now());
         let (h, e) = roster(
             2,
@@ -487,7 +530,7 @@ mod tests {
     fn the_step_moves_each_agent_by_dt_times_its_chosen_u() {
         let mut s = swarm("lockstep", false);
         let before = s.p.clone();
-        s.begin_tick();
+        s.begin_tick(Command::CPU_UNKNOWN);
         s.handle(&velocity(1, 0, [0.5, -0.25], 0), 1, 0, Instant::now());
         s.choose(0, |slot| slot.tick.u.map(|u| (0, u)));
         s.integrate();

@@ -1,10 +1,11 @@
 //! The parts of a tick that both loops share: its start, the supervisor's pause, the wait for
 //! the agents' commands, its end, and the final state.
 
+use std::cell::Cell;
 use std::time::Instant;
 
 use anyhow::Result;
-use wire::{RecordHeader, StateHeader, TelemetryHeader, Wait};
+use wire::{Command, RecordHeader, StateHeader, TelemetryHeader, Wait};
 
 use super::Plant;
 use super::publish::TickTimes;
@@ -20,7 +21,8 @@ impl Plant {
     /// Nobody has answered the next tick yet: every slot's answer is cleared (a pass over the
     /// swarm, which realtime makes before it waits for the tick to be due).
     pub(super) fn open_tick(&mut self) {
-        self.swarm.begin_tick();
+        let plant_cpu = Command::cpu_word(wire::affinity::current_cpu());
+        self.swarm.begin_tick(plant_cpu);
     }
 
     /// The state of tick `k`, opened, goes out to the agents, stamped as published at
@@ -52,12 +54,16 @@ impl Plant {
     }
 
     /// Takes the agents' commands for tick `k` until every expected agent has answered,
-    /// `deadline` passes or a stop is asked.
+    /// `deadline` passes or a stop is asked. While it polls, the plant keeps its CPU once every
+    /// agent still to answer runs on another ([`wire::Waiter::wait_new_keeping_core`]).
     pub(super) fn collect(&mut self, k: u64, deadline: Instant) -> Result<Wait<()>> {
         let (inbox, swarm, waiter, bus) =
             (&mut self.inbox, &mut self.swarm, &self.waiter, &self.bus);
-        let outcome = waiter.wait_new(Some(deadline), || {
-            Ok(inbox.drain(bus, waiter, swarm, k)?.then_some(()))
+        let keep_core = Cell::new(false);
+        let outcome = waiter.wait_new_keeping_core(Some(deadline), &keep_core, || {
+            let all_in = inbox.drain(bus, waiter, swarm, k)?;
+            keep_core.set(swarm.slots.awaited_beside() == 0);
+            Ok(all_in.then_some(()))
         })?;
         Ok(outcome)
     }

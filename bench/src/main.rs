@@ -34,8 +34,9 @@ loopback), remote (the runtime with all agents on a second host through its Zeno
 `supervisor run --remote` and `supervisor join` on loopback; also reports the bridge's own \
 round trip), threads (agents are threads, crossbeam channels), floor (no control law: n processes poll then block on one shared \
 futex word, one wake for all, atomic answers; the best of its variants floor-poll (--poll-us), \
-floor-poll-per-agent (10 us per agent), floor-poll-runtime (the runtime's own policy) and \
-floor-packed (that policy, every process on the plant's CPU)), \
+floor-poll-per-agent (10 us per agent), floor-poll-runtime (the runtime's own policy), \
+floor-packed (that policy, every process on the plant's CPU) and floor-keep-core (that policy, \
+the plant spinning once the agents of its CPU have answered)), \
 floor-block (the same without polling) and, in realtime mode, timer (the runtime's tick schedule \
 with no agents: the machine alone; timer-fifo: the same under SCHED_FIFO)."
 )]

@@ -14,8 +14,11 @@
 //! is the variant ([`PollRule`]): `floor-poll` for `--poll-us` (50 us by default),
 //! `floor-poll-per-agent` for 10 us per agent, `floor-poll-runtime` for the runtime's own
 //! policy ([`wire::WaitPolicy::for_agents`]: `max(200 us, 10 us x n)`), `floor-packed` for that
-//! policy with every process on the plant's CPU. `floor` on the command line runs all of them ([`VARIANTS`]) and reports the best as the floor (see
-//! [`crate::report::summarize`]). `floor-block` is the same with no polling phase.
+//! policy with every process on the plant's CPU, `floor-keep-core` for that policy with a plant
+//! that spins instead of yielding once every agent of its CPU has answered (as the runtime's
+//! plant does, [`wire::Waiter::wait_new_keeping_core`]). `floor` on the command line runs all
+//! of them ([`VARIANTS`]) and reports the best as the floor (see [`crate::report::summarize`]).
+//! `floor-block` is the same with no polling phase.
 use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -84,26 +87,30 @@ impl PollRule {
 }
 
 /// The variants `floor` stands for on the command line, in report order.
-pub const VARIANTS: [&str; 4] = [
+pub const VARIANTS: [&str; 5] = [
     "floor-poll",
     "floor-poll-per-agent",
     "floor-poll-runtime",
     "floor-packed",
+    "floor-keep-core",
 ];
 
 /// The `floor` variants (poll as [`PollRule`] says, then block) or `floor-block` (`None`:
 /// block at once). `packed`: the plant and every agent on the plant's CPU (`floor-packed`,
 /// with the runtime's poll rule), as the runtime packs a realtime run: waking a process on
-/// the other CPU of these virtual machines costs more than sharing one.
+/// the other CPU of these virtual machines costs more than sharing one. `keep_core`: the plant
+/// polls without yielding once every agent on its CPU has answered (`floor-keep-core`).
 #[derive(Debug, Clone, Copy)]
 pub struct Floor {
     pub poll: Option<PollRule>,
     pub packed: bool,
+    pub keep_core: bool,
 }
 
 impl Transport for Floor {
     fn name(&self) -> &'static str {
         match (self.poll, self.packed) {
+            _ if self.keep_core => VARIANTS[4],
             (_, true) => VARIANTS[3],
             (None, false) => "floor-block",
             (Some(PollRule::Fixed), false) => VARIANTS[0],
@@ -180,8 +187,19 @@ impl Transport for Floor {
             }
             std::thread::sleep(Duration::from_millis(1));
         }
+        // The agents that share the plant's CPU (all when the plant is not pinned).
+        let plant_cpu = pin::cpu(spec, Role::Plant);
+        let beside = (self.keep_core && plant_cpu.is_some()).then(|| {
+            (0..spec.n)
+                .filter(|&i| {
+                    self.packed
+                        || pin::cpu(spec, Role::Agent(i)).is_none_or(|c| Some(c) == plant_cpu)
+                })
+                .collect()
+        });
         let link = FloorLink {
             map,
+            beside,
             kids: Some(kids),
             n: spec.n as u32,
             poll,
@@ -196,6 +214,8 @@ impl Transport for Floor {
 
 struct FloorLink {
     map: SharedMap<FloorShm>,
+    /// `floor-keep-core`: the agents on the plant's CPU.
+    beside: Option<Vec<usize>>,
     kids: Option<Children>,
     n: u32,
     poll: Duration,
@@ -223,6 +243,16 @@ impl FloorLink {
                 .wrapping_sub(base)
                 .min(self.n)
         }
+    }
+
+    /// Whether the plant keeps its CPU between looks: `floor-keep-core`, once every agent on
+    /// its CPU has answered the current tick.
+    fn keeps_core(&self) -> bool {
+        self.beside.as_ref().is_some_and(|beside| {
+            beside
+                .iter()
+                .all(|&i| self.map.answered[i].load(Ordering::Acquire) == self.s)
+        })
     }
 }
 
@@ -255,7 +285,11 @@ impl Link for FloorLink {
         let poll_until = (Instant::now() + self.poll).min(deadline);
         let mut complete_now = complete(self);
         while !complete_now && Instant::now() < poll_until {
-            std::thread::yield_now();
+            if self.keeps_core() {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
             complete_now = complete(self);
         }
         while !complete_now {
@@ -396,6 +430,7 @@ mod tests {
         map.realtime.store(1, Ordering::SeqCst);
         FloorLink {
             map,
+            beside: None,
             kids: None,
             n,
             poll,

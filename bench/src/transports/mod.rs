@@ -11,7 +11,7 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 16] = [
+pub const NAMES: [&str; 17] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
@@ -25,6 +25,7 @@ pub const NAMES: [&str; 16] = [
     "floor-poll-per-agent",
     "floor-poll-runtime",
     "floor-packed",
+    "floor-keep-core",
     "floor-block",
     "timer",
     "timer-fifo",
@@ -65,22 +66,32 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
         "floor-poll" => Box::new(Floor {
             poll: Some(PollRule::Fixed),
             packed: false,
+            keep_core: false,
         }),
         "floor-poll-per-agent" => Box::new(Floor {
             poll: Some(PollRule::PerAgent),
             packed: false,
+            keep_core: false,
         }),
         "floor-poll-runtime" => Box::new(Floor {
             poll: Some(PollRule::Runtime),
             packed: false,
+            keep_core: false,
         }),
         "floor-packed" => Box::new(Floor {
             poll: Some(PollRule::Runtime),
             packed: true,
+            keep_core: false,
+        }),
+        "floor-keep-core" => Box::new(Floor {
+            poll: Some(PollRule::Runtime),
+            packed: false,
+            keep_core: true,
         }),
         "floor-block" => Box::new(Floor {
             poll: None,
             packed: false,
+            keep_core: false,
         }),
         "timer" => Box::new(timer::Timer { fifo: false }),
         "timer-fifo" => Box::new(timer::Timer { fifo: true }),

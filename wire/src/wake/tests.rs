@@ -449,3 +449,78 @@ fn the_roster_and_an_unnamed_ring_pass_any_gate() {
         assert_eq!(waiter.join().unwrap(), (Wait::Ready(()), 0));
     }
 }
+
+/// The calling thread's involuntary context switches so far (a `sched_yield` that gave the
+/// core away counts as one).
+fn involuntary_switches() -> u64 {
+    let status = std::fs::read_to_string("/proc/thread-self/status").expect("/proc/thread-self");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("nonvoluntary_ctxt_switches:"))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("nonvoluntary_ctxt_switches in /proc/thread-self/status")
+}
+
+/// Switches of a waiter polling 30 ms for a ring that never comes, on one CPU with a thread
+/// that yields in a loop (as the agents of a plant's CPU do), keeping its core or not.
+fn switches_while_polling(keep: bool) -> u64 {
+    let ns = Namespace::unique();
+    let _clean = Clean(ns.clone());
+    let cpu = crate::affinity::allowed_cpus().expect("the allowed CPUs")[0];
+    let stop = Arc::new(AtomicBool::new(false));
+    let peer = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            crate::affinity::pin_to(cpu).expect("pin the peer");
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::yield_now();
+            }
+        })
+    };
+    crate::affinity::pin_to(cpu).expect("pin the waiter");
+    let waiter = Waiter::open(&ns, "svc", WaitPolicy::with_poll_us(60_000)).unwrap();
+    let keep_core = Cell::new(false);
+    let before = involuntary_switches();
+    let outcome = waiter
+        .wait_new_keeping_core(
+            Some(Instant::now() + Duration::from_millis(30)),
+            &keep_core,
+            || {
+                keep_core.set(keep);
+                Ok(None::<()>)
+            },
+        )
+        .unwrap();
+    let switches = involuntary_switches() - before;
+    stop.store(true, Ordering::Relaxed);
+    peer.join().unwrap();
+    assert_eq!(outcome, Wait::TimedOut);
+    switches
+}
+
+#[test]
+fn a_waiter_that_keeps_its_core_does_not_yield_it_between_looks() {
+    // Each in a thread of its own: the test pins it.
+    let run = |keep| {
+        std::thread::spawn(move || switches_while_polling(keep))
+            .join()
+            .unwrap()
+    };
+    // Yielding, the waiter gives the core to its peer at every turn: thousands of switches
+    // in 30 ms (7300 here). Keeping it, it loses it only when the scheduler preempts it (8).
+    // A process that keeps a CPU busy meanwhile takes the yields' turns for whole slices
+    // (21 switches): such a pair says nothing, and is measured again.
+    let mut pairs = Vec::new();
+    for _ in 0..10 {
+        let (yielding, keeping) = (run(false), run(true));
+        pairs.push((yielding, keeping));
+        if yielding > 200 {
+            assert!(
+                keeping * 10 < yielding,
+                "switches while polling: {yielding} yielding, {keeping} keeping the core"
+            );
+            return;
+        }
+    }
+    panic!("the CPU was never free enough to tell (yielding, keeping): {pairs:?}");
+}

@@ -56,8 +56,12 @@
 //! Under SCHED_FIFO (`--sched fifo`) a yield gives the core only to realtime threads, so a
 //! realtime waiter polls briefly or not at all before it blocks ([`WaitPolicy::under_fifo`]).
 //!
-//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] / [`Waiter::wait_for_rings`],
-//! [`Waiter::take_ringers`], [`Doorbell::ring`] and [`Doorbell::ring_as`].
+//! [`Waiter::wait_new_keeping_core`] polls without yielding while its check says so (a lockstep
+//! plant, once every agent still to answer runs on another CPU).
+//!
+//! The plant and agents use only [`Waiter::wait`] / [`Waiter::wait_new`] /
+//! [`Waiter::wait_new_keeping_core`] / [`Waiter::wait_for_rings`], [`Waiter::take_ringers`],
+//! [`Doorbell::ring`] and [`Doorbell::ring_as`].
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};

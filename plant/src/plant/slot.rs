@@ -1,5 +1,5 @@
 //! What the plant knows of one agent ([`Slot`]), and the slots of the swarm ([`Slots`]) with
-//! the two counts the tick loop reads on every wake-up, kept in step with the slots.
+//! the counts the tick loop reads on every wake-up, kept in step with the slots.
 
 use wire::payload::RosterEntry;
 use wire::{AgentTelemetry, Command};
@@ -202,7 +202,7 @@ impl Slot {
 /// the plant's CPU).
 ///
 /// Slots are changed only through [`Slots::update`], [`Slots::begin_tick`] and
-/// [`Slots::choose`], which keep the two counts in step with them.
+/// [`Slots::choose`], which keep the counts in step with them.
 #[derive(Debug)]
 pub(super) struct Slots {
     slots: Vec<Slot>,

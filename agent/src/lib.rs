@@ -184,7 +184,7 @@ fn run(args: &Args) -> Result<(), Failure> {
     };
     let spares = setup.scenario.run.spares;
     let namespace = &args.namespace;
-    let place = |agent: usize| wire::affinity::apply_from_env(Role::Agent(agent), namespace);
+    let place = |agent: usize| wire::affinity::apply_from_env(Role::agent(agent, n), namespace);
     let Some(id) = args.id else {
         // A spare: the placement is checked now, and applied once it has answered; until then
         // it stays where the supervisor started it, off the plant's CPU.

@@ -107,8 +107,8 @@ struct Common {
     /// fifo: its plant alone under SCHED_FIFO), udp, zenoh (agent processes talking Zenoh
     /// directly, one key per agent), remote (the runtime with every agent on a second host
     /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
-    /// floor-poll-per-agent, floor-poll-runtime and floor-packed, the best of which is reported
-    /// as the floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
+    /// floor-poll-per-agent, floor-poll-runtime, floor-packed and floor-keep-core, the best of
+    /// which is reported as the floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
     /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].
     #[arg(long, value_delimiter = ',')]
     transports: Option<Vec<String>>,
@@ -145,8 +145,8 @@ struct Common {
     before_dir: Option<PathBuf>,
     /// Let the scheduler place every process of every transport (the runtime's with
     /// FORMATION_CPU_PIN=off). Default: each is pinned to one CPU, spread as the runtime
-    /// spreads its own (the plant on the first CPU the bench may use, agent i on the (i+1)-th
-    /// modulo their number).
+    /// spreads its own (the plant on the first CPU the bench may use; the cycle of agents cut
+    /// into one arc of consecutive agents per CPU, the last arc beside the plant).
     #[arg(long)]
     no_pin: bool,
     /// While the bench runs, ask that no CPU take longer than US microseconds to wake from idle

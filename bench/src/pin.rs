@@ -1,7 +1,8 @@
 //! Placement of every transport's processes (and of the `threads` transport's threads): by
 //! default each is pinned to one CPU, spread as the runtime spreads its own processes
-//! ([`wire::affinity::spread_cpu`], offset 0: the plant on the first CPU, agent `i` on the
-//! `(i + 1) mod m`-th), so that the runtime is compared with baselines placed alike;
+//! ([`wire::affinity::spread_cpu`], offset 0: the plant on the first CPU, agent `i` of `n` in
+//! arc `floor(i m / n)` on the `(arc + 1) mod m`-th), so that the runtime is compared with
+//! baselines placed alike;
 //! `--no-pin` leaves every transport to the scheduler.
 
 use wire::affinity::{Role, spread_cpu};

@@ -38,15 +38,17 @@ fn pinned_cpu(pid: u32) -> Option<usize> {
 }
 
 /// Where a realtime run of 4 agents placed `placement` (`None`: FORMATION_CPU_PIN unset) put
-/// its processes once its spare has taken agent 2 over and a new spare waits.
+/// its processes once its spare has taken agent 3 over and a new spare waits. Agent 3 is in the
+/// arc of the plant's CPU when spread (agents 1-2 and 3-4 share a CPU each), so that the CPU
+/// it moves to is not the one it waited on.
 struct Placed {
     plant: usize,
-    /// Agents 1, 3 and 4, the first processes.
+    /// Agents 1, 2 and 4, the first processes.
     agents: Vec<usize>,
     supervisor: Option<usize>,
-    /// The CPUs the run's placement gives: off the plant's (agent 1's when spread), agent 2.
+    /// The CPUs the run's placement gives: off the plant's (agent 1's when spread), agent 3.
     off_plant: usize,
-    agent_2: usize,
+    agent_3: usize,
 }
 
 fn place(placement: Option<Placement>, expected: Placement) -> Placed {
@@ -70,7 +72,7 @@ fn place(placement: Option<Placement>, expected: Placement) -> Placed {
             "--spares",
             "1",
             "--kill",
-            "2@300",
+            "3@300",
         ],
     );
     command.env_remove(wire::affinity::ENV);
@@ -86,11 +88,11 @@ fn place(placement: Option<Placement>, expected: Placement) -> Placed {
     let cpu = |role| placed_cpu(expected, role, &allowed, offset).expect("a CPU");
     let plant_cpu = cpu(Role::Plant);
     // The supervisor and waiting spares take agent 1's CPU when spread, never the plant's.
-    let off_plant = spread_cpu(Role::Agent(0), &allowed, offset).expect("a CPU");
-    let agent_2 = cpu(Role::Agent(1));
-    // Agent 2's incarnation 1 is the spare's process, settled on agent 2's CPU; a new spare
+    let off_plant = spread_cpu(Role::agent(0, 4), &allowed, offset).expect("a CPU");
+    let agent_3 = cpu(Role::agent(2, 4));
+    // Agent 3's incarnation 1 is the spare's process, settled on agent 3's CPU; a new spare
     // waits; the plant and the three other agents are the first ones.
-    let agent_cpus = wait_for("the run placed, agent 2 taken over by its spare", || {
+    let agent_cpus = wait_for("the run placed, agent 3 taken over by its spare", || {
         let procs = processes_in(&ns);
         let plant = procs.iter().find(|p| role(p) == Some("plant"))?;
         let is_spare = |pid: u32| cmdline(pid).iter().any(|a| a == "--spare");
@@ -106,8 +108,8 @@ fn place(placement: Option<Placement>, expected: Placement) -> Placed {
             .iter()
             .map(|s| pinned_cpu(s.pid))
             .collect::<Option<_>>()?;
-        // One spare waits off the plant's CPU; the other, agent 2 now, has moved to its own.
-        (spare_cpus == BTreeSet::from([off_plant, agent_2])).then_some(())?;
+        // One spare waits off the plant's CPU; the other, agent 3 now, has moved to its own.
+        (spare_cpus == BTreeSet::from([off_plant, agent_3])).then_some(())?;
         agents
             .iter()
             .map(|a| pinned_cpu(a.pid))
@@ -118,7 +120,7 @@ fn place(placement: Option<Placement>, expected: Placement) -> Placed {
         agents: agent_cpus,
         supervisor: pinned_cpu(supervisor),
         off_plant,
-        agent_2,
+        agent_3,
     };
     let done = running.stop();
     assert_eq!(done.report["faults"]["spares_used"].as_u64(), Some(1));
@@ -131,7 +133,7 @@ fn spread_the_plant_and_agents_share_the_cpus_and_the_supervisor_and_waiting_spa
  {
     let p = place(Some(Placement::Spread), Placement::Spread);
     assert_ne!(p.off_plant, p.plant);
-    assert_ne!(p.off_plant, p.agent_2);
+    assert_ne!(p.off_plant, p.agent_3);
     assert_eq!(
         p.supervisor,
         Some(p.off_plant),
@@ -140,7 +142,7 @@ fn spread_the_plant_and_agents_share_the_cpus_and_the_supervisor_and_waiting_spa
     let used: BTreeSet<usize> = p.agents.iter().copied().chain([p.plant]).collect();
     assert!(
         used.len() >= 2,
-        "the plant and agents 1, 3, 4 spread over the CPUs: {:?}, plant {}",
+        "the plant and agents 1, 2, 4 spread over the CPUs: {:?}, plant {}",
         p.agents,
         p.plant
     );
@@ -150,13 +152,13 @@ fn spread_the_plant_and_agents_share_the_cpus_and_the_supervisor_and_waiting_spa
 fn a_realtime_run_packs_its_plant_and_agents_on_one_cpu_and_keeps_the_supervisor_off_it() {
     let p = place(None, Placement::Pack);
     assert_eq!(
-        p.plant, p.agent_2,
-        "packed, agent 2 runs on the plant's CPU"
+        p.plant, p.agent_3,
+        "packed, agent 3 runs on the plant's CPU"
     );
     assert_eq!(
         p.agents,
         vec![p.plant; 3],
-        "agents 1, 3, 4 on the plant's CPU {}",
+        "agents 1, 2, 4 on the plant's CPU {}",
         p.plant
     );
     assert_ne!(p.off_plant, p.plant);

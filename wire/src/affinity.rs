@@ -10,9 +10,14 @@
 //! So by default (`FORMATION_CPU_PIN` unset or `spread`) every process pins itself to one CPU of
 //! the set it may run on (`sched_getaffinity`, so `taskset` still chooses the set), spread
 //! evenly: with `m` CPUs and an offset `h` taken from the namespace's name (so that concurrent
-//! runs start on different CPUs), the plant takes CPU `h mod m` and agent `i` (0-based) CPU
-//! `(h + i + 1) mod m` of the set. The plant then shares its CPU with at most as many agents as
-//! any other CPU has. `FORMATION_CPU_PIN=off` leaves placement to the scheduler (pinned
+//! runs start on different CPUs), the plant takes CPU `h mod m`, and the cycle of `n` agents is
+//! cut into `m` arcs of consecutive agents, agent `i` (0-based) in arc `b = floor(i m / n)` on
+//! CPU `(h + b + 1) mod m` of the set. The plant then shares its CPU with the last arc, which
+//! is never longer than another. Neighbours share a CPU but at the arcs' ends: an agent reads
+//! its neighbours' positions off the state board, and their lines stay in that CPU's cache
+//! (at n = 64 on 2 CPUs the cycle's median was 2-5 us lower, at n = 128 5-14 us, than with
+//! agent `i` on CPU `(h + i + 1) mod m`, where every neighbour ran on the other CPU).
+//! `FORMATION_CPU_PIN=off` leaves placement to the scheduler (pinned
 //! processes cannot move away from a CPU that something else keeps busy). If the system refuses
 //! the affinity, the process runs unpinned.
 //!
@@ -38,8 +43,21 @@ pub use crate::env::CPU_SET_VAR;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
     Plant,
-    /// Agent `i`, 0-based.
-    Agent(usize),
+    /// Agent `id` (0-based) of a run of `n` agents.
+    Agent {
+        id: usize,
+        n: usize,
+    },
+}
+
+impl Role {
+    /// Agent `id` (0-based) of a run of `n` agents.
+    pub fn agent(id: usize, n: usize) -> Self {
+        Self::Agent { id, n }
+    }
+
+    /// The first agent, whose CPU ([`spread_cpu`]) is never the plant's when there are two.
+    const FIRST_AGENT: Self = Self::Agent { id: 0, n: 1 };
 }
 
 /// What `FORMATION_CPU_PIN` asks for.
@@ -169,9 +187,17 @@ pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize>
     }
     let index = match role {
         Role::Plant => offset % m,
-        Role::Agent(i) => (offset % m + i % m + 1) % m,
+        Role::Agent { id, n } => (offset % m + arc_of(id, n, m) + 1) % m,
     };
     allowed.get(index).copied()
+}
+
+/// The arc of agent `id` (0-based) when the cycle of `n` agents is cut into `m` arcs of
+/// consecutive agents: `floor(id m / n)`, in `0..m` (an `id` past `n` counts as the last).
+fn arc_of(id: usize, n: usize, m: usize) -> usize {
+    let n = n.max(id + 1);
+    let arc = id as u128 * m as u128 / n as u128;
+    usize::try_from(arc).unwrap_or(0)
 }
 
 /// The CPU of the run's processes that must not disturb the plant: the supervisor, and a
@@ -187,7 +213,7 @@ pub fn off_plant_cpu(namespace: &Namespace) -> Result<Option<usize>, BadPlacemen
         Placement::Off => Placement::Off,
         Placement::Spread | Placement::Pack => Placement::Spread,
     };
-    cpu_with(placement, Role::Agent(0), namespace)
+    cpu_with(placement, Role::FIRST_AGENT, namespace)
 }
 
 /// Pins the calling thread (and the threads and processes it starts later) to
@@ -285,7 +311,7 @@ mod tests {
         for offset in [0, 1, 7] {
             let agents = |cpu: usize, n: usize| {
                 (0..n)
-                    .filter(|&i| spread_cpu(Role::Agent(i), &cpus, offset) == Some(cpu))
+                    .filter(|&i| spread_cpu(Role::agent(i, n), &cpus, offset) == Some(cpu))
                     .count()
             };
             let plant = spread_cpu(Role::Plant, &cpus, offset).unwrap();
@@ -296,13 +322,39 @@ mod tests {
         // Enough CPUs: one each.
         let many: Vec<usize> = (4..12).collect();
         let mut used: Vec<usize> = (0..7)
-            .filter_map(|i| spread_cpu(Role::Agent(i), &many, 5))
+            .filter_map(|i| spread_cpu(Role::agent(i, 7), &many, 5))
             .chain(spread_cpu(Role::Plant, &many, 5))
             .collect();
         used.sort();
         used.dedup();
         assert_eq!(used.len(), 8);
-        assert_eq!(spread_cpu(Role::Agent(0), &[], 0), None);
+        assert_eq!(spread_cpu(Role::agent(0, 4), &[], 0), None);
+    }
+
+    #[test]
+    fn neighbours_share_a_cpu_but_at_the_ends_of_the_arcs_and_the_plant_s_arc_is_shortest() {
+        for (cpus, n) in [
+            (&[0, 1][..], 64),
+            (&[0, 1], 7),
+            (&[2, 3, 5], 10),
+            (&[0, 1, 2, 3], 1024),
+        ] {
+            let m = cpus.len();
+            for offset in [0, 1, 7] {
+                let cpu = |i: usize| spread_cpu(Role::agent(i, n), cpus, offset).unwrap();
+                // Agents i and i + 1 on different CPUs: once per arc, where it ends.
+                let cuts = (0..n).filter(|&i| cpu(i) != cpu((i + 1) % n)).count();
+                assert_eq!(cuts, m, "{n} agents on {cpus:?}, offset {offset}");
+                let on = |c: usize| (0..n).filter(|&i| cpu(i) == c).count();
+                let plant = spread_cpu(Role::Plant, cpus, offset).unwrap();
+                let fewest = cpus.iter().map(|&c| on(c)).min().unwrap();
+                assert_eq!(on(plant), fewest, "{n} agents on {cpus:?}, offset {offset}");
+                assert!(cpus.iter().all(|&c| on(c) <= fewest + 1));
+            }
+        }
+        // An id past n counts as the last agent's arc, never past the CPUs.
+        assert_eq!(arc_of(9, 4, 2), 1);
+        assert_eq!(arc_of(0, 0, 2), 0);
     }
 
     #[test]
@@ -319,7 +371,7 @@ mod tests {
         // `off_plant_cpu` takes agent 1's CPU, which is never the plant's when there are two.
         for cpus in [&[0, 1][..], &[2, 3, 5]] {
             for offset in [0, 1, 7] {
-                let spare = spread_cpu(Role::Agent(0), cpus, offset);
+                let spare = spread_cpu(Role::FIRST_AGENT, cpus, offset);
                 assert!(spare.is_some());
                 assert_ne!(spare, spread_cpu(Role::Plant, cpus, offset));
             }
@@ -334,12 +386,12 @@ mod tests {
                 assert!(plant.is_some());
                 for i in 0..9 {
                     assert_eq!(
-                        placed_cpu(Placement::Pack, Role::Agent(i), cpus, offset),
+                        placed_cpu(Placement::Pack, Role::agent(i, 9), cpus, offset),
                         plant
                     );
                 }
                 // `off_plant_cpu` spreads agent 1 whatever the placement.
-                assert_ne!(spread_cpu(Role::Agent(0), cpus, offset), plant);
+                assert_ne!(spread_cpu(Role::FIRST_AGENT, cpus, offset), plant);
             }
         }
         assert_eq!(placed_cpu(Placement::Off, Role::Plant, &[0, 1], 0), None);

@@ -165,7 +165,7 @@ impl Transport for Floor {
                     if self.packed {
                         Role::Plant
                     } else {
-                        Role::Agent(i)
+                        Role::agent(i, spec.n)
                     },
                 ),
             )
@@ -193,7 +193,8 @@ impl Transport for Floor {
             (0..spec.n)
                 .filter(|&i| {
                     self.packed
-                        || pin::cpu(spec, Role::Agent(i)).is_none_or(|c| Some(c) == plant_cpu)
+                        || pin::cpu(spec, Role::agent(i, spec.n))
+                            .is_none_or(|c| Some(c) == plant_cpu)
                 })
                 .collect()
         });

@@ -297,7 +297,7 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
                 scenario_arg.clone(),
             ]);
             args.extend(poll.iter().cloned());
-            kids.spawn_on(&agent, args, pin::cpu(spec, Role::Agent(i)))
+            kids.spawn_on(&agent, args, pin::cpu(spec, Role::agent(i, spec.n)))
                 .map_err(|e| fail(e.into()))?;
         }
         Ok(())

@@ -58,7 +58,7 @@ impl Transport for Threads {
             let (tx, rx) = channel::bounded::<ToAgent>(1);
             let law = formation.agent_law(id);
             let answer_tx = answer_tx.clone();
-            let cpu = pin::cpu(spec, Role::Agent(id));
+            let cpu = pin::cpu(spec, Role::agent(id, spec.n));
             let handle = std::thread::Builder::new()
                 .name(format!("agent-{id}"))
                 .spawn(move || {

@@ -79,7 +79,7 @@ impl Transport for Udp {
                     "--parent".into(),
                     parent.clone(),
                 ],
-                pin::cpu(spec, Role::Agent(i)),
+                pin::cpu(spec, Role::agent(i, spec.n)),
             )
             .map_err(|e| RunError::failed(NAME, e))?;
         }

@@ -110,7 +110,7 @@ impl Transport for Zenoh {
                     "--parent".into(),
                     parent.clone(),
                 ],
-                pin::cpu(spec, Role::Agent(i)),
+                pin::cpu(spec, Role::agent(i, spec.n)),
             )
             .map_err(failed)?;
         }

@@ -135,7 +135,11 @@ impl Supervisor<'_> {
             match slot.liveness.observe(&timeouts, &seen) {
                 Verdict::Nothing => {}
                 Verdict::Working => {
-                    slot.restarts.working(now_ns());
+                    // The clock only at the first: `working` keeps the first time, and a read
+                    // for every agent at every tick took half of the supervisor's time.
+                    if !slot.restarts.worked() {
+                        slot.restarts.working(now_ns());
+                    }
                     if slot.status == RosterEntry::STARTING {
                         slot.status = RosterEntry::UP;
                         self.roster_dirty = true;

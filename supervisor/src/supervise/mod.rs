@@ -93,6 +93,16 @@ fn round_period(nominal_period_ns: Option<f64>) -> Duration {
         .map_or(Duration::ZERO, |ns| Duration::from_secs_f64(ns / 2e9));
     LOOP_PERIOD.max(half_tick.min(Duration::from_millis(50)))
 }
+/// Telemetry records a drain takes between two yields of its CPU. In lockstep every process of
+/// the run polls, so no CPU is idle: a round that took its records at once (about 40 at n = 32,
+/// 2 ms apart) held its CPU for about 45 us, and the tick beside it was that much late (by hand,
+/// `supervisor run --n 32`: cycle p99 125-144 us against a median of 46-53). Yielding after
+/// every 4, the delay is spread over several ticks by a few microseconds each (p99 75-102 us,
+/// the median unchanged). A yield with nothing else to run returns at once.
+const RECORDS_PER_TURN: u32 = 4;
+/// A drain yields only while it has taken less than this: each yield lets a tick's records in,
+/// and the drain must end however fast they come.
+const DRAIN_YIELDING: Duration = LOOP_PERIOD;
 /// With the children's exits watched, every child is still asked this often whether it has
 /// exited (a safety net; the watch reports each exit at once).
 const FULL_CHILD_POLL: Duration = Duration::from_secs(1);
@@ -220,7 +230,7 @@ pub fn supervise(
     sup.children.shutdown(EXIT_GRACE);
     sup.end_remote();
     // What the children sent before they went is written too.
-    let outcome = outcome.and_then(|()| sup.drain());
+    let outcome = outcome.and_then(|()| sup.drain(false));
     let recording = std::mem::take(&mut sup.recording);
     let tick = sup.watch.tick;
     let report = outcome.and_then(|()| sup.finish());
@@ -271,7 +281,8 @@ impl Supervisor<'_> {
         let mut exit_seen = false;
         let round = round_period(self.config.nominal_period_ns());
         while !self.done {
-            self.drain()?;
+            // A child's exit is handled first, without yields.
+            self.drain(!exit_seen)?;
             if exit_seen {
                 self.reap_exited()?;
             }
@@ -318,7 +329,7 @@ impl Supervisor<'_> {
             live.clear();
         }
         // Take what the last plant left in the buffers.
-        self.drain()?;
+        self.drain(false)?;
         Ok(())
     }
 
@@ -376,8 +387,11 @@ impl Supervisor<'_> {
         Ok(())
     }
 
-    /// Drains the telemetry (liveness and statistics), the state and the trajectory records.
-    fn drain(&mut self) -> Result<()> {
+    /// Drains the telemetry (liveness and statistics), with `yielding` giving up the CPU after
+    /// every [`RECORDS_PER_TURN`] records, then the state and the trajectory records.
+    fn drain(&mut self, yielding: bool) -> Result<()> {
+        let started = Instant::now();
+        let mut taken = 0u32;
         while let Some(sample) = self
             .ports
             .telemetry
@@ -405,6 +419,13 @@ impl Supervisor<'_> {
                 self.recording.telemetry(&header)?;
             }
             self.telemetry_scratch = agents;
+            taken = taken.wrapping_add(1);
+            if yielding
+                && taken.is_multiple_of(RECORDS_PER_TURN)
+                && started.elapsed() < DRAIN_YIELDING
+            {
+                std::thread::yield_now();
+            }
         }
         self.drain_state()?;
         self.recording.drain(

@@ -80,7 +80,7 @@ impl Supervisor<'_> {
         }
         self.plant.pid = None;
         // What the plant sent before it died is still there.
-        self.drain()?;
+        self.drain(false)?;
         let kill = self.plant.kill.take();
         if self.watch.final_seen || self.ending {
             // Done, or stopped before it published a final state (or killed after the grace).

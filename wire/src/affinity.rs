@@ -14,9 +14,10 @@
 //! cut into `m` arcs of consecutive agents, agent `i` (0-based) in arc `b = floor(i m / n)` on
 //! CPU `(h + b + 1) mod m` of the set. The plant then shares its CPU with the last arc, which
 //! is never longer than another. Neighbours share a CPU but at the arcs' ends: an agent reads
-//! its neighbours' positions off the state board, and their lines stay in that CPU's cache
-//! (at n = 64 on 2 CPUs the cycle's median was 2-5 us lower, at n = 128 5-14 us, than with
-//! agent `i` on CPU `(h + i + 1) mod m`, where every neighbour ran on the other CPU).
+//! its neighbours' positions off the state board, and their lines stay in that CPU's cache.
+//! With agent `i` on CPU `(h + i + 1) mod m`, as before, every neighbour ran on the other CPU
+//! of two; at n = 64 the cycle's median was 1-6 us lower with arcs in six pairs of runs out of
+//! six (at n = 32 and 128 within the noise; BENCHMARKS.md).
 //! `FORMATION_CPU_PIN=off` leaves placement to the scheduler (pinned
 //! processes cannot move away from a CPU that something else keeps busy). If the system refuses
 //! the affinity, the process runs unpinned.

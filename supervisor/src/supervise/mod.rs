@@ -95,10 +95,11 @@ fn round_period(nominal_period_ns: Option<f64>) -> Duration {
 }
 /// Telemetry records a drain takes between two yields of its CPU. In lockstep every process of
 /// the run polls, so no CPU is idle: a round that took its records at once (about 40 at n = 32,
-/// 2 ms apart) held its CPU for about 45 us, and the tick beside it was that much late (by hand,
-/// `supervisor run --n 32`: cycle p99 125-144 us against a median of 46-53). Yielding after
-/// every 4, the delay is spread over several ticks by a few microseconds each (p99 75-102 us,
-/// the median unchanged). A yield with nothing else to run returns at once.
+/// 2 ms apart) held its CPU for about 45 us, and the tick beside it was that much late. Yielding
+/// after every 4, the delay is spread over several ticks by a few microseconds each: with the
+/// clock fix beside it, `supervisor run --n 32` went from a cycle p99 of 164-180 us to 94-135
+/// (BENCHMARKS.md, "Lockstep: neighbours on one CPU"). A yield with nothing else to run returns
+/// at once.
 const RECORDS_PER_TURN: u32 = 4;
 /// A drain yields only while it has taken less than this: each yield lets a tick's records in,
 /// and the drain must end however fast they come.

@@ -1,9 +1,9 @@
 //! `agent --id I`: one agent of the swarm, as its own OS process.
 //!
 //! It waits for the plant's state (polling the state doorbell cooperatively, then blocking on
-//! it), reads only its own and its tree neighbours' positions from the plant's state board,
-//! evaluates its local law from the formation core and writes its velocity command, stamped with
-//! the tick it answers, to its command board. Until the
+//! it), reads only its own and its neighbours' positions from the plant's state board, calls
+//! its [`Controller`] (the built-in law of the scenario, or a user's, see [`serve`]) and writes
+//! its velocity command, stamped with the tick it answers, to its command board. Until the
 //! first state arrives it says hello, so the plant knows it is connected before tick 0. It exits
 //! on the plant's final state, or on SIGINT/SIGTERM.
 //!
@@ -13,18 +13,23 @@
 //! refuses messages without the current token, so an agent started by hand cannot steer.
 //! When the plant restarts (a new epoch) the agent answers the new plant's states by itself.
 
+pub mod offline;
 mod step;
 
 use std::io::{BufRead, Write as _};
 use std::process::ExitCode;
 use std::time::Duration;
 
-use scenario::{Mode, Scenario};
+use controller::{Builtin, RunInfo};
+use scenario::{Mode, Scenario, Setup};
 use wire::affinity::Role;
 use wire::env::{INCARNATION_VAR, TOKEN_VAR};
 use wire::{Namespace, WaitPolicy, spare};
 
-/// One agent process of a formation run.
+pub use controller::{
+    Controller, ControllerError, Neighbours, Observation, Params, RunInfo as Run, toml,
+};
+
 /// The agent's flags: the same for the standalone `agent` binary and for `supervisor agent`.
 #[derive(Debug, Clone, clap::Args)]
 #[command(
@@ -61,6 +66,9 @@ const SPARE_NICE: i32 = -10;
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
+/// Exit code of a failed agent (its controller's error, or the runtime's).
+const FAILURE: u8 = 1;
+
 /// The number in environment variable `var`: 0 when unset, an error when it is not one.
 fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {
     match std::env::var(var) {
@@ -73,33 +81,132 @@ fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, 
     }
 }
 
-/// Runs the agent process with `args`; the exit code says how it ended (2: bad input).
+/// Runs the agent process with `args` and the scenario's built-in law; the exit code says how
+/// it ended (2: bad input).
 pub fn main(args: Args) -> ExitCode {
+    ExitCode::from(start(args, |setup, agent| {
+        Ok(Builtin::new(setup.formation.agent_law(agent)))
+    }))
+}
+
+/// The command line of a controller's own executable: the agent's flags.
+#[derive(Debug, clap::Parser)]
+#[command(
+    about = "One agent of a formation run, with its own controller (started by `supervisor run \
+             --controller`)"
+)]
+struct ServeCli {
+    #[command(flatten)]
+    args: Args,
+}
+
+/// Runs this process as one agent of a run, with `controller` as its law: the whole agent
+/// (its connection, hellos, spares, torn reads, the stop signal) and the command line that
+/// `supervisor run --controller PATH` gives it. The executable of a controller of your own:
+///
+/// ```no_run
+/// use agent::{Controller, ControllerError, Observation};
+///
+/// #[derive(Default)]
+/// struct Still;
+///
+/// impl Controller for Still {
+///     fn step(&mut self, _: &Observation<'_>) -> Result<[f64; 2], ControllerError> {
+///         Ok([0.0, 0.0])
+///     }
+/// }
+///
+/// fn main() -> std::process::ExitCode {
+///     agent::serve(Still)
+/// }
+/// ```
+pub fn serve<C: Controller>(controller: C) -> ExitCode {
+    ExitCode::from(serve_with_args(std::env::args_os(), controller))
+}
+
+/// [`serve`] with the command line `argv` (its first item is the program's name); returns the
+/// process's exit code (0: the run ended; 1: it failed, the controller's error printed; 2: bad
+/// input), for a binding that ends its process itself.
+pub fn serve_with_args<C, I, T>(argv: I, controller: C) -> u8
+where
+    C: Controller,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let argv: Vec<std::ffi::OsString> = argv.into_iter().map(Into::into).collect();
+    if argv.iter().any(|a| a == "--offline") {
+        return match <offline::OfflineCli as clap::Parser>::try_parse_from(&argv) {
+            Ok(cli) => offline::run(&cli, controller),
+            Err(e) => {
+                let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
+                e.print().ok();
+                code
+            }
+        };
+    }
+    let cli = match <ServeCli as clap::Parser>::try_parse_from(argv) {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
+            e.print().ok();
+            return code;
+        }
+    };
+    start(cli.args, move |_, _| Ok(controller))
+}
+
+/// Runs the agent process with `args`, its controller made by `make` once the process knows
+/// which agent it is (0-based).
+fn start<C: Controller>(args: Args, make: impl FnOnce(&Setup, usize) -> Result<C, String>) -> u8 {
     // First: a process whose supervisor is gone must not run, and it dies with it.
     if let Err(e) = wire::parent::tie_to_supervisor() {
         eprintln!("error: agent: {e}");
-        return ExitCode::FAILURE;
+        return FAILURE;
     }
     // Next, so that a stop request that comes early is a clean stop, not a kill.
     if let Err(e) = wire::signals::install_stop_handler() {
         eprintln!("error: agent: {e}");
-        return ExitCode::FAILURE;
+        return FAILURE;
     }
     wire::init_logging();
     let who = match args.id {
         Some(id) => format!("agent {id}"),
         None => "spare agent".to_string(),
     };
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
+    match run(&args, make) {
+        Ok(()) => 0,
         Err(Failure::BadInput(e)) => {
             eprintln!("error: {who}: {e}");
-            ExitCode::from(EXIT_BAD_INPUT)
+            EXIT_BAD_INPUT
         }
-        Err(Failure::Runtime(e)) => {
-            eprintln!("error: {who}: {e:#}");
-            ExitCode::FAILURE
+        Err(Failure::Controller { agent, what }) => {
+            eprintln!("error: agent {}: {}", agent + 1, said(&what));
+            FAILURE
         }
+        Err(Failure::Runtime(e)) => match e.downcast_ref::<step::ControllerFailed>() {
+            Some(failed) => {
+                let what = format!(
+                    "controller {} at tick {}: {}",
+                    failed.error.verb(),
+                    failed.tick,
+                    failed.error
+                );
+                eprintln!("error: agent {}: {}", failed.agent + 1, said(&what));
+                FAILURE
+            }
+            None => {
+                eprintln!("error: {who}: {e:#}");
+                FAILURE
+            }
+        },
+    }
+}
+
+/// `what` as one line, or its first line and the rest below it (a traceback).
+fn said(what: &str) -> String {
+    match what.split_once(": ") {
+        Some((head, rest)) if rest.contains('\n') => format!("{head}:\n{}", rest.trim_end()),
+        _ => what.to_string(),
     }
 }
 
@@ -107,6 +214,11 @@ pub fn main(args: Args) -> ExitCode {
 enum Failure {
     /// Input the user can fix (exit code 2).
     BadInput(String),
+    /// The controller of agent `agent` (0-based) could not be made or initialised.
+    Controller {
+        agent: usize,
+        what: String,
+    },
     Runtime(anyhow::Error),
 }
 
@@ -130,7 +242,48 @@ fn read_spare_scenario(stdin: &mut impl BufRead) -> Result<Scenario, Failure> {
     Scenario::from_toml(&text).map_err(|e| Failure::BadInput(e.to_string()))
 }
 
-fn run(args: &Args) -> Result<(), Failure> {
+/// Who agent `agent` (0-based) of `setup` is and whom it reads.
+fn identity(setup: &Setup, agent: usize) -> step::Identity {
+    step::Identity {
+        agent,
+        n: setup.formation.n(),
+        dt: setup.scenario.formation.dt,
+        neighbours: setup
+            .scenario
+            .formation
+            .neighbours
+            .of(&setup.formation, agent),
+    }
+}
+
+/// Agent `agent`'s controller, made by `make` and initialised.
+fn controller_of<C: Controller>(
+    setup: &Setup,
+    agent: usize,
+    make: impl FnOnce(&Setup, usize) -> Result<C, String>,
+    me: &step::Identity,
+) -> Result<C, Failure> {
+    let failed = |what: String| Failure::Controller { agent, what };
+    let mut controller =
+        make(setup, agent).map_err(|e| failed(format!("cannot make the controller: {e}")))?;
+    let neighbour_ids: Vec<usize> = me.neighbours.iter().map(|j| j + 1).collect();
+    controller
+        .init(&RunInfo {
+            id: agent + 1,
+            n: me.n,
+            dt: me.dt,
+            neighbourhood: setup.scenario.formation.neighbours,
+            neighbour_ids: &neighbour_ids,
+            params: &setup.scenario.run.controller.params,
+        })
+        .map_err(|e| failed(format!("controller {} at init: {e}", e.verb())))?;
+    Ok(controller)
+}
+
+fn run<C: Controller>(
+    args: &Args,
+    make: impl FnOnce(&Setup, usize) -> Result<C, String>,
+) -> Result<(), Failure> {
     // A spare reads its stdin twice (the scenario, then the assignment) through one buffer.
     let mut stdin = std::io::BufReader::new(std::io::stdin());
     let scenario = if args.spare {
@@ -203,22 +356,31 @@ fn run(args: &Args) -> Result<(), Failure> {
             return Ok(());
         };
         drop(stdin);
-        let law = setup.formation.agent_law(me.agent);
-        step::run(connection, law, me.token, me.incarnation, || {
-            if favoured {
-                platform::process::set_nice(nice).ok();
-            }
-            // Placement was checked above: only the system can refuse it, and that is no error.
-            place(me.agent).ok();
-        })?;
+        let identity = identity(&setup, me.agent);
+        let controller = controller_of(&setup, me.agent, make, &identity)?;
+        step::run(
+            connection,
+            identity,
+            controller,
+            me.token,
+            me.incarnation,
+            || {
+                if favoured {
+                    platform::process::set_nice(nice).ok();
+                }
+                // Placement was checked above: only the system can refuse it, and that is no error.
+                place(me.agent).ok();
+            },
+        )?;
         return Ok(());
     };
     let (token, incarnation) = identity_from_env().map_err(Failure::BadInput)?;
     place(id - 1).map_err(|e| Failure::BadInput(e.to_string()))?;
     let node = wire::names::agent_node_name(id - 1);
+    let identity = identity(&setup, id - 1);
+    let controller = controller_of(&setup, id - 1, make, &identity)?;
     let connection = step::Connection::open(namespace, &node, n, spares, wait)?;
-    let law = setup.formation.agent_law(id - 1);
-    step::run(connection, law, token, incarnation, || {})?;
+    step::run(connection, identity, controller, token, incarnation, || {})?;
     Ok(())
 }
 

@@ -1,13 +1,14 @@
 //! The agent's loop: wait for a new state, answer it, repeat.
 //!
 //! [`Agent::answer`] is the per-tick step: it takes the agent's own and its neighbours'
-//! positions (nothing else), read from the plant's state board, evaluates the local law and
-//! writes the command to the agent's command board. It allocates nothing.
+//! positions (nothing else), read from the plant's state board, calls the agent's
+//! [`Controller`] and writes the command to the agent's command board. It allocates nothing.
+//! The paper's laws and a user's controller take this same path.
 
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use formation::{AgentLaw, Vector2};
+use controller::{Controller, ControllerError, Observation, checked};
 use wire::boards::{CommandWriter, EpochReader, STATE_BOARD, StateBoard, StateBoardReader};
 use wire::{
     Bus, Command, Doorbell, Limits, Namespace, ReceiveError, StateHeader, StateRead, Wait,
@@ -25,9 +26,6 @@ const HELLO_EVERY_MAX: Duration = Duration::from_millis(320);
 /// moved to a busy CPU at the others' priority, late by milliseconds (recovery max 6.3-30 ms
 /// against 5.2-7.5 ms in three chaos runs each, back to back).
 const SETTLED_AFTER: u64 = 10;
-
-/// The agent's own position and its neighbours' (at most two on a tree of the cycle).
-type Positions = [[f64; 2]; 3];
 
 /// What the agent reads of the plant: the state board of the current plant epoch.
 struct StateView {
@@ -55,7 +53,7 @@ impl StateView {
         &mut self,
         bus: &Bus,
         last: Option<(u32, u64)>,
-        out: &mut Positions,
+        out: &mut [[f64; 2]],
     ) -> Result<Option<StateHeader>, ReceiveError> {
         if let Some((_, reader)) = &self.board
             && let Some(header) = Self::unanswered(reader, last, out, &mut self.torn_reads)
@@ -82,7 +80,7 @@ impl StateView {
     fn unanswered(
         reader: &StateBoardReader,
         last: Option<(u32, u64)>,
-        out: &mut Positions,
+        out: &mut [[f64; 2]],
         torn_reads: &mut u64,
     ) -> Option<StateHeader> {
         match reader.read(out) {
@@ -96,8 +94,35 @@ impl StateView {
     }
 }
 
-struct Agent {
-    law: AgentLaw,
+/// The controller gave no command for a tick: the agent's loop ends with it (as the error
+/// of [`run`], to be told from the runtime's own by `downcast_ref`).
+#[derive(Debug, thiserror::Error)]
+#[error("agent {}: controller {} at tick {tick}: {error}", agent + 1, error.verb())]
+pub struct ControllerFailed {
+    /// 0-based.
+    pub agent: usize,
+    pub tick: u64,
+    pub error: ControllerError,
+}
+
+/// Who the agent is and whom it reads.
+pub struct Identity {
+    /// 0-based.
+    pub agent: usize,
+    pub n: usize,
+    pub dt: f64,
+    /// 0-based labels of the neighbours it reads, in the order its controller sees them.
+    pub neighbours: Vec<usize>,
+}
+
+struct Agent<C> {
+    controller: C,
+    /// 0-based.
+    id: usize,
+    n: usize,
+    dt: f64,
+    /// The neighbours' 1-based labels, as observations give them.
+    neighbour_ids: Vec<usize>,
     pid: u32,
     token: u64,
     state: StateView,
@@ -170,13 +195,15 @@ impl Connection {
     }
 }
 
-/// Runs agent `law.id()` in its incarnation `incarnation` with `token`, on `connection`;
-/// `settled` runs once [`SETTLED_AFTER`] commands are written (a spare places itself on its CPU
-/// and gives up its priority then: doing so before would delay its first answers, which the
-/// plant takes only once it has followed the roster to the new incarnation).
-pub fn run(
+/// Runs agent `me.agent` with `controller` in its incarnation `incarnation` with `token`, on
+/// `connection`; `settled` runs once [`SETTLED_AFTER`] commands are written (a spare places
+/// itself on its CPU and gives up its priority then: doing so before would delay its first
+/// answers, which the plant takes only once it has followed the roster to the new
+/// incarnation).
+pub fn run<C: Controller>(
     connection: Connection,
-    law: AgentLaw,
+    me: Identity,
+    controller: C,
     token: u64,
     incarnation: u32,
     settled: impl FnOnce(),
@@ -189,13 +216,16 @@ pub fn run(
         command_bell,
         bus,
     } = connection;
-    let commands = bus.command_writer(&bus.command_board(law.id(), incarnation)?)?;
-    let watched = std::iter::once(law.id())
-        .chain(law.neighbors().iter().copied())
-        .take(3)
+    let commands = bus.command_writer(&bus.command_board(me.agent, incarnation)?)?;
+    let watched = std::iter::once(me.agent)
+        .chain(me.neighbours.iter().copied())
         .collect();
     let mut agent = Agent {
-        law,
+        controller,
+        id: me.agent,
+        n: me.n,
+        dt: me.dt,
+        neighbour_ids: me.neighbours.iter().map(|j| j + 1).collect(),
         pid: std::process::id(),
         token,
         state: StateView {
@@ -219,18 +249,19 @@ pub fn run(
         eprintln!(
             "warning: agent {}: skipped {torn} state(s) whose positions the plant overwrote \
              while they were read",
-            agent.law.id() + 1
+            agent.id + 1
         );
     }
     outcome
 }
 
-impl Agent {
+impl<C: Controller> Agent<C> {
     fn run(&mut self, settled: impl FnOnce()) -> Result<()> {
         let mut settled = Some(settled);
         let mut connected = false;
         let mut hello_every = HELLO_EVERY;
-        let mut positions: Positions = [[0.0; 2]; 3];
+        // This agent's position, then its neighbours': filled in place every tick.
+        let mut positions = vec![[0.0; 2]; 1 + self.neighbour_ids.len()];
         loop {
             let deadline = if connected {
                 None
@@ -272,19 +303,32 @@ impl Agent {
         }
     }
 
-    /// The per-tick step: own and neighbours' positions -> local law -> command.
-    fn answer(&mut self, header: &StateHeader, positions: &Positions) -> Result<()> {
-        let count = self.law.neighbors().len().min(2);
-        let p_self = Vector2::from(positions[0]);
-        let mut neighbors = [Vector2::zeros(); 2];
-        for (slot, p) in neighbors.iter_mut().zip(&positions[1..=count]) {
-            *slot = Vector2::from(*p);
-        }
-        let u = self.law.command(header.t, p_self, &neighbors[..count]);
+    /// The per-tick step: own and neighbours' positions -> controller -> command, with the
+    /// time spent in the controller.
+    fn answer(&mut self, header: &StateHeader, positions: &[[f64; 2]]) -> Result<()> {
+        let obs = Observation {
+            tick: header.tick,
+            t: header.t,
+            dt: self.dt,
+            id: self.id + 1,
+            n: self.n,
+            position: positions[0],
+            neighbour_ids: &self.neighbour_ids,
+            neighbours: &positions[1..],
+        };
+        let started = Instant::now();
+        let u = self.controller.step(&obs).and_then(checked);
+        let spent = started.elapsed();
+        let u = u.map_err(|error| ControllerFailed {
+            agent: self.id,
+            tick: header.tick,
+            error,
+        })?;
         self.send(Command {
             tick: header.tick,
-            u: [u.x, u.y],
+            u,
             epoch: header.epoch,
+            controller_ns: Command::controller_ns_of(spent),
             ..self.message()
         })
     }
@@ -292,7 +336,7 @@ impl Agent {
     /// A velocity message of this agent with no content yet.
     fn message(&self) -> Command {
         Command {
-            agent: self.law.id() as u32,
+            agent: self.id as u32,
             pid: self.pid,
             token: self.token,
             kind: Command::VELOCITY,
@@ -305,7 +349,7 @@ impl Agent {
         self.sent += 1;
         cmd.seq = self.sent;
         self.commands.write(cmd);
-        self.command_bell.ring_as(self.law.id())?;
+        self.command_bell.ring_as(self.id)?;
         Ok(())
     }
 }

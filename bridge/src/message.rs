@@ -52,6 +52,8 @@ pub struct RemoteCommand {
     pub epoch: u32,
     pub pid: u32,
     pub token: u64,
+    /// The time the agent's controller took ([`Command::controller_ns`]).
+    pub controller_ns: u32,
 }
 
 impl RemoteCommand {
@@ -66,6 +68,7 @@ impl RemoteCommand {
             epoch: c.epoch,
             pid: c.pid,
             token: c.token,
+            controller_ns: c.controller_ns,
         }
     }
 
@@ -81,7 +84,7 @@ impl RemoteCommand {
             token: self.token,
             // The sender's CPU is another host's: it says nothing of this one's.
             cpu: Command::CPU_UNKNOWN,
-            reserved: 0,
+            controller_ns: self.controller_ns,
         }
     }
 }
@@ -259,7 +262,7 @@ mod tests {
             pid: 77,
             token: u64::MAX,
             cpu: Command::cpu_word(Some(1)),
-            reserved: 0,
+            controller_ns: 1234,
         };
         let r = RemoteCommand::new(5, &c);
         let back: RemoteCommand = decode(&encode(&r)).unwrap();

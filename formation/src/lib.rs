@@ -14,6 +14,7 @@ pub mod geometry;
 pub mod group;
 pub mod law;
 pub mod metrics;
+pub mod neighbours;
 pub mod reference;
 pub mod spec;
 pub mod tree;
@@ -22,6 +23,7 @@ pub use analysis::{Spectrum, spectrum, steady_state};
 pub use geometry::{Orientation, Polygon};
 pub use law::{AgentLaw, Formation, Law, ManeuverAnchor};
 pub use metrics::{Symmetry, SymmetryMeter};
+pub use neighbours::Neighbours;
 pub use reference::{Reference, ReferenceState};
 pub use spec::{FormationSetup, FormationSpec, SpecError};
 

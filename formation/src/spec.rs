@@ -21,6 +21,7 @@ use thiserror::Error;
 use crate::analysis::{Spectrum, spectrum};
 use crate::geometry::{Orientation, Polygon};
 use crate::law::{Formation, Law, ManeuverAnchor};
+use crate::neighbours::Neighbours;
 use crate::reference::Reference;
 use crate::tree::InteractionTree;
 
@@ -59,6 +60,15 @@ pub struct FormationSpec {
         arg(long, value_name = "A,B", value_parser = parse_edge, help_heading = "Formation")
     )]
     pub removed_edge: Option<[usize; 2]>,
+    /// Whose positions each agent reads: `tree` (C_n minus `removed_edge`, the paper's),
+    /// `cycle` (both cycle neighbours) or `all` (every agent). The built-in laws read the tree
+    /// only; a controller of your own may read more.
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, value_enum, help_heading = "Formation")
+    )]
+    #[serde(skip_serializing_if = "Neighbours::is_tree")]
+    pub neighbours: Neighbours,
     /// Angle of vertex 1 of the reference polygon, radians.
     #[cfg_attr(
         feature = "cli",
@@ -135,6 +145,7 @@ impl Default for FormationSpec {
             law: Law::Augmented,
             leader: 1,
             removed_edge: None,
+            neighbours: Neighbours::Tree,
             phi0: 0.0,
             orientation: Orientation::Ccw,
             dt: 0.05,

@@ -8,6 +8,7 @@
 //! The supervisor validates the scenario ([`Scenario::build`]) and hands it to the processes it
 //! starts as TOML on their stdin ([`Scenario::load`] with `-`).
 
+pub mod controller;
 mod flags;
 pub mod hosts;
 mod run;
@@ -20,6 +21,7 @@ use formation::{Formation, FormationSpec, SpecError, Spectrum, Vector2};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+pub use controller::ControllerSpec;
 pub use flags::ScenarioArgs;
 pub use run::{Mode, RestartPolicy, RunSpec, Sched, TickFault, TickFaults};
 
@@ -169,6 +171,19 @@ impl Scenario {
                 format!(
                     "must be below steps ({}): the timing figures would have no tick",
                     self.formation.steps
+                ),
+            )
+            .into());
+        }
+        let neighbours = self.formation.neighbours;
+        if self.run.controller.path.is_none() && !neighbours.is_tree() {
+            return Err(SpecError::invalid(
+                "neighbours",
+                format!(
+                    "the built-in {} law reads the tree's neighbours only, not `{neighbours}`: \
+                     give a controller of your own (`[controller] path`, `--controller PATH`) \
+                     or leave `neighbours = \"tree\"`",
+                    self.formation.law
                 ),
             )
             .into());

@@ -5,6 +5,7 @@ use formation::SpecError;
 use formation::spec::positive;
 use serde::{Deserialize, Serialize};
 
+use crate::controller::ControllerSpec;
 use crate::hosts::{self, HostPlan, HostSpec};
 
 /// How the plant advances time.
@@ -174,6 +175,12 @@ pub struct RunSpec {
     /// remote hosts: tcp/127.0.0.1:7447, loopback only].
     #[arg(long, value_name = "tcp/ADDR:PORT", help_heading = "Hosts")]
     pub listen: Option<String>,
+
+    /// The agents' controller (`[controller]`: `path`, `python`, `params`); absent: the
+    /// built-in law of `law`.
+    #[command(flatten)]
+    #[serde(skip_serializing_if = "ControllerSpec::is_default")]
+    pub controller: ControllerSpec,
 }
 
 impl Default for RunSpec {
@@ -204,6 +211,7 @@ impl Default for RunSpec {
             hosts: Vec::new(),
             standby: Vec::new(),
             listen: None,
+            controller: ControllerSpec::default(),
         }
     }
 }

@@ -255,6 +255,7 @@ impl Join {
             &lines.agent(i),
             &agent_env(token, incarnation),
             &joined.scenario_text,
+            None,
         );
         let instance = self.bridge.instance();
         match started {

@@ -74,6 +74,8 @@ fn name_process(name: &str) {
 
 /// Runs the command `cli` names; the exit code says how it ended (2: bad input).
 pub fn main(cli: Cli) -> ExitCode {
+    // Before anything of iceoryx2 runs: its log in the runtime's words.
+    wire::init_logging();
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Analyze(args) => analyze::run(&args),

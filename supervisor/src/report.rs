@@ -119,6 +119,9 @@ pub struct AgentReport {
     pub held: Vec<[u64; 2]>,
     /// Ticks in `held`.
     pub held_ticks: u64,
+    /// The time spent inside the controller's `step` per tick, as the agent measured it
+    /// around the call (the commands the plant used; after the warm-up).
+    pub controller_us: Percentiles,
 }
 
 impl AgentReport {
@@ -277,6 +280,10 @@ pub struct FaultReport {
 pub struct Report {
     pub n: usize,
     pub law: String,
+    /// Which controller the agents ran: `builtin:LAW`, `python:FILE` or `exe:PATH`.
+    pub controller: String,
+    /// Whose positions each agent read: `tree`, `cycle` or `all`.
+    pub neighbours: String,
     pub mode: String,
     /// Ticks done (the final state is `p(ticks * dt)`).
     pub ticks: u64,

@@ -251,8 +251,22 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     let recording = recording(args, &setup, log_path.map(PathBuf::as_path))?;
     let mut binaries = Binaries::own()?;
-    if let Some(exe) = &args.agent_exe {
-        binaries.agent = Program::at(exe).map_err(|e| BadInput(e.into()))?;
+    let controller = crate::run_children::controller::program(&setup.scenario.run.controller)
+        .map_err(|e| BadInput(e.into()))?;
+    match (&args.agent_exe, controller) {
+        (Some(_), Some(_)) => {
+            return Err(BadInput(
+                "give --controller or --agent-exe, not both (a wrapper given as --agent-exe \
+                 can exec the controller itself)"
+                    .into(),
+            )
+            .into());
+        }
+        (Some(exe), None) => {
+            binaries.agent = Program::at(exe).map_err(|e| BadInput(e.into()))?;
+        }
+        (None, Some(program)) => binaries.agent = program,
+        (None, None) => {}
     }
     wire::init_logging();
     let swept = crate::sweep::sweep(&namespace);

@@ -13,6 +13,15 @@ fn histogram() -> Result<Histogram<u64>, CreationError> {
     Histogram::new_with_bounds(1, HIGHEST_NS, 3)
 }
 
+/// The longest controller time an agent's histogram tells apart (1 s; longer saturates).
+const CONTROLLER_HIGHEST_NS: u64 = 1_000_000_000;
+
+/// One agent's controller times: two significant digits, so that a thousand of them stay
+/// small.
+fn controller_histogram() -> Result<Histogram<u64>, CreationError> {
+    Histogram::new_with_bounds(1, CONTROLLER_HIGHEST_NS, 2)
+}
+
 /// `|period - reference|` in ns as the jitter histogram takes it (at least 1).
 fn deviation_ns(period_ns: u64, reference_ns: f64) -> u64 {
     ((period_ns as f64 - reference_ns).abs().round() as u64).max(1)
@@ -92,6 +101,8 @@ pub struct TimingStats {
     n: usize,
     pub cycle: Histogram<u64>,
     pub latency: Histogram<u64>,
+    /// Per agent: the time its controller took for each command the plant used.
+    pub controller: Vec<Histogram<u64>>,
     /// The tick periods, for their jitter.
     periods: Periods,
     /// Ticks below this one are left out of `cycle`, `latency` and the periods
@@ -171,6 +182,9 @@ impl TimingStats {
             n,
             cycle: histogram()?,
             latency: histogram()?,
+            controller: (0..n)
+                .map(|_| controller_histogram())
+                .collect::<Result<_, _>>()?,
             periods: Periods::new(nominal_period_ns)?,
             warmup: 0,
             last: None,
@@ -272,10 +286,18 @@ impl TimingStats {
         if header.is_degraded() {
             self.degraded_ticks += 1;
         }
-        for (ranges, a) in self.held.iter_mut().zip(agents) {
+        for ((ranges, controller), a) in self
+            .held
+            .iter_mut()
+            .zip(self.controller.iter_mut())
+            .zip(agents)
+        {
             if timed && a.latency_ns != AgentTelemetry::NONE {
                 self.latency
                     .saturating_record(u64::from(a.latency_ns).max(1));
+            }
+            if timed && a.controller_ns != AgentTelemetry::NONE && !a.held() {
+                controller.saturating_record(u64::from(a.controller_ns).max(1));
             }
             if a.held() {
                 match ranges.last_mut() {
@@ -391,6 +413,7 @@ mod tests {
             commands_total,
             status,
             incarnation: 0,
+            controller_ns: 1_500,
         }
     }
 

@@ -32,6 +32,18 @@ pub use recompute::{
 pub use running::Running;
 pub use wire::Namespace;
 
+/// Holds the workspace's `target/e2e-install.lock` while it lives: what one test process
+/// installs (a package, the venv), the others wait for.
+pub fn install_lock() -> Result<std::fs::File, String> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/e2e-install.lock");
+    std::fs::File::options()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .and_then(|file| file.lock().map(|()| file))
+        .map_err(|e| format!("cannot take the lock {}: {e}", path.display()))
+}
+
 /// How long a test waits for something that must happen (a process to appear or die, a tick
 /// to come): only a hang reaches it, however slow or loaded the machine.
 pub const HANG_GUARD: Duration = Duration::from_secs(120);

@@ -5,6 +5,7 @@
 //! next one (their pid is gone).
 
 use std::process::Command;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
 
 /// What every name of a pair begins with.
@@ -23,6 +24,78 @@ pub fn is_root() -> bool {
                 .and_then(|l| l.split_whitespace().nth(1).map(|e| e == "0"))
         })
         .unwrap_or(false)
+}
+
+/// The command that installs `nft`, as a failure names it.
+const NFT_INSTALL: &str = "apt-get install -y nftables";
+
+/// Whether `nft` runs here.
+fn has_nft() -> bool {
+    Command::new("nft")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// Runs `apt-get` with `args`, its output kept for a failure's message.
+fn apt_get(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("apt-get")
+        .args(["-o", "DPkg::Lock::Timeout=300"])
+        .args(args)
+        .env("DEBIAN_FRONTEND", "noninteractive")
+        .output()
+        .map_err(|e| format!("cannot run apt-get: {e}"))?;
+    if out.status.success() {
+        return Ok(());
+    }
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    Err(format!(
+        "apt-get {} failed ({}): {}",
+        args.join(" "),
+        out.status,
+        stderr.trim()
+    ))
+}
+
+/// Installs `nftables` as root, once for all test processes (behind [`APT_LOCK`]); an
+/// error names what is missing and the command that installs it.
+fn install_nft() -> Result<(), String> {
+    if has_nft() {
+        return Ok(());
+    }
+    if !is_root() {
+        return Err(format!(
+            "`nft` is missing, and only root can install it: run `sudo {NFT_INSTALL}`"
+        ));
+    }
+    let lock = crate::install_lock()?;
+    // Another test process may have installed it while this one waited for the lock.
+    let installed = if has_nft() {
+        Ok(())
+    } else {
+        eprintln!("note: `nft` is missing: {NFT_INSTALL}");
+        apt_get(&["install", "-y", "nftables"]).or_else(|_| {
+            apt_get(&["update"]).and_then(|()| apt_get(&["install", "-y", "nftables"]))
+        })
+    };
+    drop(lock);
+    installed.map_err(|e| {
+        format!("`nft` is missing and installing it failed: {e}; run `{NFT_INSTALL}`")
+    })?;
+    if has_nft() {
+        Ok(())
+    } else {
+        Err(format!("`nft` is still missing after `{NFT_INSTALL}`"))
+    }
+}
+
+/// Makes sure `nft` runs here, installing it when it is missing (see [`install_nft`]); panics
+/// with the reason and the command that installs it otherwise.
+pub fn ensure_nft() {
+    static READY: OnceLock<Result<(), String>> = OnceLock::new();
+    if let Err(e) = READY.get_or_init(install_nft) {
+        panic!("{e}");
+    }
 }
 
 fn ip(args: &[&str]) {
@@ -125,6 +198,7 @@ impl NetPair {
     /// Drops `percent` % of the TCP packets into and out of `ns`, at random (nftables), with a
     /// counter; the table goes with the namespace.
     pub fn lose_tcp(ns: &str, percent: u32) {
+        ensure_nft();
         let rules = format!(
             "table inet fmloss {{\n\
              chain input {{ type filter hook input priority 0; \
@@ -134,23 +208,35 @@ impl NetPair {
         );
         let file = std::env::temp_dir().join(format!("{ns}.nft"));
         std::fs::write(&file, rules).expect("the nft rules file is written");
-        let status = Command::new("ip")
+        let out = Command::new("ip")
             .args(["netns", "exec", ns, "nft", "-f"])
             .arg(&file)
-            .status()
-            .expect("nft runs (apt-get install nftables)");
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run `ip netns exec {ns} nft -f`: {e}"));
         std::fs::remove_file(&file).ok();
-        assert!(status.success(), "nft -f failed: {status}");
+        assert!(
+            out.status.success(),
+            "nft -f in {ns} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
     }
 
     /// Packets the rules of [`NetPair::lose_tcp`] dropped in `ns` so far.
     pub fn dropped(ns: &str) -> u64 {
+        ensure_nft();
         let out = Command::new("ip")
             .args([
                 "netns", "exec", ns, "nft", "list", "table", "inet", "fmloss",
             ])
             .output()
-            .expect("nft runs");
+            .unwrap_or_else(|e| panic!("cannot run `ip netns exec {ns} nft list`: {e}"));
+        assert!(
+            out.status.success(),
+            "nft list table in {ns} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
         let text = String::from_utf8_lossy(&out.stdout);
         text.split_whitespace()
             .collect::<Vec<_>>()

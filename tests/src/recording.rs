@@ -40,6 +40,11 @@ fn make_venv(venv: &Path) -> Result<(), String> {
                 ))
             }
         };
+        let _lock = crate::install_lock()?;
+        // Another test process may have made it while this one waited for the lock.
+        if has_reader(&venv.join("bin/python")) {
+            return Ok(());
+        }
         let venv_arg = venv.to_string_lossy();
         run(Path::new("python3"), &["-m", "venv", &venv_arg])?;
         run(

@@ -60,3 +60,36 @@ fn a_bad_namespace_exits_2() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// The paper's laws read the tree's neighbours only: another neighbourhood needs a controller
+/// of one's own, and says so.
+#[test]
+fn a_builtin_law_refuses_neighbourhoods_other_than_the_tree() {
+    assert_refused(&["--neighbours", "all"], "neighbours:");
+    assert_refused(&["--neighbours", "cycle"], "--controller");
+}
+
+/// A controller that is missing, or not an executable, is refused before any process starts.
+#[test]
+fn a_controller_that_cannot_run_exits_2() {
+    assert_refused(
+        &["--controller", "/no/such/controller"],
+        "/no/such/controller",
+    );
+    let dir = TempDir::new("controller");
+    let file = dir.path().join("not-executable");
+    std::fs::write(&file, "data").unwrap();
+    assert_refused(
+        &["--controller", file.to_str().unwrap()],
+        "is not an executable file",
+    );
+    assert_refused(
+        &[
+            "--controller",
+            "/no/such/controller",
+            "--agent-exe",
+            "/bin/true",
+        ],
+        "/no/such/controller",
+    );
+}

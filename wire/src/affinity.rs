@@ -180,6 +180,21 @@ pub fn placed_cpu(
     }
 }
 
+/// The CPU that `placement` gives `role` of a run in `namespace` over the run's CPUs `cpus`,
+/// as the process of that role computes it for itself ([`apply_from_env`]): `None` with `off`
+/// or fewer than two CPUs.
+pub fn placed_cpu_of_run(
+    placement: Placement,
+    role: Role,
+    cpus: &[usize],
+    namespace: &Namespace,
+) -> Option<usize> {
+    if placement == Placement::Off || cpus.len() < 2 {
+        return None;
+    }
+    placed_cpu(placement, role, cpus, offset_of(namespace))
+}
+
 /// The CPU of `allowed` that [`Placement::Spread`] gives `role` with offset `offset`.
 pub fn spread_cpu(role: Role, allowed: &[usize], offset: usize) -> Option<usize> {
     let m = allowed.len();
@@ -264,10 +279,7 @@ fn cpu_with(
     let Some(allowed) = run_cpus() else {
         return Ok(None);
     };
-    if allowed.len() < 2 {
-        return Ok(None);
-    }
-    Ok(placed_cpu(placement, role, &allowed, offset_of(namespace)))
+    Ok(placed_cpu_of_run(placement, role, &allowed, namespace))
 }
 
 /// The CPUs the run spreads over: those of [`CPU_SET_VAR`] (a child of the supervisor), or

@@ -39,6 +39,7 @@ pub mod env;
 pub mod error;
 pub mod futex;
 pub mod limits;
+pub mod logging;
 pub mod names;
 pub mod namespace;
 pub mod parent;
@@ -63,10 +64,8 @@ pub use schedule::Schedule;
 pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
-/// Sets iceoryx2's log level to `Warn`, unless [`env::LOG_LEVEL_VAR`] (`IOX2_LOG_LEVEL`) says
-/// otherwise.
-///
-/// iceoryx2 logs at `Info` by default, which is noise for a user of the runtime.
+/// iceoryx2's log in the runtime's own words, at `Warn` unless `IOX2_LOG_LEVEL` says
+/// otherwise ([`logging::init`]). Call it first thing, before iceoryx2 logs anything.
 pub fn init_logging() {
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    logging::init();
 }

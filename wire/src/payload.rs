@@ -102,7 +102,8 @@ pub struct Command {
     /// (a message that crossed from another host). The plant keeps its core while the agents
     /// still to answer run on other CPUs.
     pub cpu: u32,
-    pub reserved: u32,
+    /// Nanoseconds the agent's controller took to compute `u` (saturated; 0 in a hello).
+    pub controller_ns: u32,
 }
 
 impl Command {
@@ -116,6 +117,11 @@ impl Command {
         cpu.and_then(|c| u32::try_from(c).ok())
             .and_then(|c| c.checked_add(1))
             .unwrap_or(Self::CPU_UNKNOWN)
+    }
+
+    /// The [`Command::controller_ns`] of a controller that took `spent`.
+    pub fn controller_ns_of(spent: std::time::Duration) -> u32 {
+        u32::try_from(spent.as_nanos()).unwrap_or(u32::MAX)
     }
 
     /// The kind, or `None` for a value this build does not know.
@@ -346,6 +352,10 @@ pub struct AgentTelemetry {
     /// The roster incarnation the plant has registered for this agent (its hello or first
     /// command came in with that incarnation's token), or [`AgentTelemetry::NONE`].
     pub incarnation: u32,
+    /// Nanoseconds the agent's controller took for the command used in this tick (as the
+    /// agent measured it, [`Command::controller_ns`]), or [`AgentTelemetry::NONE`] when none
+    /// was used.
+    pub controller_ns: u32,
 }
 
 impl AgentTelemetry {

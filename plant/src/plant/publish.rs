@@ -286,6 +286,11 @@ fn agent(slot: &Slot) -> AgentTelemetry {
         commands_total: slot.commands_total,
         status: slot.step.status,
         incarnation: slot.incarnation(),
+        controller_ns: if slot.step.status == AgentTelemetry::USED {
+            slot.controller_ns
+        } else {
+            AgentTelemetry::NONE
+        },
     }
 }
 
@@ -296,5 +301,6 @@ fn unknown_agent() -> AgentTelemetry {
         commands_total: 0,
         status: AgentTelemetry::HELD_MISSING,
         incarnation: AgentTelemetry::NONE,
+        controller_ns: AgentTelemetry::NONE,
     }
 }

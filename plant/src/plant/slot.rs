@@ -73,6 +73,9 @@ pub(super) struct Slot {
     /// The CPU its last accepted message was written on, as a [`Command::cpu`] word
     /// ([`Command::CPU_UNKNOWN`] before the first, and for an agent on another host).
     pub cpu: u32,
+    /// The time its controller took for its newest accepted command
+    /// ([`AgentTelemetry::controller_ns`]; [`AgentTelemetry::NONE`] before the first).
+    pub controller_ns: u32,
 }
 
 impl Slot {
@@ -83,6 +86,7 @@ impl Slot {
             registered: None,
             connected: false,
             cpu: Command::CPU_UNKNOWN,
+            controller_ns: AgentTelemetry::NONE,
             expected: !roster_enforced,
             commands_total: 0,
             latest: None,

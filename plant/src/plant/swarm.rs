@@ -128,14 +128,15 @@ impl Swarm {
     #[inline]
     pub fn handle(&mut self, cmd: &Command, board: usize, k: u64, now: Instant) {
         match admission::admit(&self.rules, self.slots.as_slice(), cmd, board, k) {
-            Ok(accepted) => self.accept(accepted, cmd.cpu, now),
+            Ok(accepted) => self.accept(accepted, cmd.cpu, cmd.controller_ns, now),
             Err(refused) => self.refuse(refused, now),
         }
     }
 
-    /// Takes an accepted message, written on CPU `cpu` (a [`Command::cpu`] word).
+    /// Takes an accepted message, written on CPU `cpu` (a [`Command::cpu`] word), whose
+    /// controller took `controller_ns`.
     #[inline]
-    fn accept(&mut self, accepted: Accepted, cpu: u32, now: Instant) {
+    fn accept(&mut self, accepted: Accepted, cpu: u32, controller_ns: u32, now: Instant) {
         let Accepted { sender, message } = accepted;
         let enforced = self.rules.roster_enforced;
         let published_at = self.published_at;
@@ -147,6 +148,7 @@ impl Swarm {
                 return;
             };
             slot.commands_total = slot.commands_total.saturating_add(1);
+            slot.controller_ns = controller_ns;
             if current {
                 if slot.answer() {
                     *last_in = Some(now);

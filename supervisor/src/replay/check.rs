@@ -7,6 +7,7 @@ use std::collections::{BTreeMap, VecDeque};
 use formation::{AgentLaw, Vector2};
 use serde::Serialize;
 
+use super::commander::Commander;
 use super::read::Recording;
 use crate::record::messages::ReplayStep;
 
@@ -141,8 +142,8 @@ pub fn law_command(law: &AgentLaw, dt: f64, tick: u64, p: &[[f64; 2]]) -> Option
     Some([u.x, u.y])
 }
 
-/// Replays `recording`; with `resim`, recomputes every command from the law too.
-pub fn replay(recording: &Recording, resim: bool) -> Replay {
+/// Replays `recording`; with `resim`, recomputes every command with it too.
+pub fn replay(recording: &Recording, mut resim: Option<&mut (dyn Commander + 'static)>) -> Replay {
     let dt = recording.setup.scenario.formation.dt;
     let (by_tick, steps_replaced) = counting_steps(recording);
     let mut epochs: Vec<u32> = recording.steps.iter().map(|s| s.epoch).collect();
@@ -195,7 +196,6 @@ pub fn replay(recording: &Recording, resim: bool) -> Replay {
         (None, Some(end)) => end,
         (None, None) => incomplete(format!("no final keyframe, and no step of tick {gap}")),
     };
-    let laws = resim.then(|| recording.setup.formation.agent_laws());
     let mut history: VecDeque<(u64, Vec<[f64; 2]>)> = VecDeque::new();
     let mut p = first.positions.clone();
     let (mut ki, mut si) = (0, 0);
@@ -228,12 +228,12 @@ pub fn replay(recording: &Recording, resim: bool) -> Replay {
             break;
         }
         let Some(step) = by_tick.get(&k) else { break };
-        if let Some(laws) = &laws {
+        if let Some(commander) = resim.as_deref_mut() {
             if history.len() == HISTORY {
                 history.pop_front();
             }
             history.push_back((k, p.clone()));
-            if let Some(m) = resim_step(laws, dt, step, &history) {
+            if let Some(m) = resim_step(commander, step, &history) {
                 out.verdict = Verdict::Mismatch(m);
                 out.final_positions = p;
                 return out;
@@ -249,24 +249,28 @@ pub fn replay(recording: &Recording, resim: bool) -> Replay {
     out
 }
 
-/// The first command of `step` that its law does not give, on the replayed positions of the
-/// tick it answered (`history`, the newest last); a held agent's must be zero.
+/// The first command of `step` that `commander` does not give, on the replayed positions of
+/// the tick it answered (`history`, the newest last); a held agent's must be zero. A command
+/// the commander cannot give is said on stderr and counts as NaN.
 fn resim_step(
-    laws: &[AgentLaw],
-    dt: f64,
+    commander: &mut dyn Commander,
     step: &ReplayStep,
     history: &VecDeque<(u64, Vec<[f64; 2]>)>,
 ) -> Option<Mismatch> {
-    for (law, a) in laws.iter().zip(&step.agents) {
+    for (agent, a) in step.agents.iter().enumerate() {
         let expected = match a.answered_tick {
-            None => Some([0.0, 0.0]),
+            None => Ok([0.0, 0.0]),
             Some(at) => history
                 .iter()
                 .rev()
                 .find(|(t, _)| *t == at)
-                .and_then(|(_, p)| law_command(law, dt, at, p)),
+                .ok_or_else(|| format!("the positions of tick {at} are gone"))
+                .and_then(|(_, p)| commander.command(agent, at, p)),
         };
-        let expected = expected.unwrap_or([f64::NAN; 2]);
+        let expected = expected.unwrap_or_else(|e| {
+            eprintln!("error: tick {}: {e}", step.tick);
+            [f64::NAN; 2]
+        });
         for (axis, name) in ["x", "y"].into_iter().enumerate() {
             if !same(a.u[axis], expected[axis]) {
                 return Some(Mismatch {

@@ -12,6 +12,7 @@
 
 mod agent;
 mod check;
+pub mod commander;
 pub mod read;
 mod trajectory;
 
@@ -34,6 +35,16 @@ pub struct ReplayArgs {
     /// answered (zero where held) and check it against the recorded one, bit for bit.
     #[arg(long)]
     pub resim: bool,
+    /// With --resim: recompute the commands with this controller instead of the recording's
+    /// (a `.py` file or an executable built with `agent::serve`), run offline on the recorded
+    /// observations, one process per agent; the first tick and agent whose command differs
+    /// are named. How to find where a change to a law changed a run. Without it, a recording
+    /// of a controller of one's own is resimulated with that controller, if its file is there.
+    #[arg(long, value_name = "PATH", requires = "resim")]
+    pub controller: Option<PathBuf>,
+    /// The Python that runs a `.py` controller [default: the recording's, or python3].
+    #[arg(long, value_name = "PATH", requires = "resim")]
+    pub python: Option<String>,
     /// Replay agent I's law (1-based) on its recorded inputs: its own and its neighbours'
     /// positions at the tick its command answered, the command the plant integrated, the
     /// law's command, and the ULPs between them; printed as CSV, or written with --dump.
@@ -126,7 +137,16 @@ pub fn main(args: &ReplayArgs) -> ExitCode {
         eprintln!("error: --agent {i}: the recording has agents 1..={n}");
         return ExitCode::from(EXIT_INCOMPLETE);
     }
-    let outcome = replay(&recording, args.resim);
+    let mut commander = match args.resim.then(|| commander_of(args, &recording)) {
+        None => None,
+        Some(Ok(c)) => Some(c),
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_INCOMPLETE);
+        }
+    };
+    let outcome = replay(&recording, commander.as_deref_mut());
+    drop(commander);
     let mut agent_rows = None;
     if let Some(i) = args.agent {
         let rows = agent::rows(
@@ -180,6 +200,35 @@ pub fn main(args: &ReplayArgs) -> ExitCode {
         println!("{}", describe(&outcome.verdict));
     }
     exit_code(&outcome.verdict)
+}
+
+/// What `--resim` recomputes the commands with: `--controller`, else the recording's own
+/// controller, else its built-in law.
+fn commander_of(
+    args: &ReplayArgs,
+    recording: &Recording,
+) -> Result<Box<dyn commander::Commander>, String> {
+    let mut spec = recording.setup.scenario.run.controller.clone();
+    if let Some(path) = &args.controller {
+        spec.path = Some(path.clone());
+    }
+    if let Some(python) = &args.python {
+        spec.python = Some(python.clone());
+    }
+    match crate::run_children::controller::program(&spec) {
+        Ok(None) => Ok(Box::new(commander::Laws::of(recording))),
+        Ok(Some(program)) => {
+            commander::Offline::start(&program, recording).map(|o| Box::new(o) as Box<_>)
+        }
+        Err(e) => Err(format!(
+            "{e}{}",
+            if args.controller.is_none() {
+                " (the recording's controller; give --controller PATH)"
+            } else {
+                ""
+            }
+        )),
+    }
 }
 
 fn write_rows(rows: &[agent::AgentRow], dump: Option<&Path>, json: bool) -> anyhow::Result<()> {

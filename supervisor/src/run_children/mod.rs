@@ -18,6 +18,7 @@ use anyhow::{Context as _, Result};
 use platform::Signal;
 use platform::exits::ExitWatch;
 
+pub mod controller;
 mod spawner;
 use spawner::Spawner;
 
@@ -44,6 +45,23 @@ pub struct Binaries {
 }
 
 impl Program {
+    /// `exe` (found on the `PATH` when it names no directory) with `leading_args` before the
+    /// agent's own.
+    pub fn with_args(exe: &Path, leading_args: Vec<String>) -> Self {
+        Self {
+            exe: exe.to_path_buf(),
+            name: exe.as_os_str().to_os_string(),
+            leading_args,
+        }
+    }
+
+    /// A command that runs this program, its leading arguments given, the rest to add.
+    pub fn command(&self) -> Command {
+        let mut command = Command::new(&self.exe);
+        command.arg0(&self.name).args(&self.leading_args);
+        command
+    }
+
     /// The executable `exe` itself, with no leading arguments; refused unless it is an
     /// executable file.
     pub fn at(exe: &Path) -> Result<Self> {
@@ -187,6 +205,20 @@ pub fn place_children(placement: wire::affinity::Placement) {
     CHILD_PLACEMENT.set(placement).ok();
 }
 
+/// The CPU a child of `role` places itself on in a run in `namespace` (as the child computes
+/// it from `FORMATION_CPU_PIN` and the CPUs it is given), so that it can be started there:
+/// a child started on the supervisor's CPU ran there until it had read its scenario and
+/// placed itself, beside the processes of that CPU. `None`: not placed, or not yet chosen.
+pub fn placed_cpu(role: wire::affinity::Role, namespace: &wire::Namespace) -> Option<usize> {
+    let placement = *CHILD_PLACEMENT.get()?;
+    let cpus: Vec<usize> = CHILD_CPUS
+        .get()?
+        .split(',')
+        .map(|c| c.parse().ok())
+        .collect::<Option<_>>()?;
+    wire::affinity::placed_cpu_of_run(placement, role, &cpus, namespace)
+}
+
 /// The command that starts `program` with `args` and `env`, its stdio not yet wired.
 fn command(program: &Program, args: &[String], env: &[(&str, String)]) -> Command {
     let mut command = Command::new(&program.exe);
@@ -258,6 +290,8 @@ fn signal(pid: u32, signal: Signal) {
 }
 
 impl Children {
+    /// Starts `role` as `program` with `args` and `env`, `stdin_text` on its stdin; on `cpu`
+    /// only from its first instruction if given ([`placed_cpu`]).
     pub fn start(
         &mut self,
         role: Role,
@@ -265,6 +299,7 @@ impl Children {
         args: &[String],
         env: &[(&str, String)],
         stdin_text: &str,
+        cpu: Option<usize>,
     ) -> Result<u32> {
         let child = self
             .spawner
@@ -272,6 +307,7 @@ impl Children {
                 command(program, args, env),
                 &program.name,
                 stdin_text.as_bytes(),
+                cpu,
             )
             .with_context(|| format!("starting {role}"))?;
         Ok(self.add(role, child))

@@ -28,11 +28,13 @@ use anyhow::{Context as _, Result, anyhow};
 
 use super::{Wiring, start_here};
 
-/// A child to start: its command, its name in errors, what goes to its stdin.
+/// A child to start: its command, its name in errors, what goes to its stdin, the CPU it
+/// starts on.
 struct Request {
     command: Command,
     name: OsString,
     stdin_text: Vec<u8>,
+    cpu: Option<usize>,
     started: mpsc::SyncSender<Result<Child>>,
 }
 
@@ -63,7 +65,7 @@ impl Spawner {
                         &request.name,
                         Wiring::Plain,
                         &request.stdin_text,
-                        None,
+                        request.cpu,
                     );
                     request.started.send(child).ok();
                 }
@@ -95,10 +97,17 @@ impl Spawner {
     }
 
     /// Starts `command` (`name` in errors) with its stdin and stdout wired as
-    /// [`Wiring::Plain`] says, writing `stdin_text` to its stdin.
-    pub fn start_child(&self, command: Command, name: &OsStr, stdin_text: &[u8]) -> Result<Child> {
+    /// [`Wiring::Plain`] says, writing `stdin_text` to its stdin; on `cpu` only from its first
+    /// instruction if given (else on the CPUs of the supervisor's main thread).
+    pub fn start_child(
+        &self,
+        command: Command,
+        name: &OsStr,
+        stdin_text: &[u8],
+        cpu: Option<usize>,
+    ) -> Result<Child> {
         let Some(requests) = &self.requests else {
-            return start_here(command, name, Wiring::Plain, stdin_text, None);
+            return start_here(command, name, Wiring::Plain, stdin_text, cpu);
         };
         let (started, child) = mpsc::sync_channel(1);
         requests
@@ -106,6 +115,7 @@ impl Spawner {
                 command,
                 name: name.to_os_string(),
                 stdin_text: stdin_text.to_vec(),
+                cpu,
                 started,
             })
             .map_err(|_| anyhow!("the thread that starts the children has ended"))?;

@@ -15,6 +15,7 @@ use super::restart::Ending;
 use super::restart::Restarts;
 use super::{Supervisor, ending, now_ns};
 use crate::faults;
+use crate::run_children;
 use crate::run_children::Role;
 
 /// One agent as the supervisor tracks it.
@@ -88,19 +89,30 @@ impl AgentSlot {
 
 impl Supervisor<'_> {
     /// Starts agent `i` with its current token (a restart takes a new incarnation first).
-    pub(super) fn spawn_agent(&mut self, i: usize) -> Result<u32> {
+    ///
+    /// At the run's start (`first`) an agent starts on the CPU it places itself on, so that
+    /// no process of the run is ever seen on another before the first tick. A restart starts
+    /// on the supervision loop's CPUs, off the plant's in a realtime run, whose ticks a new
+    /// process's start (exec, mapping the run's memory) would delay on the plant's CPU.
+    pub(super) fn spawn_agent(&mut self, i: usize, first: bool) -> Result<u32> {
         if let Some(h) = self.agents[i].host {
             self.spawn_remote(i, h);
             return Ok(0);
         }
         let args = self.command_lines().agent(i);
         let env = command_line::agent_env(self.agents[i].token, self.agents[i].incarnation);
+        let cpu = first
+            .then(|| {
+                run_children::placed_cpu(wire::affinity::Role::agent(i, self.n), self.namespace)
+            })
+            .flatten();
         let pid = self.children.start(
             Role::Agent(i),
             &self.binaries.agent,
             &args,
             &env,
             &self.scenario_text,
+            cpu,
         )?;
         // A plant waiting for its roster gets it while the agents start.
         self.ports.offer_roster()?;
@@ -329,7 +341,7 @@ impl Supervisor<'_> {
             if self.dead_nodes.due() {
                 self.dead_nodes.clean(self.namespace);
             }
-            match self.spawn_agent(i) {
+            match self.spawn_agent(i, false) {
                 // A remote agent's process is known when its host has started it.
                 Ok(0) => {}
                 Ok(pid) => {

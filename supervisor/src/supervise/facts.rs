@@ -90,6 +90,11 @@ impl Facts<'_> {
                     commands: stats.commands.get(i).copied().unwrap_or(0),
                     held_ticks: held.iter().map(|r| r[1] - r[0] + 1).sum(),
                     held,
+                    controller_us: stats
+                        .controller
+                        .get(i)
+                        .map(Percentiles::of)
+                        .unwrap_or_default(),
                 }
             })
             .collect();
@@ -110,6 +115,12 @@ impl Facts<'_> {
         Ok(Report {
             n: f.n(),
             law: f.law().name().to_string(),
+            controller: controller::ControllerKind::of(
+                setup.scenario.run.controller.path(),
+                f.law(),
+            )
+            .to_string(),
+            neighbours: setup.scenario.formation.neighbours.name().to_string(),
             mode: self.mode.name().to_string(),
             ticks: self.tick,
             t: self.t,
@@ -210,6 +221,7 @@ mod tests {
                         AgentTelemetry::USED
                     },
                     incarnation: 0,
+                    controller_ns: 2_000,
                 })
                 .collect();
             s.record(&h, &agents);

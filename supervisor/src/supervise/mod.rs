@@ -266,7 +266,7 @@ impl Supervisor<'_> {
         self.first_spawn_ns = Some(now_ns());
         self.spawn_plant()?;
         for i in 0..self.n {
-            self.spawn_agent(i)?;
+            self.spawn_agent(i, true)?;
         }
         self.agents_spawned_ns = Some(now_ns());
         self.publish_roster()?;

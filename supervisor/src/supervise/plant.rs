@@ -9,7 +9,7 @@ use super::command_line;
 use super::events::{EventId, Fault};
 use super::restart::Restarts;
 use super::{Supervisor, ending, now_ns};
-use crate::run_children::Role;
+use crate::run_children::{self, Role};
 
 /// The plant as the supervisor tracks it.
 #[derive(Debug, Default)]
@@ -45,9 +45,11 @@ impl Supervisor<'_> {
         } else {
             &self.scenario_text
         };
+        // The plant starts on its own CPU: it places itself there anyway.
+        let cpu = run_children::placed_cpu(wire::affinity::Role::Plant, self.namespace);
         let pid = self
             .children
-            .start(Role::Plant, &self.binaries.plant, &args, &[], text)?;
+            .start(Role::Plant, &self.binaries.plant, &args, &[], text, cpu)?;
         self.plant.pid = Some(pid);
         // Silence while no plant ran is not an agent's fault.
         let now = now_ns();

@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use platform::Signal;
 pub mod netns;
 pub mod procs;
+pub mod python_controller;
 pub mod recompute;
 pub mod recording;
 pub mod running;

@@ -89,21 +89,23 @@ pub fn euler_with<C: Controller>(
 mod tests {
     use super::*;
     use crate::Builtin;
-    use formation::{FormationSpec, Law};
+    use formation::{FormationSpec, Law, ManeuverFeedforward};
 
     /// The paper's laws through the trait give what `Formation::euler` gives, bit for bit.
     #[test]
     fn the_builtin_laws_through_the_trait_equal_formation_euler() {
-        for law in [
-            Law::Rotational,
-            Law::FreeReflection,
-            Law::Augmented,
-            Law::Maneuver,
+        for (law, maneuver_feedforward) in [
+            (Law::Rotational, ManeuverFeedforward::Tangent),
+            (Law::FreeReflection, ManeuverFeedforward::Tangent),
+            (Law::Augmented, ManeuverFeedforward::Tangent),
+            (Law::Maneuver, ManeuverFeedforward::Tangent),
+            (Law::Maneuver, ManeuverFeedforward::Secant),
         ] {
             let setup = FormationSpec {
                 n: 7,
                 law,
-                leader: 3,
+                leader: 3.into(),
+                maneuver_feedforward,
                 ..FormationSpec::default()
             }
             .build()
@@ -125,8 +127,16 @@ mod tests {
             let got = euler_with(&mut controllers, &swarm, &p0, steps, |_, _| false)
                 .expect("the laws give commands");
             for (e, g) in expected.iter().zip(&got) {
-                assert_eq!(e.x.to_bits(), g[0].to_bits(), "{law}");
-                assert_eq!(e.y.to_bits(), g[1].to_bits(), "{law}");
+                assert_eq!(
+                    e.x.to_bits(),
+                    g[0].to_bits(),
+                    "{law} {maneuver_feedforward}"
+                );
+                assert_eq!(
+                    e.y.to_bits(),
+                    g[1].to_bits(),
+                    "{law} {maneuver_feedforward}"
+                );
             }
         }
     }

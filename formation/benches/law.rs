@@ -12,7 +12,7 @@ fn setup(n: usize, law: Law) -> FormationSetup {
     FormationSpec {
         n,
         law,
-        leader: n / 2,
+        leader: (n / 2).into(),
         ..FormationSpec::default()
     }
     .build()

@@ -12,7 +12,9 @@
 
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 
+use crate::geometry::j_matrix;
 use crate::law::{Formation, Law, ManeuverAnchor};
+use crate::metrics::SymmetryMeter;
 
 /// Eigenvalues below `NULL_TOLERANCE * max(1, lambda_max)` count as zero.
 pub const NULL_TOLERANCE: f64 = 1e-9;
@@ -260,4 +262,122 @@ fn anchored_limit(formation: &Formation, p0: &[Vector2<f64>]) -> (Vec<Vector2<f6
         (0..n).map(|i| alpha * polygon.vertex(i)).collect(),
         Some(alpha),
     )
+}
+
+/// What forward Euler of the maneuver law with the tangent feed-forward leaves of the moving
+/// formation's symmetry error at the last tick, to first order in `dt`.
+///
+/// With `W = s R(theta)`, `G = omega J + alpha I` (so `W' = G W`) and `a = r''`, one tangent
+/// step moves the moving-frame coordinates by
+/// `zeta_{k+1} = (I - dt Q) zeta_k + dt^2 f_k + O(dt^3)`,
+/// `f = G Q zeta - (G^2 + G') zeta / 2 - W^{-1} a / 2` (per agent; the last term the same for
+/// all): the step follows the reference's tangent, and the reference curves away from it by
+/// `O(dt^2)`. Writing `zeta = zeta0 + dt eta`, `zeta0' = -Q zeta0` is the law's own decay and
+/// `eta' = -Q eta + f(zeta0)` the error it is driven by, which `Q` keeps at `O(1)`: the
+/// symmetry error settles at `dt cnv_full(eta)`, first order in `dt`, and follows the
+/// reference's rates rather than falling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TangentPlateau {
+    /// The predicted `cnv_full` at the last tick: of `zeta0 + dt eta` there.
+    pub cnv_full: f64,
+    /// `cnv_full(eta)` at the last tick: the plateau over `dt`.
+    pub per_dt: f64,
+    /// `cnv_full(zeta0)` at the last tick: what the law's own decay leaves.
+    pub decay: f64,
+}
+
+/// `out = Q z`, with `Q` applied link by link (O(n)).
+fn apply_q(formation: &Formation, z: &[Vector2<f64>], out: &mut [Vector2<f64>]) {
+    out.fill(Vector2::zeros());
+    for (e, tau) in formation.tree().edges().iter().zip(formation.edge_taus()) {
+        out[e.i] += z[e.i] - tau * z[e.j];
+        out[e.j] += z[e.j] - tau.transpose() * z[e.i];
+    }
+    if let Some(a) = formation.anchor() {
+        let l = formation.leader();
+        out[l] += a * z[l];
+    }
+}
+
+/// The tangent feed-forward's first-order plateau for a run of `steps` steps of `dt` from
+/// `p0` (see [`TangentPlateau`]), integrated with RK4. `None` unless the law is the maneuver
+/// law with the rotated anchor, the one whose moving-frame flow is that of a fixed `Q`.
+pub fn tangent_plateau(
+    formation: &Formation,
+    p0: &[Vector2<f64>],
+    dt: f64,
+    steps: u64,
+) -> Option<TangentPlateau> {
+    if formation.law() != Law::Maneuver || formation.maneuver_anchor() != ManeuverAnchor::Rotated {
+        return None;
+    }
+    let n = formation.n();
+    let reference = formation.reference();
+    let t_end = dt * steps as f64;
+    // RK4 is stable for h lambda_max < 2.78 and accurate to h^4 here.
+    let h_max = dt.min(1.0 / spectrum(formation).lambda_max);
+    let substeps = (t_end / h_max).ceil().max(1.0) as u64;
+    let h = t_end / substeps as f64;
+    let chi0 = reference.at(0.0);
+    // The state: zeta0 in the first n entries, eta in the last n.
+    let mut y: Vec<Vector2<f64>> = p0
+        .iter()
+        .map(|p| chi0.formation_from_world(*p))
+        .chain(std::iter::repeat_n(Vector2::zeros(), n))
+        .collect();
+    let mut q = vec![Vector2::zeros(); n];
+    let mut derivative = |t: f64, y: &[Vector2<f64>], dy: &mut [Vector2<f64>]| {
+        let (zeta0, eta) = y.split_at(n);
+        let (dzeta0, deta) = dy.split_at_mut(n);
+        let chi = reference.at(t);
+        let (acc, omega_dot, alpha_dot) = reference.rate_derivatives_at(t);
+        let g = chi.omega * j_matrix() + chi.alpha * Matrix2::identity();
+        let g_dot = omega_dot * j_matrix() + alpha_dot * Matrix2::identity();
+        let curve = 0.5 * (g * g + g_dot);
+        let translation = 0.5 * chi.world_from_formation_rotation().transpose() * acc / chi.s;
+        apply_q(formation, zeta0, &mut q);
+        for i in 0..n {
+            dzeta0[i] = -q[i];
+            deta[i] = g * q[i] - curve * zeta0[i] - translation;
+        }
+        apply_q(formation, eta, &mut q);
+        for (d, q_i) in deta.iter_mut().zip(&q) {
+            *d -= q_i;
+        }
+    };
+    let len = 2 * n;
+    let (mut k1, mut k2, mut k3, mut k4, mut tmp) = (
+        vec![Vector2::zeros(); len],
+        vec![Vector2::zeros(); len],
+        vec![Vector2::zeros(); len],
+        vec![Vector2::zeros(); len],
+        vec![Vector2::zeros(); len],
+    );
+    for k in 0..substeps {
+        let t = k as f64 * h;
+        derivative(t, &y, &mut k1);
+        for i in 0..len {
+            tmp[i] = y[i] + 0.5 * h * k1[i];
+        }
+        derivative(t + 0.5 * h, &tmp, &mut k2);
+        for i in 0..len {
+            tmp[i] = y[i] + 0.5 * h * k2[i];
+        }
+        derivative(t + 0.5 * h, &tmp, &mut k3);
+        for i in 0..len {
+            tmp[i] = y[i] + h * k3[i];
+        }
+        derivative(t + h, &tmp, &mut k4);
+        for i in 0..len {
+            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+    let meter = SymmetryMeter::new(formation);
+    let (zeta0, eta) = y.split_at(n);
+    let predicted: Vec<Vector2<f64>> = zeta0.iter().zip(eta).map(|(z, e)| z + dt * e).collect();
+    Some(TangentPlateau {
+        cnv_full: meter.measure(&predicted).cnv_full,
+        per_dt: meter.measure(eta).cnv_full,
+        decay: meter.measure(zeta0).cnv_full,
+    })
 }

@@ -71,6 +71,38 @@ pub enum ManeuverAnchor {
     None,
 }
 
+/// How the maneuver law carries the formation along the reference over one step.
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ManeuverFeedforward {
+    /// The paper's law: the reference's velocity at the start of the step,
+    /// `v + (omega J + alpha) c`. Forward Euler then misses the reference's curve by
+    /// `O(dt^2)` a step, which leaves a symmetry error of first order in `dt`.
+    #[default]
+    Tangent,
+    /// The velocity that lands the agent where the reference carries the static law's step
+    /// at `t + dt`: `u = (r' + s' R(theta') (zeta - dt (Q zeta)_i) - p) / dt`, primes at
+    /// `t + dt`. The moving-frame coordinates then follow `(I - dt Q)` exactly.
+    Secant,
+}
+
+impl ManeuverFeedforward {
+    /// The name used in scenarios and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ManeuverFeedforward::Tangent => "tangent",
+            ManeuverFeedforward::Secant => "secant",
+        }
+    }
+}
+
+impl std::fmt::Display for ManeuverFeedforward {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The formation-level description of a law: polygon, tree, link `tau`s and anchor.
 #[derive(Debug, Clone)]
 pub struct Formation {
@@ -85,6 +117,9 @@ pub struct Formation {
     anchor: Option<Matrix2<f64>>,
     maneuver_anchor: ManeuverAnchor,
     reference: Reference,
+    maneuver_feedforward: ManeuverFeedforward,
+    /// The step the secant feed-forward lands over (its commands are for this `dt` only).
+    dt: f64,
 }
 
 impl Formation {
@@ -115,6 +150,8 @@ impl Formation {
             anchor,
             maneuver_anchor: ManeuverAnchor::default(),
             reference: Reference::default(),
+            maneuver_feedforward: ManeuverFeedforward::default(),
+            dt: 0.0,
         }
     }
 
@@ -122,6 +159,14 @@ impl Formation {
     pub fn with_maneuver(mut self, reference: Reference, anchor: ManeuverAnchor) -> Self {
         self.reference = reference;
         self.maneuver_anchor = anchor;
+        self
+    }
+
+    /// Sets the maneuver feed-forward and the time step it is run at (used only by
+    /// [`Law::Maneuver`]; the secant's command depends on `dt`).
+    pub fn with_feedforward(mut self, feedforward: ManeuverFeedforward, dt: f64) -> Self {
+        self.maneuver_feedforward = feedforward;
+        self.dt = dt;
         self
     }
 
@@ -155,9 +200,17 @@ impl Formation {
     pub fn maneuver_anchor(&self) -> ManeuverAnchor {
         self.maneuver_anchor
     }
+    pub fn maneuver_feedforward(&self) -> ManeuverFeedforward {
+        self.maneuver_feedforward
+    }
 
-    /// The local law of agent `i` (0-based).
+    /// The local law of agent `i` (0-based), for the formation's time step.
     pub fn agent_law(&self, i: usize) -> AgentLaw {
+        self.agent_law_at(i, self.dt)
+    }
+
+    /// The local law of agent `i` (0-based) for steps of `dt`.
+    fn agent_law_at(&self, i: usize, dt: f64) -> AgentLaw {
         let mut links = Vec::with_capacity(2);
         for (e, tau) in self.tree.edges().iter().zip(&self.edge_taus) {
             if e.i == i {
@@ -181,8 +234,12 @@ impl Formation {
             links,
             neighbors,
             anchor,
-            maneuver: (self.law == Law::Maneuver)
-                .then(|| (self.reference.clone(), self.maneuver_anchor)),
+            maneuver: (self.law == Law::Maneuver).then(|| Maneuver {
+                reference: self.reference.clone(),
+                anchor: self.maneuver_anchor,
+                feedforward: self.maneuver_feedforward,
+                dt,
+            }),
         }
     }
 
@@ -206,7 +263,9 @@ impl Formation {
         steps: u64,
         mut held: impl FnMut(u64, usize) -> bool,
     ) -> Vec<Vector2<f64>> {
-        let laws = self.agent_laws();
+        // The laws for the step integrated here, whatever step the formation was built for:
+        // the secant's landing point depends on it.
+        let laws: Vec<AgentLaw> = (0..self.n()).map(|i| self.agent_law_at(i, dt)).collect();
         let mut p = p0.to_vec();
         let mut u = vec![Vector2::zeros(); p.len()];
         let mut nbr = [Vector2::zeros(); 2];
@@ -237,6 +296,17 @@ struct Link {
     tau_from_neighbor: Matrix2<f64>,
 }
 
+/// What the maneuver law of an agent knows beyond the static law: the reference and how it
+/// is followed.
+#[derive(Debug, Clone)]
+struct Maneuver {
+    reference: Reference,
+    anchor: ManeuverAnchor,
+    feedforward: ManeuverFeedforward,
+    /// The step a secant command lands over.
+    dt: f64,
+}
+
 /// What agent `i` needs to compute its command, and nothing more.
 ///
 /// Built once at start-up; [`AgentLaw::command`] allocates nothing and reads only the agent's
@@ -249,7 +319,7 @@ pub struct AgentLaw {
     neighbors: Vec<usize>,
     /// `I - tau_l` if this agent leads an anchored law.
     anchor: Option<Matrix2<f64>>,
-    maneuver: Option<(Reference, ManeuverAnchor)>,
+    maneuver: Option<Maneuver>,
 }
 
 impl AgentLaw {
@@ -277,8 +347,10 @@ impl AgentLaw {
     /// positions (in the order of [`AgentLaw::neighbors`]).
     ///
     /// Static laws: `u_i = sum_j (tau(g_ji) p_j - p_i) - (I - tau_l) p_i [leader]`.
-    /// Maneuver: the same on `c = p - r(t)` with every `tau` turned by `R(theta(t))`, plus the
-    /// feed-forward `v(t) + (omega(t) J + alpha(t)) c_i`.
+    /// Maneuver, tangent: the same on `c = p - r(t)` with every `tau` turned by `R(theta(t))`,
+    /// plus the feed-forward `v(t) + (omega(t) J + alpha(t)) c_i`. Maneuver, secant: the static
+    /// law's step on the moving-frame coordinates `zeta`, carried to where the reference is one
+    /// step later (`t` is a tick's time `k dt`).
     pub fn command(
         &self,
         t: f64,
@@ -296,29 +368,74 @@ impl AgentLaw {
                 }
                 u
             }
-            Some((reference, anchor_kind)) => {
-                let chi = reference.at(t);
-                let world_from_formation = chi.world_from_formation_rotation();
-                let c_self = p_self - chi.r;
-                let mut u = Vector2::zeros();
-                for (link, p_j) in self.links.iter().zip(p_neighbors) {
-                    let tau_in_world = world_from_formation
-                        * link.tau_from_neighbor
-                        * world_from_formation.transpose();
-                    u += tau_in_world * (p_j - chi.r) - c_self;
-                }
-                if let Some(a) = self.anchor {
-                    let a_in_world = match anchor_kind {
-                        ManeuverAnchor::Rotated => {
-                            world_from_formation * a * world_from_formation.transpose()
-                        }
-                        ManeuverAnchor::Fixed => a,
-                        ManeuverAnchor::None => Matrix2::zeros(),
-                    };
-                    u -= a_in_world * c_self;
-                }
-                u + chi.v + (chi.omega * j_matrix() + chi.alpha * Matrix2::identity()) * c_self
-            }
+            Some(m) => match m.feedforward {
+                ManeuverFeedforward::Tangent => self.tangent(m, t, p_self, p_neighbors),
+                ManeuverFeedforward::Secant => self.secant(m, t, p_self, p_neighbors),
+            },
         }
+    }
+
+    fn tangent(
+        &self,
+        m: &Maneuver,
+        t: f64,
+        p_self: Vector2<f64>,
+        p_neighbors: &[Vector2<f64>],
+    ) -> Vector2<f64> {
+        let chi = m.reference.at(t);
+        let world_from_formation = chi.world_from_formation_rotation();
+        let c_self = p_self - chi.r;
+        let mut u = Vector2::zeros();
+        for (link, p_j) in self.links.iter().zip(p_neighbors) {
+            let tau_in_world =
+                world_from_formation * link.tau_from_neighbor * world_from_formation.transpose();
+            u += tau_in_world * (p_j - chi.r) - c_self;
+        }
+        if let Some(a) = self.anchor {
+            let a_in_world = match m.anchor {
+                ManeuverAnchor::Rotated => {
+                    world_from_formation * a * world_from_formation.transpose()
+                }
+                ManeuverAnchor::Fixed => a,
+                ManeuverAnchor::None => Matrix2::zeros(),
+            };
+            u -= a_in_world * c_self;
+        }
+        u + chi.v + (chi.omega * j_matrix() + chi.alpha * Matrix2::identity()) * c_self
+    }
+
+    fn secant(
+        &self,
+        m: &Maneuver,
+        t: f64,
+        p_self: Vector2<f64>,
+        p_neighbors: &[Vector2<f64>],
+    ) -> Vector2<f64> {
+        let dt = m.dt;
+        let now = m.reference.at(t);
+        // The next tick's time as the runtime computes it, `(k + 1) dt`, not `t + dt`: the
+        // landing point is then on the reference at exactly the time it is measured against.
+        let next = m.reference.at(((t / dt).round() + 1.0) * dt);
+        let zeta_self = now.formation_from_world(p_self);
+        let mut step = Vector2::zeros();
+        for (link, p_j) in self.links.iter().zip(p_neighbors) {
+            step += link.tau_from_neighbor * now.formation_from_world(*p_j) - zeta_self;
+        }
+        if let Some(a) = self.anchor {
+            // In the moving frame the rotated anchor is the static one; a fixed world anchor
+            // turns against the formation.
+            let a_in_formation = match m.anchor {
+                ManeuverAnchor::Rotated => a,
+                ManeuverAnchor::Fixed => {
+                    let world_from_formation = now.world_from_formation_rotation();
+                    world_from_formation.transpose() * a * world_from_formation
+                }
+                ManeuverAnchor::None => Matrix2::zeros(),
+            };
+            step -= a_in_formation * zeta_self;
+        }
+        let zeta_next = zeta_self + dt * step;
+        let landing = next.r + next.s * (next.world_from_formation_rotation() * zeta_next);
+        (landing - p_self) / dt
     }
 }

@@ -21,11 +21,11 @@ pub mod tree;
 
 pub use analysis::{Spectrum, spectrum, steady_state};
 pub use geometry::{Orientation, Polygon};
-pub use law::{AgentLaw, Formation, Law, ManeuverAnchor};
+pub use law::{AgentLaw, Formation, Law, ManeuverAnchor, ManeuverFeedforward};
 pub use metrics::{Symmetry, SymmetryMeter};
 pub use neighbours::Neighbours;
 pub use reference::{Reference, ReferenceState};
-pub use spec::{FormationSetup, FormationSpec, SpecError};
+pub use spec::{FormationSetup, FormationSpec, Leader, LeaderChoice, SpecError};
 
 /// Re-exported so that users of the API need not depend on nalgebra's version themselves.
 pub use nalgebra::Vector2;

@@ -131,6 +131,17 @@ impl Reference {
         }
     }
 
+    /// The rates' derivatives at `t`: `r''`, `omega'` and `alpha'` (zero inside a scripted
+    /// segment; the steps between segments are not counted).
+    pub fn rate_derivatives_at(&self, t: f64) -> (Vector2<f64>, f64, f64) {
+        if !self.segments.is_empty() {
+            return (Vector2::zeros(), 0.0, 0.0);
+        }
+        // d/dt cos(nu t) = -nu sin(nu t), continuous at nu = 0.
+        let d = -self.nu * (self.nu * t).sin();
+        (Vector2::from(self.v1) * d, self.omega1 * d, self.alpha1 * d)
+    }
+
     fn scripted_at(&self, t: f64) -> ReferenceState {
         let mut r = Vector2::from(self.r0);
         let mut theta = self.theta0;
@@ -191,6 +202,10 @@ mod tests {
             assert!(((a.r - b.r) / (2.0 * h) - m.v).norm() < 1e-8);
             assert!(((a.theta - b.theta) / (2.0 * h) - m.omega).abs() < 1e-8);
             assert!(((a.s.ln() - b.s.ln()) / (2.0 * h) - m.alpha).abs() < 1e-8);
+            let (acc, omega_dot, alpha_dot) = r.rate_derivatives_at(t);
+            assert!(((a.v - b.v) / (2.0 * h) - acc).norm() < 1e-8);
+            assert!(((a.omega - b.omega) / (2.0 * h) - omega_dot).abs() < 1e-8);
+            assert!(((a.alpha - b.alpha) / (2.0 * h) - alpha_dot).abs() < 1e-8);
         }
     }
 

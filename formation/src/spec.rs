@@ -20,7 +20,7 @@ use thiserror::Error;
 
 use crate::analysis::{Spectrum, spectrum};
 use crate::geometry::{Orientation, Polygon};
-use crate::law::{Formation, Law, ManeuverAnchor};
+use crate::law::{Formation, Law, ManeuverAnchor, ManeuverFeedforward};
 use crate::neighbours::Neighbours;
 use crate::reference::Reference;
 use crate::tree::InteractionTree;
@@ -48,12 +48,13 @@ pub struct FormationSpec {
         arg(long, required = false, value_enum, help_heading = "Formation")
     )]
     pub law: Law,
-    /// Leader agent, 1-based (augmented and maneuver laws).
+    /// Leader agent, 1-based (augmented and maneuver laws), or `auto`: the agent whose
+    /// anchor gives the largest lambda_min (the fastest convergence; ties: the smallest id).
     #[cfg_attr(
         feature = "cli",
-        arg(long, required = false, help_heading = "Formation")
+        arg(long, required = false, value_name = "ID|auto", value_parser = parse_leader, help_heading = "Formation")
     )]
-    pub leader: usize,
+    pub leader: Leader,
     /// Cycle edge left out of the interaction tree, as `A,B` (1-based; default `n,1`).
     #[cfg_attr(
         feature = "cli",
@@ -133,6 +134,14 @@ pub struct FormationSpec {
         arg(long, required = false, value_enum, help_heading = "Formation")
     )]
     pub maneuver_anchor: ManeuverAnchor,
+    /// Maneuver law: how the reference's motion enters a step, `tangent` (the paper's law,
+    /// its velocity at the step's start) or `secant` (the step lands where the reference is
+    /// at its end: the moving formation converges as the static one does, at any stable dt).
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, required = false, value_enum, help_heading = "Formation")
+    )]
+    pub maneuver_feedforward: ManeuverFeedforward,
     /// Maneuver law: the reference trajectory.
     #[cfg_attr(feature = "cli", arg(skip))]
     pub reference: Reference,
@@ -143,7 +152,7 @@ impl Default for FormationSpec {
         Self {
             n: 6,
             law: Law::Augmented,
-            leader: 1,
+            leader: Leader::Agent(1),
             removed_edge: None,
             neighbours: Neighbours::Tree,
             phi0: 0.0,
@@ -155,6 +164,7 @@ impl Default for FormationSpec {
             seed: 1,
             spread: 5.0,
             maneuver_anchor: ManeuverAnchor::Rotated,
+            maneuver_feedforward: ManeuverFeedforward::Tangent,
             reference: Reference::default(),
         }
     }
@@ -178,10 +188,147 @@ impl SpecError {
     }
 }
 
+/// Which agent carries the anchor, as a scenario writes it: `leader = 3` or `leader = "auto"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Leader {
+    /// This agent, 1-based.
+    Agent(usize),
+    /// The agent whose anchor gives the largest `lambda_min` (ties: the smallest id).
+    Auto,
+}
+
+impl Default for Leader {
+    fn default() -> Self {
+        Leader::Agent(1)
+    }
+}
+
+impl From<usize> for Leader {
+    fn from(id: usize) -> Self {
+        Leader::Agent(id)
+    }
+}
+
+impl std::fmt::Display for Leader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Leader::Agent(id) => write!(f, "{id}"),
+            Leader::Auto => f.write_str("auto"),
+        }
+    }
+}
+
+impl std::str::FromStr for Leader {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        let text = text.trim();
+        if text == "auto" {
+            return Ok(Leader::Auto);
+        }
+        text.parse::<usize>()
+            .map(Leader::Agent)
+            .map_err(|_| format!("`{text}` is neither an agent number nor `auto`"))
+    }
+}
+
+/// Parses `ID` or `auto`, the flag form of `leader`.
+pub fn parse_leader(text: &str) -> Result<Leader, String> {
+    text.parse()
+}
+
+impl Serialize for Leader {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Leader::Agent(id) => serializer.serialize_u64(*id as u64),
+            Leader::Auto => serializer.serialize_str("auto"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Leader {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = Leader;
+
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("an agent number (1-based) or \"auto\"")
+            }
+
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Leader, E> {
+                usize::try_from(v)
+                    .map(Leader::Agent)
+                    .map_err(|_| E::custom(format!("leader {v} is not an agent number")))
+            }
+
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Leader, E> {
+                u64::try_from(v)
+                    .map_err(|_| E::custom(format!("leader {v} is not an agent number")))
+                    .and_then(|v| self.visit_u64(v))
+            }
+
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Leader, E> {
+                if v == "auto" {
+                    Ok(Leader::Auto)
+                } else {
+                    Err(E::custom(format!(
+                        "leader \"{v}\" is neither an agent number nor \"auto\""
+                    )))
+                }
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
+}
+
+/// Why `leader = "auto"` chose its agent: the `lambda_min` of the chosen leader and of the
+/// worst one (labels 1-based).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LeaderChoice {
+    pub leader: usize,
+    pub lambda_min: f64,
+    pub worst: usize,
+    pub worst_lambda_min: f64,
+}
+
+/// Relative difference below which two leaders' `lambda_min` count as a tie: the spectrum of
+/// mirror-image positions on the path is the same, but bisection may differ in the last bits.
+const LEADER_TIE: f64 = 1e-9;
+
+/// The leader with the largest `lambda_min` for `law` on `tree` (ties: the smallest id), and
+/// the worst one. `None` for laws without an anchor, whose spectrum no leader changes.
+pub fn choose_leader(polygon: &Polygon, law: Law, tree: &InteractionTree) -> Option<LeaderChoice> {
+    if !law.is_anchored() {
+        return None;
+    }
+    let mut best: Option<(usize, f64)> = None;
+    let mut worst: Option<(usize, f64)> = None;
+    for i in 0..polygon.n {
+        let lambda = spectrum(&Formation::new(*polygon, law, i, tree.clone())).lambda_min;
+        if best.is_none_or(|(_, b)| lambda > b * (1.0 + LEADER_TIE)) {
+            best = Some((i, lambda));
+        }
+        if worst.is_none_or(|(_, w)| lambda < w * (1.0 - LEADER_TIE)) {
+            worst = Some((i, lambda));
+        }
+    }
+    let ((leader, lambda_min), (worst, worst_lambda_min)) = (best?, worst?);
+    Some(LeaderChoice {
+        leader: leader + 1,
+        lambda_min,
+        worst: worst + 1,
+        worst_lambda_min,
+    })
+}
+
 /// A validated formation, ready to run or analyze.
 #[derive(Debug, Clone)]
 pub struct FormationSetup {
+    /// The spec as written, except that `leader = "auto"` is replaced by the agent chosen.
     pub spec: FormationSpec,
+    /// Why the leader is the one it is, when the spec said `leader = "auto"` (anchored laws).
+    pub leader_choice: Option<LeaderChoice>,
     pub formation: Formation,
     pub initial: Vec<Vector2<f64>>,
     /// Computed by [`FormationSpec::build`]; by [`FormationSpec::build_trusted`] only when
@@ -285,10 +432,12 @@ impl FormationSpec {
                 ),
             ));
         }
-        if self.leader == 0 || self.leader > n {
+        if let Leader::Agent(leader) = self.leader
+            && (leader == 0 || leader > n)
+        {
             return Err(SpecError::invalid(
                 "leader",
-                format!("must be an agent in 1..={n}, got {}", self.leader),
+                format!("must be an agent in 1..={n} or \"auto\", got {leader}"),
             ));
         }
         let [a, b] = self.removed_edge();
@@ -332,10 +481,21 @@ impl FormationSpec {
             phi0: self.phi0,
             orientation: self.orientation,
         };
-        let formation = Formation::new(polygon, self.law, self.leader - 1, tree)
-            .with_maneuver(self.reference.clone(), self.maneuver_anchor);
+        let (leader, leader_choice) = match self.leader {
+            Leader::Agent(leader) => (leader, None),
+            Leader::Auto => {
+                let choice = choose_leader(&polygon, self.law, &tree);
+                (choice.map_or(1, |c| c.leader), choice)
+            }
+        };
+        let mut spec = self.clone();
+        spec.leader = Leader::Agent(leader);
+        let formation = Formation::new(polygon, self.law, leader - 1, tree)
+            .with_maneuver(self.reference.clone(), self.maneuver_anchor)
+            .with_feedforward(self.maneuver_feedforward, self.dt);
         Ok(FormationSetup {
-            spec: self.clone(),
+            spec,
+            leader_choice,
             formation,
             initial,
             spectrum: OnceLock::new(),

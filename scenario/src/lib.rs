@@ -77,7 +77,11 @@ impl ScenarioError {
 /// A validated scenario, ready to run or analyze.
 #[derive(Debug, Clone)]
 pub struct Setup {
+    /// The scenario as written, except that `leader = "auto"` is replaced by the agent
+    /// chosen: what the processes of the run are handed.
     pub scenario: Scenario,
+    /// Why the leader is the one it is, when the scenario said `leader = "auto"`.
+    pub leader_choice: Option<formation::LeaderChoice>,
     pub formation: Formation,
     pub initial: Vec<Vector2<f64>>,
     /// Computed by [`Scenario::build`]; by [`Scenario::build_trusted`] only when asked for.
@@ -188,9 +192,13 @@ impl Scenario {
             )
             .into());
         }
+        let leader_choice = formation.leader_choice;
+        let mut scenario = self.clone();
+        scenario.formation.leader = formation.spec.leader;
         let (_, formation, initial, spectrum) = formation.into_parts();
         Ok(Setup {
-            scenario: self.clone(),
+            scenario,
+            leader_choice,
             formation,
             initial,
             spectrum,

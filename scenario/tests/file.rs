@@ -157,7 +157,7 @@ fn odd_n_and_every_leader_build() {
             let s = Scenario::new(
                 FormationSpec {
                     n,
-                    leader,
+                    leader: leader.into(),
                     ..FormationSpec::default()
                 },
                 RunSpec::default(),

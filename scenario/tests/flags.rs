@@ -106,7 +106,7 @@ fn every_kind_of_flag_sets_its_field() {
     let f = &s.formation;
     assert_eq!(f.n, 8);
     assert_eq!(f.law, formation::Law::FreeReflection);
-    assert_eq!(f.leader, 3);
+    assert_eq!(f.leader, formation::Leader::Agent(3));
     assert_eq!(f.removed_edge, Some([4, 5]));
     assert_eq!(f.phi0, -0.5);
     assert_eq!(f.orientation, formation::Orientation::Cw);

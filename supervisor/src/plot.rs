@@ -226,7 +226,8 @@ impl Scene {
                 formation::ManeuverAnchor::Fixed => "fixed",
                 formation::ManeuverAnchor::None => "none",
             });
-            format!("maneuver law (anchor {anchor})")
+            let feedforward = h.maneuver_feedforward.unwrap_or_default().name();
+            format!("maneuver law (anchor {anchor}, {feedforward} feed-forward)")
         } else {
             format!("{} law", h.law)
         };

@@ -296,6 +296,12 @@ pub struct Report {
     /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
     /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
     pub reference: Option<crate::trajlog::ReferenceRecord>,
+    /// Maneuver law: how the reference's motion entered each step, `tangent` or `secant`.
+    pub maneuver_feedforward: Option<String>,
+    /// The leader (anchored laws).
+    pub leader: Option<usize>,
+    /// With `leader = "auto"`: why that leader, the `lambda_min` it gives and the worst's.
+    pub leader_choice: Option<formation::LeaderChoice>,
     pub symmetry: SymmetryReport,
     pub theory: TheoryReport,
     pub timing: TimingReport,
@@ -376,8 +382,18 @@ impl Report {
         );
         if let Some(reference) = &r.reference {
             println!(
-                "reference   r = [{:.6}, {:.6}]  theta {:.6}  s {:.6}   (symmetry in its moving frame)",
-                reference.r[0], reference.r[1], reference.theta, reference.s
+                "reference   r = [{:.6}, {:.6}]  theta {:.6}  s {:.6}   (symmetry in its moving frame; {} feed-forward)",
+                reference.r[0],
+                reference.r[1],
+                reference.theta,
+                reference.s,
+                r.maneuver_feedforward.as_deref().unwrap_or("tangent")
+            );
+        }
+        if let Some(c) = &r.leader_choice {
+            println!(
+                "leader      {} (auto: the largest lambda_min, {:.6}; the worst leader, {}, gives {:.6})",
+                c.leader, c.lambda_min, c.worst, c.worst_lambda_min
             );
         }
         println!(

@@ -27,8 +27,8 @@ use std::io::{BufRead as _, BufReader, BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
 use formation::{
-    Formation, Law, ManeuverAnchor, Orientation, Reference, ReferenceState, Symmetry,
-    SymmetryMeter, Vector2,
+    Formation, Law, ManeuverAnchor, ManeuverFeedforward, Orientation, Reference, ReferenceState,
+    Symmetry, SymmetryMeter, Vector2,
 };
 use scenario::{Mode, Setup};
 use serde::{Deserialize, Deserializer, Serialize};
@@ -64,6 +64,10 @@ pub struct LogHeader {
     pub mode: Mode,
     /// Maneuver law: how the leader's anchor turns; null for static laws.
     pub maneuver_anchor: Option<ManeuverAnchor>,
+    /// Maneuver law: how the reference's motion enters a step; absent for static laws (and
+    /// in logs written before there was a choice, which were all `tangent`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub maneuver_feedforward: Option<ManeuverFeedforward>,
     /// Maneuver law: the reference trajectory; null for static laws.
     pub reference: Option<Reference>,
 }
@@ -93,6 +97,7 @@ impl LogHeader {
             lambda_min: setup.spectrum().lambda_min,
             mode: s.run.mode,
             maneuver_anchor: maneuver.then_some(f.maneuver_anchor()),
+            maneuver_feedforward: maneuver.then_some(f.maneuver_feedforward()),
             reference: maneuver.then(|| f.reference().clone()),
         }
     }

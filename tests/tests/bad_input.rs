@@ -93,3 +93,32 @@ fn a_controller_that_cannot_run_exits_2() {
         "/no/such/controller",
     );
 }
+
+/// `leader` is an agent or `auto`, `maneuver_feedforward` one of two names: anything else is
+/// refused, in the file as on the command line.
+#[test]
+fn a_bad_leader_or_feedforward_exits_2() {
+    let dir = TempDir::new("leader");
+    for (text, needle) in [
+        ("leader = \"middle\"\n", "middle"),
+        ("leader = -1\n", "leader"),
+        (
+            "law = \"maneuver\"\nmaneuver_feedforward = \"chord\"\n",
+            "chord",
+        ),
+    ] {
+        let file = dir.path().join("bad.toml");
+        std::fs::write(&file, text).unwrap();
+        assert_refused(&["--scenario", file.to_str().unwrap()], needle);
+    }
+    assert_refused(&["--n", "5", "--leader", "6"], "leader:");
+    for args in [["--leader", "middle"], ["--maneuver-feedforward", "chord"]] {
+        let out = supervisor().arg("run").args(args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(args[1]) && !stderr.contains("panicked"),
+            "{args:?}: {stderr}"
+        );
+    }
+}

@@ -35,10 +35,25 @@ fn rotational_n5_with_a_removed_middle_edge() {
     check("n = 5\nlaw = \"rotational\"\nremoved_edge = [3, 4]\nsteps = 300\nseed = 3\n");
 }
 
+const MANEUVER_N6: &str = "n = 6\nlaw = \"maneuver\"\ndt = 0.02\nsteps = 500\n";
+const MOVING_REFERENCE: &str =
+    "[reference]\nv0 = [0.3, -0.1]\nomega0 = 0.2\nalpha0 = 0.05\nnu = 0.5\n";
+
 #[test]
 fn maneuver_n6_moving_reference() {
-    check(
-        "n = 6\nlaw = \"maneuver\"\ndt = 0.02\nsteps = 500\n\
-         [reference]\nv0 = [0.3, -0.1]\nomega0 = 0.2\nalpha0 = 0.05\nnu = 0.5\n",
-    );
+    check(&format!("{MANEUVER_N6}{MOVING_REFERENCE}"));
+}
+
+#[test]
+fn maneuver_n6_moving_reference_tangent_named() {
+    check(&format!(
+        "{MANEUVER_N6}maneuver_feedforward = \"tangent\"\n{MOVING_REFERENCE}"
+    ));
+}
+
+#[test]
+fn maneuver_n6_moving_reference_secant() {
+    check(&format!(
+        "{MANEUVER_N6}maneuver_feedforward = \"secant\"\n{MOVING_REFERENCE}"
+    ));
 }

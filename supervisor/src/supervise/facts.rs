@@ -129,6 +129,10 @@ impl Facts<'_> {
             final_positions: self.positions.iter().map(|v| [v.x, v.y]).collect(),
             steady_state,
             reference,
+            maneuver_feedforward: (f.law() == formation::Law::Maneuver)
+                .then(|| f.maneuver_feedforward().name().to_string()),
+            leader: f.law().is_anchored().then_some(f.leader() + 1),
+            leader_choice: setup.leader_choice,
             symmetry: SymmetryReport {
                 edge_max: sym_final.edge_max,
                 self_max: sym_final.self_max,

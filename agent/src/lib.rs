@@ -66,8 +66,11 @@ const SPARE_NICE: i32 = -10;
 /// Exit code for input the user can fix (bad scenario, bad flag).
 const EXIT_BAD_INPUT: u8 = 2;
 
-/// Exit code of a failed agent (its controller's error, or the runtime's).
+/// Exit code of a failed agent (the runtime's error).
 const FAILURE: u8 = 1;
+
+/// Exit code of an agent whose controller failed ([`wire::EXIT_CONTROLLER_FAILED`]).
+const CONTROLLER_FAILED: u8 = wire::EXIT_CONTROLLER_FAILED as u8;
 
 /// The number in environment variable `var`: 0 when unset, an error when it is not one.
 fn from_env<T: std::str::FromStr + Default>(var: &str, what: &str) -> Result<T, String> {
@@ -180,8 +183,8 @@ fn start<C: Controller>(args: Args, make: impl FnOnce(&Setup, usize) -> Result<C
             EXIT_BAD_INPUT
         }
         Err(Failure::Controller { agent, what }) => {
-            eprintln!("error: agent {}: {}", agent + 1, said(&what));
-            FAILURE
+            controller_failed(agent, &said(&what));
+            CONTROLLER_FAILED
         }
         Err(Failure::Runtime(e)) => match e.downcast_ref::<step::ControllerFailed>() {
             Some(failed) => {
@@ -191,8 +194,8 @@ fn start<C: Controller>(args: Args, make: impl FnOnce(&Setup, usize) -> Result<C
                     failed.tick,
                     failed.error
                 );
-                eprintln!("error: agent {}: {}", failed.agent + 1, said(&what));
-                FAILURE
+                controller_failed(failed.agent, &said(&what));
+                CONTROLLER_FAILED
             }
             None => {
                 eprintln!("error: {who}: {e:#}");
@@ -200,6 +203,29 @@ fn start<C: Controller>(args: Args, make: impl FnOnce(&Setup, usize) -> Result<C
             }
         },
     }
+}
+
+/// Says that the controller of agent `agent` (0-based) failed with `what`: on stderr, and in
+/// the note the supervisor reads back when it gives the agent up ([`wire::env::FAILURE_DIR_VAR`]).
+fn controller_failed(agent: usize, what: &str) {
+    say(&format!("error: agent {}: {what}", agent + 1));
+    if let Some(dir) = std::env::var_os(wire::env::FAILURE_DIR_VAR) {
+        let note = wire::env::failure_note(std::path::Path::new(&dir), agent + 1);
+        if let Err(e) = std::fs::write(&note, what) {
+            say(&format!(
+                "warning: agent {}: cannot leave its error in {}: {e}",
+                agent + 1,
+                note.display()
+            ));
+        }
+    }
+}
+
+/// Writes `text` and a newline to stderr in one write, so that the errors of agents that fail
+/// at once do not interleave.
+fn say(text: &str) {
+    let line = format!("{text}\n");
+    std::io::stderr().lock().write_all(line.as_bytes()).ok();
 }
 
 /// `what` as one line, or its first line and the rest below it (a traceback).

@@ -684,6 +684,7 @@ mod tests {
             epoch: 0,
             pid: 99,
             token,
+            controller_ns: 0,
         }
     }
 

@@ -89,7 +89,7 @@ fn install_nft() -> Result<(), String> {
     }
 }
 
-/// Makes sure `nft` runs here, installing it when it is missing (see [`install_nft`]); panics
+/// Makes sure `nft` runs here, installing it when it is missing (as root, once, behind the install lock); panics
 /// with the reason and the command that installs it otherwise.
 pub fn ensure_nft() {
     static READY: OnceLock<Result<(), String>> = OnceLock::new();

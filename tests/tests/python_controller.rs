@@ -230,6 +230,17 @@ fn a_controller_that_always_raises_ends_the_run_once_its_restarts_are_spent() {
             && stderr.contains("ValueError: the gain went negative"),
         "{stderr}"
     );
+    // The summary, the run's last words, says it again.
+    let summary = stderr
+        .rsplit_once("agent 2: its controller failed and it is not restarted again")
+        .map(|(_, summary)| summary)
+        .unwrap_or_else(|| panic!("no summary of the failure in:\n{stderr}"));
+    assert!(
+        summary.contains("controller raised at tick")
+            && summary.contains("Traceback (most recent call last):")
+            && summary.contains("ValueError: the gain went negative"),
+        "the summary has no traceback:\n{stderr}"
+    );
     assert_nothing_left(&ns);
 }
 
@@ -309,26 +320,31 @@ fn a_command_that_is_not_two_finite_floats_fails_its_agent_naming_it() {
     let file = controller(
         &dir,
         "bad.py",
-        "import numpy as np\nimport formation_runtime as fr\n\n\
-         BAD = {1: [1.0], 2: (float('nan'), 0), 3: np.zeros((2, 1)), 4: 'ab'}\n\n\
-         def step(obs):\n\
-         \x20   if obs.tick == 20 * obs.id:\n\
-         \x20       return BAD.get(obs.id, (0.0, 0.0))\n\
-         \x20   return (0.0, 0.0)\n\n\
-         if __name__ == '__main__':\n\
-         \x20   fr.serve(step)\n",
+        &format!(
+            "import pathlib\nimport numpy as np\nimport formation_runtime as fr\n\n\
+             BAD = {{1: [1.0], 2: (float('nan'), 0), 3: np.zeros((2, 1)), 4: 'ab'}}\n\
+             DIR = pathlib.Path({dir:?})\n\n\
+             def step(obs):\n\
+             \x20   once = DIR / f'failed-{{obs.id}}'\n\
+             \x20   if obs.tick >= 20 * obs.id and obs.id in BAD and not once.exists():\n\
+             \x20       once.touch()\n\
+             \x20       return BAD[obs.id]\n\
+             \x20   return (0.0, 0.0)\n\n\
+             if __name__ == '__main__':\n\
+             \x20   fr.serve(step)\n",
+            dir = utf8(dir.path())
+        ),
     );
     // One agent at a time: the lines of agents failing together may interleave on stderr.
+    // Each fails once, is restarted, and the run completes.
     let ns = Namespace::unique();
-    let (_, stderr) = failing_run(
+    let (out, stderr) = failing_run(
         &ns,
         &[
             "--n",
             "5",
             "--steps",
-            "200",
-            "--restart",
-            "never",
+            "400",
             "--controller",
             utf8(&file),
             "--python",
@@ -348,6 +364,9 @@ fn a_command_that_is_not_two_finite_floats_fails_its_agent_naming_it() {
         );
         assert!(stderr.contains(&line), "no `{line}` in:\n{stderr}");
     }
+    assert!(out.status.success(), "{stderr}");
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("a JSON report");
+    assert_eq!(r["faults"]["restarted"].as_u64(), Some(4), "{r}");
     assert!(!stderr.contains("error: agent 5"), "{stderr}");
     assert_nothing_left(&ns);
 }

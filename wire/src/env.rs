@@ -9,6 +9,7 @@
 //! | [`PARENT_VAR`] | plant, agent | supervisor | the supervisor's pid: the child dies with it, see [`crate::parent`] |
 //! | [`LOG_LEVEL_VAR`] | iceoryx2, in every process | user | iceoryx2's log level, see [`crate::init_logging`] |
 //! | [`GLIBC_TUNABLES_VAR`] | glibc, in the plant and the agents | supervisor (the user's own kept) | without rseq, see [`tunables_without_rseq`] |
+//! | [`FAILURE_DIR_VAR`] | agent | supervisor | where an agent whose controller failed leaves its error, see [`failure_note`] |
 
 /// The secret of an agent's incarnation (a `u64`, 0 when unset), given to it by the supervisor:
 /// the agent stamps every message with it, and a plant run by the supervisor refuses messages
@@ -35,6 +36,16 @@ pub const LOG_LEVEL_VAR: &str = "IOX2_LOG_LEVEL";
 
 /// glibc's tunables, which it reads once, when a process starts.
 pub const GLIBC_TUNABLES_VAR: &str = "GLIBC_TUNABLES";
+
+/// A directory of the run's in which an agent whose controller failed leaves its error (a
+/// traceback, for Python) as [`failure_note`] names it, so that the supervisor can say it again
+/// in the run's summary once it gives the agent up. Unset: the error goes to stderr only.
+pub const FAILURE_DIR_VAR: &str = "FORMATION_FAILURE_DIR";
+
+/// The file in `dir` ([`FAILURE_DIR_VAR`]) that holds the last error of agent `id` (1-based).
+pub fn failure_note(dir: &std::path::Path, id: usize) -> std::path::PathBuf {
+    dir.join(format!("agent-{id}.txt"))
+}
 
 /// The tunable for glibc's registration of a restartable-sequence area (rseq) per thread.
 pub const RSEQ_TUNABLE: &str = "glibc.pthread.rseq";

@@ -64,6 +64,10 @@ pub use schedule::Schedule;
 pub use services::Bus;
 pub use wake::{Doorbell, DoorbellError, RingError, Wait, WaitError, WaitPolicy, Waiter};
 
+/// The exit code of an agent whose controller failed (raised, or returned no command): the
+/// supervisor restarts it as its policy says, and ends the run once it will not restart it.
+pub const EXIT_CONTROLLER_FAILED: i32 = 3;
+
 /// iceoryx2's log in the runtime's own words, at `Warn` unless `IOX2_LOG_LEVEL` says
 /// otherwise ([`logging::init`]). Call it first thing, before iceoryx2 logs anything.
 pub fn init_logging() {

@@ -138,6 +138,8 @@ pub struct Children {
     /// Starts the plant and the agents; dropped after every child is reaped (the fields drop
     /// after [`Children`]'s `drop`).
     spawner: Spawner,
+    /// Environment every child started from now on gets.
+    common_env: Vec<(&'static str, String)>,
 }
 
 impl Default for Children {
@@ -150,6 +152,7 @@ impl Default for Children {
             exits,
             exited: Vec::new(),
             spawner: Spawner::start(),
+            common_env: Vec::new(),
         }
     }
 }
@@ -219,8 +222,9 @@ pub fn placed_cpu(role: wire::affinity::Role, namespace: &wire::Namespace) -> Op
     wire::affinity::placed_cpu_of_run(placement, role, &cpus, namespace)
 }
 
-/// The command that starts `program` with `args` and `env`, its stdio not yet wired.
-fn command(program: &Program, args: &[String], env: &[(&str, String)]) -> Command {
+/// The command that starts `program` with `args` and the environment of `envs`, its stdio not
+/// yet wired.
+fn command(program: &Program, args: &[String], envs: &[&[(&str, String)]]) -> Command {
     let mut command = Command::new(&program.exe);
     if let Some(cpus) = CHILD_CPUS.get() {
         command.env(wire::affinity::CPU_SET_VAR, cpus);
@@ -235,7 +239,7 @@ fn command(program: &Program, args: &[String], env: &[(&str, String)]) -> Comman
         .arg0(&program.name)
         .args(&program.leading_args)
         .args(args)
-        .envs(env.iter().map(|(k, v)| (k, v)))
+        .envs(envs.iter().flat_map(|env| env.iter().map(|(k, v)| (k, v))))
         .process_group(0)
         // The child asks for SIGKILL when the thread that starts it ends, and does not run if
         // the supervisor is gone by then (`wire::parent`).
@@ -290,6 +294,12 @@ fn signal(pid: u32, signal: Signal) {
 }
 
 impl Children {
+    /// Every child started from now on gets `var` set to `value`.
+    pub fn set_env(&mut self, var: &'static str, value: String) {
+        self.common_env.retain(|(v, _)| *v != var);
+        self.common_env.push((var, value));
+    }
+
     /// Starts `role` as `program` with `args` and `env`, `stdin_text` on its stdin; on `cpu`
     /// only from its first instruction if given ([`placed_cpu`]).
     pub fn start(
@@ -304,7 +314,7 @@ impl Children {
         let child = self
             .spawner
             .start_child(
-                command(program, args, env),
+                command(program, args, &[&self.common_env[..], env]),
                 &program.name,
                 stdin_text.as_bytes(),
                 cpu,
@@ -327,7 +337,7 @@ impl Children {
         text.push(wire::spare::SCENARIO_END);
         // From this thread: the pipes it keeps must be files of the loop's table.
         let mut child = start_here(
-            command(program, args, &[]),
+            command(program, args, &[&self.common_env[..]]),
             &program.name,
             Wiring::Spare,
             &text,

@@ -306,7 +306,39 @@ impl Supervisor<'_> {
         let killed = kill.is_some();
         let fault = kill.unwrap_or_else(|| self.fault_now("exited"));
         self.decide_restart(i, pid, fault, ending(status, killed), status.to_string());
+        let restarted = self.agents[i].open_event.is_some();
+        if !killed && !restarted && status.code() == Some(wire::EXIT_CONTROLLER_FAILED) {
+            // A controller that fails every time would only be held for the rest of the run.
+            self.give_up_on_controller(i);
+        }
         Ok(())
+    }
+
+    /// Agent `i`'s controller failed and it is not restarted again: the run ends (exit 1),
+    /// the plant publishing its final state, with the reason.
+    fn give_up_on_controller(&mut self, i: usize) {
+        let rules = &self.config.restart;
+        let error = match self.failure_notes.of(i + 1) {
+            Some(note) => format!(":\n{note}"),
+            None => " (its error is above)".to_string(),
+        };
+        self.fatal = Some(format!(
+            "agent {}: its controller failed and it is not restarted again (restart = {}, {} \
+             of max_restarts = {} done){error}",
+            i + 1,
+            rules.policy_name(),
+            self.agents[i].restarts.done(),
+            rules.max_restarts
+        ));
+        self.ending = true;
+        self.stop_sent.get_or_insert_with(std::time::Instant::now);
+        self.roster_dirty = true;
+        match self.plant.pid {
+            Some(_) => self
+                .children
+                .signal(run_children::Role::Plant, platform::Signal::Term),
+            None => self.done = true,
+        }
     }
 
     /// Starts the agents whose restart is due at `now_ns`, each with a new incarnation and

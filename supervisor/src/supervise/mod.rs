@@ -31,6 +31,7 @@ pub(crate) mod command_line;
 mod config;
 mod events;
 mod facts;
+mod failure_notes;
 mod hosts;
 mod live;
 mod liveness;
@@ -66,6 +67,7 @@ use cleanup::DeadNodes;
 use command_line::CommandLines;
 use events::{EventId, Fault, FaultLog};
 use facts::{AgentFacts, Facts};
+use failure_notes::FailureNotes;
 use live::LiveLine;
 use plant::PlantSlot;
 use ports::Ports;
@@ -164,6 +166,8 @@ struct Supervisor<'a> {
     done: bool,
     /// Why the run failed, if it did.
     fatal: Option<String>,
+    /// Where agents whose controller failed leave their error.
+    failure_notes: FailureNotes,
     telemetry_scratch: Vec<AgentTelemetry>,
     /// The remote hosts and their bridge; `None` when every agent runs here (no Zenoh then).
     remote: Option<hosts::Remote>,
@@ -183,7 +187,11 @@ pub fn supervise(
     let spares = config.children.scenario.run.spares;
     // Before the run's services exist: the thread that starts the children keeps a copy of the
     // files open now, not of the thousands the services add (see `run_children`).
-    let children = Children::default();
+    let mut children = Children::default();
+    let failure_notes = FailureNotes::create();
+    if let Some(dir) = failure_notes.dir() {
+        children.set_env(wire::env::FAILURE_DIR_VAR, dir.display().to_string());
+    }
     let ports = Ports::open(namespace, n, spares, recording.records(), recording.steps())?;
     let mut recording = recording;
     recording.read_step_logs_of(namespace, n);
@@ -223,6 +231,7 @@ pub fn supervise(
         stop_sent: None,
         done: false,
         fatal: None,
+        failure_notes,
         telemetry_scratch: Vec::with_capacity(n),
         remote: None,
     };

@@ -272,6 +272,178 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
     Ok(out)
 }
 
+/// What one call of a Python controller's `step` costs through the binding: the report's
+/// `agents[].controller_us` of a lockstep `supervisor run` whose agents run
+/// `examples/python/empty.py` (a `step` that returns `(0, 0)`), against the same figure of the
+/// built-in law in runs of the same shape, in the same rounds (the order alternating).
+#[derive(Debug, Clone, Serialize)]
+pub struct Binding {
+    pub n: usize,
+    pub steps: u64,
+    pub warmup: u64,
+    pub rounds: usize,
+    pub python: String,
+    /// `empty.py`: the median over rounds of the median over agents of each agent's p50 and
+    /// p99, microseconds.
+    pub empty_p50_us: f64,
+    pub empty_p99_us: f64,
+    /// The built-in law, the same figures.
+    pub builtin_p50_us: f64,
+    pub builtin_p99_us: f64,
+    /// Every run's per-agent (p50, p99), microseconds: `empty.py`'s, then the built-in law's.
+    pub empty_runs: Vec<Vec<(f64, f64)>>,
+    pub builtin_runs: Vec<Vec<(f64, f64)>>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        (v[m - 1] + v[m]) / 2.0
+    }
+}
+
+/// One `supervisor run --json` of `n` agents in lockstep (with `--controller empty.py
+/// --python PYTHON` when `python` is given); each agent's `controller_us` (p50, p99).
+fn binding_run(
+    runtime: &crate::runtime::Runtime,
+    n: usize,
+    steps: u64,
+    warmup: u64,
+    python: Option<&std::path::Path>,
+) -> Result<Vec<(f64, f64)>> {
+    use crate::runtime::Process;
+    let (exe, mut args) = runtime.command(Process::Supervisor);
+    args.extend([
+        "run".to_string(),
+        "--json".into(),
+        "--live".into(),
+        "never".into(),
+        "--mode".into(),
+        "lockstep".into(),
+        "--n".into(),
+        n.to_string(),
+        "--steps".into(),
+        steps.to_string(),
+        "--warmup-ticks".into(),
+        warmup.to_string(),
+        "--agent-timeout-ms".into(),
+        "60000".into(),
+        "--startup-timeout-ms".into(),
+        "60000".into(),
+    ]);
+    if let Some(py) = python {
+        args.extend([
+            "--controller".to_string(),
+            crate::transports::python::example("empty.py")
+                .display()
+                .to_string(),
+            "--python".into(),
+            py.display().to_string(),
+        ]);
+    }
+    let out = std::process::Command::new(&exe)
+        .args(&args)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .map_err(|e| anyhow!("cannot start {}: {e}", exe.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "supervisor run failed ({}): {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    let agents = v["agents"]
+        .as_array()
+        .ok_or_else(|| anyhow!("the report has no agents"))?;
+    let per_agent = agents
+        .iter()
+        .map(|a| {
+            let c = &a["controller_us"];
+            match (c["p50"].as_f64(), c["p99"].as_f64()) {
+                (Some(p50), Some(p99)) => Ok((p50, p99)),
+                _ => Err(anyhow!("an agent without controller_us: {c}")),
+            }
+        })
+        .collect::<Result<Vec<_>>>()?;
+    anyhow::ensure!(
+        per_agent.len() == n,
+        "{} agents of {n} reported",
+        per_agent.len()
+    );
+    Ok(per_agent)
+}
+
+/// Measures [`Binding`] under `python` (see [`crate::transports::python::python`]).
+pub fn binding(
+    runtime: &crate::runtime::Runtime,
+    python: &std::path::Path,
+    n: usize,
+    steps: u64,
+    warmup: u64,
+    rounds: usize,
+) -> Result<Binding> {
+    anyhow::ensure!(
+        n >= 3 && rounds >= 1 && steps > warmup,
+        "n >= 3, rounds >= 1, steps > warmup"
+    );
+    let mut empty_runs = Vec::new();
+    let mut builtin_runs = Vec::new();
+    for round in 0..rounds {
+        for python_first in [round % 2 == 0, round % 2 == 1] {
+            if python_first {
+                empty_runs.push(binding_run(runtime, n, steps, warmup, Some(python))?);
+            } else {
+                builtin_runs.push(binding_run(runtime, n, steps, warmup, None)?);
+            }
+        }
+    }
+    let summary = |runs: &[Vec<(f64, f64)>], pick: fn(&(f64, f64)) -> f64| {
+        median(
+            runs.iter()
+                .map(|r| median(r.iter().map(pick).collect()))
+                .collect(),
+        )
+    };
+    Ok(Binding {
+        n,
+        steps,
+        warmup,
+        rounds,
+        python: python.display().to_string(),
+        empty_p50_us: summary(&empty_runs, |a| a.0),
+        empty_p99_us: summary(&empty_runs, |a| a.1),
+        builtin_p50_us: summary(&builtin_runs, |a| a.0),
+        builtin_p99_us: summary(&builtin_runs, |a| a.1),
+        empty_runs,
+        builtin_runs,
+    })
+}
+
+/// [`Binding`] as a markdown table.
+pub fn binding_table(b: &Binding) -> String {
+    format!(
+        "| controller, `controller_us` per call, n = {}, lockstep, {} ticks ({} warm-up), {} \
+         rounds | p50 us | p99 us |\n|---|---:|---:|\n\
+         | Python `examples/python/empty.py` (the binding alone) | {:.2} | {:.2} |\n\
+         | built-in law (Rust), the same runs' shape | {:.2} | {:.2} |\n",
+        b.n,
+        b.steps,
+        b.warmup,
+        b.rounds,
+        b.empty_p50_us,
+        b.empty_p99_us,
+        b.builtin_p50_us,
+        b.builtin_p99_us,
+    )
+}
+
 /// The costs as a markdown table.
 pub fn table(n: usize, costs: &[Cost]) -> String {
     let mut s = format!("| step, n = {n} | p50 ns | p90 ns |\n|---|---:|---:|\n");

@@ -217,6 +217,21 @@ struct CostsArgs {
     /// Print one JSON object on stdout instead of the markdown tables.
     #[arg(long)]
     json: bool,
+    /// Agents of the runs that measure a Python controller's binding (`supervisor run
+    /// --controller examples/python/empty.py`, under the Python of `BENCH_PYTHON`, default the
+    /// workspace's `target/ci-venv/bin/python`), against the built-in law.
+    #[arg(long, default_value_t = 3)]
+    binding_n: usize,
+    /// Ticks of each of those runs.
+    #[arg(long, default_value_t = 3_000)]
+    binding_steps: u64,
+    /// Ticks at the start of each of those runs left out.
+    #[arg(long, default_value_t = 300)]
+    binding_warmup: u64,
+    /// Rounds of those runs (each: one with `empty.py`, one with the built-in law, the order
+    /// alternating); 0 leaves the binding out.
+    #[arg(long, default_value_t = 3)]
+    binding_rounds: usize,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -817,6 +832,28 @@ fn costs(a: &CostsArgs) -> anyhow::Result<()> {
     for &n in &a.agents {
         all.push((n, bench::costs::measure(n, a.reps)?));
     }
+    // The binding of a Python controller, or why it cannot be measured here.
+    let python = transports::python::python();
+    let binding: Result<Option<bench::costs::Binding>, String> = if a.binding_rounds == 0 {
+        Ok(None)
+    } else if let Some(reason) = transports::python::python_unavailable(
+        &python,
+        &transports::python::example("empty.py"),
+        "formation_runtime",
+    ) {
+        Err(reason)
+    } else {
+        bench::costs::binding(
+            &Runtime::this_bench(),
+            &python,
+            a.binding_n,
+            a.binding_steps,
+            a.binding_warmup,
+            a.binding_rounds,
+        )
+        .map(Some)
+        .map_err(|e| format!("{e:#}"))
+    };
     machine.finish();
     if a.json {
         let v = json!({
@@ -825,6 +862,10 @@ fn costs(a: &CostsArgs) -> anyhow::Result<()> {
             "machine": machine,
             "reps": a.reps,
             "points": all.iter().map(|(n, c)| json!({"n": n, "steps": c})).collect::<Vec<_>>(),
+            "binding": match &binding {
+                Ok(b) => json!(b),
+                Err(reason) => json!({"unavailable": reason}),
+            },
         });
         println!("{v}");
     } else {
@@ -833,6 +874,15 @@ fn costs(a: &CostsArgs) -> anyhow::Result<()> {
         println!("Machine: {}\n", machine.line());
         for (n, c) in &all {
             println!("{}", bench::costs::table(*n, c));
+        }
+        match &binding {
+            Ok(Some(b)) => {
+                println!("## A Python controller's binding, per call\n");
+                println!("Python: `{}`\n", b.python);
+                println!("{}", bench::costs::binding_table(b));
+            }
+            Ok(None) => {}
+            Err(reason) => println!("A Python controller's binding: not measured: {reason}\n"),
         }
     }
     Ok(())

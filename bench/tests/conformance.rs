@@ -240,6 +240,10 @@ fn pinned_runs_and_a_second_build_of_the_runtime() {
         // `--pin` (with one CPU there is nothing to spread) and `--before-dir` (the same build).
         s.pin = (cpus.len() > 1).then(|| cpus.clone());
         s.before = Some(s.runtime.clone());
+        if name == "python" {
+            // Its default Python is this venv with `formation_runtime`, made when missing.
+            e2e::python_controller::python_with_runtime();
+        }
         assert_available(t.as_ref(), &s);
         let run = t.run(&s).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(run.ticks, 30, "{name}");

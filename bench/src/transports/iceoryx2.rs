@@ -251,10 +251,27 @@ pub(crate) struct Growth {
 }
 
 fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
-    let name = t.name();
+    lockstep_with(
+        t.name(),
+        spec,
+        &scenario(t, spec),
+        t.command(spec, Process::Plant),
+        t.command(spec, Process::Agent),
+    )
+}
+
+/// A lockstep run of the plant `plant` (executable, leading arguments) and `n` agents, each
+/// `agent` followed by `--id I --namespace NS --scenario FILE`, in a fresh namespace.
+pub(crate) fn lockstep_with(
+    name: &'static str,
+    spec: &Spec,
+    scenario: &Scenario,
+    plant: (PathBuf, Vec<String>),
+    agent: (PathBuf, Vec<String>),
+) -> Result<Run, RunError> {
     let fail = |e: anyhow::Error| RunError::failed(name, e);
     let ns = namespace().map_err(|e| fail(e.into()))?;
-    let toml = toml::to_string(&scenario(t, spec)).map_err(|e| fail(e.into()))?;
+    let toml = toml::to_string(scenario).map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
         .map_err(|e| RunError::io(name, "write the scenario", e))?;
@@ -274,7 +291,7 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
     // The bench places the processes itself (pinned at spawn, or not at all).
     kids.set_env(wire::affinity::ENV, "off");
     let started = (|| -> Result<(), RunError> {
-        let (plant, mut plant_args) = t.command(spec, Process::Plant);
+        let (plant, mut plant_args) = plant;
         plant_args.extend([
             "--namespace".to_string(),
             ns.name().to_string(),
@@ -287,7 +304,7 @@ fn lockstep(t: &Iceoryx2, spec: &Spec) -> Result<Run, RunError> {
         kids.spawn_on(&plant, plant_args, pin::cpu(spec, Role::Plant))
             .map_err(|e| fail(e.into()))?;
         for i in 0..spec.n {
-            let (agent, mut args) = t.command(spec, Process::Agent);
+            let (agent, mut args) = agent.clone();
             args.extend([
                 "--id".to_string(),
                 (i + 1).to_string(),

@@ -2,6 +2,7 @@
 
 pub mod floor;
 pub mod iceoryx2;
+pub mod python;
 pub mod remote;
 pub mod threads;
 pub mod timer;
@@ -11,11 +12,12 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 17] = [
+pub const NAMES: [&str; 18] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
     "iceoryx2-fifo-plant",
+    "python",
     "udp",
     "zenoh",
     "remote",
@@ -59,6 +61,7 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
             fifo: iceoryx2::Fifo::Plant,
             ..Default::default()
         }),
+        "python" => Box::new(python::Python),
         "udp" => Box::new(udp::Udp),
         "zenoh" => Box::new(zenoh::Zenoh),
         "remote" => Box::new(remote::Remote),

@@ -8,7 +8,9 @@ use e2e::{Namespace, TempDir, assert_nothing_left, points, run};
 use scenario::Scenario;
 
 const N: usize = 7;
-const STEPS: u64 = 600;
+// 150 s of simulated time: on the tree (a path of 7) the slowest mode decays as
+// exp(-gain * 2 (1 - cos(pi / 7)) t), below 1e-6 of the start by t = 100 s.
+const STEPS: u64 = 3000;
 
 fn scenario(exe: &std::path::Path, neighbours: &str) -> String {
     format!(

@@ -88,6 +88,12 @@ pub enum ManeuverFeedforward {
 }
 
 impl ManeuverFeedforward {
+    /// True for the paper's law, the default (left out of a written scenario, which builds of
+    /// the runtime before the choice existed then read too).
+    pub fn is_tangent(&self) -> bool {
+        *self == ManeuverFeedforward::Tangent
+    }
+
     /// The name used in scenarios and reports.
     pub fn name(self) -> &'static str {
         match self {

@@ -141,6 +141,7 @@ pub struct FormationSpec {
         feature = "cli",
         arg(long, required = false, value_enum, help_heading = "Formation")
     )]
+    #[serde(skip_serializing_if = "ManeuverFeedforward::is_tangent")]
     pub maneuver_feedforward: ManeuverFeedforward,
     /// Maneuver law: the reference trajectory.
     #[cfg_attr(feature = "cli", arg(skip))]

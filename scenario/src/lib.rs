@@ -23,7 +23,7 @@ use thiserror::Error;
 
 pub use controller::ControllerSpec;
 pub use flags::ScenarioArgs;
-pub use run::{Mode, RestartPolicy, RunSpec, Sched, TickFault, TickFaults};
+pub use run::{Mode, RecordCompression, RestartPolicy, RunSpec, Sched, TickFault, TickFaults};
 
 /// A scenario as written in TOML. Use [`Scenario::build`] to validate it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, clap::Args)]

@@ -41,6 +41,29 @@ pub enum RestartPolicy {
     Never,
 }
 
+/// How a recording's chunks are compressed (`supervisor run --record`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordCompression {
+    /// zstd, as Foxglove's and the mcap CLI's own writers compress by default.
+    #[default]
+    Zstd,
+    /// lz4: faster to write and to read, larger than zstd.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
+}
+
+impl RecordCompression {
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordCompression::Zstd => "zstd",
+            RecordCompression::Lz4 => "lz4",
+            RecordCompression::None => "none",
+        }
+    }
+}
+
 /// How a formation is run, as a scenario file writes it (beside the formation's own fields).
 ///
 /// As flags no field is required: a flag that is not given leaves the field as the file (or the
@@ -103,6 +126,17 @@ pub struct RunSpec {
     #[arg(long, required = false, value_name = "TICKS", help_heading = "Runtime")]
     #[serde(skip_serializing_if = "is_zero")]
     pub warmup_ticks: u64,
+    /// How the chunks of a recording (`--record FILE.mcap`) are compressed: `zstd`, `lz4` or
+    /// `none`. `supervisor replay`, `supervisor plot` and any MCAP reader read each.
+    #[arg(
+        long,
+        required = false,
+        value_enum,
+        value_name = "HOW",
+        help_heading = "Run"
+    )]
+    #[serde(skip_serializing_if = "is_zero")]
+    pub record_compression: RecordCompression,
 
     /// Which dead agents are restarted.
     #[arg(long, required = false, value_enum, help_heading = "Supervision")]
@@ -195,6 +229,7 @@ impl Default for RunSpec {
             sched_agents: false,
             cpu_latency_us: None,
             warmup_ticks: 0,
+            record_compression: RecordCompression::Zstd,
             restart: RestartPolicy::OnFailure,
             max_restarts: 10,
             restart_backoff_ms: 20,

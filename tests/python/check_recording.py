@@ -9,7 +9,8 @@ its channel's JSON Schema; `log_time` = round(tick * dt * 1e9) and `sequence` = 
 `/replay/step` per tick from 0 to the end (a tick run again by a later plant epoch counts
 once, the later epoch's); the held ranges equal to the report's `agents[].held`; one epoch per
 plant start; a float64 replay `p += dt * u` from the first keyframe equal to the report's
-`final_positions` bit for bit; the metadata and attachments. With `--valid` (a run that made no report), only
+`final_positions` bit for bit; the metadata and attachments. The summary names the chunks'
+compressions. With `--valid` (a run that made no report), only
 that the file is whole (summary, CRCs), its channels and that every message is valid, and
 the event log's messages. Prints one JSON summary; exits 1 on the first failed check.
 """
@@ -67,6 +68,8 @@ def main():
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         check(summary is not None, "no summary section")
+        # How the chunks are compressed ("" for none): the reader decompresses each it reads.
+        compression = sorted({c.compression for c in summary.chunk_indexes})
         channels = {}
         for cid, ch in summary.channels.items():
             schema = summary.schemas[ch.schema_id]
@@ -91,7 +94,7 @@ def main():
                 if channel.topic == "/supervisor/events":
                     events.append(data["message"])
             names = [m.name for m in reader.iter_metadata()]
-            print(json.dumps({"ok": True, "counts": counts, "events": events, "metadata": names,
+            print(json.dumps({"ok": True, "compression": compression, "counts": counts, "events": events, "metadata": names,
                               "attachments": [a.name for a in reader.iter_attachments()]}))
             return
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -161,6 +164,7 @@ def main():
     check([list(map(bits, xy)) for xy in p] == final, "the replay's final positions differ from the report's")
     print(json.dumps({
         "ok": True,
+        "compression": compression,
         "ticks": ticks,
         "steps": len(steps),
         "repeated": repeated,

@@ -10,10 +10,10 @@ use std::process::Command;
 /// installed (`.ci/run` sets it); by default the workspace's `target/ci-venv`.
 pub const PYTHON_VAR: &str = "FORMATION_PYTHON";
 
-/// Whether `python` can import the reader and the validator.
+/// Whether `python` can import the reader, its decompressors and the validator.
 fn has_reader(python: &Path) -> bool {
     Command::new(python)
-        .args(["-c", "import mcap, jsonschema"])
+        .args(["-c", "import mcap, zstandard, lz4, jsonschema"])
         .output()
         .is_ok_and(|o| o.status.success())
 }
@@ -49,7 +49,14 @@ fn make_venv(venv: &Path) -> Result<(), String> {
         run(Path::new("python3"), &["-m", "venv", &venv_arg])?;
         run(
             &venv.join("bin/pip"),
-            &["install", "--quiet", "mcap", "jsonschema"],
+            &[
+                "install",
+                "--quiet",
+                "mcap",
+                "zstandard",
+                "lz4",
+                "jsonschema",
+            ],
         )
     })
     .clone()
@@ -70,7 +77,7 @@ pub fn python() -> PathBuf {
         has_reader(&path),
         "no Python with mcap and jsonschema at {} ({PYTHON_VAR}; making the venv: {made:?}): \
          run .ci/run, or `python3 -m venv target/ci-venv && target/ci-venv/bin/pip install mcap \
-         jsonschema`",
+         zstandard lz4 jsonschema`",
         path.display()
     );
     path

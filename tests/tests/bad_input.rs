@@ -36,6 +36,12 @@ fn a_bad_scenario_file_exits_2() {
     std::fs::write(&file, "n = 6\nstepz = 10\n").unwrap();
     assert_refused(&["--scenario", file.to_str().unwrap()], "stepz");
     assert_refused(&["--scenario", "/no/such/file.toml"], "/no/such/file.toml");
+    let compression = dir.path().join("compression.toml");
+    std::fs::write(&compression, "record_compression = \"lz5\"\n").unwrap();
+    assert_refused(
+        &["--scenario", compression.to_str().unwrap()],
+        "unknown variant `lz5`, expected one of `zstd`, `lz4`, `none`",
+    );
 }
 
 /// An output file the run cannot create is refused before any process starts, with the OS's

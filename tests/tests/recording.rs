@@ -100,6 +100,11 @@ fn a_lockstep_run_with_kills_a_hang_and_a_plant_kill_is_read_by_python_and_repla
         "{report}"
     );
     let summary = python_check(&file, &report_file);
+    assert_eq!(
+        summary["compression"],
+        serde_json::json!(["zstd"]),
+        "zstd chunks by default: {summary}"
+    );
     assert_eq!(summary["epochs"], serde_json::json!([0, 1]), "{summary}");
     // Lockstep: the plant is killed while it waits at tick 200, so no tick is run twice.
     assert_eq!(summary["repeated"].as_u64(), Some(0), "{summary}");
@@ -116,10 +121,15 @@ fn a_lockstep_run_with_kills_a_hang_and_a_plant_kill_is_read_by_python_and_repla
     assert_replays(&file, &report);
 }
 
+/// lz4 chunks, asked for by the scenario's key.
 #[test]
 fn a_realtime_run_is_read_by_python_and_replays_bit_for_bit() {
     let dir = TempDir::new("rec-realtime");
+    let scenario = dir.path().join("lz4.toml");
+    std::fs::write(&scenario, "record_compression = \"lz4\"\n").unwrap();
     let args = [
+        "--scenario",
+        scenario.to_str().unwrap(),
         "--mode",
         "realtime",
         "--rate-hz",
@@ -133,6 +143,11 @@ fn a_realtime_run_is_read_by_python_and_replays_bit_for_bit() {
     ];
     let (file, report, report_file) = record(dir.path(), &args);
     let summary = python_check(&file, &report_file);
+    assert_eq!(
+        summary["compression"],
+        serde_json::json!(["lz4"]),
+        "{summary}"
+    );
     assert_eq!(summary["epochs"], serde_json::json!([0]));
     assert_eq!(summary["steps"].as_u64(), Some(500));
     assert_replays(&file, &report);
@@ -141,7 +156,8 @@ fn a_realtime_run_is_read_by_python_and_replays_bit_for_bit() {
 /// The steps go to each plant's step log in shared memory; a plant that cannot make its log
 /// sends them as samples instead. Here the first plant's log is blocked (its file's temporary
 /// name is taken by a directory) and its successor's is not: the recording holds every step,
-/// from either way, and replays bit for bit.
+/// from either way, and replays bit for bit. Its chunks are uncompressed (`--record-compression
+/// none`).
 #[test]
 fn a_plant_without_a_step_log_sends_its_steps_as_samples_and_the_recording_is_whole() {
     let dir = TempDir::new("rec-no-log");
@@ -157,6 +173,8 @@ fn a_plant_without_a_step_log_sends_its_steps_as_samples_and_the_recording_is_wh
         "60000",
         "--startup-timeout-ms",
         "60000",
+        "--record-compression",
+        "none",
     ];
     let (file, report, report_file, stderr) = record_in(&ns, dir.path(), &args);
     assert_eq!(
@@ -170,9 +188,65 @@ fn a_plant_without_a_step_log_sends_its_steps_as_samples_and_the_recording_is_wh
     );
     assert_eq!(report["faults"]["plant_restarts"].as_u64(), Some(1));
     let summary = python_check(&file, &report_file);
+    assert_eq!(summary["compression"], serde_json::json!([""]), "{summary}");
     assert_eq!(summary["epochs"], serde_json::json!([0, 1]), "{summary}");
     assert_eq!(summary["steps"].as_u64(), Some(300), "{summary}");
     assert_replays(&file, &report);
+}
+
+/// The README's fault scenario, recorded with the default compression (zstd): the Python
+/// reader (CRCs on) and `supervisor replay` (exit 0) read it whole.
+#[test]
+fn the_readme_s_fault_scenario_in_zstd_is_read_by_python_and_replays() {
+    let dir = TempDir::new("rec-readme-zstd");
+    let args = [
+        "--steps",
+        "2000",
+        "--kill",
+        "2@300",
+        "--hang",
+        "3@600",
+        "--kill-plant",
+        "900",
+        "--agent-timeout-ms",
+        "500",
+        "--startup-timeout-ms",
+        "60000",
+    ];
+    let (file, report, report_file) = record(dir.path(), &args);
+    assert_eq!(
+        report["faults"]["plant_restarts"].as_u64(),
+        Some(1),
+        "{report}"
+    );
+    let summary = python_check(&file, &report_file);
+    assert_eq!(
+        summary["compression"],
+        serde_json::json!(["zstd"]),
+        "{summary}"
+    );
+    assert_eq!(summary["steps"].as_u64(), Some(2000), "{summary}");
+    let out = replay(&[file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stdout(&out));
+    assert_replays(&file, &report);
+}
+
+#[test]
+fn an_unknown_compression_exits_2_naming_the_ones_there_are() {
+    let dir = TempDir::new("rec-bad-compression");
+    let file = dir.path().join("run.mcap");
+    let out = supervisor()
+        .args(["run", "--record", file.to_str().unwrap()])
+        .args(["--record-compression", "lz5"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("possible values: zstd, lz4, none"),
+        "{stderr}"
+    );
+    assert!(!file.exists(), "nothing is written");
 }
 
 /// A short lockstep recording for the replay's own tests.

@@ -30,7 +30,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use formation::{Law, Reference};
-use scenario::{Mode, Setup};
+use scenario::{Mode, RecordCompression, Setup};
 use serde::Serialize;
 use thiserror::Error;
 use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
@@ -66,6 +66,15 @@ pub enum RecordError {
 /// Messages are written in chunks of about this size: a process killed mid-run loses at most
 /// the chunk being filled, and a reader seeks in steps this small.
 const CHUNK_BYTES: u64 = 64 << 10;
+
+/// The mcap crate's name of `how`.
+pub fn compression(how: RecordCompression) -> Option<mcap::Compression> {
+    match how {
+        RecordCompression::Zstd => Some(mcap::Compression::Zstd),
+        RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
+        RecordCompression::None => None,
+    }
+}
 
 /// The recording being written.
 pub struct McapRecorder {
@@ -124,7 +133,11 @@ impl McapRecorder {
             source,
         };
         let mut writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(compression(setup.scenario.run.record_compression))
+            // Chunks are compressed on the writer's own thread: zstd's workers (one per core by
+            // default) would take every core from the plant and the agents at once, for chunks
+            // too small to gain from them.
+            .compression_threads(0)
             .chunk_size(Some(CHUNK_BYTES))
             .profile("")
             .create(BufWriter::with_capacity(1 << 16, file))

@@ -564,6 +564,45 @@ mod tests {
         assert!(w.failed.is_none());
     }
 
+    /// Each compression's chunks say so, and the file reads back whole with its every step.
+    #[test]
+    fn every_compression_is_written_as_asked_and_read_back_whole() {
+        use scenario::RecordCompression;
+        let dir = Scratch::new("compression");
+        for (how, name) in [
+            (RecordCompression::Zstd, "zstd"),
+            (RecordCompression::Lz4, "lz4"),
+            (RecordCompression::None, ""),
+        ] {
+            let mut s = scenario::Scenario::default();
+            s.run.record_compression = how;
+            let setup = s.build().unwrap();
+            let n = setup.scenario.formation.n;
+            let path = dir.path().join(format!("{}.mcap", how.name()));
+            let recorder = McapRecorder::create(&path, &setup, 10).unwrap();
+            let mut w = Writer {
+                recorder,
+                entries: Vec::new(),
+                failed: None,
+            };
+            let mut batch = Batch::default();
+            for tick in 0..2000 {
+                step(&mut batch, tick, n);
+            }
+            assert!(w.encode_batch(batch).is_none());
+            assert!(w.failed.is_none());
+            w.recorder.finish(2000, None, None).unwrap();
+            let bytes = std::fs::read(&path).unwrap();
+            let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+            assert!(!summary.chunk_indexes.is_empty());
+            for chunk in &summary.chunk_indexes {
+                assert_eq!(chunk.compression, name, "{how:?}");
+            }
+            let read = crate::replay::read::Recording::read(&path).unwrap();
+            assert_eq!((read.steps.len(), &read.damage), (2000, &None), "{how:?}");
+        }
+    }
+
     #[test]
     fn auto_is_end_in_lockstep_and_live_in_realtime() {
         assert_eq!(Encode::Auto.resolve(Mode::Lockstep), Encode::End);

@@ -177,6 +177,14 @@ impl Inbox {
         Ok(swarm.all_answered())
     }
 
+    /// Opens the boards the newest roster names, if it names others than those open.
+    pub fn follow(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {
+        if self.boards_roster != swarm.roster.version {
+            self.follow_roster(bus, swarm)?;
+        }
+        Ok(())
+    }
+
     /// A roster names each agent's incarnation, and so the board to read: the one opened
     /// ahead if it is that incarnation's.
     fn follow_roster(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {

@@ -24,6 +24,11 @@ impl Plant {
             return Ok(false);
         }
         if resumed {
+            // The boards of the roster's incarnations are opened (and what is on them taken as
+            // read) before the first state goes out: opened at the first drain, after it, an
+            // agent's answer to that state written meanwhile was taken as read, and a lockstep
+            // plant waited `agent_timeout_ms` for an answer it already had.
+            self.inbox.follow(&self.bus, &self.swarm)?;
             // The agents wait for this plant: it opens the next boards in its ticks instead.
             return Ok(true);
         }

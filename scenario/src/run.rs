@@ -162,12 +162,22 @@ pub struct RunSpec {
     pub spares: usize,
 
     /// SIGKILL agent AGENT (1-based) at tick TICK; repeatable (flags add to the file's list).
-    #[arg(long, value_name = "AGENT@TICK", help_heading = "Fault injection")]
+    /// Lockstep: the agent is held for `outage_ticks` ticks (`+N`: for N), then the plant waits
+    /// for its replacement.
+    #[arg(long, value_name = "AGENT@TICK[+N]", help_heading = "Fault injection")]
     pub kill: Vec<String>,
-    /// SIGSTOP agent AGENT at tick TICK; repeatable (flags add to the file's list).
-    #[arg(long, value_name = "AGENT@TICK", help_heading = "Fault injection")]
+    /// SIGSTOP agent AGENT at tick TICK; repeatable (flags add to the file's list). Lockstep:
+    /// the agent is held for `outage_ticks` ticks (`+N`: for N), then replaced.
+    #[arg(long, value_name = "AGENT@TICK[+N]", help_heading = "Fault injection")]
     pub hang: Vec<String>,
-    /// SIGKILL a random agent every MS milliseconds.
+    /// Lockstep: how many ticks an injected kill or hang holds its agent before the plant
+    /// waits for the replacement [default: `restart_backoff_ms` of simulated time,
+    /// ceil(restart_backoff_ms / 1000 / dt), at least 1].
+    #[arg(long, value_name = "TICKS", help_heading = "Fault injection")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outage_ticks: Option<u64>,
+    /// SIGKILL a random agent every MS milliseconds (lockstep: of simulated time, every
+    /// round(MS / 1000 / dt) ticks).
     #[arg(
         long = "chaos-kill-every",
         value_name = "MS",
@@ -238,6 +248,7 @@ impl Default for RunSpec {
             spares: 0,
             kill: Vec::new(),
             hang: Vec::new(),
+            outage_ticks: None,
             chaos_kill_every_ms: None,
             chaos_seed: 1,
             kill_plant: None,
@@ -257,20 +268,33 @@ fn is_zero<T: Default + PartialEq>(v: &T) -> bool {
     *v == T::default()
 }
 
-/// A fault scheduled for a given tick: `AGENT@TICK` with a 1-based agent.
+/// A fault scheduled for a given tick: `AGENT@TICK` with a 1-based agent, or `AGENT@TICK+N`
+/// with its own outage of `N` ticks (lockstep).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct TickFault {
     /// 0-based agent.
     pub agent: usize,
     pub tick: u64,
+    /// The `+N` of the fault: ticks its agent is held in lockstep (`None`: `outage_ticks`).
+    pub outage: Option<u64>,
 }
 
 impl TickFault {
-    /// Parses `AGENT@TICK` (1-based agent) for a swarm of `n`.
+    /// Parses `AGENT@TICK` or `AGENT@TICK+N` (1-based agent, `N >= 1`) for a swarm of `n`.
     pub fn parse(text: &str, n: usize) -> Result<Self, String> {
         let (a, t) = text
             .split_once('@')
-            .ok_or_else(|| format!("`{text}` is not AGENT@TICK"))?;
+            .ok_or_else(|| format!("`{text}` is not AGENT@TICK or AGENT@TICK+N"))?;
+        let (t, outage) = match t.split_once('+') {
+            Some((t, o)) => {
+                let ticks: u64 =
+                    o.trim().parse().ok().filter(|&v| v >= 1).ok_or_else(|| {
+                        format!("`{o}` in `{text}` is not an outage of >= 1 ticks")
+                    })?;
+                (t, Some(ticks))
+            }
+            None => (t, None),
+        };
         let agent: usize = a
             .trim()
             .parse()
@@ -285,6 +309,7 @@ impl TickFault {
         Ok(Self {
             agent: agent - 1,
             tick,
+            outage,
         })
     }
 }
@@ -298,7 +323,29 @@ pub struct TickFaults {
     pub hosts: HostPlan,
 }
 
+/// `ms` milliseconds of simulated time in ticks of `dt` seconds, rounded up, at least 1. The
+/// tolerance keeps a quotient that is whole on paper (20 ms at dt = 0.02) from becoming one
+/// tick more through the rounding of `dt`.
+fn ticks_ceil(ms: u64, dt: f64) -> u64 {
+    let ticks = ms as f64 / 1000.0 / dt;
+    ((ticks - 1e-9).ceil() as u64).max(1)
+}
+
 impl RunSpec {
+    /// Lockstep: the ticks an injected kill or hang holds its agent when the fault gives no
+    /// `+N`: `outage_ticks`, or `restart_backoff_ms` of simulated time.
+    pub fn outage_ticks_or_default(&self, dt: f64) -> u64 {
+        self.outage_ticks
+            .unwrap_or_else(|| ticks_ceil(self.restart_backoff_ms, dt))
+    }
+
+    /// Lockstep: the chaos monkey's interval in ticks, `chaos_kill_every_ms` of simulated
+    /// time rounded to the nearest tick, at least 1.
+    pub fn chaos_every_ticks(&self, dt: f64) -> Option<u64> {
+        self.chaos_kill_every_ms
+            .map(|ms| ((ms as f64 / 1000.0 / dt).round() as u64).max(1))
+    }
+
     /// Validates every field for a swarm of `n` agents; returns the parsed fault lists.
     pub fn validate(&self, n: usize) -> Result<TickFaults, SpecError> {
         positive("rate_hz", self.rate_hz)?;
@@ -336,6 +383,9 @@ impl RunSpec {
         }
         if let Some(every) = self.chaos_kill_every_ms {
             at_least_one("chaos_kill_every_ms", every)?;
+        }
+        if let Some(ticks) = self.outage_ticks {
+            at_least_one("outage_ticks", ticks)?;
         }
         let parse = |field: &'static str, list: &[String]| {
             list.iter()
@@ -425,5 +475,36 @@ impl TryFrom<String> for Sched {
 impl From<Sched> for String {
     fn from(s: Sched) -> Self {
         s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tick_fault_may_give_its_own_outage() {
+        let f = TickFault::parse("2@300+50", 4).unwrap();
+        assert_eq!((f.agent, f.tick, f.outage), (1, 300, Some(50)));
+        assert_eq!(TickFault::parse("2@300", 4).unwrap().outage, None);
+        for bad in ["2@300+0", "2@300+", "2@300+x", "2@+5", "5@1", "2-300"] {
+            assert!(TickFault::parse(bad, 4).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn outages_and_chaos_are_counted_in_ticks_of_simulated_time() {
+        let mut run = RunSpec::default();
+        // 20 ms at dt = 0.05 s: less than a tick, so one.
+        assert_eq!(run.outage_ticks_or_default(0.05), 1);
+        run.restart_backoff_ms = 100;
+        assert_eq!(run.outage_ticks_or_default(0.02), 5);
+        assert_eq!(run.outage_ticks_or_default(0.03), 4);
+        run.outage_ticks = Some(7);
+        assert_eq!(run.outage_ticks_or_default(0.02), 7);
+        run.chaos_kill_every_ms = Some(50_000);
+        assert_eq!(run.chaos_every_ticks(0.05), Some(1000));
+        run.chaos_kill_every_ms = Some(1);
+        assert_eq!(run.chaos_every_ticks(0.05), Some(1));
     }
 }

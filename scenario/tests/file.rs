@@ -218,7 +218,14 @@ fn formation_and_run_keys_share_one_table() {
     assert_eq!(s.run.rate_hz, 250.0);
     assert_eq!(s.run.restart, scenario::RestartPolicy::Never);
     let setup = s.build().unwrap();
-    assert_eq!(setup.kills, vec![scenario::TickFault { agent: 2, tick: 7 }]);
+    assert_eq!(
+        setup.kills,
+        vec![scenario::TickFault {
+            agent: 2,
+            tick: 7,
+            outage: None
+        }]
+    );
 }
 
 #[test]

@@ -198,7 +198,8 @@ fn help_names_every_flag_under_its_heading() {
         "--scenario <FILE>",
         "--removed-edge <A,B>",
         "--chaos-kill-every <MS>",
-        "--kill <AGENT@TICK>",
+        "--kill <AGENT@TICK[+N]>",
+        "--outage-ticks <TICKS>",
         "--allow-unstable",
         "--max-command-age-ms",
     ] {

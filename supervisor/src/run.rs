@@ -390,8 +390,22 @@ mod tests {
             }
         );
         let f = &c.faults;
-        assert_eq!(f.kills, [TickFault { agent: 1, tick: 10 }]);
-        assert_eq!(f.hangs, [TickFault { agent: 3, tick: 20 }]);
+        assert_eq!(
+            f.kills,
+            [TickFault {
+                agent: 1,
+                tick: 10,
+                outage: None
+            }]
+        );
+        assert_eq!(
+            f.hangs,
+            [TickFault {
+                agent: 3,
+                tick: 20,
+                outage: None
+            }]
+        );
         assert_eq!(f.kill_plant, Some(30));
         assert_eq!(
             f.chaos,

@@ -418,7 +418,8 @@ pub struct RosterEntry {
     pub incarnation: u32,
     /// [`RosterEntry::DOWN`], [`RosterEntry::STARTING`] or [`RosterEntry::UP`].
     pub status: u32,
-    pub reserved: u32,
+    /// [`RosterEntry::AWAITED`] or 0.
+    pub flags: u32,
 }
 
 impl RosterEntry {
@@ -428,6 +429,10 @@ impl RosterEntry {
     pub const STARTING: u32 = 1;
     /// Running: the plant waits for its command every lockstep tick.
     pub const UP: u32 = 2;
+    /// Flag of a `STARTING` entry: in lockstep the plant waits for this incarnation's answer
+    /// from the tick it reads the entry at, before it has said hello (the replacement of an
+    /// injected fault, whose outage ends there).
+    pub const AWAITED: u32 = 1;
 }
 
 #[cfg(test)]

@@ -195,7 +195,7 @@ mod tests {
                 pid: 1,
                 incarnation,
                 status: RosterEntry::UP,
-                reserved: 0,
+                flags: 0,
             };
             slots.update(i, |s| s.follow_roster(entry, true));
         }

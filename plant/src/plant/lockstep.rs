@@ -20,7 +20,11 @@ impl Plant {
             }
             // While the agents answer: the plant would only wait.
             self.inbox.prepare(&self.bus, 1);
-            if self.collect(k, published + self.agent_timeout)? == Wait::Stopped {
+            let timeout = match self.swarm.roster.awaits_replacement {
+                true => self.startup_timeout.max(self.agent_timeout),
+                false => self.agent_timeout,
+            };
+            if self.collect(k, published + timeout)? == Wait::Stopped {
                 return Ok(k);
             }
             let cycle = self.swarm.cycle_ns();

@@ -123,6 +123,8 @@ impl Slot {
         }
         match self.roster.status {
             RosterEntry::UP => true,
+            // A replacement the supervisor says is awaited: the clock stops until it answers.
+            RosterEntry::STARTING if self.roster.flags & RosterEntry::AWAITED != 0 => true,
             RosterEntry::STARTING => self
                 .registered
                 .is_some_and(|r| r.token == self.roster.token),
@@ -327,7 +329,7 @@ mod tests {
             pid: 1,
             incarnation,
             status,
-            reserved: 0,
+            flags: 0,
         }
     }
 

@@ -25,6 +25,9 @@ pub(super) struct Roster {
     /// Version of the newest roster, `None` before the first.
     pub version: Option<u64>,
     pub pause_at: u64,
+    /// Some entry is an awaited replacement ([`RosterEntry::AWAITED`]): a lockstep tick
+    /// waits for it up to `startup_timeout_ms`, the time a new process may take to start.
+    pub awaits_replacement: bool,
 }
 
 pub(super) struct Swarm {
@@ -59,6 +62,7 @@ impl Swarm {
             roster: Roster {
                 version: None,
                 pause_at: RosterHeader::NO_PAUSE,
+                awaits_replacement: false,
             },
             slots: Slots::new(setup.formation.n(), roster_enforced),
             published_at: Instant::now(),
@@ -108,6 +112,9 @@ impl Swarm {
         }
         self.roster.version = Some(header.version);
         self.roster.pause_at = header.pause_at;
+        self.roster.awaits_replacement = entries
+            .iter()
+            .any(|e| e.status == RosterEntry::STARTING && e.flags & RosterEntry::AWAITED != 0);
         let enforced = self.rules.roster_enforced;
         let realtime = self.rules.mode == Mode::Realtime;
         for (i, entry) in entries.iter().enumerate() {
@@ -236,7 +243,7 @@ mod tests {
                 pid: 1,
                 incarnation,
                 status,
-                reserved: 0,
+                flags: 0,
             })
             .collect();
         (header, entries)

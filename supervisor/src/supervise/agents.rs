@@ -52,6 +52,12 @@ pub(super) struct AgentSlot {
     /// Remote: the `join` its current incarnation's start was sent to, until that `join`
     /// says the process started (0: no start is outstanding).
     pub start_sent_to: u64,
+    /// Lockstep: the tick an injected fault's outage ends at; no restart before the plant
+    /// stops there.
+    pub outage_until: Option<u64>,
+    /// Lockstep: the current incarnation replaces one an injected fault took, and the plant
+    /// waits for its answer before it has said hello ([`RosterEntry::AWAITED`]).
+    pub awaited: bool,
 }
 
 impl AgentSlot {
@@ -72,6 +78,8 @@ impl AgentSlot {
             held_by_host: false,
             start_pending: false,
             start_sent_to: 0,
+            outage_until: None,
+            awaited: false,
         }
     }
 
@@ -82,7 +90,10 @@ impl AgentSlot {
             pid: self.pid.unwrap_or(0),
             incarnation: self.incarnation,
             status: self.status,
-            reserved: 0,
+            flags: match self.awaited && self.status == RosterEntry::STARTING {
+                true => RosterEntry::AWAITED,
+                false => 0,
+            },
         }
     }
 }
@@ -154,6 +165,7 @@ impl Supervisor<'_> {
                     }
                     if slot.status == RosterEntry::STARTING {
                         slot.status = RosterEntry::UP;
+                        slot.awaited = false;
                         self.roster_dirty = true;
                     }
                     if let Some(e) = slot.open_event.take() {
@@ -221,6 +233,7 @@ impl Supervisor<'_> {
         slot.status = RosterEntry::DOWN;
         slot.liveness.ended();
         slot.stopped = false;
+        slot.awaited = false;
         self.roster_dirty = true;
     }
 
@@ -257,10 +270,57 @@ impl Supervisor<'_> {
         e
     }
 
-    /// SIGSTOPs agent `i`: it hangs until it is found silent and replaced.
-    pub(super) fn hang_agent(&mut self, i: usize) {
-        let Some(slot) = self.agents.get(i) else {
+    /// An injected kill of agent `i` (`cause`: `killed`, `chaos`). In lockstep its outage is
+    /// `outage` ticks: the plant holds it from this tick on, and stops again at the tick the
+    /// outage ends, where the replacement is handed the agent ([`Supervisor::end_outage`]).
+    /// False if it has no process.
+    pub(super) fn kill_injected(&mut self, i: usize, cause: &'static str, outage: u64) -> bool {
+        if !self.kill_agent(i, cause, true) {
+            return false;
+        }
+        if self.config.lockstep() && self.agents[i].open_event.is_some() {
+            let until = self.watch.tick.saturating_add(outage.max(1));
+            self.agents[i].outage_until = Some(until);
+            self.plan.resume_at(i, until);
+        }
+        true
+    }
+
+    /// An injected hang of agent `i`. In lockstep the hang is detected at its tick (the
+    /// supervisor made it) and the agent replaced as a kill is, `outage` ticks later: waiting
+    /// `agent_timeout_ms` for it would make the outage as long as the machine is slow.
+    pub(super) fn hang_injected(&mut self, i: usize, outage: u64) {
+        if !self.config.lockstep() {
+            self.hang_agent(i);
             return;
+        }
+        if self.hang_agent(i) {
+            self.kill_injected(i, "hung", outage);
+        }
+    }
+
+    /// Lockstep, the plant stopped at the end of agent `i`'s outage: its replacement is
+    /// handed the agent now, and the plant waits for its answer to this tick.
+    pub(super) fn end_outage(&mut self, i: usize) {
+        let Some(slot) = self.agents.get_mut(i) else {
+            return;
+        };
+        if slot.outage_until.take().is_none() {
+            return;
+        }
+        let now = now_ns();
+        slot.restarts.hasten(now);
+        slot.awaited = true;
+        if let Err(e) = self.restart_agents(now) {
+            eprintln!("warning: cannot restart agent {}: {e:#}", i + 1);
+        }
+    }
+
+    /// SIGSTOPs agent `i`: it hangs until it is found silent and replaced.
+    /// False if it has no process.
+    pub(super) fn hang_agent(&mut self, i: usize) -> bool {
+        let Some(slot) = self.agents.get(i) else {
+            return false;
         };
         let stopped = match (slot.pid, slot.host) {
             (Some(_), Some(h)) => self.signal_remote(i, h, AgentSignal::Stop),
@@ -275,6 +335,7 @@ impl Supervisor<'_> {
                 format!("agent {} (pid {pid}) hung (SIGSTOP, injected)", i + 1)
             });
         }
+        stopped
     }
 
     /// Agent `i`'s process `pid` was reaped.
@@ -345,7 +406,8 @@ impl Supervisor<'_> {
     /// token.
     pub(super) fn restart_agents(&mut self, now_ns: u64) -> Result<()> {
         for i in 0..self.n {
-            if !self.agents[i].restarts.take_due(now_ns) {
+            // Lockstep: an injected fault's replacement comes where its outage ends.
+            if self.agents[i].outage_until.is_some() || !self.agents[i].restarts.take_due(now_ns) {
                 continue;
             }
             let slot = &mut self.agents[i];

@@ -59,7 +59,7 @@ pub use liveness::Timeouts;
 pub use recording::Recording;
 pub use restart::Rules as RestartRules;
 
-use crate::faults::{Chaos, FaultKind, Plan};
+use crate::faults::{Chaos, FaultKind, Plan, SimulatedTime};
 use crate::run_children::{Binaries, Children, Role};
 use crate::run_report::TimingStats;
 use agents::AgentSlot;
@@ -124,6 +124,18 @@ fn ending(status: ExitStatus, killed: bool) -> Ending {
     } else {
         Ending::Failure
     }
+}
+
+/// Lockstep: the faults' outages and the chaos monkey's interval in ticks of simulated time.
+fn lockstep_time(config: &RunConfig, setup: &Setup) -> Option<SimulatedTime> {
+    let run = &setup.scenario.run;
+    let dt = setup.scenario.formation.dt;
+    config.lockstep().then(|| SimulatedTime {
+        outage_ticks: run.outage_ticks_or_default(dt),
+        chaos_every_ticks: run.chaos_every_ticks(dt),
+        steps: config.steps,
+        n: setup.formation.n(),
+    })
 }
 
 struct Supervisor<'a> {
@@ -209,8 +221,12 @@ pub fn supervise(
         children,
         agents: (0..n).map(|_| AgentSlot::new()).collect(),
         plant: PlantSlot::default(),
-        plan: Plan::of(&config.faults),
-        chaos: config.faults.chaos.map(|c| Chaos::new(c, n, start)),
+        plan: Plan::of(&config.faults, lockstep_time(config, setup)),
+        // Lockstep: the chaos kills are in the plan, at ticks.
+        chaos: match config.lockstep() {
+            true => None,
+            false => config.faults.chaos.map(|c| Chaos::new(c, n, start)),
+        },
         faults: FaultLog::default(),
         watch: Watch::new(&setup.initial),
         stats: TimingStats::new(n, config.nominal_period_ns())?
@@ -505,14 +521,26 @@ impl Supervisor<'_> {
                 self.plant.pid.is_some() && self.watch.epoch == Some(self.plant.epoch);
             // The plant waits at the fault's tick until the spares are ready: whether a spare
             // serves a kill does not depend on how fast the machine started them.
-            if plant_there && self.watch.tick >= t && self.spares.settled() {
-                for fault in self.plan.take_due(self.watch.tick) {
-                    match fault {
+            // An outage ends once the process the fault took is reaped: its replacement
+            // then finds the ports of the dead one cleaned, as after a restart's backoff.
+            let reaped = self
+                .plan
+                .resumes_due(self.watch.tick)
+                .all(|i| self.agents.get(i).is_none_or(|a| a.dying.is_empty()));
+            if plant_there && self.watch.tick >= t && self.spares.settled() && reaped {
+                for due in self.plan.take_due(self.watch.tick) {
+                    match due.kind {
                         FaultKind::Kill(i) => {
-                            self.kill_agent(i, "killed", true);
+                            self.kill_injected(i, "killed", due.outage);
                         }
-                        FaultKind::Hang(i) => self.hang_agent(i),
+                        FaultKind::Hang(i) => self.hang_injected(i, due.outage),
                         FaultKind::KillPlant => self.kill_plant(),
+                        FaultKind::Chaos(i) => {
+                            if !self.kill_injected(i, "chaos", due.outage) {
+                                self.faults.chaos_skipped += 1;
+                            }
+                        }
+                        FaultKind::Resume(i) => self.end_outage(i),
                     }
                 }
                 // Let the plant go on (to the next fault's tick).

@@ -147,8 +147,8 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
 #[test]
 fn a_hung_agent_is_found_and_replaced() {
     let ns = Namespace::unique();
-    // Lockstep waits agent_timeout_ms for the stopped agent, then holds it; the supervisor
-    // sees it silent for that long and replaces it.
+    // Lockstep: the injected hang is detected at its tick, the agent held for outage_ticks
+    // ticks and then replaced.
     let args = [
         "--steps",
         "20000",

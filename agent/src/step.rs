@@ -135,6 +135,7 @@ struct Agent<C> {
     /// Messages written so far (the next one's `seq` is one more).
     sent: u64,
     command_bell: Doorbell,
+    clock: quanta::Clock,
     /// `(epoch, tick)` of the last state answered.
     last: Option<(u32, u64)>,
     // Last: the node outlives its ports.
@@ -151,6 +152,9 @@ pub struct Connection {
     state_waiter: Waiter,
     first_state_waiter: Waiter,
     command_bell: Doorbell,
+    /// Times the controller's `step`, calibrated when the process joins (not when a spare is
+    /// handed its agent).
+    clock: quanta::Clock,
     // Last: the node outlives its ports.
     bus: Bus,
 }
@@ -182,6 +186,7 @@ impl Connection {
                 },
             )?,
             command_bell: bus.doorbell(&bus.command_ready_service()?)?,
+            clock: quanta::Clock::new(),
             bus,
         })
     }
@@ -214,6 +219,7 @@ pub fn run<C: Controller>(
         state_waiter,
         first_state_waiter,
         command_bell,
+        clock,
         bus,
     } = connection;
     let commands = bus.command_writer(&bus.command_board(me.agent, incarnation)?)?;
@@ -240,6 +246,7 @@ pub fn run<C: Controller>(
         commands,
         sent: 0,
         command_bell,
+        clock,
         last: None,
         bus,
     };
@@ -316,9 +323,11 @@ impl<C: Controller> Agent<C> {
             neighbour_ids: &self.neighbour_ids,
             neighbours: &positions[1..],
         };
-        let started = Instant::now();
+        // Two TSC reads: the two clock_gettime calls they replace made the lockstep cycle of 8
+        // agents on 2 CPUs 0.6 us longer (each CPU runs its agents' steps in turn).
+        let started = self.clock.raw();
         let u = self.controller.step(&obs).and_then(checked);
-        let spent = started.elapsed();
+        let spent = self.clock.delta(started, self.clock.raw());
         let u = u.map_err(|error| ControllerFailed {
             agent: self.id,
             tick: header.tick,

@@ -87,16 +87,15 @@ pub fn points(v: &serde_json::Value) -> Vec<[f64; 2]> {
 
 /// A run's positions equal recomputed ones bit for bit (the plant and a forward Euler loop do
 /// the same f64 operations; far inside the 1e-9 relative the contract asks).
-pub fn assert_bitwise_equal(got: &[[f64; 2]], expected: &[formation::Vector2<f64>]) {
+pub fn assert_bitwise_equal<P: Copy + Into<[f64; 2]>>(got: &[[f64; 2]], expected: &[P]) {
     assert_eq!(got.len(), expected.len());
     for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+        let e: [f64; 2] = (*e).into();
         assert_eq!(
             (g[0].to_bits(), g[1].to_bits()),
-            (e.x.to_bits(), e.y.to_bits()),
-            "agent {}: run {g:?} vs Euler [{}, {}]",
-            i + 1,
-            e.x,
-            e.y
+            (e[0].to_bits(), e[1].to_bits()),
+            "agent {}: run {g:?} vs Euler {e:?}",
+            i + 1
         );
     }
 }

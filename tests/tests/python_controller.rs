@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 use e2e::python_controller::python_with_runtime;
-use e2e::{Namespace, TempDir, assert_nothing_left, points, run, run_command};
+use e2e::{
+    Namespace, TempDir, assert_bitwise_equal, assert_nothing_left, points, run, run_command,
+};
 use scenario::Scenario;
 
 const N: usize = 7;
@@ -117,16 +119,7 @@ fn equals_euler_in_python(neighbours: &str) {
     let expected = python_euler(&python, &file, &text);
     let got = points(&r["final_positions"]);
     assert_eq!(got.len(), N);
-    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
-        for axis in 0..2 {
-            assert_eq!(
-                g[axis].to_bits(),
-                e[axis].to_bits(),
-                "agent {}: run {g:?}, Euler in Python {e:?}",
-                i + 1
-            );
-        }
-    }
+    assert_bitwise_equal(&got, &expected);
     assert_nothing_left(&ns);
 }
 

@@ -4,7 +4,7 @@
 
 use controller::euler::{self, Swarm};
 use displacement_controller::Displacement;
-use e2e::{Namespace, TempDir, assert_nothing_left, points, run};
+use e2e::{Namespace, TempDir, assert_bitwise_equal, assert_nothing_left, points, run};
 use scenario::Scenario;
 
 const N: usize = 7;
@@ -63,16 +63,7 @@ fn check(neighbours: &str) {
         .expect("the controller gives commands");
     let got = points(&r["final_positions"]);
     assert_eq!(got.len(), N);
-    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
-        for axis in 0..2 {
-            assert_eq!(
-                g[axis].to_bits(),
-                e[axis].to_bits(),
-                "agent {}: run {g:?}, Euler {e:?}",
-                i + 1
-            );
-        }
-    }
+    assert_bitwise_equal(&got, &expected);
 
     // It converged: every offset p_i - d_i is the same.
     let offset = |i: usize| {

@@ -7,7 +7,10 @@
 
 use std::path::Path;
 
-use crate::trajlog::{LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog};
+use crate::report::{FaultEvent, Report};
+use crate::trajlog::{
+    FaultRecord, HeldRecord, LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog,
+};
 use anyhow::Result;
 use scenario::Setup;
 use wire::{RecordHeader, TelemetryHeader};
@@ -124,9 +127,24 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes what is pending, flushes and syncs the file.
-    pub fn finish(mut self) -> Result<(), LogError> {
+    /// Writes what is pending, then the run's fault events and, with a report, every agent's
+    /// held ticks (after the last tick: the recoveries and the holds are only known at the
+    /// end); flushes and syncs the file.
+    pub fn finish(
+        mut self,
+        events: &[FaultEvent],
+        report: Option<&Report>,
+    ) -> Result<(), LogError> {
         self.write_pending()?;
+        for e in events {
+            self.log.write_fault(&FaultRecord::from(e))?;
+        }
+        for (i, a) in report.map_or(&[][..], |r| &r.agents).iter().enumerate() {
+            self.log.write_held(&HeldRecord {
+                agent: i + 1,
+                ticks: a.held.clone(),
+            })?;
+        }
         self.log.finish()
     }
 }

@@ -8,7 +8,16 @@
 //!  "mode":"lockstep","maneuver_anchor":null,"reference":null}
 //! {"kind":"tick","tick":0,"t":0.0,"positions":[[x,y],...],"commands":[[ux,uy],...],
 //!  "symmetry":{"edge_max":..,"self_max":..,"cnv_full":..},"reference":null,"timing":null}
+//! {"kind":"fault","tick":300,"agent":2,"cause":"killed","injected":true,"restarted":true,
+//!  "recovered_tick":350}
+//! {"kind":"held","agent":2,"ticks":[[300,349]]}
 //! ```
+//!
+//! After the last tick line the supervisor writes one `fault` line per entry of the report's
+//! `faults.events[]` (`agent` null for the plant) and, when the run made a report, one `held`
+//! line per agent with its `agents[].held` ranges, so that a plot can say why the symmetry
+//! error stalls. A reader skips a line of a kind it does not know (after the header): logs
+//! from before these kinds read as they did, and a later kind does not stop this reader.
 //!
 //! Conventions (the writer of a log keeps them, the reader relies on them):
 //! - agent labels in the header (`leader`, `tree`) are 1-based, as in scenarios and reports;
@@ -239,6 +248,56 @@ impl TickRecord {
     }
 }
 
+/// One process lost and what became of it: an entry of the report's `faults.events[]`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FaultRecord {
+    /// The newest tick when it happened.
+    pub tick: u64,
+    /// 1-based agent, `None` for the plant.
+    pub agent: Option<usize>,
+    /// As in the report: `killed`, `chaos`, `hung`, `exited`, `plant-killed`, ...
+    pub cause: String,
+    pub injected: bool,
+    /// A new process was started for it (or a spare took its place).
+    pub restarted: bool,
+    /// The tick its replacement first answered (a new plant: the tick it resumed at).
+    pub recovered_tick: Option<u64>,
+}
+
+impl FaultRecord {
+    /// The plant's faults, as opposed to an agent's.
+    pub fn is_plant(&self) -> bool {
+        self.agent.is_none()
+    }
+
+    /// A hang (injected or found), as opposed to a process that died or was killed.
+    pub fn is_hang(&self) -> bool {
+        matches!(self.cause.as_str(), "hung" | "never-connected")
+    }
+}
+
+impl From<&crate::report::FaultEvent> for FaultRecord {
+    fn from(e: &crate::report::FaultEvent) -> Self {
+        Self {
+            tick: e.tick,
+            agent: e.agent,
+            cause: e.cause.to_string(),
+            injected: e.injected,
+            restarted: e.restarted,
+            recovered_tick: e.recovered_tick,
+        }
+    }
+}
+
+/// The ticks one agent was held still (`u = 0`): the report's `agents[].held`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HeldRecord {
+    /// 1-based agent.
+    pub agent: usize,
+    /// Inclusive ranges `[first, last]`, increasing.
+    pub ticks: Vec<[u64; 2]>,
+}
+
 /// Measures the symmetry residuals a log records: in the world frame for static laws, in the
 /// moving frame `zeta = R(theta)^T (p - r) / s` for the maneuver law.
 ///
@@ -338,6 +397,8 @@ pub enum LogError {
 enum LineOut<'a> {
     Header(&'a LogHeader),
     Tick(&'a TickRecord),
+    Fault(&'a FaultRecord),
+    Held(&'a HeldRecord),
 }
 
 #[derive(Deserialize)]
@@ -345,7 +406,18 @@ enum LineOut<'a> {
 enum LineIn {
     Header(LogHeader),
     Tick(TickRecord),
+    Fault(FaultRecord),
+    Held(HeldRecord),
 }
+
+/// Only a line's kind, to tell a kind this build does not know from a bad line of one it does.
+#[derive(Deserialize)]
+struct KindOnly {
+    kind: String,
+}
+
+/// The kinds [`LineIn`] reads.
+const KNOWN_KINDS: [&str; 4] = ["header", "tick", "fault", "held"];
 
 /// A buffered trajectory log being written.
 ///
@@ -419,6 +491,23 @@ impl TrajectoryLog {
         self.write_line(&LineOut::Tick(record))
     }
 
+    /// Appends a fault line (after the last tick: see the module's notes).
+    pub fn write_fault(&mut self, fault: &FaultRecord) -> Result<(), LogError> {
+        self.write_line(&LineOut::Fault(fault))
+    }
+
+    /// Appends the held ticks of one agent.
+    pub fn write_held(&mut self, held: &HeldRecord) -> Result<(), LogError> {
+        if held.agent == 0 || held.agent > self.n {
+            return Err(LogError::Record {
+                path: self.path.clone(),
+                tick: held.ticks.first().map_or(0, |r| r[0]),
+                message: format!("held ticks of agent {} of {}", held.agent, self.n),
+            });
+        }
+        self.write_line(&LineOut::Held(held))
+    }
+
     /// Flushes the buffer and syncs the file to disk. Dropping a log without `finish` flushes
     /// too but cannot report an error.
     pub fn finish(mut self) -> Result<(), LogError> {
@@ -446,6 +535,23 @@ impl TrajectoryLog {
 pub struct Trajectory {
     pub header: LogHeader,
     pub ticks: Vec<TickRecord>,
+    /// The run's faults, in the order they happened (none in a log from before fault lines).
+    pub faults: Vec<FaultRecord>,
+    /// Per agent (0-based index), the ticks it was held still; `None` when the log does not
+    /// say (no `held` lines: an older log, or a run that made no report).
+    pub held: Option<Vec<Vec<[u64; 2]>>>,
+}
+
+impl Trajectory {
+    /// A trajectory with no faults and no held ticks known.
+    pub fn new(header: LogHeader, ticks: Vec<TickRecord>) -> Self {
+        Self {
+            header,
+            ticks,
+            faults: Vec::new(),
+            held: None,
+        }
+    }
 }
 
 /// Reads a log written by [`TrajectoryLog`]. Errors name the file and the 1-based line.
@@ -462,6 +568,8 @@ pub fn read_log(path: impl AsRef<Path>) -> Result<Trajectory, LogError> {
     };
     let mut header: Option<LogHeader> = None;
     let mut ticks = Vec::new();
+    let mut faults = Vec::new();
+    let mut held: Option<Vec<Vec<[u64; 2]>>> = None;
     for (index, text) in BufReader::new(file).lines().enumerate() {
         let line = index + 1;
         let text = text.map_err(|source| match source.kind() {
@@ -474,8 +582,14 @@ pub fn read_log(path: impl AsRef<Path>) -> Result<Trajectory, LogError> {
         if text.trim().is_empty() {
             continue;
         }
-        let parsed: LineIn =
-            serde_json::from_str(&text).map_err(|e| bad(line, json_message(&e)))?;
+        let parsed: LineIn = match serde_json::from_str(&text) {
+            Ok(parsed) => parsed,
+            Err(e) => match serde_json::from_str::<KindOnly>(&text) {
+                // A kind of a later build, after the header: not this reader's to judge.
+                Ok(k) if header.is_some() && !KNOWN_KINDS.contains(&k.kind.as_str()) => continue,
+                _ => return Err(bad(line, json_message(&e))),
+            },
+        };
         match (parsed, &header) {
             (LineIn::Header(h), None) => {
                 h.check()
@@ -496,12 +610,42 @@ pub fn read_log(path: impl AsRef<Path>) -> Result<Trajectory, LogError> {
                 check_tick(&t, h, ticks.last()).map_err(|m| bad(line, m))?;
                 ticks.push(t);
             }
+            (LineIn::Fault(_) | LineIn::Held(_), None) => {
+                return Err(bad(
+                    line,
+                    "a fault or held line before the header: the first line must have \"kind\":\"header\""
+                        .into(),
+                ));
+            }
+            (LineIn::Fault(f), Some(h)) => {
+                if f.agent.is_some_and(|a| a == 0 || a > h.n) {
+                    return Err(bad(line, format!("fault of an agent outside 1..={}", h.n)));
+                }
+                faults.push(f);
+            }
+            (LineIn::Held(r), Some(h)) => {
+                if r.agent == 0 || r.agent > h.n {
+                    return Err(bad(
+                        line,
+                        format!("held ticks of an agent outside 1..={}", h.n),
+                    ));
+                }
+                if let Some([a, b]) = r.ticks.iter().find(|[a, b]| a > b) {
+                    return Err(bad(line, format!("held range [{a}, {b}] goes backwards")));
+                }
+                held.get_or_insert_with(|| vec![Vec::new(); h.n])[r.agent - 1].extend(r.ticks);
+            }
         }
     }
     let header = header.ok_or_else(|| LogError::Empty {
         path: path.to_path_buf(),
     })?;
-    Ok(Trajectory { header, ticks })
+    Ok(Trajectory {
+        header,
+        ticks,
+        faults,
+        held,
+    })
 }
 
 fn check_tick(t: &TickRecord, h: &LogHeader, previous: Option<&TickRecord>) -> Result<(), String> {

@@ -49,6 +49,89 @@ pub(super) const INFO: u32 = 2;
 pub(super) const WARNING: u32 = 3;
 pub(super) const ERROR: u32 = 4;
 
+fn who(agent: Option<usize>) -> String {
+    agent.map_or("plant".to_string(), |a| format!("agent {a}"))
+}
+
+/// The event log's line for a process lost; [`parse_event`] reads it back.
+fn lost_message(e: &FaultEvent) -> String {
+    format!(
+        "{} (pid {}) lost at tick {}: {}{} ({}); {}",
+        who(e.agent),
+        e.pid,
+        e.tick,
+        e.cause,
+        if e.injected { ", injected" } else { "" },
+        e.exit,
+        if e.restarted {
+            "restarting it"
+        } else {
+            "not restarted"
+        }
+    )
+}
+
+/// The event log's line for a replacement's first work at `tick`.
+fn recovered_message(e: &FaultEvent, tick: u64) -> String {
+    format!(
+        "{} recovered at tick {tick} (new pid {}), {:.3} ms after the fault",
+        who(e.agent),
+        e.new_pid.unwrap_or(0),
+        e.recovery_ms.unwrap_or(f64::NAN)
+    )
+}
+
+/// A fault line of `/supervisor/events`, read back (`supervisor plot` of a recording marks
+/// them; the report attachment is missing when the run failed, the event log is not).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum EventLine {
+    /// A process lost: 1-based agent (`None`: the plant), tick, cause, injected, restarted.
+    Lost {
+        agent: Option<usize>,
+        tick: u64,
+        cause: String,
+        injected: bool,
+        restarted: bool,
+    },
+    /// The replacement of `agent` (`None`: the plant) first worked at `tick`.
+    Recovered { agent: Option<usize>, tick: u64 },
+}
+
+/// Reads a line [`lost_message`] or [`recovered_message`] wrote; `None` for any other line
+/// (notes, refused commands).
+pub fn parse_event(message: &str) -> Option<EventLine> {
+    let (agent, rest) = match message.strip_prefix("agent ") {
+        Some(rest) => {
+            let (a, rest) = rest.split_once(' ')?;
+            (Some(a.parse().ok()?), rest)
+        }
+        None => (None, message.strip_prefix("plant ")?),
+    };
+    if let Some(rest) = rest.strip_prefix("recovered at tick ") {
+        let (tick, _) = rest.split_once(' ')?;
+        return Some(EventLine::Recovered {
+            agent,
+            tick: tick.parse().ok()?,
+        });
+    }
+    let rest = rest.strip_prefix("(pid ")?;
+    let (_, rest) = rest.split_once(") lost at tick ")?;
+    let (tick, rest) = rest.split_once(": ")?;
+    // A cause is one word (`killed`, `plant-died`, ...); the exit status follows in brackets.
+    let (cause, rest) = rest.split_once(' ')?;
+    let (cause, injected) = match cause.strip_suffix(',') {
+        Some(cause) => (cause, rest.starts_with("injected ")),
+        None => (cause, false),
+    };
+    Some(EventLine::Lost {
+        agent,
+        tick: tick.parse().ok()?,
+        cause: cause.to_string(),
+        injected,
+        restarted: rest.ends_with("; restarting it"),
+    })
+}
+
 impl McapRecorder {
     pub(super) fn log(
         &mut self,
@@ -173,22 +256,7 @@ impl McapRecorder {
     /// The fault log's new events and recoveries (called as the run goes).
     pub fn events(&mut self, events: &[FaultEvent]) -> Result<(), RecordError> {
         for e in events.get(self.events_logged..).unwrap_or_default() {
-            let who = e
-                .agent
-                .map_or("plant".to_string(), |a| format!("agent {a}"));
-            let message = format!(
-                "{who} (pid {}) lost at tick {}: {}{} ({}); {}",
-                e.pid,
-                e.tick,
-                e.cause,
-                if e.injected { ", injected" } else { "" },
-                e.exit,
-                if e.restarted {
-                    "restarting it"
-                } else {
-                    "not restarted"
-                }
-            );
+            let message = lost_message(e);
             let level = if e.injected || e.restarted {
                 WARNING
             } else {
@@ -201,14 +269,7 @@ impl McapRecorder {
         for (i, e) in events.iter().enumerate() {
             if let (Some(tick), false) = (e.recovered_tick, self.recoveries_logged[i]) {
                 self.recoveries_logged[i] = true;
-                let who = e
-                    .agent
-                    .map_or("plant".to_string(), |a| format!("agent {a}"));
-                let message = format!(
-                    "{who} recovered at tick {tick} (new pid {}), {:.3} ms after the fault",
-                    e.new_pid.unwrap_or(0),
-                    e.recovery_ms.unwrap_or(f64::NAN)
-                );
+                let message = recovered_message(e, tick);
                 self.log(tick, e.fault_ns, INFO, "supervisor", &message)?;
             }
         }
@@ -218,5 +279,66 @@ impl McapRecorder {
     /// Logs a supervisor event of its own (a hang injected, a stop asked).
     pub fn note(&mut self, tick: u64, at_ns: u64, message: &str) -> Result<(), RecordError> {
         self.log(tick, at_ns, INFO, "supervisor", message)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn event(agent: Option<usize>, cause: &'static str, injected: bool) -> FaultEvent {
+        FaultEvent {
+            time_s: 1.5,
+            tick: 300,
+            agent,
+            cause,
+            injected,
+            pid: 4321,
+            exit: "signal: 9 (SIGKILL) (reaped)".into(),
+            restarted: agent.is_some(),
+            new_pid: Some(77),
+            spare: false,
+            recovered_tick: Some(350),
+            recovery_ms: Some(2.5),
+            fault_ns: 0,
+        }
+    }
+
+    #[test]
+    fn the_event_log_s_fault_lines_read_back() {
+        for e in [
+            event(Some(2), "killed", true),
+            event(Some(12), "hung", true),
+            event(Some(3), "exited", false),
+            event(None, "plant-killed", true),
+        ] {
+            assert_eq!(
+                parse_event(&lost_message(&e)),
+                Some(EventLine::Lost {
+                    agent: e.agent,
+                    tick: 300,
+                    cause: e.cause.to_string(),
+                    injected: e.injected,
+                    restarted: e.restarted,
+                }),
+                "{}",
+                lost_message(&e)
+            );
+            assert_eq!(
+                parse_event(&recovered_message(&e, 350)),
+                Some(EventLine::Recovered {
+                    agent: e.agent,
+                    tick: 350
+                })
+            );
+        }
+        assert_eq!(
+            parse_event("agent 3 (pid 9) hung (SIGSTOP, injected)"),
+            None
+        );
+        assert_eq!(
+            parse_event("plant (epoch 1) rejected 2 command(s) by tick 5"),
+            None
+        );
     }
 }

@@ -23,6 +23,7 @@ pub mod messages;
 pub mod scene;
 mod thread;
 
+pub use annotations::{EventLine, parse_event};
 pub use thread::{Encode, HELD_BYTES_BUDGET, RecorderThread, Written};
 
 use std::fs::File;

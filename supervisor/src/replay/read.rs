@@ -55,6 +55,8 @@ pub struct Recording {
     pub keyframes: Vec<ReplayKeyframe>,
     pub scenes: Vec<ScenePositions>,
     pub timing: Vec<Timing>,
+    /// The fault lines of `/supervisor/events`, in file order.
+    pub events: Vec<crate::record::EventLine>,
     /// `None` when the file was read to its end; else why reading stopped (a truncated or
     /// damaged file: what came before is kept).
     pub damage: Option<String>,
@@ -143,6 +145,7 @@ impl Recording {
             keyframes: Vec::new(),
             scenes: Vec::new(),
             timing: Vec::new(),
+            events: Vec::new(),
             damage,
         };
         let stream = mcap::MessageStream::new_with_options(
@@ -206,6 +209,17 @@ impl Recording {
                         cycle_us: f64_of(&value["cycle_us"]),
                         period_us: f64_of(&value["period_us"]),
                     });
+                }
+                t if t == channels::EVENTS.topic => {
+                    let value: serde_json::Value =
+                        serde_json::from_slice(&message.data).map_err(|e| not(bad(e)))?;
+                    if value["name"] == "supervisor"
+                        && let Some(e) = value["message"]
+                            .as_str()
+                            .and_then(crate::record::parse_event)
+                    {
+                        recording.events.push(e);
+                    }
                 }
                 _ => {}
             }

@@ -1,9 +1,12 @@
 //! A recording as a trajectory log (`supervisor plot FILE.mcap`): its scene ticks, with the
-//! plant's positions, the commands of those ticks' steps and their timing.
+//! plant's positions, the commands of those ticks' steps and their timing; the held ticks of
+//! every step and the faults of the event log.
 
 use std::collections::BTreeMap;
 
-use crate::trajlog::{LogHeader, LogMeter, TickRecord, TimingRecord, Trajectory};
+use crate::record::EventLine;
+use crate::record::messages::ReplayStep;
+use crate::trajlog::{FaultRecord, LogHeader, LogMeter, TickRecord, TimingRecord, Trajectory};
 
 use super::check::counting_steps;
 use super::read::Recording;
@@ -42,5 +45,62 @@ pub fn trajectory(recording: &Recording) -> Trajectory {
             record
         })
         .collect();
-    Trajectory { header, ticks }
+    let n = recording.setup.formation.n();
+    Trajectory {
+        header,
+        ticks,
+        faults: faults(&recording.events),
+        held: (!steps.is_empty()).then(|| held(&steps, n)),
+    }
+}
+
+/// Per agent, the ticks its step says it was held, as inclusive ranges (the last epoch's
+/// step of a repeated tick, as the report counts it).
+fn held(steps: &BTreeMap<u64, &ReplayStep>, n: usize) -> Vec<Vec<[u64; 2]>> {
+    let mut held: Vec<Vec<[u64; 2]>> = vec![Vec::new(); n];
+    for (&tick, step) in steps {
+        for (ranges, a) in held.iter_mut().zip(&step.agents) {
+            if !a.status.held() {
+                continue;
+            }
+            match ranges.last_mut() {
+                Some(r) if r[1] + 1 == tick => r[1] = tick,
+                _ => ranges.push([tick, tick]),
+            }
+        }
+    }
+    held
+}
+
+/// The faults of the event log, each with the tick its replacement first worked, if any.
+fn faults(events: &[EventLine]) -> Vec<FaultRecord> {
+    let mut out: Vec<FaultRecord> = Vec::new();
+    for e in events {
+        match e {
+            EventLine::Lost {
+                agent,
+                tick,
+                cause,
+                injected,
+                restarted,
+            } => out.push(FaultRecord {
+                tick: *tick,
+                agent: *agent,
+                cause: cause.clone(),
+                injected: *injected,
+                restarted: *restarted,
+                recovered_tick: None,
+            }),
+            // A recovery answers the oldest fault of its process not yet recovered.
+            EventLine::Recovered { agent, tick } => {
+                if let Some(f) = out
+                    .iter_mut()
+                    .find(|f| f.agent == *agent && f.recovered_tick.is_none() && f.tick <= *tick)
+                {
+                    f.recovered_tick = Some(*tick);
+                }
+            }
+        }
+    }
+    out
 }

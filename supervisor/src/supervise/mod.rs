@@ -267,7 +267,12 @@ pub fn supervise(
     }
     // The recording is finished however the run ended, with the report when there is one.
     let failure = report.as_ref().err().map(|e| format!("{e:#}"));
-    let finished = recording.finish(tick, report.as_ref().ok(), failure.as_deref());
+    let finished = recording.finish(
+        tick,
+        report.as_ref().ok(),
+        sup.faults.events(),
+        failure.as_deref(),
+    );
     let report = report?;
     finished?;
     Ok(report)

@@ -165,15 +165,17 @@ impl Recording {
     }
 
     /// Finishes the log and the recording, whether the run made a report or failed.
+    /// `events`: the run's fault log, whole (recoveries seen since the last drain included).
     pub fn finish(
         mut self,
         tick: u64,
         report: Option<&Report>,
+        events: &[FaultEvent],
         failure: Option<&str>,
     ) -> Result<()> {
         // No plant starts any more: the logs still looked for are those up to the next epoch.
         let epoch = self.step_logs.next_epoch;
-        let mut first_error = self.drain(None, None, &[], epoch).err();
+        let mut first_error = self.drain(None, None, events, epoch).err();
         if let Some(log) = self.log {
             if log.lost > 0 {
                 eprintln!(
@@ -182,7 +184,7 @@ impl Recording {
                     log.lost
                 );
             }
-            if let Err(e) = log.finish() {
+            if let Err(e) = log.finish(events, report) {
                 first_error.get_or_insert(e.into());
             }
         }

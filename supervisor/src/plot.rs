@@ -3,7 +3,9 @@
 //! Left: the agents' paths (one colour per agent, start marked), the final formation with its
 //! interaction links and the `n` mirror lines of C_nv through the formation's centre, drawn at
 //! equal x/y scale. Right: the symmetry residuals against time on a log scale, beside the
-//! slope `-lambda_min` the theory predicts.
+//! slope `-lambda_min` the theory predicts. A run with faults has each agent's held ticks
+//! shaded there in its colour, and its kills, hangs, restarts and plant restarts marked on the
+//! time axis: a plateau of the error then says why it is there.
 
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
@@ -181,6 +183,96 @@ struct Scene {
     /// The law converges to full C_nv (anchored laws); otherwise only the links' residual
     /// decays at `lambda_min`, and the prediction is drawn against it.
     reaches_cnv: bool,
+    /// Per agent, the times it was held still, `[t_first, t_after_last)`.
+    held: Vec<Vec<P>>,
+    /// The faults and recoveries, in time order.
+    marks: Vec<Mark>,
+}
+
+/// What happened at a time the symmetry panel marks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum MarkKind {
+    /// An agent killed (injected or chaos) or found dead.
+    Kill,
+    /// An agent hung (injected or found silent).
+    Hang,
+    /// An agent's replacement answered first.
+    Restart,
+    /// The plant killed or found dead.
+    PlantKill,
+    /// A new plant resumed.
+    PlantRestart,
+}
+
+impl MarkKind {
+    const ALL: [MarkKind; 5] = [
+        MarkKind::Kill,
+        MarkKind::Hang,
+        MarkKind::Restart,
+        MarkKind::PlantKill,
+        MarkKind::PlantRestart,
+    ];
+
+    fn label(self) -> &'static str {
+        match self {
+            MarkKind::Kill => "agent killed",
+            MarkKind::Hang => "agent hung",
+            MarkKind::Restart => "agent restarted (first answer)",
+            MarkKind::PlantKill => "plant killed",
+            MarkKind::PlantRestart => "plant restarted",
+        }
+    }
+
+    /// Line style and whether it is dashed.
+    fn style(self) -> (ShapeStyle, bool) {
+        let (colour, width, dashed) = match self {
+            MarkKind::Kill => (RGBColor(200, 0, 0), 1, false),
+            MarkKind::Hang => (RGBColor(128, 0, 160), 2, true),
+            MarkKind::Restart => (RGBColor(0, 140, 60), 1, true),
+            MarkKind::PlantKill => (BLACK, 2, false),
+            MarkKind::PlantRestart => (RGBColor(90, 90, 90), 2, true),
+        };
+        (
+            ShapeStyle::from(colour.mix(0.7)).stroke_width(width),
+            dashed,
+        )
+    }
+}
+
+/// A time the symmetry panel marks, and whose (1-based agent, `None` for the plant).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Mark {
+    t: f64,
+    kind: MarkKind,
+    agent: Option<usize>,
+}
+
+/// The marks of a trajectory's faults: each fault at its tick, its recovery at the tick the
+/// replacement first worked.
+fn marks(tr: &Trajectory) -> Vec<Mark> {
+    let dt = tr.header.dt;
+    let mut out = Vec::new();
+    for f in &tr.faults {
+        let (lost, back) = match (f.is_plant(), f.is_hang()) {
+            (true, _) => (MarkKind::PlantKill, MarkKind::PlantRestart),
+            (false, true) => (MarkKind::Hang, MarkKind::Restart),
+            (false, false) => (MarkKind::Kill, MarkKind::Restart),
+        };
+        out.push(Mark {
+            t: f.tick as f64 * dt,
+            kind: lost,
+            agent: f.agent,
+        });
+        if let Some(k) = f.recovered_tick {
+            out.push(Mark {
+                t: k as f64 * dt,
+                kind: back,
+                agent: f.agent,
+            });
+        }
+    }
+    out.sort_by(|a, b| a.t.total_cmp(&b.t).then(a.kind.cmp(&b.kind)));
+    out
 }
 
 /// The formation is drawn at this many evenly spaced times of a maneuver (the last included).
@@ -268,6 +360,18 @@ impl Scene {
             lambda_min: h.lambda_min,
             maneuver,
             reaches_cnv: h.law.is_anchored(),
+            // Tick k is held over its step, from t_k to t_{k+1}.
+            held: tr.held.as_ref().map_or_else(Vec::new, |held| {
+                held.iter()
+                    .map(|ranges| {
+                        ranges
+                            .iter()
+                            .map(|[a, b]| (*a as f64 * h.dt, (*b + 1) as f64 * h.dt))
+                            .collect()
+                    })
+                    .collect()
+            }),
+            marks: marks(tr),
         })
     }
 
@@ -898,6 +1002,8 @@ fn draw_symmetry<DB: DrawingBackend>(
         .axis_desc_style((FONT, 20))
         .draw()?;
 
+    draw_faults(&mut chart, scene, (t0..t1, bottom..top))?;
+
     let clamp =
         |series: &[P]| -> Vec<P> { series.iter().map(|&(t, v)| (t, v.max(bottom))).collect() };
     let blue = RGBColor(31, 119, 180);
@@ -961,6 +1067,122 @@ fn draw_symmetry<DB: DrawingBackend>(
         .border_style(BLACK.mix(0.4))
         .label_font((FONT, 17))
         .draw()?;
+    Ok(())
+}
+
+type LogChart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<RangedCoordf64, plotters::coord::combinators::WithKeyPoints<LogCoord<f64>>>,
+>;
+
+/// Each agent's held times shaded in its colour (behind the residuals) and the faults marked
+/// by vertical lines with a glyph at the foot of the panel, one legend entry per kind.
+fn draw_faults<'a, DB: DrawingBackend + 'a>(
+    chart: &mut LogChart<'a, DB>,
+    scene: &Scene,
+    (times, values): (Range, Range),
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let (bottom, top) = (values.start, values.end);
+    let clip = |t: f64| t.clamp(times.start, times.end);
+    // A hold of a few ticks in a long run is narrower than a pixel: draw it two pixels wide.
+    let pixels = f64::from(chart.plotting_area().dim_in_pixel().0.max(1));
+    let min_width = 2.0 * (times.end - times.start) / pixels;
+    let held_agents: Vec<usize> = (0..scene.held.len())
+        .filter(|&i| !scene.held[i].is_empty())
+        .collect();
+    for &i in &held_agents {
+        let fill = agent_colour(i, scene.n).mix(0.25).filled();
+        chart.draw_series(scene.held[i].iter().map(|&(a, b)| {
+            let b = b.max(a + min_width);
+            Rectangle::new([(clip(a), bottom), (clip(b), top)], fill)
+        }))?;
+    }
+    if !held_agents.is_empty() {
+        // One entry for them all, its swatch in the colours of (the first few of) the agents
+        // held: a legend line per agent would hide the residuals.
+        let colours: Vec<RGBColor> = held_agents
+            .iter()
+            .take(3)
+            .map(|&i| agent_colour(i, scene.n))
+            .collect();
+        let swatch = move |k: usize| {
+            let x0 = -12 + 8 * k as i32;
+            let c = colours
+                .get(k % colours.len().max(1))
+                .copied()
+                .unwrap_or(BLACK);
+            Rectangle::new([(x0, -6), (x0 + 8, 6)], c.mix(0.6).filled())
+        };
+        let label = if held_agents.len() <= 4 {
+            let names: Vec<String> = held_agents.iter().map(|i| (i + 1).to_string()).collect();
+            format!("held (u = 0), in its colour: agent {}", names.join(", "))
+        } else {
+            format!(
+                "held (u = 0), in the agent's colour: {} agents",
+                held_agents.len()
+            )
+        };
+        chart
+            .draw_series(std::iter::empty::<Rectangle<P>>())?
+            .label(label)
+            .legend(move |(x, y)| EmptyElement::at((x, y)) + swatch(0) + swatch(1) + swatch(2));
+    }
+    // The glyphs sit in the lowest twentieth of the (log) axis.
+    let foot = bottom * (top / bottom).powf(0.03);
+    for kind in MarkKind::ALL {
+        let at: Vec<&Mark> = scene.marks.iter().filter(|m| m.kind == kind).collect();
+        if at.is_empty() {
+            continue;
+        }
+        let (style, dashed) = kind.style();
+        for m in &at {
+            let line = [(m.t, bottom), (m.t, top)];
+            if dashed {
+                chart.draw_series(DashedLineSeries::new(line, 7, 5, style))?;
+            } else {
+                chart.draw_series(LineSeries::new(line, style))?;
+            }
+        }
+        let filled = ShapeStyle::from(style.color).filled();
+        let bar = move |(x, y): BackendCoord| {
+            EmptyElement::at((x, y)) + PathElement::new(vec![(0, -8), (0, 8)], style)
+        };
+        let at_foot = at.iter().map(|m| (m.t, foot));
+        let s = match kind {
+            MarkKind::Kill | MarkKind::PlantKill => {
+                let s =
+                    chart.draw_series(at_foot.map(|p| Cross::new(p, 6, style.stroke_width(3))))?;
+                s.legend(move |c| bar(c) + Cross::new((0, 0), 5, style.stroke_width(2)))
+            }
+            MarkKind::Hang => {
+                let s = chart.draw_series(at_foot.map(|p| TriangleMarker::new(p, 7, filled)))?;
+                s.legend(move |c| bar(c) + TriangleMarker::new((0, 0), 6, filled))
+            }
+            MarkKind::Restart | MarkKind::PlantRestart => {
+                let s = chart.draw_series(at_foot.map(|p| Circle::new(p, 5, filled)))?;
+                s.legend(move |c| bar(c) + Circle::new((0, 0), 4, filled))
+            }
+        };
+        let agents: std::collections::BTreeSet<usize> = at.iter().filter_map(|m| m.agent).collect();
+        let label = match kind {
+            MarkKind::PlantKill | MarkKind::PlantRestart => {
+                format!("{} ({})", kind.label(), at.len())
+            }
+            _ if agents.len() <= 4 => format!(
+                "{} ({}: agent {})",
+                kind.label(),
+                at.len(),
+                agents
+                    .iter()
+                    .map(usize::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            _ => format!("{} ({}, {} agents)", kind.label(), at.len(), agents.len()),
+        };
+        s.label(label);
+    }
     Ok(())
 }
 

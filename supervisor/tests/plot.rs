@@ -7,7 +7,8 @@ use formation::{FormationSpec, Law, Reference, Vector2};
 use scenario::{RunSpec, Scenario};
 use supervisor::plot::{ImageFormat, PlotError, plot_log};
 use supervisor::trajlog::{
-    LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog, read_log,
+    FaultRecord, HeldRecord, LogError, LogHeader, LogMeter, TickRecord, TimingRecord,
+    TrajectoryLog, read_log,
 };
 
 /// A directory of its own for one test.
@@ -190,6 +191,83 @@ fn plots_are_written_as_svg_and_png() {
             }
         }
     }
+}
+
+#[test]
+fn a_log_s_faults_and_held_ticks_read_back_and_are_marked_on_the_plot() {
+    let dir = scratch("faults");
+    let plain = dir.join("plain.jsonl");
+    simulate(&Scenario::default(), 10, &plain);
+    let fault = |tick, agent, cause: &str, recovered| FaultRecord {
+        tick,
+        agent,
+        cause: cause.to_string(),
+        injected: true,
+        restarted: true,
+        recovered_tick: recovered,
+    };
+    let faults = vec![
+        fault(300, Some(2), "killed", Some(350)),
+        fault(900, Some(5), "hung", Some(920)),
+        fault(1500, None, "plant-killed", Some(1500)),
+    ];
+    let held = [
+        HeldRecord {
+            agent: 2,
+            ticks: vec![[300, 349]],
+        },
+        HeldRecord {
+            agent: 5,
+            ticks: vec![[900, 919], [1200, 1202]],
+        },
+    ];
+    let mut text = std::fs::read_to_string(&plain).expect("read the log");
+    for f in &faults {
+        text += &format!("{{\"kind\":\"fault\",{}\n", &json(f)[1..]);
+    }
+    // A kind of a later build is skipped, wherever it is after the header.
+    text += "{\"kind\":\"annotation\",\"text\":\"later\"}\n";
+    for h in &held {
+        text += &format!("{{\"kind\":\"held\",{}\n", &json(h)[1..]);
+    }
+    let faulted = dir.join("faulted.jsonl");
+    std::fs::write(&faulted, text).expect("write the log");
+
+    let read = read_log(&faulted).expect("read the faulted log");
+    assert_eq!(read.faults, faults);
+    let mut expected = vec![Vec::new(); 6];
+    expected[1] = vec![[300, 349]];
+    expected[4] = vec![[900, 919], [1200, 1202]];
+    assert_eq!(read.held, Some(expected));
+    // A log from before fault lines reads as it did: no faults, held ticks not known.
+    let old = read_log(&plain).expect("read the plain log");
+    assert!(old.faults.is_empty() && old.held.is_none());
+
+    let svg = |log: &Path, name: &str| {
+        let out = dir.join(name);
+        plot_log(log, &out).expect("plot");
+        std::fs::read_to_string(&out).expect("read the svg")
+    };
+    let marked = svg(&faulted, "faulted.svg");
+    for label in [
+        "held (u = 0), in its colour: agent 2, 5",
+        "agent killed (1: agent 2)",
+        "agent hung (1: agent 5)",
+        "agent restarted (first answer) (2: agent 2, 5)",
+        "plant killed (1)",
+        "plant restarted (1)",
+    ] {
+        assert!(marked.contains(label), "the legend should say {label}");
+    }
+    let png = dir.join("faulted.png");
+    plot_log(&faulted, &png).expect("plot a png");
+    assert!(std::fs::read(&png).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n")));
+    let unmarked = svg(&plain, "plain.svg");
+    assert!(!unmarked.contains("agent killed") && !unmarked.contains("held (u = 0)"));
+}
+
+fn json(value: &impl serde::Serialize) -> String {
+    serde_json::to_string(value).expect("serialize")
 }
 
 #[test]

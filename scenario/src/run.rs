@@ -215,6 +215,19 @@ pub struct RunSpec {
     #[arg(long, value_name = "NAME", help_heading = "Hosts")]
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub standby: Vec<String>,
+    /// A remote host that has not joined `startup_timeout_ms` after the start does not end
+    /// the run: its agents are held (`u = 0`) until it joins, and the run goes on without
+    /// waiting for them.
+    #[arg(
+        long,
+        required = false,
+        action = clap::ArgAction::Set,
+        num_args = 0,
+        default_missing_value = "true",
+        help_heading = "Hosts"
+    )]
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub allow_missing_hosts: bool,
     /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT` [default with
     /// remote hosts: tcp/127.0.0.1:7447, loopback only].
     #[arg(long, value_name = "tcp/ADDR:PORT", help_heading = "Hosts")]
@@ -256,6 +269,7 @@ impl Default for RunSpec {
             kill_host: Vec::new(),
             hosts: Vec::new(),
             standby: Vec::new(),
+            allow_missing_hosts: false,
             listen: None,
             controller: ControllerSpec::default(),
         }

@@ -264,6 +264,27 @@ fn hosts_tables_parse_and_survive_the_trip_to_the_children() {
 }
 
 #[test]
+fn allow_missing_hosts_is_a_boolean_kept_through_the_trip_to_the_children() {
+    assert!(!Scenario::default().run.allow_missing_hosts);
+    let s = Scenario::from_toml(
+        "n = 6\nallow_missing_hosts = true\n[[hosts]]\nname = \"far\"\nagents = \"4-6\"\n",
+    )
+    .unwrap();
+    assert!(s.run.allow_missing_hosts);
+    s.build().unwrap();
+    let back = Scenario::from_toml(&s.to_toml().unwrap()).unwrap();
+    assert_eq!(back, s);
+    // Left out when false, so that a scenario without it reads as before the key existed.
+    assert!(
+        !Scenario::default()
+            .to_toml()
+            .unwrap()
+            .contains("allow_missing_hosts")
+    );
+    assert_eq!(field_of("allow_missing_hosts = \"yes\"\n"), Some("<parse>"));
+}
+
+#[test]
 fn a_trusted_build_skips_only_the_stability_check_and_computes_the_same_spectrum_on_demand() {
     let unstable = Scenario::from_toml("dt = 0.6").unwrap();
     assert!(unstable.build().is_err());

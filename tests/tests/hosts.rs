@@ -397,3 +397,84 @@ fn five_percent_loss_completes_with_nothing_applied_twice_or_lost_uncounted() {
     );
     println!("5 % loss: {dropped} packets dropped; far: {far}");
 }
+
+/// `supervisor run --remote far:4-6` with `args`, and no `join` anywhere.
+fn run_without_join(ns: &Namespace, args: &[&str]) -> (std::process::Output, std::time::Duration) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let base = [
+        "--n",
+        "6",
+        "--remote",
+        "far:4-6",
+        "--listen",
+        &endpoint,
+        "--agent-timeout-ms",
+        "60000",
+        "--startup-timeout-ms",
+        "2000",
+    ];
+    let started = std::time::Instant::now();
+    let output = e2e::run_command_at(
+        &bin_dir().join("supervisor"),
+        Some(ns),
+        &[&base[..], args].concat(),
+    )
+    .stdin(Stdio::null())
+    .output()
+    .expect("the supervisor starts");
+    (output, started.elapsed())
+}
+
+/// A host that never joins ends the run at the startup timeout, with the command that joins it.
+#[test]
+fn a_host_that_never_joins_ends_the_run_at_the_startup_timeout() {
+    let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
+    let (output, took) = run_without_join(&ns, &["--steps", "200"]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("error:")
+            && stderr.contains("host far did not join")
+            && stderr.contains("supervisor join --connect tcp/127.0.0.1:")
+            && stderr.contains("--host far")
+            && stderr.contains("--allow-missing-hosts"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        took < std::time::Duration::from_millis(3000),
+        "ended {took:?} after its start, startup_timeout_ms is 2000: {stderr}"
+    );
+    e2e::assert_nothing_left(&ns);
+}
+
+/// With `--allow-missing-hosts` the missing host's agents are held for every tick, the others
+/// run, and the run ends at forward Euler with those holds.
+#[test]
+fn a_missing_host_allowed_holds_its_agents_for_every_tick() {
+    let ns = Namespace::unique();
+    let _clean = CleanOnDrop(ns.clone());
+    let args = ["--steps", "2000", "--allow-missing-hosts"];
+    let (output, _) = run_without_join(&ns, &args);
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    let finished = parse_report(output);
+    let r = &finished.report;
+    assert!(stderr.contains("host far did not join"), "{stderr}");
+    assert_eq!(r["ticks"].as_u64(), Some(2000), "{stderr}");
+    for id in 1..=3 {
+        assert_eq!(held_ticks(r, id), 0, "agent {id}: {stderr}");
+    }
+    for id in 4..=6 {
+        assert_eq!(held_ticks(r, id), 2000, "agent {id}: {stderr}");
+        assert_eq!(
+            agent(r, id)["held"],
+            serde_json::json!([[0, 1999]]),
+            "agent {id}"
+        );
+    }
+    assert_eq!(far(r)["joins"].as_u64(), Some(0));
+    let flags = ["--n", "6", "--remote", "far:4-6", "--steps", "2000"];
+    e2e::assert_euler_with_held(r, &flags, 2000);
+    e2e::assert_nothing_left(&ns);
+}

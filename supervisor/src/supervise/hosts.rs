@@ -14,6 +14,12 @@
 //! - **It is replaced** (another `join` of it adopted): the old processes are taken as
 //!   killed, and restarted through the new `join` as the restart policy says.
 //!
+//! - **It never comes** (no `join` adopted `startup_timeout_ms` after the run's start): the
+//!   run ends with an error that names the host and its `join` command, or, with
+//!   `allow_missing_hosts`, its agents are marked down (held, `u = 0`) so that the plant
+//!   neither waits for their hellos nor for their answers in each tick; a `join` that comes
+//!   later starts them.
+//!
 //! Lockstep: the host faults (`--partition`, `--kill-host`) stop the plant at their tick, like
 //! the agents' faults, until their effect is seen: the cut host found lost, the healed one
 //! heard again, the killed one gone (and, when a standby `join` took over, its agents'
@@ -33,6 +39,7 @@ use wire::{AgentTelemetry, Limits, TelemetryHeader};
 use super::events::Fault;
 use super::{Supervisor, now_ns};
 use crate::report::{HostReport, HostRtt};
+use crate::run_children::Role;
 
 /// How long a host fault may hold the plant before the run goes on without its effect.
 const FAULT_PATIENCE: Duration = Duration::from_secs(10);
@@ -95,6 +102,8 @@ pub(super) struct Remote {
     /// Hosts that connected with a name the run does not know.
     pub unknown: Vec<String>,
     faults: Vec<HostFault>,
+    /// The hosts that had not joined by the startup timeout were dealt with.
+    missing_checked: bool,
 }
 
 impl Remote {
@@ -212,6 +221,7 @@ impl Supervisor<'_> {
                 .collect(),
             unknown: Vec::new(),
             faults,
+            missing_checked: false,
         });
         Ok(())
     }
@@ -346,6 +356,7 @@ impl Supervisor<'_> {
                 HostEvent::Event { host, event } => self.host_event(host, event)?,
             }
         }
+        self.check_missing_hosts()?;
         let Some(r) = &self.remote else {
             return Ok(());
         };
@@ -359,6 +370,84 @@ impl Supervisor<'_> {
                 self.host_back(h);
             }
         }
+        Ok(())
+    }
+
+    /// `startup_timeout_ms` after the run's start, the hosts no `join` came for end the run,
+    /// or with `allow_missing_hosts` are held. Without this the plant took their agents, up in
+    /// the roster, for connecting: it started the first tick only at its own startup timeout,
+    /// and then waited `agent_timeout_ms` in every tick for answers that could not come.
+    fn check_missing_hosts(&mut self) -> Result<()> {
+        let timeout = Duration::from_millis(self.setup.scenario.run.startup_timeout_ms);
+        let Some(r) = &mut self.remote else {
+            return Ok(());
+        };
+        if r.missing_checked || self.ending || self.start.elapsed() < timeout {
+            return Ok(());
+        }
+        r.missing_checked = true;
+        let missing: Vec<usize> = (0..r.hosts.len())
+            .filter(|&h| r.hosts[h].joins == 0)
+            .collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let listen = self
+            .setup
+            .hosts
+            .listen
+            .map(|l| l.to_string())
+            .unwrap_or_default();
+        let names: Vec<String> = missing.iter().map(|&h| r.hosts[h].name.clone()).collect();
+        if !self.setup.scenario.run.allow_missing_hosts {
+            let (it, its) = match names.len() {
+                1 => ("it", "its"),
+                _ => ("them", "their"),
+            };
+            // The plant ends the run as on a stop, and the agents with it: the shutdown that
+            // follows then finds them gone instead of waiting its grace for each.
+            self.children.signal(Role::Plant, platform::Signal::Term);
+            anyhow::bail!(
+                "{} did not join within startup_timeout_ms ({} ms); start {it} with {}, or pass \
+                 --allow-missing-hosts (scenario `allow_missing_hosts = true`) to run with {its} \
+                 agents held",
+                hosts_phrase(&names),
+                timeout.as_millis(),
+                names
+                    .iter()
+                    .map(|n| format!("`supervisor join --connect {listen} --host {n}`"))
+                    .collect::<Vec<_>>()
+                    .join(" and "),
+            );
+        }
+        for &h in &missing {
+            let r = self.remote.as_ref().expect("remote hosts");
+            let host = &r.hosts[h];
+            let agents = host.agents.clone();
+            eprintln!(
+                "warning: host {} did not join within {} ms; its agents ({}) are held until it \
+                 does (supervisor join --connect {listen} --host {})",
+                host.name,
+                timeout.as_millis(),
+                agents
+                    .iter()
+                    .map(|i| (i + 1).to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                host.name
+            );
+            let name = host.name.clone();
+            self.recording.note(self.watch.tick, now_ns(), || {
+                format!("host {name} did not join; its agents are held")
+            });
+            for i in agents {
+                let a = &mut self.agents[i];
+                a.status = RosterEntry::DOWN;
+                a.held_by_host = true;
+                a.liveness.ended();
+            }
+        }
+        self.roster_dirty = true;
         Ok(())
     }
 
@@ -388,6 +477,8 @@ impl Supervisor<'_> {
         let r = self.remote.as_mut().expect("remote hosts");
         let host = &mut r.hosts[h];
         let replaced = host.instance != 0;
+        // Its agents may be held as missing (`allow_missing_hosts`): they start now.
+        let first_join = host.joins == 0;
         host.instance = instance;
         host.token = true;
         host.set_up = false;
@@ -433,6 +524,10 @@ impl Supervisor<'_> {
         }
         for &i in &agents {
             let a = &mut self.agents[i];
+            if first_join && a.held_by_host && a.status == RosterEntry::DOWN {
+                // Connecting, as a started agent is: up once the plant uses its command.
+                a.status = RosterEntry::STARTING;
+            }
             a.held_by_host = false;
             // A start the old `join` never carried out goes to the new one. The processes it
             // did start were taken as killed above, and their restarts (new incarnations,
@@ -741,5 +836,14 @@ impl Supervisor<'_> {
                 }
             })
             .collect()
+    }
+}
+
+/// `host far`, `hosts far and near`, `hosts far, near and mid`.
+fn hosts_phrase(names: &[String]) -> String {
+    match names {
+        [one] => format!("host {one}"),
+        [rest @ .., last] => format!("hosts {} and {last}", rest.join(", ")),
+        [] => "no host".into(),
     }
 }

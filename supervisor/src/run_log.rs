@@ -127,8 +127,8 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes what is pending, then the run's fault events and, with a report, every agent's
-    /// held ticks (after the last tick: the recoveries and the holds are only known at the
+    /// Writes what is pending, then the run's fault events and, with a report, the held ticks
+    /// of every agent that was held (after the last tick: the recoveries and the holds are only known at the
     /// end); flushes and syncs the file.
     pub fn finish(
         mut self,
@@ -139,7 +139,13 @@ impl Recorder {
         for e in events {
             self.log.write_fault(&FaultRecord::from(e))?;
         }
-        for (i, a) in report.map_or(&[][..], |r| &r.agents).iter().enumerate() {
+        // Only the agents that were held: the log of a run without faults stays as it was.
+        let agents = report.map_or(&[][..], |r| &r.agents);
+        for (i, a) in agents
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| !a.held.is_empty())
+        {
             self.log.write_held(&HeldRecord {
                 agent: i + 1,
                 ticks: a.held.clone(),

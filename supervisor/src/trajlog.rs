@@ -15,8 +15,9 @@
 //!
 //! After the last tick line the supervisor writes one `fault` line per entry of the report's
 //! `faults.events[]` (`agent` null for the plant) and, when the run made a report, one `held`
-//! line per agent with its `agents[].held` ranges, so that a plot can say why the symmetry
-//! error stalls. A reader skips a line of a kind it does not know (after the header): logs
+//! line per agent that was held, with its `agents[].held` ranges, so that a plot can say why
+//! the symmetry error stalls. A run without faults or holds writes neither: its log is as it
+//! was before these kinds. A reader skips a line of a kind it does not know (after the header): logs
 //! from before these kinds read as they did, and a later kind does not stop this reader.
 //!
 //! Conventions (the writer of a log keeps them, the reader relies on them):
@@ -537,8 +538,8 @@ pub struct Trajectory {
     pub ticks: Vec<TickRecord>,
     /// The run's faults, in the order they happened (none in a log from before fault lines).
     pub faults: Vec<FaultRecord>,
-    /// Per agent (0-based index), the ticks it was held still; `None` when the log does not
-    /// say (no `held` lines: an older log, or a run that made no report).
+    /// Per agent (0-based index), the ticks it was held still; `None` when the log has no
+    /// `held` line (no agent held, an older log, or a run that made no report).
     pub held: Option<Vec<Vec<[u64; 2]>>>,
 }
 

@@ -128,7 +128,8 @@ fn a_killed_plant_resumes_at_the_same_tick_with_the_same_state() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    let ticks: Vec<&Value> = lines[1..].iter().collect();
+    // After the ticks the log has the run's fault lines: a reader takes the kind it wants.
+    let ticks: Vec<&Value> = lines[1..].iter().filter(|l| l["kind"] == "tick").collect();
     let numbers: Vec<u64> = ticks.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
     assert_eq!(numbers, (0..=3000).collect::<Vec<u64>>());
     let dt = setup_of(&args).scenario.formation.dt;

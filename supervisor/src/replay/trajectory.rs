@@ -50,7 +50,8 @@ pub fn trajectory(recording: &Recording) -> Trajectory {
         header,
         ticks,
         faults: faults(&recording.events),
-        held: (!steps.is_empty()).then(|| held(&steps, n)),
+        // As a log: held ticks known only when some agent was held.
+        held: Some(held(&steps, n)).filter(|h| h.iter().any(|r| !r.is_empty())),
     }
 }
 

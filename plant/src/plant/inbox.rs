@@ -48,6 +48,15 @@ impl Board {
     }
 }
 
+/// When a board is opened as the roster names it.
+#[derive(Debug, Clone, Copy)]
+enum Opened {
+    /// By a plant that takes over a run, before its first state.
+    BeforeFirstState,
+    /// In a tick.
+    InATick,
+}
+
 pub(super) struct Inbox {
     /// Agent `i`'s board is `boards[i]`.
     boards: Vec<Board>,
@@ -153,7 +162,7 @@ impl Inbox {
             self.drain_roster(swarm)?;
         }
         if self.boards_roster != swarm.roster.version {
-            self.follow_roster(bus, swarm)?;
+            self.follow_roster(bus, swarm, Opened::InATick)?;
         }
         let now = Instant::now();
         let boards = &mut self.boards;
@@ -177,17 +186,23 @@ impl Inbox {
         Ok(swarm.all_answered())
     }
 
-    /// Opens the boards the newest roster names, if it names others than those open.
+    /// Opens the boards the newest roster names, if it names others than those open, before
+    /// the first state: what is on them is taken as [`Board::mark_unread`] says.
     pub fn follow(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {
         if self.boards_roster != swarm.roster.version {
-            self.follow_roster(bus, swarm)?;
+            self.follow_roster(bus, swarm, Opened::BeforeFirstState)?;
         }
         Ok(())
     }
 
     /// A roster names each agent's incarnation, and so the board to read: the one opened
     /// ahead if it is that incarnation's.
-    fn follow_roster(&mut self, bus: &Bus, swarm: &Swarm) -> Result<(), ReceiveError> {
+    fn follow_roster(
+        &mut self,
+        bus: &Bus,
+        swarm: &Swarm,
+        opened: Opened,
+    ) -> Result<(), ReceiveError> {
         for (i, (board, slot)) in self.boards.iter_mut().zip(swarm.slots.iter()).enumerate() {
             let incarnation = slot.roster.incarnation;
             if board.incarnation != incarnation {
@@ -203,7 +218,15 @@ impl Inbox {
                 self.retired
                     .push(std::mem::replace(&mut board.reader, reader));
                 board.incarnation = incarnation;
-                board.mark_unread(self.epoch);
+                match opened {
+                    Opened::BeforeFirstState => board.mark_unread(self.epoch),
+                    // An incarnation the roster names after this plant's first state was
+                    // started for this plant: what it wrote (its answer to the tick the plant
+                    // waits in, written before the plant followed the roster) is taken. Taken
+                    // as read, a restarted plant waited out its timeout for a replacement that
+                    // had answered, and held it a tick more when the machine was busy.
+                    Opened::InATick => board.read = (0, 0),
+                }
             }
         }
         self.boards_roster = swarm.roster.version;

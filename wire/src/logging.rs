@@ -4,7 +4,7 @@
 //! the next line, behind `| `). A user of the runtime should see only the runtime's lines, in
 //! its `warning:`/`error:` style: [`init`] installs a logger that writes each of iceoryx2's
 //! messages at or above the level in force as one such line, and drops the one warning that
-//! says nothing true of a run (see [`line`]).
+//! says nothing true of a run (see [`line()`]).
 
 use iceoryx2::prelude::LogLevel;
 use iceoryx2_log::Log;

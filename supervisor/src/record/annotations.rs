@@ -97,7 +97,7 @@ pub enum EventLine {
     Recovered { agent: Option<usize>, tick: u64 },
 }
 
-/// Reads a line [`lost_message`] or [`recovered_message`] wrote; `None` for any other line
+/// Reads a line `lost_message` or `recovered_message` wrote; `None` for any other line
 /// (notes, refused commands).
 pub fn parse_event(message: &str) -> Option<EventLine> {
     let (agent, rest) = match message.strip_prefix("agent ") {

@@ -57,7 +57,8 @@ impl std::fmt::Display for Law {
     }
 }
 
-/// How the leader's anchor enters the maneuvering law (see docs/laws.md, "Where the paper is ambiguous or wrong").
+/// How the leader's anchor enters the maneuvering law (see docs/laws.md, "Where the paper is
+/// ambiguous or wrong").
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]

@@ -194,8 +194,8 @@ fn a_plant_without_a_step_log_sends_its_steps_as_samples_and_the_recording_is_wh
     assert_replays(&file, &report);
 }
 
-/// The fault scenario of docs/recording.md, recorded with the default compression (zstd): the Python
-/// reader (CRCs on) and `supervisor replay` (exit 0) read it whole.
+/// The fault scenario of docs/recording.md, recorded with the default compression (zstd): the
+/// Python reader (CRCs on) and `supervisor replay` (exit 0) read it whole.
 #[test]
 fn the_readme_s_fault_scenario_in_zstd_is_read_by_python_and_replays() {
     let dir = TempDir::new("rec-readme-zstd");

@@ -445,25 +445,34 @@ fn shell_words(line: &str) -> Vec<String> {
     words
 }
 
-/// The arguments after `supervisor` of a simple command that runs the supervisor:
-/// `supervisor ...`, `target/release/supervisor ...` or `cargo run ... -p supervisor -- ...`.
-fn supervisor_args(words: &[String]) -> Option<Vec<String>> {
+/// The arguments after the program of a simple command that runs the workspace's executable
+/// `program` (of package `package`): `program ...`, `target/release/program ...` or `cargo run
+/// ... -p package [--bin program] -- ...`.
+fn program_args(words: &[String], package: &str, program: &str) -> Option<Vec<String>> {
     let words: Vec<&String> = words
         .iter()
         .skip_while(|w| w.contains('=') && !w.starts_with('-'))
         .collect();
     let first = words.first()?;
-    let args: Vec<&String> = if *first == "supervisor" || first.ends_with("/supervisor") {
+    let args: Vec<&String> = if *first == program || first.ends_with(&format!("/{program}")) {
         words[1..].to_vec()
     } else if *first == "cargo" && words.get(1).is_some_and(|w| *w == "run") {
-        let dashes = words.iter().position(|w| *w == "--")?;
-        let names_it = words[..dashes]
-            .windows(2)
-            .any(|w| ["-p", "--package", "--bin"].contains(&w[0].as_str()) && w[1] == "supervisor");
-        if !names_it {
+        let dashes = words.iter().position(|w| *w == "--").unwrap_or(words.len());
+        let given = |flags: &[&str]| {
+            words[..dashes]
+                .windows(2)
+                .find(|w| flags.contains(&w[0].as_str()))
+                .map(|w| w[1].as_str())
+        };
+        let bin = given(&["--bin"]);
+        let runs_it = match given(&["-p", "--package"]) {
+            Some(p) => p == package && bin.unwrap_or(package) == program,
+            None => bin == Some(program),
+        };
+        if !runs_it {
             return None;
         }
-        words[dashes + 1..].to_vec()
+        words.get(dashes + 1..).unwrap_or_default().to_vec()
     } else {
         return None;
     };
@@ -476,65 +485,80 @@ fn supervisor_args(words: &[String]) -> Option<Vec<String>> {
     Some(args)
 }
 
+fn supervisor_args(words: &[String]) -> Option<Vec<String>> {
+    program_args(words, "supervisor", "supervisor")
+}
+
+/// The simple commands of the shell code blocks (`sh`, `bash`, `shell`, `console`) of `doc`,
+/// each with the line it starts on: lines continued with a trailing `\` make one, and `&&`,
+/// `||`, `|`, `;` and `&` separate them.
+fn shell_commands(doc: &Path) -> Vec<(usize, Vec<String>)> {
+    let (_, blocks) = split_code(&read(doc));
+    let mut commands = Vec::new();
+    for block in blocks {
+        let console = block.info == "console";
+        if !["sh", "bash", "shell", "console"].contains(&block.info.as_str()) {
+            continue;
+        }
+        let mut logical: Vec<(usize, String)> = Vec::new();
+        let mut continued = false;
+        for (i, line) in block.lines.iter().enumerate() {
+            let mut line = line.as_str();
+            if console && !continued {
+                match line.strip_prefix("$ ") {
+                    Some(command) => line = command,
+                    None => continue,
+                }
+            }
+            let (text, goes_on) = match line.trim_end().strip_suffix('\\') {
+                Some(t) => (t, true),
+                None => (line, false),
+            };
+            if continued {
+                let last = logical.last_mut().expect("a line to continue");
+                last.1.push(' ');
+                last.1.push_str(text);
+            } else {
+                logical.push((block.first_line + i, text.to_string()));
+            }
+            continued = goes_on;
+        }
+        for (line, text) in logical {
+            let words = shell_words(&text);
+            for command in words.split(|w| ["&&", "||", "|", ";", "&"].contains(&w.as_str())) {
+                if !command.is_empty() {
+                    commands.push((line, command.to_vec()));
+                }
+            }
+        }
+    }
+    commands
+}
+
 #[test]
 fn every_supervisor_command_in_the_docs_is_accepted() {
     let mut refused = Vec::new();
     let mut checked = 0;
     for doc in documents() {
-        let (_, blocks) = split_code(&read(&doc));
-        for block in blocks {
-            let console = block.info == "console";
-            if !["sh", "bash", "shell", "console"].contains(&block.info.as_str()) {
+        for (line, command) in shell_commands(&doc) {
+            let Some(args) = supervisor_args(&command) else {
                 continue;
-            }
-            // Lines continued with a trailing `\` make one command line.
-            let mut logical: Vec<(usize, String)> = Vec::new();
-            let mut continued = false;
-            for (i, line) in block.lines.iter().enumerate() {
-                let mut line = line.as_str();
-                if console && !continued {
-                    match line.strip_prefix("$ ") {
-                        Some(command) => line = command,
-                        None => continue,
-                    }
-                }
-                let (text, goes_on) = match line.trim_end().strip_suffix('\\') {
-                    Some(t) => (t, true),
-                    None => (line, false),
-                };
-                if continued {
-                    let last = logical.last_mut().expect("a line to continue");
-                    last.1.push(' ');
-                    last.1.push_str(text);
-                } else {
-                    logical.push((block.first_line + i, text.to_string()));
-                }
-                continued = goes_on;
-            }
-            for (line, text) in logical {
-                let words = shell_words(&text);
-                for command in words.split(|w| ["&&", "||", "|", ";", "&"].contains(&w.as_str())) {
-                    let Some(args) = supervisor_args(command) else {
-                        continue;
-                    };
-                    checked += 1;
-                    let argv = std::iter::once("supervisor".to_string()).chain(args.clone());
-                    if let Err(e) = supervisor::Cli::try_parse_from(argv)
-                        && !matches!(
-                            e.kind(),
-                            clap::error::ErrorKind::DisplayHelp
-                                | clap::error::ErrorKind::DisplayVersion
-                        )
-                    {
-                        let why = e.to_string();
-                        let why = why.lines().next().unwrap_or_default();
-                        refused.push(format!(
-                            "{}:{line}: supervisor {}\n    {why}",
-                            relative(&doc),
-                            args.join(" ")
-                        ));
-                    }
-                }
+            };
+            checked += 1;
+            let argv = std::iter::once("supervisor".to_string()).chain(args.clone());
+            if let Err(e) = supervisor::Cli::try_parse_from(argv)
+                && !matches!(
+                    e.kind(),
+                    clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+                )
+            {
+                let why = e.to_string();
+                let why = why.lines().next().unwrap_or_default();
+                refused.push(format!(
+                    "{}:{line}: supervisor {}\n    {why}",
+                    relative(&doc),
+                    args.join(" ")
+                ));
             }
         }
     }
@@ -547,6 +571,68 @@ fn every_supervisor_command_in_the_docs_is_accepted() {
     assert!(
         checked > 20,
         "only {checked} supervisor commands found: is the parser right?"
+    );
+}
+
+/// The bench's commands in the README and the guides (BENCHMARKS.md's history keeps the
+/// commands of the builds it measured), run with `--help` appended: clap refuses an unknown
+/// subcommand, flag or value before it prints the help. The bench's executables are the ones
+/// `cargo test --workspace` built; a test run that did not build them says so and skips.
+#[test]
+fn every_bench_command_in_the_guides_is_accepted() {
+    let root = root();
+    let mut docs = vec![root.join("README.md")];
+    docs.extend(
+        documents()
+            .into_iter()
+            .filter(|d| d.starts_with(root.join("docs"))),
+    );
+    let exe_dir = std::env::current_exe()
+        .expect("the test knows its own executable")
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/ has a parent")
+        .to_path_buf();
+    let mut refused = Vec::new();
+    let mut checked = 0;
+    for doc in &docs {
+        for (line, command) in shell_commands(doc) {
+            for program in ["bench", "chaos-soak"] {
+                let Some(args) = program_args(&command, "bench", program) else {
+                    continue;
+                };
+                let exe = exe_dir.join(program);
+                if !exe.is_file() {
+                    eprintln!(
+                        "{} is not built: `{program} {}` not checked",
+                        exe.display(),
+                        args.join(" ")
+                    );
+                    continue;
+                }
+                checked += 1;
+                let out = std::process::Command::new(&exe)
+                    .args(&args)
+                    .arg("--help")
+                    .output()
+                    .unwrap_or_else(|e| panic!("cannot run {}: {e}", exe.display()));
+                if !out.status.success() {
+                    let stderr = String::from_utf8_lossy(&out.stderr);
+                    refused.push(format!(
+                        "{}:{line}: {program} {}\n    {}",
+                        relative(doc),
+                        args.join(" "),
+                        stderr.lines().next().unwrap_or_default()
+                    ));
+                }
+            }
+        }
+    }
+    assert!(
+        refused.is_empty(),
+        "commands the bench refuses ({} of {checked}):\n{}",
+        refused.len(),
+        refused.join("\n")
     );
 }
 

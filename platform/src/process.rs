@@ -189,6 +189,23 @@ pub fn background_thread() -> Result<(), PriorityError> {
     }
 }
 
+/// Gives the calling thread (only) nice 19 under the normal policy: a small but steady share
+/// of the CPU beside busy processes, for work that may lag but should not stop (a live view
+/// of a lockstep run, whose processes leave no idle CPU for a `SCHED_IDLE` thread).
+pub fn low_priority_thread() -> Result<(), PriorityError> {
+    // SAFETY: gettid takes nothing and returns the calling thread's id.
+    let raw_tid = unsafe { libc::gettid() };
+    let tid =
+        libc::id_t::try_from(raw_tid).map_err(|_| PriorityError(io::Error::other("bad tid")))?;
+    // SAFETY: on Linux PRIO_PROCESS with a thread id changes that one thread's nice value; it
+    // reads and writes no memory of ours.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } == 0 {
+        Ok(())
+    } else {
+        Err(PriorityError(io::Error::last_os_error()))
+    }
+}
+
 /// The nice value could not be set.
 #[derive(Debug, Error)]
 #[error("cannot set the nice value to {nice}: {source}")]

@@ -11,6 +11,7 @@
 pub mod controller;
 mod flags;
 pub mod hosts;
+pub mod live;
 mod run;
 
 use std::collections::BTreeMap;
@@ -23,6 +24,7 @@ use thiserror::Error;
 
 pub use controller::ControllerSpec;
 pub use flags::ScenarioArgs;
+pub use live::{DEFAULT_LIVE_ADDRESS, Live, StatusLine};
 pub use run::{Mode, RecordCompression, RestartPolicy, RunSpec, Sched, TickFault, TickFaults};
 
 /// A scenario as written in TOML. Use [`Scenario::build`] to validate it.

@@ -137,6 +137,23 @@ pub struct RunSpec {
     )]
     #[serde(skip_serializing_if = "is_zero")]
     pub record_compression: RecordCompression,
+    /// Serve the run live over the Foxglove WebSocket protocol at ADDR:PORT [default
+    /// 127.0.0.1:8765]: the recording's channels, as they happen, for the Foxglove app (open
+    /// a connection to ws://ADDR:PORT). With or without `--record`; a client that cannot keep
+    /// up loses messages, never the run's time. An address other than loopback lets anyone who
+    /// can reach it watch. `auto`, `always` or `never` instead set the status line on stderr
+    /// (`--status-line`).
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        num_args = 0..=1,
+        default_missing_value = crate::live::DEFAULT_LIVE_ADDRESS,
+        // Given twice (`--live never --live ADDR:PORT`), the last one counts.
+        overrides_with = "live",
+        help_heading = "Run"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::live::Live>,
 
     /// Which dead agents are restarted.
     #[arg(long, required = false, value_enum, help_heading = "Supervision")]
@@ -253,6 +270,7 @@ impl Default for RunSpec {
             cpu_latency_us: None,
             warmup_ticks: 0,
             record_compression: RecordCompression::Zstd,
+            live: None,
             restart: RestartPolicy::OnFailure,
             max_restarts: 10,
             restart_backoff_ms: 20,

@@ -312,6 +312,9 @@ pub struct Report {
     /// Hosts that connected with names the run does not know (they got nothing).
     pub unknown_hosts: Vec<String>,
     pub faults: FaultReport,
+    /// The live view (`--live`): where it listened, its clients, what it sent and dropped.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::record::LiveReport>,
 }
 
 fn fmt_us(v: Option<f64>) -> String {

@@ -14,12 +14,12 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result};
-use clap::{Args, ValueEnum};
-use scenario::Setup;
+use clap::Args;
+use scenario::{Setup, StatusLine};
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
-use crate::record::{Encode, RecorderThread};
+use crate::record::{Encode, LiveServer, RecorderThread};
 use crate::run_children::{Binaries, Program};
 use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
@@ -80,9 +80,10 @@ pub struct RunArgs {
     /// `--log`, the trajectory is logged to a temporary file that is removed afterwards.
     #[arg(long, value_name = "FILE", help_heading = "Run")]
     pub plot: Option<PathBuf>,
-    /// The live status line on stderr: `auto` shows it when stderr is a terminal.
-    #[arg(long, value_enum, default_value_t = Live::Auto, help_heading = "Run")]
-    pub live: Live,
+    /// The status line on stderr (how far the run is, its symmetry error, its cycle time):
+    /// `auto` shows it when stderr is a terminal. `--live auto|always|never` says the same.
+    #[arg(long, value_enum, value_name = "WHEN", default_value_t = StatusLine::Auto, help_heading = "Run")]
+    pub status_line: StatusLine,
     /// Start every agent as EXE instead of this executable's own agent, with the agent's flags
     /// (`--id I --namespace NS --scenario -`, the scenario on stdin, FORMATION_TOKEN and
     /// FORMATION_INCARNATION in the environment; spares as `--namespace NS --scenario - --spare`,
@@ -90,13 +91,6 @@ pub struct RunArgs {
     /// `supervisor agent "$@"`, or an agent of your own that keeps the contract.
     #[arg(long, value_name = "EXE", help_heading = "Run")]
     pub agent_exe: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Live {
-    Auto,
-    Always,
-    Never,
 }
 
 /// Input the user can fix that is not a scenario field (exit code 2). It shows as the error it
@@ -135,10 +129,14 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
             cycle_log: args.cycle_log.clone(),
             period_log: args.period_log.clone(),
         },
-        live: match args.live {
-            Live::Always => true,
-            Live::Never => false,
-            Live::Auto => std::io::stderr().is_terminal(),
+        live: match s.run.live.as_ref().and_then(|l| l.status_line()) {
+            Some(StatusLine::Always) => true,
+            Some(StatusLine::Never) => false,
+            Some(StatusLine::Auto) | None => match args.status_line {
+                StatusLine::Always => true,
+                StatusLine::Never => false,
+                StatusLine::Auto => std::io::stderr().is_terminal(),
+            },
         },
     }
 }
@@ -180,14 +178,41 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
         }
         None => None,
     };
-    let mcap = match mcap_path {
-        Some(path) => Some(
-            RecorderThread::create(path, setup, args.log_every, args.record_encode)
-                .map_err(|e| bad(e.into()))?,
-        ),
+    let live = match setup.scenario.run.live.as_ref().and_then(|l| l.address()) {
+        Some((host, port)) => Some(start_live(host, port).map_err(|e| bad(e.into()))?),
         None => None,
     };
-    Ok(Recording::new(log, mcap, args.log_every))
+    let mcap = match (mcap_path, &live) {
+        (None, None) => None,
+        (path, live) => Some(
+            RecorderThread::create(
+                path,
+                setup,
+                args.log_every,
+                args.record_encode,
+                live.as_ref().map(LiveServer::feed),
+            )
+            .map_err(|e| bad(e.into()))?,
+        ),
+    };
+    Ok(Recording::new(log, mcap, live, args.log_every))
+}
+
+/// The live view, listening before any process starts; a warning when others can reach it.
+pub fn start_live(host: &str, port: u16) -> Result<LiveServer, crate::record::live::LiveError> {
+    let live = LiveServer::start(host, port)?;
+    if !scenario::live::is_loopback(host) {
+        eprintln!(
+            "warning: --live {}: anyone who can reach this address can watch the run (its \
+             positions, commands and events); serve it on 127.0.0.1 to keep it on this machine",
+            live.address()
+        );
+    }
+    eprintln!(
+        "note: live view at {} (Foxglove: Open connection, Foxglove WebSocket)",
+        live.url()
+    );
+    Ok(live)
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -368,7 +393,7 @@ mod tests {
             "33",
             "--cycle-log",
             "/tmp/c.txt",
-            "--live",
+            "--status-line",
             "always",
         ]);
         assert_eq!((c.mode, c.rate_hz, c.steps), (Mode::Realtime, 250.0, 77));
@@ -431,6 +456,9 @@ mod tests {
         assert_eq!(c.faults, Faults::default());
         assert_eq!(c.children.cycle_log, None);
         assert!(!c.live);
+        assert!(config_of(&["--live", "always"]).live);
+        assert!(!config_of(&["--status-line", "always", "--live", "never"]).live);
+        assert!(config_of(&["--live", "never", "--live", "always"]).live);
     }
 
     #[test]

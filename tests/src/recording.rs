@@ -10,10 +10,11 @@ use std::process::Command;
 /// installed (`.ci/run` sets it); by default the workspace's `target/ci-venv`.
 pub const PYTHON_VAR: &str = "FORMATION_PYTHON";
 
-/// Whether `python` can import the reader, its decompressors and the validator.
+/// Whether `python` can import the reader, its decompressors, the validator and the
+/// WebSocket client (for the live view).
 fn has_reader(python: &Path) -> bool {
     Command::new(python)
-        .args(["-c", "import mcap, zstandard, lz4, jsonschema"])
+        .args(["-c", "import mcap, zstandard, lz4, jsonschema, websockets"])
         .output()
         .is_ok_and(|o| o.status.success())
 }
@@ -56,6 +57,7 @@ fn make_venv(venv: &Path) -> Result<(), String> {
                 "zstandard",
                 "lz4",
                 "jsonschema",
+                "websockets",
             ],
         )
     })
@@ -77,7 +79,7 @@ pub fn python() -> PathBuf {
         has_reader(&path),
         "no Python with mcap and jsonschema at {} ({PYTHON_VAR}; making the venv: {made:?}): \
          run .ci/run, or `python3 -m venv target/ci-venv && target/ci-venv/bin/pip install mcap \
-         zstandard lz4 jsonschema`",
+         zstandard lz4 jsonschema websockets`",
         path.display()
     );
     path

@@ -103,6 +103,37 @@ impl ChannelIds {
     }
 }
 
+impl ChannelIds {
+    /// Each channel's place in [`ALL`] as its id: the ids of a recording without a file.
+    pub fn positions() -> Self {
+        Self {
+            scene: 0,
+            tf: 1,
+            symmetry: 2,
+            timing: 3,
+            events: 4,
+            step: 5,
+            keyframe: 6,
+        }
+    }
+
+    /// The place in [`ALL`] of the channel whose id is `id`.
+    pub fn place_of(&self, id: u16) -> usize {
+        [
+            self.scene,
+            self.tf,
+            self.symmetry,
+            self.timing,
+            self.events,
+            self.step,
+            self.keyframe,
+        ]
+        .iter()
+        .position(|&c| c == id)
+        .unwrap_or(usize::MAX)
+    }
+}
+
 /// The build of this executable, as `formation.build` records it.
 pub fn build_metadata() -> BTreeMap<String, String> {
     [

@@ -19,11 +19,13 @@
 
 mod annotations;
 pub mod channels;
+pub mod live;
 pub mod messages;
 pub mod scene;
 mod thread;
 
 pub use annotations::{EventLine, parse_event};
+pub use live::{LiveFeed, LiveReport, LiveServer};
 pub use thread::{Encode, HELD_BYTES_BUDGET, RecorderThread, Written};
 
 use std::fs::File;
@@ -77,9 +79,11 @@ pub fn compression(how: RecordCompression) -> Option<mcap::Compression> {
     }
 }
 
-/// The recording being written.
+/// The recording being written: to its file, to the live view, or both.
 pub struct McapRecorder {
-    writer: mcap::Writer<BufWriter<File>>,
+    /// `None` when only the live view is fed.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    live: Option<LiveFeed>,
     path: PathBuf,
     ids: ChannelIds,
     /// A message's JSON, reused.
@@ -125,30 +129,34 @@ impl McapRecorder {
     /// run's and the build's metadata, the scenario. `every`: the scene's and the timing's
     /// sampling, in ticks.
     pub fn create(path: &Path, setup: &Setup, every: u64) -> Result<Self, RecordError> {
-        let file = File::create(path).map_err(|source| RecordError::Create {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let write_error = |source| RecordError::Write {
-            path: path.to_path_buf(),
-            source,
+        Self::new(Some(path), setup, every, None)
+    }
+
+    /// A recording to the file at `path` (if any) and to the live view `live` (if any): the
+    /// same messages, encoded once.
+    pub fn new(
+        path: Option<&Path>,
+        setup: &Setup,
+        every: u64,
+        live: Option<LiveFeed>,
+    ) -> Result<Self, RecordError> {
+        let (writer, ids, path) = match path {
+            Some(path) => {
+                let (writer, ids) = Self::create_file(path, setup)?;
+                (Some(writer), ids, path.to_path_buf())
+            }
+            None => (
+                None,
+                ChannelIds::positions(),
+                PathBuf::from("(the live view)"),
+            ),
         };
-        let mut writer = mcap::WriteOptions::new()
-            .compression(compression(setup.scenario.run.record_compression))
-            // Chunks are compressed on the writer's own thread: zstd's workers (one per core by
-            // default) would take every core from the plant and the agents at once, for chunks
-            // too small to gain from them.
-            .compression_threads(0)
-            .chunk_size(Some(CHUNK_BYTES))
-            .profile("")
-            .create(BufWriter::with_capacity(1 << 16, file))
-            .map_err(write_error)?;
-        let ids = ChannelIds::add(&mut writer).map_err(write_error)?;
         let s = &setup.scenario;
         let f = &setup.formation;
         let mut recorder = Self {
             writer,
-            path: path.to_path_buf(),
+            live,
+            path,
             ids,
             buf: Vec::with_capacity(4096),
             n: f.n(),
@@ -174,6 +182,33 @@ impl McapRecorder {
         };
         recorder.write_prologue(setup)?;
         Ok(recorder)
+    }
+
+    /// Creates the file with its schemas and channels.
+    fn create_file(
+        path: &Path,
+        setup: &Setup,
+    ) -> Result<(mcap::Writer<BufWriter<File>>, ChannelIds), RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let write_error = |source| RecordError::Write {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut writer = mcap::WriteOptions::new()
+            .compression(compression(setup.scenario.run.record_compression))
+            // Chunks are compressed on the writer's own thread: zstd's workers (one per core by
+            // default) would take every core from the plant and the agents at once, for chunks
+            // too small to gain from them.
+            .compression_threads(0)
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile("")
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(write_error)?;
+        let ids = ChannelIds::add(&mut writer).map_err(write_error)?;
+        Ok((writer, ids))
     }
 
     fn write_error(&self, source: mcap::McapError) -> RecordError {
@@ -214,9 +249,14 @@ impl McapRecorder {
                 name: name.to_string(),
                 metadata,
             };
-            self.writer
-                .write_metadata(&record)
-                .map_err(|e| self.write_error(e))?;
+            if let Some(writer) = &mut self.writer {
+                writer
+                    .write_metadata(&record)
+                    .map_err(|e| RecordError::Write {
+                        path: self.path.clone(),
+                        source: e,
+                    })?;
+            }
         }
         self.attach(
             channels::SCENARIO_ATTACHMENT,
@@ -233,9 +273,13 @@ impl McapRecorder {
             media_type: media_type.to_string(),
             data: std::borrow::Cow::Borrowed(data),
         };
-        self.writer
-            .attach(&attachment)
-            .map_err(|e| self.write_error(e))
+        match &mut self.writer {
+            Some(writer) => writer.attach(&attachment).map_err(|e| RecordError::Write {
+                path: self.path.clone(),
+                source: e,
+            }),
+            None => Ok(()),
+        }
     }
 
     /// `message`'s JSON into `buf`.
@@ -260,13 +304,20 @@ impl McapRecorder {
 
     /// Writes the message in `buf` on `channel` at tick `at.tick`.
     fn write_buf(&mut self, channel: u16, at: Stamp) -> Result<(), RecordError> {
+        let log_time = time_ns(at.tick as f64 * self.dt);
+        if let Some(live) = &self.live {
+            live.send(self.ids.place_of(channel), log_time, &self.buf);
+        }
+        let Some(writer) = &mut self.writer else {
+            return Ok(());
+        };
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: u32::try_from(at.tick).unwrap_or(u32::MAX),
-            log_time: time_ns(at.tick as f64 * self.dt),
+            log_time,
             publish_time: at.publish_ns,
         };
-        self.writer
+        writer
             .write_to_known_channel(&header, &self.buf)
             .map_err(|e| RecordError::Write {
                 path: self.path.clone(),
@@ -403,9 +454,12 @@ impl McapRecorder {
         if let Some(text) = report_json {
             self.attach(channels::REPORT_ATTACHMENT, "application/json", text)?;
         }
-        self.writer.finish().map_err(|e| self.write_error(e))?;
+        let Some(mut writer) = self.writer.take() else {
+            return Ok(());
+        };
+        writer.finish().map_err(|e| self.write_error(e))?;
         let path = self.path.clone();
-        let out = self.writer.into_inner();
+        let out = writer.into_inner();
         let file = out.into_inner().map_err(|e| RecordError::Create {
             path: path.clone(),
             source: e.into_error(),

@@ -25,7 +25,7 @@ use scenario::{Mode, Setup};
 use wire::step_log::StepLogReader;
 use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
-use super::{McapRecorder, RecordError};
+use super::{LiveFeed, McapRecorder, RecordError};
 use crate::report::FaultEvent;
 
 /// When the writer encodes what it is handed.
@@ -65,6 +65,8 @@ enum Message {
     Telemetry(TelemetryHeader),
     Events(Vec<FaultEvent>),
     Note(u64, u64, String),
+    /// Answered once everything before it is encoded.
+    Sync(Sender<()>),
     Finish {
         tick: u64,
         report_json: Option<Vec<u8>>,
@@ -218,6 +220,10 @@ impl Writer {
             Message::Telemetry(h) => self.recorder.telemetry(&h),
             Message::Events(events) => self.recorder.events(&events),
             Message::Note(tick, at_ns, text) => self.recorder.note(tick, at_ns, &text),
+            Message::Sync(done) => {
+                done.send(()).ok();
+                Ok(())
+            }
             Message::Finish {
                 tick,
                 report_json,
@@ -266,9 +272,14 @@ impl Writer {
     }
 }
 
-fn write(recorder: McapRecorder, rx: &Receiver<Batch>) -> Result<Written, RecordError> {
-    // Without a lower priority the recording still works; it only competes for the CPU.
-    if let Err(e) = platform::process::background_thread() {
+fn write(recorder: McapRecorder, rx: &Receiver<Batch>, live: bool) -> Result<Written, RecordError> {
+    // Without a lower priority the recording still works; it only competes for the CPU. A
+    // live view keeps a small share even beside a lockstep run, which leaves no idle CPU.
+    let lowered = match live {
+        true => platform::process::low_priority_thread(),
+        false => platform::process::background_thread(),
+    };
+    if let Err(e) = lowered {
         eprintln!("warning: the recording is written at normal priority: {e}");
     }
     let mut writer = Writer {
@@ -308,13 +319,19 @@ impl RecorderThread {
     /// Creates the file (in the caller, so that a bad path is told at once) and starts its
     /// writer.
     pub fn create(
-        path: &Path,
+        path: Option<&Path>,
         setup: &Setup,
         every: u64,
         encode: Encode,
+        live: Option<LiveFeed>,
     ) -> Result<Self, RecordError> {
-        let recorder = McapRecorder::create(path, setup, every)?;
-        let encode = encode.resolve(setup.scenario.run.mode);
+        let is_live = live.is_some();
+        let recorder = McapRecorder::new(path, setup, every, live)?;
+        // The live view shows the run as it goes.
+        let encode = match is_live {
+            true => Encode::Live,
+            false => encode.resolve(setup.scenario.run.mode),
+        };
         let batch = match encode {
             Encode::End => Batch::touched(
                 usize::try_from(setup.scenario.formation.steps).unwrap_or(usize::MAX),
@@ -327,9 +344,9 @@ impl RecorderThread {
         let (tx, rx) = channel();
         let writer = std::thread::Builder::new()
             .name("recording".into())
-            .spawn(move || write(recorder, &rx))
+            .spawn(move || write(recorder, &rx, is_live))
             .map_err(|source| RecordError::Create {
-                path: path.to_path_buf(),
+                path: path.map_or_else(|| "(the live view)".into(), Path::to_path_buf),
                 source,
             })?;
         Ok(Self {
@@ -385,6 +402,19 @@ impl RecorderThread {
 
     pub fn note(&mut self, tick: u64, at_ns: u64, text: String) {
         self.gatherer.batch.push(Message::Note(tick, at_ns, text));
+    }
+
+    /// Hands over what was gathered and waits until the writer has encoded it (or has
+    /// stopped): the live view's counts are then final but for the file's last words.
+    pub fn sync(&mut self) {
+        let (done_tx, done) = channel();
+        let mut batch = std::mem::take(&mut self.gatherer.batch);
+        batch.push(Message::Sync(done_tx));
+        if let Some(tx) = &self.tx
+            && tx.send(batch).is_ok()
+        {
+            done.recv().ok();
+        }
     }
 
     /// Finishes the file (see [`McapRecorder::finish`]) and waits for the writer.

@@ -13,6 +13,7 @@
 mod agent;
 mod check;
 pub mod commander;
+mod live;
 pub mod read;
 mod trajectory;
 
@@ -59,9 +60,60 @@ pub struct ReplayArgs {
     /// With --agent: write the rows to FILE, as CSV (`.csv`) or JSON (`.json`).
     #[arg(long, value_name = "FILE", requires = "agent")]
     pub dump: Option<PathBuf>,
+    /// Serve the recording over the Foxglove WebSocket protocol at ADDR:PORT [default
+    /// 127.0.0.1:8765] instead of checking it, as `run --live` serves a run: from the first
+    /// client's subscription, every message when its time comes (see --speed), then exit.
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        num_args = 0..=1,
+        default_missing_value = scenario::DEFAULT_LIVE_ADDRESS,
+        conflicts_with_all = ["resim", "agent"]
+    )]
+    pub live: Option<scenario::Live>,
+    /// With --live: how many times faster than it was recorded (its simulated time).
+    #[arg(long, value_name = "X", default_value_t = 1.0, requires = "live", value_parser = positive_speed)]
+    pub speed: f64,
     /// Print exactly one JSON report on stdout instead of the summary.
     #[arg(long)]
     pub json: bool,
+}
+
+fn positive_speed(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!(
+            "{text:?}: the speed is a number above 0 (1: as recorded)"
+        )),
+    }
+}
+
+/// `replay --live`.
+fn serve_live(args: &ReplayArgs, live: &scenario::Live) -> ExitCode {
+    let Some((host, port)) = live.address() else {
+        eprintln!("error: --live {live}: give the address to serve at, ADDR:PORT");
+        return ExitCode::from(EXIT_INCOMPLETE);
+    };
+    match live::serve(&args.file, host, port, args.speed) {
+        Ok(served) => {
+            if args.json {
+                match serde_json::to_string(&served) {
+                    Ok(text) => println!("{text}"),
+                    Err(e) => eprintln!("error: cannot encode the report: {e}"),
+                }
+            } else {
+                eprintln!(
+                    "{}: served {} messages to {} client(s), {} dropped",
+                    served.file, served.messages, served.live.clients, served.live.dropped
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_INCOMPLETE)
+        }
+    }
 }
 
 const EXIT_MISMATCH: u8 = 1;
@@ -112,6 +164,9 @@ fn describe(verdict: &Verdict) -> String {
 
 /// Runs `replay`; the exit code says how it ended.
 pub fn main(args: &ReplayArgs) -> ExitCode {
+    if let Some(live) = &args.live {
+        return serve_live(args, live);
+    }
     let recording = match Recording::read(&args.file) {
         Ok(r) => r,
         Err(e) => {

@@ -186,6 +186,7 @@ impl Facts<'_> {
                 recovery_ms_fresh: recovery_of(Some(false)),
                 events: events.to_vec(),
             },
+            live: None,
         })
     }
 }

@@ -259,7 +259,11 @@ pub fn supervise(
     let outcome = outcome.and_then(|()| sup.drain(false));
     let recording = std::mem::take(&mut sup.recording);
     let tick = sup.watch.tick;
-    let report = outcome.and_then(|()| sup.finish());
+    let mut recording = recording;
+    let report = outcome.and_then(|()| sup.finish()).map(|mut report| {
+        report.live = recording.live_report();
+        report
+    });
     if let Some(remote) = sup.remote.take()
         && let Err(e) = remote.bridge.shutdown()
     {

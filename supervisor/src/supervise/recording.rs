@@ -9,7 +9,7 @@ use wire::services::{RECORD, RecordSubscriber, STEP, StepSubscriber};
 use wire::step_log::StepLogReader;
 use wire::{Namespace, ReceiveError, TelemetryHeader};
 
-use crate::record::RecorderThread;
+use crate::record::{LiveReport, LiveServer, RecorderThread};
 use crate::report::{FaultEvent, Report};
 use crate::run_log::Recorder;
 
@@ -18,6 +18,8 @@ use crate::run_log::Recorder;
 pub struct Recording {
     pub log: Option<Recorder>,
     pub mcap: Option<RecorderThread>,
+    /// The live view (`--live`), fed by `mcap`'s writer.
+    pub live: Option<LiveServer>,
     /// Every how many ticks the plant sends a trajectory record.
     pub every: Option<u64>,
     /// Notes of the supervisor's own, written at the next drain: `(tick, at_ns, message)`.
@@ -67,11 +69,17 @@ impl StepLogs {
 
 impl Recording {
     /// The log and the recording of a run whose plant sends a record every `every` ticks.
-    pub fn new(log: Option<Recorder>, mcap: Option<RecorderThread>, every: u64) -> Self {
+    pub fn new(
+        log: Option<Recorder>,
+        mcap: Option<RecorderThread>,
+        live: Option<LiveServer>,
+        every: u64,
+    ) -> Self {
         let every = (log.is_some() || mcap.is_some()).then_some(every);
         Self {
             log,
             mcap,
+            live,
             every,
             notes: Vec::new(),
             step_logs: StepLogs::default(),
@@ -164,6 +172,16 @@ impl Recording {
         }
     }
 
+    /// The live view's counts, once everything gathered so far has gone to its server.
+    pub fn live_report(&mut self) -> Option<LiveReport> {
+        let live = self.live.as_ref()?;
+        if let Some(m) = &mut self.mcap {
+            m.sync();
+        }
+        live.drain(std::time::Duration::from_secs(2));
+        Some(live.report())
+    }
+
     /// Finishes the log and the recording, whether the run made a report or failed.
     /// `events`: the run's fault log, whole (recoveries seen since the last drain included).
     pub fn finish(
@@ -203,6 +221,13 @@ impl Recording {
                     first_error.get_or_insert(e.into());
                 }
             }
+        }
+        if let Some(live) = self.live.take()
+            && live.subscribed()
+        {
+            // The clients' queues get a moment to go out before the server closes them.
+            live.drain(std::time::Duration::from_secs(1));
+            std::thread::sleep(std::time::Duration::from_millis(300));
         }
         first_error.map_or(Ok(()), Err)
     }

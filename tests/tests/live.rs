@@ -284,3 +284,62 @@ fn a_port_in_use_is_refused_before_any_process_starts() {
         assert_eq!(out.status.code(), Some(2), "--live {bad}");
     }
 }
+
+#[test]
+fn the_live_view_goes_on_through_an_agent_killed_and_a_plant_restarted() {
+    let dir = TempDir::new("live-faults");
+    let file = dir.path().join("run.mcap");
+    let port = free_port();
+    let ns = Namespace::unique();
+    let client = Client::start(port, &dir.path().join("client.json"), None);
+    let run = Running::start(
+        &ns,
+        &[
+            "--n",
+            "6",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "100",
+            "--steps",
+            "400",
+            "--kill",
+            "2@100",
+            "--kill-plant",
+            "200",
+            "--record",
+            file.to_str().unwrap(),
+            "--live",
+            &format!("127.0.0.1:{port}"),
+        ],
+    );
+    let done = run.wait();
+    let received = client.received();
+    assert_eq!(done.report["faults"]["plant_restarts"].as_u64(), Some(1));
+    let bytes = std::fs::read(&file).unwrap();
+    let in_file: Vec<Vec<u8>> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/replay/step")
+        .map(|m| m.data.to_vec())
+        .collect();
+    let mut epochs = std::collections::BTreeSet::new();
+    for (tick, data) in steps_received(&received) {
+        let step: serde_json::Value = serde_json::from_slice(&data).unwrap();
+        epochs.insert(step["epoch"].as_u64().unwrap());
+        assert!(in_file.contains(&data), "tick {tick}: a step of the recording");
+    }
+    assert_eq!(
+        epochs.into_iter().collect::<Vec<_>>(),
+        [0, 1],
+        "both plants' steps"
+    );
+    let events: Vec<&serde_json::Value> = received["messages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["topic"] == "/supervisor/events")
+        .collect();
+    assert!(events.len() >= 2, "the kill and the plant's restart are logged live");
+    assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
+}

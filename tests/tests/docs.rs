@@ -577,7 +577,8 @@ fn every_supervisor_command_in_the_docs_is_accepted() {
 /// The bench's commands in the README and the guides (BENCHMARKS.md's history keeps the
 /// commands of the builds it measured), run with `--help` appended: clap refuses an unknown
 /// subcommand, flag or value before it prints the help. The bench's executables are the ones
-/// `cargo test --workspace` built; a test run that did not build them says so and skips.
+/// `cargo test --workspace` built; a test run without them fails, naming the command that
+/// builds them.
 #[test]
 fn every_bench_command_in_the_guides_is_accepted() {
     let root = root();
@@ -602,14 +603,13 @@ fn every_bench_command_in_the_guides_is_accepted() {
                     continue;
                 };
                 let exe = exe_dir.join(program);
-                if !exe.is_file() {
-                    eprintln!(
-                        "{} is not built: `{program} {}` not checked",
-                        exe.display(),
-                        args.join(" ")
-                    );
-                    continue;
-                }
+                assert!(
+                    exe.is_file(),
+                    "{} is not built, so `{program} {}` cannot be checked: `cargo test \
+                     --workspace` builds it, or `cargo build --release -p bench`",
+                    exe.display(),
+                    args.join(" ")
+                );
                 checked += 1;
                 let out = std::process::Command::new(&exe)
                     .args(&args)

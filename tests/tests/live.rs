@@ -327,7 +327,10 @@ fn the_live_view_goes_on_through_an_agent_killed_and_a_plant_restarted() {
     for (tick, data) in steps_received(&received) {
         let step: serde_json::Value = serde_json::from_slice(&data).unwrap();
         epochs.insert(step["epoch"].as_u64().unwrap());
-        assert!(in_file.contains(&data), "tick {tick}: a step of the recording");
+        assert!(
+            in_file.contains(&data),
+            "tick {tick}: a step of the recording"
+        );
     }
     assert_eq!(
         epochs.into_iter().collect::<Vec<_>>(),
@@ -340,6 +343,9 @@ fn the_live_view_goes_on_through_an_agent_killed_and_a_plant_restarted() {
         .iter()
         .filter(|m| m["topic"] == "/supervisor/events")
         .collect();
-    assert!(events.len() >= 2, "the kill and the plant's restart are logged live");
+    assert!(
+        events.len() >= 2,
+        "the kill and the plant's restart are logged live"
+    );
     assert_eq!(leftovers(&ns), Vec::<PathBuf>::new());
 }

@@ -219,7 +219,7 @@ pub fn measure(n: usize, reps: usize) -> Result<Vec<Cost>> {
         // transforms and the symmetry, encoded and written (the file in the temp directory).
         let setup = scenario::Scenario::from_toml(&format!("n = {n}\n"))?.build()?;
         let file = std::env::temp_dir().join(format!("bench-costs-{}.mcap", std::process::id()));
-        let mut recorder = supervisor::record::McapRecorder::create(&file, &setup, 10)?;
+        let mut recorder = recording::record::McapRecorder::create(&file, &setup, 10)?;
         let entries = vec![entry; n];
         let values: Vec<f64> = (0..4 * n).map(|i| i as f64 * 0.123_456_789_123).collect();
         let mut k = 0u64;

@@ -5,24 +5,22 @@
 //! installed `supervisor` needs nothing beside it. Each of them is still its own OS process.
 //! The `plant` and `agent` crates keep thin binaries of their own for standalone use.
 //!
-//! The parts other crates and tests read too: the trajectory log format ([`trajlog`]), its
-//! pictures ([`plot`]), the report of a run and its JSON keys ([`report`]), and [`main`] with
-//! its [`Cli`], which the bench embeds.
+//! The supervisor starts, watches and reports on a run (`run`, and `join` on another host);
+//! what a run leaves besides its report (the recording, its replay and live view, the
+//! trajectory log and its plots) is the `recording` crate's, which `replay` and `plot` call.
+//!
+//! The parts other crates and tests read too: the report of a run and its JSON keys
+//! ([`report`]), and [`main`] with its [`Cli`], which the bench embeds.
 
 mod analyze;
 mod faults;
 mod join;
-pub mod plot;
-pub mod record;
-pub mod replay;
 pub mod report;
 mod run;
 mod run_children;
-mod run_log;
 mod run_report;
 mod supervise;
 mod sweep;
-pub mod trajlog;
 
 use std::process::ExitCode;
 
@@ -46,12 +44,12 @@ enum Command {
     Analyze(Box<analyze::AnalyzeArgs>),
     /// Draw a trajectory log: the agents' paths, the final formation with its mirror lines, and
     /// the symmetry error against time beside the predicted rate.
-    Plot(plot::PlotArgs),
+    Plot(recording::plot::PlotArgs),
     /// Recompute a recording (`run --record FILE.mcap`) bit for bit from its keyframes and
     /// steps, and check every recorded position; `--resim` recomputes the commands from the
     /// law too, `--agent I` replays one agent. Exit 0: match; 1: mismatch; 2: not a recording
     /// or incomplete.
-    Replay(replay::ReplayArgs),
+    Replay(recording::replay::ReplayArgs),
     /// Be a second host of a run: connect to it, run the agents it gives this host (in a
     /// namespace of this host's) and relay their ticks over Zenoh, until the run ends.
     Join(join::JoinArgs),
@@ -72,6 +70,18 @@ fn name_process(name: &str) {
     std::fs::write("/proc/self/comm", name).ok();
 }
 
+/// How `replay --resim` starts a controller of one's own: as a run's agents would run it,
+/// checked the same way.
+fn controller_programs(
+    spec: &scenario::ControllerSpec,
+) -> Result<Option<recording::replay::ControllerCommand>, String> {
+    match run_children::controller::program(spec) {
+        Ok(None) => Ok(None),
+        Ok(Some(program)) => Ok(Some(Box::new(move || program.command()))),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// Runs the command `cli` names; the exit code says how it ended (2: bad input).
 pub fn main(cli: Cli) -> ExitCode {
     // Before anything of iceoryx2 runs: its log in the runtime's words.
@@ -79,8 +89,8 @@ pub fn main(cli: Cli) -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Analyze(args) => analyze::run(&args),
-        Command::Plot(args) => plot::run(&args),
-        Command::Replay(args) => return replay::main(&args),
+        Command::Plot(args) => recording::plot::run(&args).map_err(Into::into),
+        Command::Replay(args) => return recording::replay::main(&args, &controller_programs),
         Command::Join(args) => {
             name_process("join");
             join::join(&args)
@@ -100,8 +110,8 @@ pub fn main(cli: Cli) -> ExitCode {
             eprintln!("error: {e:#}");
             if e.downcast_ref::<ScenarioError>().is_some()
                 || e.downcast_ref::<run::BadInput>().is_some()
-                || e.downcast_ref::<plot::PlotError>()
-                    .is_some_and(plot::PlotError::is_bad_input)
+                || e.downcast_ref::<recording::plot::PlotError>()
+                    .is_some_and(recording::plot::PlotError::is_bad_input)
             {
                 ExitCode::from(EXIT_BAD_INPUT)
             } else {

@@ -7,6 +7,8 @@ use std::collections::BTreeMap;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
+pub use recording::FaultEvent;
+
 /// Percentiles of one measured duration, microseconds (`null` when nothing was measured).
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct Percentiles {
@@ -180,40 +182,6 @@ pub struct HostReport {
     pub refused: HostRefused,
 }
 
-/// One process lost, and what the supervisor did about it.
-#[derive(Debug, Clone, Serialize)]
-pub struct FaultEvent {
-    /// Seconds since the supervisor started the run.
-    pub time_s: f64,
-    /// The newest tick the supervisor had seen.
-    pub tick: u64,
-    /// 1-based agent, `null` for the plant.
-    pub agent: Option<usize>,
-    /// `killed` (--kill), `chaos` (--chaos-kill-every), `hung` (alive but silent for
-    /// agent_timeout_ms; SIGKILLed), `never-connected` (no hello within startup_timeout_ms;
-    /// SIGKILLed), `exited` (died on its own), `plant-killed` (--kill-plant), `plant-died`.
-    pub cause: &'static str,
-    /// The fault was injected (--kill, --hang, --chaos-kill-every, --kill-plant).
-    pub injected: bool,
-    pub pid: u32,
-    /// How the process ended, e.g. `signal: 9 (SIGKILL)`.
-    pub exit: String,
-    /// A new process was started for it (or a spare took its place).
-    pub restarted: bool,
-    pub new_pid: Option<u32>,
-    /// The new process was a spare (`--spares`): started and connected before, given the
-    /// agent's id, a new incarnation and token when the agent died.
-    pub spare: bool,
-    /// The tick of the new agent's first accepted command, or the new plant's first tick (the
-    /// tick it resumed at).
-    pub recovered_tick: Option<u64>,
-    /// Fault (the kill, or the exit seen) -> the new agent's first accepted command, or the
-    /// new plant's first state published; milliseconds. `null` when it never recovered.
-    pub recovery_ms: Option<f64>,
-    #[serde(skip)]
-    pub fault_ns: u64,
-}
-
 /// Percentiles of recovery times, milliseconds.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct RecoveryStats {
@@ -295,7 +263,7 @@ pub struct Report {
     pub steady_state: Option<Vec<[f64; 2]>>,
     /// Maneuver law: the reference's final `r`, `theta` and `s` (the symmetry figures are then
     /// taken in its moving frame `zeta = R(theta)^T (p - r) / s`).
-    pub reference: Option<crate::trajlog::ReferenceRecord>,
+    pub reference: Option<recording::trajlog::ReferenceRecord>,
     /// Maneuver law: how the reference's motion entered each step, `tangent` or `secant`.
     pub maneuver_feedforward: Option<String>,
     /// The leader (anchored laws).
@@ -314,7 +282,7 @@ pub struct Report {
     pub faults: FaultReport,
     /// The live view (`--live`): where it listened, its clients, what it sent and dropped.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub live: Option<crate::record::LiveReport>,
+    pub live: Option<recording::record::LiveReport>,
 }
 
 fn fmt_us(v: Option<f64>) -> String {

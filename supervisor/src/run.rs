@@ -19,10 +19,11 @@ use scenario::{Setup, StatusLine};
 use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
-use crate::record::{Encode, LiveServer, RecorderThread};
 use crate::run_children::{Binaries, Program};
-use crate::run_log::Recorder;
 use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
+use recording::is_mcap;
+use recording::record::{Encode, LiveServer, RecorderThread, start_live};
+use recording::run_log::Recorder;
 use scenario::ScenarioArgs;
 
 #[derive(Debug, Args)]
@@ -141,12 +142,6 @@ fn config(args: &RunArgs, setup: &Setup) -> RunConfig {
     }
 }
 
-/// Whether `path` names an MCAP file (by its extension).
-pub fn is_mcap(path: &Path) -> bool {
-    path.extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-}
-
 /// The log and the recording the flags ask for, their files created (before any process
 /// starts, so that a bad path costs nothing).
 fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Recording> {
@@ -198,23 +193,6 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
     Ok(Recording::new(log, mcap, live, args.log_every))
 }
 
-/// The live view, listening before any process starts; a warning when others can reach it.
-pub fn start_live(host: &str, port: u16) -> Result<LiveServer, crate::record::live::LiveError> {
-    let live = LiveServer::start(host, port)?;
-    if !scenario::live::is_loopback(host) {
-        eprintln!(
-            "warning: --live {}: anyone who can reach this address can watch the run (its \
-             positions, commands and events); serve it on 127.0.0.1 to keep it on this machine",
-            live.address()
-        );
-    }
-    eprintln!(
-        "note: live view at {} (Foxglove: Open connection, Foxglove WebSocket)",
-        live.url()
-    );
-    Ok(live)
-}
-
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
     crate::run_children::raise_open_files(setup.formation.n(), setup.scenario.run.spares);
@@ -233,7 +211,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .transpose()
         .map_err(|e| BadInput(format!("cpu_latency_us: {e}").into()))?;
     if let Some(out) = &args.plot {
-        crate::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
+        recording::plot::ImageFormat::from_path(out).map_err(|e| BadInput(e.into()))?;
     }
     // The plant writes the per-tick logs; a path it cannot create is refused before it starts.
     for (path, what) in [
@@ -316,7 +294,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let report = outcome;
     let plotted = match (&report, &args.plot, log_path) {
         (Ok(_), Some(out), Some(log)) => Some(
-            crate::plot::plot_log(log, out)
+            recording::plot::plot_log(log, out)
                 .with_context(|| format!("cannot draw the plot {}", out.display())),
         ),
         _ => None,

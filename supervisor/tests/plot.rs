@@ -4,12 +4,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use formation::{FormationSpec, Law, Reference, Vector2};
-use scenario::{RunSpec, Scenario};
-use supervisor::plot::{ImageFormat, PlotError, plot_log};
-use supervisor::trajlog::{
+use recording::plot::{ImageFormat, PlotError, plot_log};
+use recording::trajlog::{
     FaultRecord, HeldRecord, LogError, LogHeader, LogMeter, TickRecord, TimingRecord,
     TrajectoryLog, read_log,
 };
+use scenario::{RunSpec, Scenario};
 
 /// A directory of its own for one test.
 fn scratch(name: &str) -> PathBuf {

@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use e2e::{Namespace, TempDir, assert_nothing_left, fault_events, held, run};
-use supervisor::plot::plot_log;
-use supervisor::replay::{Recording, trajectory};
-use supervisor::trajlog::{FaultRecord, read_log};
+use recording::plot::plot_log;
+use recording::replay::{Recording, trajectory};
+use recording::trajlog::{FaultRecord, read_log};
 
 /// The report's fault log as the log's fault lines say it.
 fn report_faults(report: &serde_json::Value) -> Vec<FaultRecord> {

@@ -5,9 +5,9 @@ use crate::report::{
     AgentReport, FaultReport, HostReport, MemoryReport, Percentiles, RecoveryStats, Report,
     SymmetryReport, TheoryReport, TimingReport,
 };
-use crate::trajlog::LogMeter;
 use formation::{Vector2, analysis};
 use hdrhistogram::CreationError;
+use recording::trajlog::LogMeter;
 use scenario::{Mode, Setup};
 use wire::payload::RejectCause;
 

@@ -4,8 +4,8 @@
 use std::io::Write as _;
 use std::time::{Duration, Instant};
 
-use crate::trajlog::LogMeter;
 use formation::{Formation, Vector2};
+use recording::trajlog::LogMeter;
 
 /// The line is redrawn this often.
 const PERIOD: Duration = Duration::from_millis(200);

@@ -9,9 +9,9 @@ use wire::services::{RECORD, RecordSubscriber, STEP, StepSubscriber};
 use wire::step_log::StepLogReader;
 use wire::{Namespace, ReceiveError, TelemetryHeader};
 
-use crate::record::{LiveReport, LiveServer, RecorderThread};
 use crate::report::{FaultEvent, Report};
-use crate::run_log::Recorder;
+use recording::record::{LiveReport, LiveServer, RecorderThread};
+use recording::run_log::Recorder;
 
 /// The run's log and recording, either or both.
 #[derive(Default)]
@@ -202,7 +202,8 @@ impl Recording {
                     log.lost
                 );
             }
-            if let Err(e) = log.finish(events, report) {
+            let agents = report.map_or(&[][..], |r| &r.agents);
+            if let Err(e) = log.finish(events, agents.iter().map(|a| &a.held[..])) {
                 first_error.get_or_insert(e.into());
             }
         }

@@ -277,8 +277,8 @@ impl FaultRecord {
     }
 }
 
-impl From<&crate::report::FaultEvent> for FaultRecord {
-    fn from(e: &crate::report::FaultEvent) -> Self {
+impl From<&crate::events::FaultEvent> for FaultRecord {
+    fn from(e: &crate::events::FaultEvent) -> Self {
         Self {
             tick: e.tick,
             agent: e.agent,

@@ -10,7 +10,6 @@ use formation::{AgentLaw, Neighbours};
 
 use super::check::law_command;
 use super::read::Recording;
-use crate::run_children::Program;
 
 /// Recomputes one agent's command.
 pub trait Commander {
@@ -60,8 +59,9 @@ struct OfflineAgent {
 }
 
 impl Offline {
-    /// Starts `program --offline --id I --scenario FILE` for every agent of `recording`.
-    pub fn start(program: &Program, recording: &Recording) -> Result<Self, String> {
+    /// Starts `program --offline --id I --scenario FILE` for every agent of `recording`
+    /// (`program` makes the command that runs the controller, its leading arguments given).
+    pub fn start(program: &dyn Fn() -> Command, recording: &Recording) -> Result<Self, String> {
         let text = recording
             .setup
             .scenario
@@ -78,7 +78,7 @@ impl Offline {
         let formation = &recording.setup.formation;
         let hood: Neighbours = recording.setup.scenario.formation.neighbours;
         for i in 0..formation.n() {
-            let mut command: Command = program.command();
+            let mut command: Command = program();
             command
                 .arg("--offline")
                 .arg("--id")

@@ -31,7 +31,7 @@ pub struct PlotArgs {
     pub out: PathBuf,
 }
 
-pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
+pub fn run(args: &PlotArgs) -> Result<(), PlotError> {
     plot_log(&args.log, &args.out)?;
     println!("wrote {}", args.out.display());
     Ok(())
@@ -108,7 +108,7 @@ const SIZE: (u32, u32) = (1800, 860);
 /// Reads the log at `log` and writes its picture to `out` (format from the extension).
 pub fn plot_log(log: &Path, out: &Path) -> Result<(), PlotError> {
     let format = ImageFormat::from_path(out)?;
-    let trajectory = if crate::run::is_mcap(log) {
+    let trajectory = if crate::is_mcap(log) {
         crate::replay::trajectory(&crate::replay::Recording::read(log)?)
     } else {
         read_log(log)?

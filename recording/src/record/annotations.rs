@@ -6,7 +6,7 @@ use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
 use super::scene::{Time, stamp};
 use super::{McapRecorder, RecordError, Stamp};
-use crate::report::FaultEvent;
+use crate::events::FaultEvent;
 
 /// A `foxglove.Log` message.
 #[derive(Serialize)]

@@ -25,7 +25,7 @@ pub mod scene;
 mod thread;
 
 pub use annotations::{EventLine, parse_event};
-pub use live::{LiveFeed, LiveReport, LiveServer};
+pub use live::{LiveFeed, LiveReport, LiveServer, start_live};
 pub use thread::{Encode, HELD_BYTES_BUDGET, RecorderThread, Written};
 
 use std::fs::File;

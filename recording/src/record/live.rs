@@ -279,6 +279,23 @@ fn publish(channels: &[Arc<RawChannel>], counts: &Counts, rx: &Receiver<Outgoing
     }
 }
 
+/// The live view, listening before any process starts; a warning when others can reach it.
+pub fn start_live(host: &str, port: u16) -> Result<LiveServer, LiveError> {
+    let live = LiveServer::start(host, port)?;
+    if !scenario::live::is_loopback(host) {
+        eprintln!(
+            "warning: --live {}: anyone who can reach this address can watch the run (its \
+             positions, commands and events); serve it on 127.0.0.1 to keep it on this machine",
+            live.address()
+        );
+    }
+    eprintln!(
+        "note: live view at {} (Foxglove: Open connection, Foxglove WebSocket)",
+        live.url()
+    );
+    Ok(live)
+}
+
 impl Drop for LiveServer {
     /// Stops the server: its clients are disconnected; its threads end.
     fn drop(&mut self) {

@@ -1,5 +1,5 @@
 //! `run --log FILE --log-every K`: the plant's trajectory records written to a trajectory log
-//! (see `crate::trajlog` for the format).
+//! (see [`crate::trajlog`] for the format).
 //!
 //! The newest record is held back until a later one comes: if the plant dies, the record of the
 //! tick its successor resumes at may already be in, and the new plant does that tick again
@@ -7,11 +7,10 @@
 
 use std::path::Path;
 
-use crate::report::{FaultEvent, Report};
+use crate::events::FaultEvent;
 use crate::trajlog::{
     FaultRecord, HeldRecord, LogError, LogHeader, LogMeter, TickRecord, TimingRecord, TrajectoryLog,
 };
-use anyhow::Result;
 use scenario::Setup;
 use wire::{RecordHeader, TelemetryHeader};
 
@@ -57,7 +56,7 @@ impl Recorder {
     }
 
     /// Takes one trajectory record of the plant (keyframes are the recording's, not the log's).
-    pub fn take(&mut self, h: &RecordHeader, values: &[f64]) -> Result<()> {
+    pub fn take(&mut self, h: &RecordHeader, values: &[f64]) -> Result<(), LogError> {
         if values.len() != 4 * self.n || h.is_keyframe() {
             return Ok(());
         }
@@ -127,28 +126,28 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes what is pending, then the run's fault events and, with a report, the held ticks
-    /// of every agent that was held (after the last tick: the recoveries and the holds are only known at the
-    /// end); flushes and syncs the file.
-    pub fn finish(
+    /// Writes what is pending, then the run's fault events and the held ticks of every agent
+    /// that was held (`held`: each agent's held ranges in the order of the report's `agents`,
+    /// none without a report; after the last tick: the recoveries and the holds are only known
+    /// at the end); flushes and syncs the file.
+    pub fn finish<'a>(
         mut self,
         events: &[FaultEvent],
-        report: Option<&Report>,
+        held: impl IntoIterator<Item = &'a [[u64; 2]]>,
     ) -> Result<(), LogError> {
         self.write_pending()?;
         for e in events {
             self.log.write_fault(&FaultRecord::from(e))?;
         }
         // Only the agents that were held: the log of a run without faults stays as it was.
-        let agents = report.map_or(&[][..], |r| &r.agents);
-        for (i, a) in agents
-            .iter()
+        for (i, ticks) in held
+            .into_iter()
             .enumerate()
-            .filter(|(_, a)| !a.held.is_empty())
+            .filter(|(_, ticks)| !ticks.is_empty())
         {
             self.log.write_held(&HeldRecord {
                 agent: i + 1,
-                ticks: a.held.clone(),
+                ticks: ticks.to_vec(),
             })?;
         }
         self.log.finish()

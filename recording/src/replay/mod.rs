@@ -162,8 +162,18 @@ fn describe(verdict: &Verdict) -> String {
     }
 }
 
-/// Runs `replay`; the exit code says how it ended.
-pub fn main(args: &ReplayArgs) -> ExitCode {
+/// How to start a controller of one's own for `--resim`: a command that runs it, its leading
+/// arguments given (`--offline --id I --scenario FILE` are added), made once per agent.
+pub type ControllerCommand = Box<dyn Fn() -> std::process::Command>;
+
+/// What the controller a scenario names is started with: `None` for the built-in law, or why
+/// it cannot run (the supervisor checks it as it does before a run).
+pub type ControllerPrograms<'a> =
+    &'a dyn Fn(&scenario::ControllerSpec) -> Result<Option<ControllerCommand>, String>;
+
+/// Runs `replay`; the exit code says how it ended. `controllers` starts the recording's
+/// controller (or `--controller`) for `--resim`.
+pub fn main(args: &ReplayArgs, controllers: ControllerPrograms<'_>) -> ExitCode {
     if let Some(live) = &args.live {
         return serve_live(args, live);
     }
@@ -192,7 +202,10 @@ pub fn main(args: &ReplayArgs) -> ExitCode {
         eprintln!("error: --agent {i}: the recording has agents 1..={n}");
         return ExitCode::from(EXIT_INCOMPLETE);
     }
-    let mut commander = match args.resim.then(|| commander_of(args, &recording)) {
+    let mut commander = match args
+        .resim
+        .then(|| commander_of(args, &recording, controllers))
+    {
         None => None,
         Some(Ok(c)) => Some(c),
         Some(Err(e)) => {
@@ -262,6 +275,7 @@ pub fn main(args: &ReplayArgs) -> ExitCode {
 fn commander_of(
     args: &ReplayArgs,
     recording: &Recording,
+    controllers: ControllerPrograms<'_>,
 ) -> Result<Box<dyn commander::Commander>, String> {
     let mut spec = recording.setup.scenario.run.controller.clone();
     if let Some(path) = &args.controller {
@@ -270,10 +284,10 @@ fn commander_of(
     if let Some(python) = &args.python {
         spec.python = Some(python.clone());
     }
-    match crate::run_children::controller::program(&spec) {
+    match controllers(&spec) {
         Ok(None) => Ok(Box::new(commander::Laws::of(recording))),
         Ok(Some(program)) => {
-            commander::Offline::start(&program, recording).map(|o| Box::new(o) as Box<_>)
+            commander::Offline::start(&*program, recording).map(|o| Box::new(o) as Box<_>)
         }
         Err(e) => Err(format!(
             "{e}{}",
@@ -286,8 +300,7 @@ fn commander_of(
     }
 }
 
-fn write_rows(rows: &[agent::AgentRow], dump: Option<&Path>, json: bool) -> anyhow::Result<()> {
-    use anyhow::Context as _;
+fn write_rows(rows: &[agent::AgentRow], dump: Option<&Path>, json: bool) -> Result<(), String> {
     let Some(path) = dump else {
         if json {
             // One report on stdout: the rows go to stderr as CSV.
@@ -303,11 +316,13 @@ fn write_rows(rows: &[agent::AgentRow], dump: Option<&Path>, json: bool) -> anyh
         .map(str::to_ascii_lowercase);
     let text = match ext.as_deref() {
         Some("csv") => agent::csv(rows),
-        Some("json") => serde_json::to_string_pretty(rows)? + "\n",
-        _ => anyhow::bail!(
-            "--dump {}: cannot tell the format from the extension; use .csv or .json",
-            path.display()
-        ),
+        Some("json") => serde_json::to_string_pretty(rows).map_err(|e| e.to_string())? + "\n",
+        _ => {
+            return Err(format!(
+                "--dump {}: cannot tell the format from the extension; use .csv or .json",
+                path.display()
+            ));
+        }
     };
-    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+    std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }

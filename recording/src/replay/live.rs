@@ -57,7 +57,7 @@ pub fn serve(file: &Path, host: &str, port: u16, speed: f64) -> Result<Served, S
         .map_err(|e| not(e.to_string()))?
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| not(e.to_string()))?;
-    let live = crate::run::start_live(host, port)?;
+    let live = crate::record::start_live(host, port)?;
     eprintln!("note: waiting for a client to subscribe (Ctrl-C ends)");
     while !live.subscribed() {
         std::thread::sleep(Duration::from_millis(10));

@@ -26,7 +26,7 @@ use wire::step_log::StepLogReader;
 use wire::{RecordHeader, StepEntry, StepHeader, TelemetryHeader};
 
 use super::{LiveFeed, McapRecorder, RecordError};
-use crate::report::FaultEvent;
+use crate::events::FaultEvent;
 
 /// When the writer encodes what it is handed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -271,6 +271,8 @@ impl LiveServer {
 }
 
 fn publish(channels: &[Arc<RawChannel>], counts: &Counts, rx: &Receiver<Outgoing>) {
+    // Without it the view only competes for the CPU.
+    platform::process::low_priority_thread().ok();
     for m in rx.iter() {
         if let Some(channel) = channels.get(m.channel) {
             channel.log_with_meta(&m.data, PartialMetadata::with_log_time(m.log_time_ns));

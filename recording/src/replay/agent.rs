@@ -7,7 +7,8 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
-use super::check::{counting_steps, law_command, ulps};
+use super::check::{counting_steps, ulps};
+use super::commander::law_command;
 use super::read::Recording;
 use crate::record::messages::StepStatus;
 

@@ -4,7 +4,6 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use formation::{AgentLaw, Vector2};
 use serde::Serialize;
 
 use super::commander::Commander;
@@ -127,19 +126,6 @@ pub fn counting_steps(recording: &Recording) -> (BTreeMap<u64, &ReplayStep>, u64
         }
     }
     (by_tick, replaced)
-}
-
-/// The law's command for agent `law.id()` at tick `tick`, from the positions `p` of that tick.
-pub fn law_command(law: &AgentLaw, dt: f64, tick: u64, p: &[[f64; 2]]) -> Option<[f64; 2]> {
-    let at = |j: usize| p.get(j).map(|q| Vector2::new(q[0], q[1]));
-    let p_self = at(law.id())?;
-    let mut neighbors = [Vector2::zeros(); 2];
-    let count = law.neighbors().len().min(2);
-    for (slot, &j) in neighbors.iter_mut().zip(law.neighbors()) {
-        *slot = at(j)?;
-    }
-    let u = law.command(tick as f64 * dt, p_self, &neighbors[..count]);
-    Some([u.x, u.y])
 }
 
 /// Replays `recording`; with `resim`, recomputes every command with it too.

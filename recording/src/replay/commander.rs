@@ -6,15 +6,27 @@ use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 use agent::offline::{decode, encode};
-use formation::{AgentLaw, Neighbours};
+use formation::{AgentLaw, Neighbours, Vector2};
 
-use super::check::law_command;
 use super::read::Recording;
 
 /// Recomputes one agent's command.
 pub trait Commander {
     /// Agent `agent`'s (0-based) command for the state of tick `tick`, whose positions are `p`.
     fn command(&mut self, agent: usize, tick: u64, p: &[[f64; 2]]) -> Result<[f64; 2], String>;
+}
+
+/// The law's command for agent `law.id()` at tick `tick`, from the positions `p` of that tick.
+pub fn law_command(law: &AgentLaw, dt: f64, tick: u64, p: &[[f64; 2]]) -> Option<[f64; 2]> {
+    let at = |j: usize| p.get(j).map(|q| Vector2::new(q[0], q[1]));
+    let p_self = at(law.id())?;
+    let mut neighbors = [Vector2::zeros(); 2];
+    let count = law.neighbors().len().min(2);
+    for (slot, &j) in neighbors.iter_mut().zip(law.neighbors()) {
+        *slot = at(j)?;
+    }
+    let u = law.command(tick as f64 * dt, p_self, &neighbors[..count]);
+    Some([u.x, u.y])
 }
 
 /// The recording's own built-in law.

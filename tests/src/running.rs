@@ -6,7 +6,9 @@ use std::process::{Child, Command, Stdio};
 
 use platform::Signal;
 
-use crate::{Finished, KillOnPanic, Namespace, parse_report, run_command};
+use crate::{
+    Finished, KillOnPanic, Namespace, RunProcesses, parse_report, run_command, wait_for_children,
+};
 
 /// A supervisor a test started with `spawn()`. Until it is waited for ([`Running::wait`],
 /// [`Running::stop`], [`Running::kill`]) a [`KillOnPanic`] guards it: a failing test kills it
@@ -35,6 +37,40 @@ impl Running {
             guard: KillOnPanic::new(child.id(), namespace),
             child,
         }
+    }
+
+    /// Starts the run as [`Running::start`] and waits until the plant and `n` agents are the
+    /// supervisor's children ([`wait_for_children`]).
+    pub fn start_with_children(
+        namespace: &Namespace,
+        args: &[&str],
+        n: usize,
+    ) -> (Self, RunProcesses) {
+        Self::with_children(Self::start(namespace, args), n)
+    }
+
+    /// Starts the run with its children as [`Running::start_with_children`], then waits until
+    /// each of them handles a stop request ([`RunProcesses::wait_for_stop_handlers`]): from
+    /// then on a SIGINT or SIGTERM reaches the plant and every agent as a request.
+    pub fn start_ready(namespace: &Namespace, args: &[&str], n: usize) -> (Self, RunProcesses) {
+        let (running, processes) = Self::start_with_children(namespace, args, n);
+        processes.wait_for_stop_handlers();
+        (running, processes)
+    }
+
+    /// Starts `command` as [`Running::spawn`] and waits until the plant and `n` agents are the
+    /// supervisor's children.
+    pub fn spawn_with_children(
+        command: Command,
+        namespace: &Namespace,
+        n: usize,
+    ) -> (Self, RunProcesses) {
+        Self::with_children(Self::spawn(command, namespace), n)
+    }
+
+    fn with_children(running: Self, n: usize) -> (Self, RunProcesses) {
+        let processes = wait_for_children(running.pid(), n);
+        (running, processes)
     }
 
     /// The supervisor's pid.

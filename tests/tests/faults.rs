@@ -13,7 +13,7 @@ use e2e::{
     Namespace, PATIENT, Proc, Running, TempDir, agent_wrapper, assert_euler,
     assert_euler_with_held, assert_nothing_left, assert_stopped_undisturbed, bin_dir, cmdline,
     fault_events, held, leftovers, parse_report, points, processes_in, run, run_command_at,
-    setup_of_flags as setup_of, wait_for, wait_for_children, wait_until_dead,
+    setup_of_flags as setup_of, wait_for, wait_until_dead,
 };
 use serde_json::Value;
 use wire::boards::BoardWriterError;
@@ -249,8 +249,7 @@ fn an_agent_that_never_connects_is_replaced() {
 /// A run of 6 agents that lasts until it is stopped, with all its processes up and ticking (so
 /// every agent holds its command board before a test meddles with one).
 fn start_long_run(ns: &Namespace) -> Running {
-    let run = Running::start(ns, &["--n", "6", "--steps", "1000000000"]);
-    wait_for_children(run.pid(), 6);
+    let (run, _) = Running::start_with_children(ns, &["--n", "6", "--steps", "1000000000"], 6);
     e2e::wait_until_ticking(ns, 6);
     run
 }
@@ -378,9 +377,8 @@ fn a_killed_supervisor_leaves_no_process_and_the_next_run_cleans_its_files() {
     let mut command = run_command_at(&bin_dir().join("supervisor"), None, &args);
     command.stdout(Stdio::null()).stderr(Stdio::null());
     let placeholder = Namespace::unique();
-    let running = Running::spawn(command, &placeholder);
+    let (running, processes) = Running::spawn_with_children(command, &placeholder, 4);
     let pid = running.pid();
-    let processes = wait_for_children(pid, 4);
     let crashed = wait_for("the run's namespace in shared memory", || namespace_of(pid));
     running.kill();
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use e2e::{Namespace, TempDir, bin_dir, children_of, leftovers, points};
+use e2e::{Namespace, TempDir, bin_dir, children_of, leftovers, points, run_command_at};
 use scenario::Scenario;
 
 /// A copy of the supervisor alone in a directory of its own (under the build's target
@@ -23,14 +23,22 @@ fn installed() -> &'static Path {
     })
 }
 
+/// `command` with a PATH that holds only the executable `exe`'s own directory.
+fn alone(exe: &Path, mut command: Command) -> Command {
+    command.env("PATH", exe.parent().expect("the copy has a directory"));
+    command
+}
+
 /// Runs `exe args` with a PATH that holds only the executable's own directory.
 fn run_alone(exe: &Path, args: &[&str]) -> Output {
-    let dir = exe.parent().expect("the copy has a directory");
-    Command::new(exe)
-        .args(args)
-        .env("PATH", dir)
-        .output()
-        .expect("the supervisor starts")
+    let mut command = Command::new(exe);
+    command.args(args);
+    alone(exe, command).output().expect("the supervisor starts")
+}
+
+/// `exe run --json --live never --namespace NS args`, alone as [`run_alone`] runs it.
+fn run_command_alone(exe: &Path, ns: &Namespace, args: &[&str]) -> Command {
+    alone(exe, run_command_at(exe, Some(ns), args))
 }
 
 fn assert_succeeded(out: &Output) {
@@ -45,23 +53,9 @@ fn assert_succeeded(out: &Output) {
 fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
     let exe = installed();
     let ns = Namespace::unique();
-    let out = run_alone(
-        exe,
-        &[
-            "run",
-            "--json",
-            "--live",
-            "never",
-            "--namespace",
-            ns.name(),
-            "--n",
-            "5",
-            "--steps",
-            "300",
-            "--seed",
-            "4",
-        ],
-    );
+    let out = run_command_alone(exe, &ns, &["--n", "5", "--steps", "300", "--seed", "4"])
+        .output()
+        .expect("the supervisor starts");
     let done = e2e::parse_report(out);
     let r = &done.report;
     assert_eq!(r["ticks"].as_u64(), Some(300), "{r}");
@@ -87,14 +81,10 @@ fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
 fn its_children_are_named_plant_and_agent() {
     let exe = installed();
     let ns = Namespace::unique();
-    let mut child = Command::new(exe)
-        .args([
-            "run",
-            "--json",
-            "--live",
-            "never",
-            "--namespace",
-            ns.name(),
+    let mut child = run_command_alone(
+        exe,
+        &ns,
+        &[
             "--n",
             "4",
             "--mode",
@@ -103,12 +93,12 @@ fn its_children_are_named_plant_and_agent() {
             "1000",
             "--steps",
             "4000",
-        ])
-        .env("PATH", exe.parent().expect("the copy has a directory"))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("the supervisor starts");
+        ],
+    )
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::null())
+    .spawn()
+    .expect("the supervisor starts");
     let mut guard = e2e::KillOnPanic::new(child.id(), &ns);
     // Wait until the plant and the 4 agents are up and have named themselves; the run's 4 s of
     // ticks start only once every agent has connected, so they stay up long enough to be seen.

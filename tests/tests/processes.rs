@@ -9,7 +9,7 @@ use std::process::Stdio;
 use e2e::{
     Namespace, Proc, REALTIME_N4_UNTIL_STOPPED, Running, assert_euler, assert_nothing_left,
     assert_reaped, held, leftovers, points, processes_in, run, run_command, setup_of_flags,
-    wait_for, wait_for_children, wait_until_dead,
+    wait_for, wait_until_dead,
 };
 use formation::{SymmetryMeter, Vector2};
 use serde_json::Value;
@@ -144,9 +144,7 @@ fn a_realtime_plant_sleeps_until_its_last_answer_not_at_every_one() {
         "--sched",
         "fifo",
     ];
-    let running = Running::start(&ns, &args);
-    let processes = wait_for_children(running.pid(), n);
-    processes.wait_for_stop_handlers();
+    let (running, processes) = Running::start_ready(&ns, &args, n);
     let bus = Bus::open(&ns, "watcher", Limits::for_n(n)).unwrap();
     let service = bus.state_service().unwrap();
     let state = bus.state_subscriber(&service).unwrap();
@@ -192,9 +190,8 @@ fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
         "--steps",
         "150",
     ];
-    let running = Running::start(&ns, &args);
+    let (running, processes) = Running::start_with_children(&ns, &args, n);
     let supervisor_pid = running.pid();
-    let processes = wait_for_children(supervisor_pid, n);
     let done = running.wait();
     let r = &done.report;
 
@@ -381,10 +378,8 @@ fn lockstep_n64_completes() {
 fn ctrl_c_stops_the_run_and_still_reports() {
     let ns = Namespace::unique();
     let steps = 100_000;
-    let running = Running::start(&ns, &REALTIME_N4_UNTIL_STOPPED);
-    let processes = wait_for_children(running.pid(), 4);
     // Stop once every child handles a stop request and the run has done some ticks.
-    processes.wait_for_stop_handlers();
+    let (running, processes) = Running::start_ready(&ns, &REALTIME_N4_UNTIL_STOPPED, 4);
     let ticked = 10;
     {
         let bus = Bus::open(&ns, "observer", Limits::for_n(4)).unwrap();
@@ -417,8 +412,7 @@ fn children_die_with_a_killed_supervisor_and_cleanup_removes_the_rest() {
     let ns = Namespace::unique();
     let mut command = run_command(&ns, &REALTIME_N4_UNTIL_STOPPED);
     command.stdout(Stdio::null()).stderr(Stdio::null());
-    let running = Running::spawn(command, &ns);
-    let processes = wait_for_children(running.pid(), 4);
+    let (running, processes) = Running::spawn_with_children(command, &ns, 4);
     running.kill();
     wait_until_dead(processes.all());
     assert_eq!(processes_in(&ns), Vec::<Proc>::new());

@@ -7,7 +7,7 @@ use std::process::Command;
 
 use e2e::{
     Namespace, Running, TempDir, assert_euler, assert_reaped, leftovers, supervisor,
-    wait_for_children, wait_until_ticking,
+    wait_until_ticking,
 };
 
 /// `SCHED_FIFO` in `/proc/PID/stat`.
@@ -38,10 +38,8 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
         "fifo:20",
         "--sched-agents",
     ];
-    let running = Running::start(&ns, &args);
+    let (running, processes) = Running::start_ready(&ns, &args, n);
     let supervisor_pid = running.pid();
-    let processes = wait_for_children(supervisor_pid, n);
-    processes.wait_for_stop_handlers();
     wait_until_ticking(&ns, n);
     for p in processes.all() {
         assert_eq!(policy(p.pid), (SCHED_FIFO, 20), "process {}", p.pid);

@@ -35,6 +35,24 @@ fn record_in(ns: &Namespace, dir: &Path, args: &[&str]) -> (PathBuf, Value, Path
     (file, done.report, report_file, stderr)
 }
 
+/// Records a run of `args`, whose plant is killed once, in the default zstd chunks, and has
+/// Python read it against the report; returns the file, the report and Python's summary.
+fn record_with_a_plant_restart(dir: &Path, args: &[&str]) -> (PathBuf, Value, Value) {
+    let (file, report, report_file) = record(dir, args);
+    assert_eq!(
+        report["faults"]["plant_restarts"].as_u64(),
+        Some(1),
+        "{report}"
+    );
+    let summary = python_check(&file, &report_file);
+    assert_eq!(
+        summary["compression"],
+        serde_json::json!(["zstd"]),
+        "zstd chunks by default: {summary}"
+    );
+    (file, report, summary)
+}
+
 fn replay(args: &[&str]) -> Output {
     supervisor().arg("replay").args(args).output().unwrap()
 }
@@ -93,18 +111,7 @@ fn a_lockstep_run_with_kills_a_hang_and_a_plant_kill_is_read_by_python_and_repla
         "--startup-timeout-ms",
         "60000",
     ];
-    let (file, report, report_file) = record(dir.path(), &args);
-    assert_eq!(
-        report["faults"]["plant_restarts"].as_u64(),
-        Some(1),
-        "{report}"
-    );
-    let summary = python_check(&file, &report_file);
-    assert_eq!(
-        summary["compression"],
-        serde_json::json!(["zstd"]),
-        "zstd chunks by default: {summary}"
-    );
+    let (file, report, summary) = record_with_a_plant_restart(dir.path(), &args);
     assert_eq!(summary["epochs"], serde_json::json!([0, 1]), "{summary}");
     // Lockstep: the plant is killed while it waits at tick 200, so no tick is run twice.
     assert_eq!(summary["repeated"].as_u64(), Some(0), "{summary}");
@@ -213,18 +220,7 @@ fn the_readme_s_fault_scenario_in_zstd_is_read_by_python_and_replays() {
         "--startup-timeout-ms",
         "60000",
     ];
-    let (file, report, report_file) = record(dir.path(), &args);
-    assert_eq!(
-        report["faults"]["plant_restarts"].as_u64(),
-        Some(1),
-        "{report}"
-    );
-    let summary = python_check(&file, &report_file);
-    assert_eq!(
-        summary["compression"],
-        serde_json::json!(["zstd"]),
-        "{summary}"
-    );
+    let (file, report, summary) = record_with_a_plant_restart(dir.path(), &args);
     assert_eq!(summary["steps"].as_u64(), Some(2000), "{summary}");
     let out = replay(&[file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stdout(&out));

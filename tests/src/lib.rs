@@ -49,18 +49,24 @@ pub fn install_lock() -> Result<std::fs::File, String> {
 /// to come): only a hang reaches it, however slow or loaded the machine.
 pub const HANG_GUARD: Duration = Duration::from_secs(120);
 
+/// The flags of a realtime run of `n` agents at `rate_hz` for `steps` ticks (a test adds its
+/// own after them).
+pub const fn realtime<'a>(n: &'a str, rate_hz: &'a str, steps: &'a str) -> [&'a str; 8] {
+    [
+        "--n",
+        n,
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        rate_hz,
+        "--steps",
+        steps,
+    ]
+}
+
 /// A realtime run of 4 agents at 100 Hz that lasts longer than any test waits for it: it ends
 /// when the test stops or kills it.
-pub const REALTIME_N4_UNTIL_STOPPED: [&str; 8] = [
-    "--n",
-    "4",
-    "--mode",
-    "realtime",
-    "--rate-hz",
-    "100",
-    "--steps",
-    "100000",
-];
+pub const REALTIME_N4_UNTIL_STOPPED: [&str; 8] = realtime("4", "100", "100000");
 
 /// Polls `probe` every few milliseconds until it yields a value; panics naming `what` if it
 /// has not after [`HANG_GUARD`].

@@ -17,17 +17,10 @@ fn the_wake_up_latency_asked_for_holds_while_the_run_lasts_and_ends_with_it() {
     let running = Running::start(
         &ns,
         &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "200",
-            "--steps",
-            "1000000000",
-            "--cpu-latency-us",
-            "7",
-        ],
+            &e2e::realtime("4", "200", "1000000000")[..],
+            &["--cpu-latency-us", "7"][..],
+        ]
+        .concat(),
     );
     wait_for("the run's request in force and its agents started", || {
         let agents = processes_in(&ns)

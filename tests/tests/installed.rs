@@ -81,24 +81,11 @@ fn a_lone_supervisor_runs_the_scenario_with_its_own_processes() {
 fn its_children_are_named_plant_and_agent() {
     let exe = installed();
     let ns = Namespace::unique();
-    let mut child = run_command_alone(
-        exe,
-        &ns,
-        &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
-            "--steps",
-            "4000",
-        ],
-    )
-    .stdout(std::process::Stdio::null())
-    .stderr(std::process::Stdio::null())
-    .spawn()
-    .expect("the supervisor starts");
+    let mut child = run_command_alone(exe, &ns, &e2e::realtime("4", "1000", "4000"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the supervisor starts");
     let mut guard = e2e::KillOnPanic::new(child.id(), &ns);
     // Wait until the plant and the 4 agents are up and have named themselves; the run's 4 s of
     // ticks start only once every agent has connected, so they stay up long enough to be seen.

@@ -61,19 +61,10 @@ fn place(placement: Option<Placement>, expected: Placement) -> Placed {
     let mut command = run_command(
         &ns,
         &[
-            "--n",
-            "4",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "500",
-            "--steps",
-            "1000000000",
-            "--spares",
-            "1",
-            "--kill",
-            "3@300",
-        ],
+            &e2e::realtime("4", "500", "1000000000")[..],
+            &["--spares", "1", "--kill", "3@300"][..],
+        ]
+        .concat(),
     );
     command.env_remove(wire::affinity::ENV);
     if let Some(p) = placement {
@@ -183,16 +174,7 @@ fn realtime_agents_under_sched_fifo_are_fewer_on_the_plant_s_cpu() {
     );
     let cpus_of_run = |sched: &[&str]| {
         let ns = Namespace::unique();
-        let mut args = vec![
-            "--n",
-            "40",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
-            "--steps",
-            "1000000000",
-        ];
+        let mut args = e2e::realtime("40", "1000", "1000000000").to_vec();
         args.extend_from_slice(sched);
         let mut command = run_command(&ns, &args);
         command.env_remove(wire::affinity::ENV);

@@ -133,17 +133,10 @@ fn a_realtime_plant_sleeps_until_its_last_answer_not_at_every_one() {
     let ns = Namespace::unique();
     let n = 16;
     let args = [
-        "--n",
-        "16",
-        "--mode",
-        "realtime",
-        "--rate-hz",
-        "100",
-        "--steps",
-        "100000",
-        "--sched",
-        "fifo",
-    ];
+        &e2e::realtime("16", "100", "100000")[..],
+        &["--sched", "fifo"][..],
+    ]
+    .concat();
     let (running, processes) = Running::start_ready(&ns, &args, n);
     let bus = Bus::open(&ns, "watcher", Limits::for_n(n)).unwrap();
     let service = bus.state_service().unwrap();
@@ -180,16 +173,7 @@ fn a_realtime_plant_sleeps_until_its_last_answer_not_at_every_one() {
 fn realtime_n8_runs_as_separate_processes_and_leaves_nothing() {
     let ns = Namespace::unique();
     let (n, steps) = (8, 150);
-    let args = [
-        "--n",
-        "8",
-        "--mode",
-        "realtime",
-        "--rate-hz",
-        "100",
-        "--steps",
-        "150",
-    ];
+    let args = e2e::realtime("8", "100", "150");
     let (running, processes) = Running::start_with_children(&ns, &args, n);
     let supervisor_pid = running.pid();
     let done = running.wait();
@@ -273,19 +257,15 @@ fn a_warm_up_is_left_out_of_the_timing_figures_only_and_the_period_log_holds_the
     let log = dir.path().join("periods.txt");
     let (n, steps, warmup) = (4, 300, 100);
     let args = [
-        "--n",
-        "4",
-        "--mode",
-        "realtime",
-        "--rate-hz",
-        "1000",
-        "--steps",
-        "300",
-        "--warmup-ticks",
-        "100",
-        "--period-log",
-        log.to_str().unwrap(),
-    ];
+        &e2e::realtime("4", "1000", "300")[..],
+        &[
+            "--warmup-ticks",
+            "100",
+            "--period-log",
+            log.to_str().unwrap(),
+        ][..],
+    ]
+    .concat();
     let done = Running::start(&ns, &args).wait();
     let r = &done.report;
     assert_nothing_left(&ns);

@@ -82,18 +82,10 @@ fn a_fifo_run_is_euler_bit_for_bit_and_ordinary_processes_run_beside_it() {
 fn a_realtime_fifo_run_completes_with_every_agent() {
     let ns = Namespace::unique();
     let args = [
-        "--n",
-        "4",
-        "--mode",
-        "realtime",
-        "--rate-hz",
-        "1000",
-        "--steps",
-        "300",
-        "--sched",
-        "fifo",
-        "--sched-agents",
-    ];
+        &e2e::realtime("4", "1000", "300")[..],
+        &["--sched", "fifo", "--sched-agents"][..],
+    ]
+    .concat();
     let done = e2e::run(&ns, &args);
     let r = &done.report;
     assert_eq!(r["ticks"].as_u64(), Some(300), "{r}");

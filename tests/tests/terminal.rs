@@ -29,19 +29,10 @@ fn a_realtime_chaos_run_prints_no_line_of_iceoryx2() {
     let run = run(
         &ns,
         &[
-            "--n",
-            "8",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
-            "--steps",
-            "3000",
-            "--chaos-kill-every",
-            "300",
-            "--chaos-seed",
-            "3",
-        ],
+            &e2e::realtime("8", "1000", "3000")[..],
+            &["--chaos-kill-every", "300", "--chaos-seed", "3"][..],
+        ]
+        .concat(),
     );
     let kills = run.report["faults"]["events"]
         .as_array()

@@ -24,6 +24,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::message::{self, Commands, Control, Event, RemoteCommand, State};
+use crate::tls::TlsFiles;
 use crate::{BridgeError, config};
 
 /// How long a `join` waits for a run whose host went silent before it ends.
@@ -97,6 +98,7 @@ pub struct HostBridge {
     run_seen: bool,
     run_gone: Option<Instant>,
     _token: zenoh::liveliness::LivelinessToken,
+    _claim: zenoh::liveliness::LivelinessToken,
 }
 
 impl std::fmt::Debug for HostBridge {
@@ -109,10 +111,19 @@ impl std::fmt::Debug for HostBridge {
 }
 
 impl HostBridge {
-    /// Connects to the run's host at `endpoint` (`tcp/ADDR:PORT`, waiting for it as long as
-    /// it takes) as host `host`, `join` instance `instance`.
-    pub fn connect(endpoint: &str, host: &str, instance: u64) -> Result<Self, BridgeError> {
-        let session = config::open(config::Side::Connect, endpoint)?;
+    /// Connects to the run's host at `endpoint` (`tcp/ADDR:PORT`, or `tls/ADDR:PORT` with
+    /// `tls`; waiting for it as long as it takes) as host `host`, `join` instance `instance`.
+    pub fn connect(
+        endpoint: &str,
+        tls: Option<&TlsFiles>,
+        host: &str,
+        instance: u64,
+    ) -> Result<Self, BridgeError> {
+        let session = config::open(
+            config::Side::Connect,
+            endpoint,
+            config::Security { tls, hosts: &[] },
+        )?;
         let control_key = host_key(host, HostKey::Control);
         let control = session
             .declare_subscriber(control_key.clone())
@@ -132,6 +143,14 @@ impl HostBridge {
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| BridgeError::declare("a publisher", &events_key, e))?;
+        // The name it asks for, under its session's id: over TLS the run's host compares it
+        // with its certificate's, and lists a refusal.
+        let claim_key = names::claim_key(&session.zid().to_string(), host);
+        let claim = session
+            .liveliness()
+            .declare_token(claim_key.clone())
+            .wait()
+            .map_err(|e| BridgeError::declare("a liveliness token", &claim_key, e))?;
         // Last: the run's host sees the token once the subscribers exist.
         let alive_key = names::host_alive_key(host, instance);
         let token = session
@@ -151,6 +170,7 @@ impl HostBridge {
             run_seen: false,
             run_gone: None,
             _token: token,
+            _claim: claim,
         })
     }
 

@@ -23,6 +23,7 @@ mod host_side;
 pub mod message;
 mod plant_side;
 pub mod stats;
+pub mod tls;
 
 use thiserror::Error;
 
@@ -46,6 +47,8 @@ pub enum BridgeError {
     Send { key: String, reason: String },
     #[error("shared memory of the bridge: {0}")]
     Ports(String),
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
     #[error("cannot start the bridge's thread: {0}")]
     Thread(#[from] std::io::Error),
 }

@@ -30,6 +30,7 @@ use zenoh::sample::SampleKind;
 
 use crate::message::{self, Commands, Control, Event, RemoteCommand, State};
 use crate::stats::{Counters, HostStats, Refusal};
+use crate::tls::TlsFiles;
 use crate::{BridgeError, config};
 
 /// One remote host as the bridge serves it.
@@ -61,6 +62,13 @@ pub enum HostEvent {
     Unknown { name: String },
     /// An event of host `host`.
     Event { host: usize, event: Event },
+    /// Over TLS: a `join` asked to be host `asked`, and the certificate of its link names
+    /// `certificate` (its common name; `None` when the link was gone before it was read).
+    /// Access control gives a link only its certificate's host, whatever it asks.
+    Claimed {
+        asked: String,
+        certificate: Option<String>,
+    },
 }
 
 /// The bridge's state that its threads, its callbacks and the supervisor share.
@@ -105,6 +113,8 @@ pub struct PlantBridge {
     session: zenoh::Session,
     control: Vec<zenoh::pubsub::Publisher<'static>>,
     events: Receiver<HostEvent>,
+    /// Over TLS: the claims seen, `(session, host asked)`, not yet matched with their link.
+    claims: Receiver<(String, String)>,
     threads: Vec<JoinHandle<Result<(), BridgeError>>>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     _run_token: zenoh::liveliness::LivelinessToken,
@@ -129,16 +139,22 @@ fn publisher(
 }
 
 impl PlantBridge {
-    /// Listens on `listen` (`tcp/ADDR:PORT`) for the `hosts`, and starts carrying the run's
-    /// ticks in `namespace` between them and the plant.
+    /// Listens on `listen` (`tcp/ADDR:PORT`, or `tls/ADDR:PORT` with `tls`) for the `hosts`,
+    /// and starts carrying the run's ticks in `namespace` between them and the plant.
     pub fn start(
         namespace: &Namespace,
         limits: Limits,
         listen: &str,
+        tls: Option<&TlsFiles>,
         hosts: Vec<RemoteHost>,
         partitions: Vec<RemotePartition>,
     ) -> Result<Self, BridgeError> {
-        let session = config::open(config::Side::Listen, listen)?;
+        let names: Vec<String> = hosts.iter().map(|h| h.name.clone()).collect();
+        let session = config::open(
+            config::Side::Listen,
+            listen,
+            config::Security { tls, hosts: &names },
+        )?;
         let n = limits.n;
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
@@ -158,10 +174,14 @@ impl PlantBridge {
             carried: (0..n).map(|_| AtomicU64::new(0)).collect(),
         });
         let (events_tx, events) = mpsc::channel();
-        let subscribers = vec![
+        let mut subscribers = vec![
             liveliness_subscriber(&session, &shared, events_tx.clone())?,
             events_subscriber(&session, &shared, events_tx)?,
         ];
+        let (claims_tx, claims) = mpsc::channel();
+        if tls.is_some() {
+            subscribers.push(claims_subscriber(&session, claims_tx)?);
+        }
         let control = shared
             .hosts
             .iter()
@@ -203,6 +223,7 @@ impl PlantBridge {
             session,
             control,
             events,
+            claims,
             threads,
             _subscribers: subscribers,
             _run_token: run_token,
@@ -268,7 +289,27 @@ impl PlantBridge {
 
     /// What happened since the last call.
     pub fn events(&self) -> Vec<HostEvent> {
-        self.events.try_iter().collect()
+        let mut events: Vec<HostEvent> = self.events.try_iter().collect();
+        let claims: Vec<(String, String)> = self.claims.try_iter().collect();
+        if !claims.is_empty() {
+            // The name the TLS handshake proved for each session's link (read here, on the
+            // caller's thread, not in a Zenoh callback).
+            let links: Vec<(String, Option<String>)> = self
+                .session
+                .info()
+                .links()
+                .wait()
+                .map(|l| (l.zid().to_string(), l.auth_identifier().map(str::to_string)))
+                .collect();
+            for (session, asked) in claims {
+                let certificate = links
+                    .iter()
+                    .find(|(zid, _)| *zid == session)
+                    .and_then(|(_, name)| name.clone());
+                events.push(HostEvent::Claimed { asked, certificate });
+            }
+        }
+        events
     }
 
     /// The host's traffic is cut by a partition right now.
@@ -354,6 +395,30 @@ fn liveliness_subscriber(
             };
             let tx = tx.lock().unwrap_or_else(|e| e.into_inner());
             tx.send(event).ok();
+        })
+        .wait()
+        .map_err(|e| BridgeError::declare("a liveliness subscriber", &key, e))
+}
+
+/// Over TLS: the claims of the `join`s, `(session, host asked)`, as their tokens appear.
+fn claims_subscriber(
+    session: &zenoh::Session,
+    tx: Sender<(String, String)>,
+) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
+    let key = names::claim_key("*", "*");
+    let tx = Mutex::new(tx);
+    session
+        .liveliness()
+        .declare_subscriber(key.clone())
+        .history(true)
+        .callback(move |sample| {
+            if sample.kind() != SampleKind::Put {
+                return;
+            }
+            if let Some((session, host)) = names::parse_claim_key(sample.key_expr().as_str()) {
+                let tx = tx.lock().unwrap_or_else(|e| e.into_inner());
+                tx.send((session.to_string(), host.to_string())).ok();
+            }
         })
         .wait()
         .map_err(|e| BridgeError::declare("a liveliness subscriber", &key, e))

@@ -4,6 +4,7 @@
 
 use std::fmt;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
@@ -122,25 +123,147 @@ pub fn check_host_name(name: &str) -> Result<(), String> {
     }
 }
 
-/// A TCP endpoint `tcp/ADDR:PORT` (an IP address, not a name).
+/// How the hosts' link is carried: plain TCP, or TLS with certificates both ways.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Endpoint(pub SocketAddr);
+pub enum Protocol {
+    Tcp,
+    Tls,
+}
+
+impl Protocol {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Tcp => "tcp",
+            Protocol::Tls => "tls",
+        }
+    }
+}
+
+/// An endpoint `tcp/ADDR:PORT` or `tls/ADDR:PORT` (an IP address, not a name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Endpoint {
+    pub protocol: Protocol,
+    pub addr: SocketAddr,
+}
+
+impl Endpoint {
+    pub fn is_tls(&self) -> bool {
+        self.protocol == Protocol::Tls
+    }
+
+    /// Only this machine can reach it: a loopback address.
+    pub fn is_loopback(&self) -> bool {
+        self.addr.ip().is_loopback()
+    }
+}
 
 impl FromStr for Endpoint {
     type Err = String;
     fn from_str(text: &str) -> Result<Self, String> {
-        let addr = text
-            .strip_prefix("tcp/")
-            .ok_or_else(|| format!("`{text}` is not tcp/ADDR:PORT (as tcp/127.0.0.1:7447)"))?;
-        addr.parse::<SocketAddr>()
-            .map(Self)
-            .map_err(|_| format!("`{addr}` in `{text}` is not an IP address and port"))
+        let (protocol, addr) = if let Some(addr) = text.strip_prefix("tcp/") {
+            (Protocol::Tcp, addr)
+        } else if let Some(addr) = text.strip_prefix("tls/") {
+            (Protocol::Tls, addr)
+        } else {
+            return Err(format!(
+                "`{text}` is not tcp/ADDR:PORT or tls/ADDR:PORT (as tcp/127.0.0.1:7447)"
+            ));
+        };
+        let addr = addr
+            .parse::<SocketAddr>()
+            .map_err(|_| format!("`{addr}` in `{text}` is not an IP address and port"))?;
+        Ok(Self { protocol, addr })
     }
 }
 
 impl fmt::Display for Endpoint {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "tcp/{}", self.0)
+        write!(f, "{}/{}", self.protocol.as_str(), self.addr)
+    }
+}
+
+/// The scenario's `[tls]` table (and `--tls-ca`, `--tls-cert`, `--tls-key`): the PEM files of
+/// a host's side of mutual TLS. Both sides present their certificate and check the other's
+/// against the CA; the host name a `join` may take is its certificate's.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields, default)]
+pub struct TlsSpec {
+    /// The CA that signed every host's certificate (PEM), for `tls/` endpoints.
+    #[arg(
+        id = "tls_ca",
+        long = "tls-ca",
+        value_name = "FILE",
+        help_heading = "Hosts"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ca: Option<PathBuf>,
+    /// This host's certificate (PEM), signed by the CA; its common name is the host's name
+    /// (`supervisor certs` writes one per host).
+    #[arg(
+        id = "tls_cert",
+        long = "tls-cert",
+        value_name = "FILE",
+        help_heading = "Hosts"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cert: Option<PathBuf>,
+    /// This host's private key (PEM), of its certificate.
+    #[arg(
+        id = "tls_key",
+        long = "tls-key",
+        value_name = "FILE",
+        help_heading = "Hosts"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key: Option<PathBuf>,
+}
+
+/// The three files of a [`TlsSpec`], all given.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
+
+impl TlsSpec {
+    /// True when no file is given.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks the table against the endpoint it is for: a `tls/` endpoint needs all three
+    /// files, a `tcp/` one none (files given for a plain link would secure nothing, silently).
+    /// `flag` is how the endpoint was given (`--listen`, `--connect`).
+    pub fn files_for(&self, endpoint: &Endpoint, flag: &str) -> Result<Option<TlsFiles>, String> {
+        match (endpoint.protocol, &self.ca, &self.cert, &self.key) {
+            (Protocol::Tls, Some(ca), Some(cert), Some(key)) => Ok(Some(TlsFiles {
+                ca: ca.clone(),
+                cert: cert.clone(),
+                key: key.clone(),
+            })),
+            (Protocol::Tls, ..) => {
+                let missing: Vec<&str> = [
+                    ("--tls-ca", self.ca.is_none()),
+                    ("--tls-cert", self.cert.is_none()),
+                    ("--tls-key", self.key.is_none()),
+                ]
+                .into_iter()
+                .filter_map(|(f, missing)| missing.then_some(f))
+                .collect();
+                Err(format!(
+                    "{flag} {endpoint} needs {} (`[tls]` ca, cert, key; `supervisor certs` \
+                     writes them)",
+                    missing.join(", ")
+                ))
+            }
+            (Protocol::Tcp, None, None, None) => Ok(None),
+            (Protocol::Tcp, ..) => Err(format!(
+                "certificates are given but {flag} {endpoint} is plain TCP: use \
+                 {flag} tls/{}",
+                endpoint.addr
+            )),
+        }
     }
 }
 
@@ -177,6 +300,8 @@ pub struct HostPlan {
     pub hosts: Vec<Host>,
     /// Where the plant's host listens; `None` when there are no remote hosts.
     pub listen: Option<Endpoint>,
+    /// The plant's host's certificates, when it listens on `tls/`.
+    pub tls: Option<TlsFiles>,
     pub partitions: Vec<Partition>,
     pub kills: Vec<HostKill>,
 }
@@ -200,6 +325,7 @@ pub fn plan(
     n: usize,
     specs: &[HostSpec],
     listen: Option<&str>,
+    tls: &TlsSpec,
     partitions: &[String],
     kills: &[String],
     standby: &[String],
@@ -265,6 +391,18 @@ pub fn plan(
             "is for remote hosts, and none is given (--remote NAME:AGENTS)".into(),
         ));
     }
+    let tls = match &listen {
+        Some(endpoint) => tls
+            .files_for(endpoint, "--listen")
+            .map_err(|e| ("tls", e))?,
+        None if tls.is_default() => None,
+        None => {
+            return Err((
+                "tls",
+                "is for remote hosts, and none is given (--remote NAME:AGENTS)".into(),
+            ));
+        }
+    };
     let partitions = partitions
         .iter()
         .map(|text| {
@@ -313,6 +451,7 @@ pub fn plan(
     Ok(HostPlan {
         hosts,
         listen,
+        tls,
         partitions,
         kills,
     })
@@ -342,6 +481,7 @@ mod tests {
             6,
             &[spec("far:4-6")],
             None,
+            &TlsSpec::default(),
             &["far@10..20".into()],
             &[],
             &[],
@@ -356,6 +496,7 @@ mod tests {
             6,
             &[spec("a:1-3"), spec("b:3-4")],
             None,
+            &TlsSpec::default(),
             &[],
             &[],
             &[],
@@ -363,34 +504,159 @@ mod tests {
         assert_eq!(field, "hosts");
         assert!(why.contains("agent 3"), "{why}");
         assert!(
-            err(plan(6, &[spec("a:7")], None, &[], &[], &[]))
-                .1
-                .contains("outside")
+            err(plan(
+                6,
+                &[spec("a:7")],
+                None,
+                &TlsSpec::default(),
+                &[],
+                &[],
+                &[]
+            ))
+            .1
+            .contains("outside")
         );
         assert!(
-            err(plan(6, &[spec("a b:1")], None, &[], &[], &[]))
-                .1
-                .contains("host name")
+            err(plan(
+                6,
+                &[spec("a b:1")],
+                None,
+                &TlsSpec::default(),
+                &[],
+                &[],
+                &[]
+            ))
+            .1
+            .contains("host name")
         );
-        let (field, why) = err(plan(6, &[spec("a:1")], None, &["b@1..2".into()], &[], &[]));
+        let (field, why) = err(plan(
+            6,
+            &[spec("a:1")],
+            None,
+            &TlsSpec::default(),
+            &["b@1..2".into()],
+            &[],
+            &[],
+        ));
         assert_eq!(field, "partition");
         assert!(why.contains("unknown host `b`"), "{why}");
         assert_eq!(
-            err(plan(6, &[spec("a:1")], None, &[], &["b@3".into()], &[])).0,
+            err(plan(
+                6,
+                &[spec("a:1")],
+                None,
+                &TlsSpec::default(),
+                &[],
+                &["b@3".into()],
+                &[]
+            ))
+            .0,
             "kill_host"
         );
         assert_eq!(
-            err(plan(6, &[spec("a:1")], Some("1.2.3.4:5"), &[], &[], &[])).0,
+            err(plan(
+                6,
+                &[spec("a:1")],
+                Some("1.2.3.4:5"),
+                &TlsSpec::default(),
+                &[],
+                &[],
+                &[]
+            ))
+            .0,
             "listen"
         );
         assert_eq!(
-            err(plan(6, &[spec("a:1")], Some("tcp/host:5"), &[], &[], &[])).0,
+            err(plan(
+                6,
+                &[spec("a:1")],
+                Some("tcp/host:5"),
+                &TlsSpec::default(),
+                &[],
+                &[],
+                &[]
+            ))
+            .0,
             "listen"
         );
         assert_eq!(
-            err(plan(6, &[], Some("tcp/127.0.0.1:5"), &[], &[], &[])).0,
+            err(plan(
+                6,
+                &[],
+                Some("tcp/127.0.0.1:5"),
+                &TlsSpec::default(),
+                &[],
+                &[],
+                &[]
+            ))
+            .0,
             "listen"
         );
+    }
+
+    #[test]
+    fn a_tls_endpoint_needs_the_three_files_and_a_tcp_one_none() {
+        let files = TlsSpec {
+            ca: Some("ca.pem".into()),
+            cert: Some("plant.pem".into()),
+            key: Some("plant.key".into()),
+        };
+        let tls = plan(
+            6,
+            &[spec("far:4-6")],
+            Some("tls/10.0.0.1:7447"),
+            &files,
+            &[],
+            &[],
+            &[],
+        )
+        .unwrap();
+        assert!(tls.listen.unwrap().is_tls());
+        assert!(!tls.listen.unwrap().is_loopback());
+        assert_eq!(tls.listen.unwrap().to_string(), "tls/10.0.0.1:7447");
+        assert_eq!(tls.tls.unwrap().cert, std::path::Path::new("plant.pem"));
+        let no_key = TlsSpec {
+            key: None,
+            ..files.clone()
+        };
+        let (field, why) = plan(
+            6,
+            &[spec("far:4-6")],
+            Some("tls/10.0.0.1:7447"),
+            &no_key,
+            &[],
+            &[],
+            &[],
+        )
+        .unwrap_err();
+        assert_eq!(field, "tls");
+        assert!(
+            why.contains("--tls-key") && !why.contains("--tls-ca"),
+            "{why}"
+        );
+        let (field, why) = plan(6, &[spec("far:4-6")], None, &files, &[], &[], &[]).unwrap_err();
+        assert_eq!(field, "tls");
+        assert!(
+            why.contains("plain TCP") && why.contains("tls/127.0.0.1:7447"),
+            "{why}"
+        );
+        assert_eq!(
+            plan(6, &[], None, &files, &[], &[], &[]).unwrap_err().0,
+            "tls"
+        );
+        let plain = plan(
+            6,
+            &[spec("far:4-6")],
+            None,
+            &TlsSpec::default(),
+            &[],
+            &[],
+            &[],
+        )
+        .unwrap();
+        assert_eq!(plain.tls, None);
+        assert!(plain.listen.unwrap().is_loopback());
+        assert!("udp/1.2.3.4:5".parse::<Endpoint>().is_err());
     }
 
     #[test]
@@ -400,6 +666,7 @@ mod tests {
             6,
             &[spec("near:1"), spec("far:4-6")],
             None,
+            &TlsSpec::default(),
             &[],
             &[],
             &twice,
@@ -407,8 +674,16 @@ mod tests {
         .unwrap();
         assert_eq!(ok.hosts[0].standbys, 0);
         assert_eq!(ok.hosts[1].standbys, 2);
-        let (field, why) =
-            plan(6, &[spec("far:4-6")], None, &[], &[], &["near".into()]).unwrap_err();
+        let (field, why) = plan(
+            6,
+            &[spec("far:4-6")],
+            None,
+            &TlsSpec::default(),
+            &[],
+            &[],
+            &["near".into()],
+        )
+        .unwrap_err();
         assert_eq!(field, "standby");
         assert!(why.contains("unknown host `near`"), "{why}");
     }

@@ -6,7 +6,7 @@ use formation::spec::positive;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::ControllerSpec;
-use crate::hosts::{self, HostPlan, HostSpec};
+use crate::hosts::{self, HostPlan, HostSpec, TlsSpec};
 
 /// How the plant advances time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
@@ -228,10 +228,16 @@ pub struct RunSpec {
     )]
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub allow_missing_hosts: bool,
-    /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT` [default with
-    /// remote hosts: tcp/127.0.0.1:7447, loopback only].
+    /// Where the plant's host waits for the remote hosts: `tcp/ADDR:PORT`, or `tls/ADDR:PORT`
+    /// with `[tls]` (mutual TLS: every host proves its name with a certificate of the CA)
+    /// [default with remote hosts: tcp/127.0.0.1:7447, loopback only].
     #[arg(long, value_name = "tcp/ADDR:PORT", help_heading = "Hosts")]
     pub listen: Option<String>,
+    /// The plant's host's certificates for a `tls/` listen address (`[tls]`: `ca`, `cert`,
+    /// `key`).
+    #[command(flatten)]
+    #[serde(skip_serializing_if = "TlsSpec::is_default")]
+    pub tls: TlsSpec,
 
     /// The agents' controller (`[controller]`: `path`, `python`, `params`); absent: the
     /// built-in law of `law`.
@@ -271,6 +277,7 @@ impl Default for RunSpec {
             standby: Vec::new(),
             allow_missing_hosts: false,
             listen: None,
+            tls: TlsSpec::default(),
             controller: ControllerSpec::default(),
         }
     }
@@ -410,6 +417,7 @@ impl RunSpec {
             n,
             &self.hosts,
             self.listen.as_deref(),
+            &self.tls,
             &self.partition,
             &self.kill_host,
             &self.standby,

@@ -229,6 +229,26 @@ fn formation_and_run_keys_share_one_table() {
 }
 
 #[test]
+fn a_tls_table_names_the_certificates_of_a_tls_listener() {
+    let toml = "n = 6\nlisten = \"tls/0.0.0.0:7447\"\n\n[[hosts]]\nname = \"far\"\nagents = \"4-6\"\n\n\
+                [tls]\nca = \"certs/ca.pem\"\ncert = \"certs/plant.pem\"\nkey = \"certs/plant.key\"\n";
+    let s = Scenario::from_toml(toml).unwrap();
+    let setup = s.build().unwrap();
+    let tls = setup.hosts.tls.clone().expect("the tls files");
+    assert_eq!(tls.key, std::path::Path::new("certs/plant.key"));
+    assert!(setup.hosts.listen.unwrap().is_tls());
+    let back = Scenario::from_toml(&s.to_toml().unwrap()).unwrap();
+    assert_eq!(back, s);
+    assert_eq!(
+        field_of(
+            "n = 6\nlisten = \"tls/0.0.0.0:7447\"\n[[hosts]]\nname = \"far\"\nagents = \"4-6\"\n"
+        ),
+        Some("tls")
+    );
+    assert!(Scenario::from_toml("[tls]\nca = \"a\"\nchain = \"b\"\n").is_err());
+}
+
+#[test]
 fn hosts_tables_parse_and_survive_the_trip_to_the_children() {
     let toml = "n = 8\nlisten = \"tcp/127.0.0.1:9000\"\npartition = [\"far@10..20\"]\n\
                 kill_host = [\"near@30\"]\n\n\

@@ -1,5 +1,9 @@
 //! `supervisor join --connect tcp/ADDR:PORT --host NAME`: a second host of a run.
 //!
+//! Over TLS (`--connect tls/ADDR:PORT --tls-ca --tls-cert --tls-key`) the host is the name on
+//! its certificate: the run's host gives a link nothing but that host's traffic, so a `join`
+//! whose certificate names another host waits in vain (and is listed as refused there).
+//!
 //! It connects to the run's host (waiting for it as long as it takes), holds the host's
 //! liveliness token and waits for the run's setup. Then it relays the ticks between the run
 //! and its own namespace (the bridge's relay writes the host's state board and rings its
@@ -20,7 +24,7 @@ use bridge::message::{AgentSignal, Control, Event, Setup};
 use bridge::{AgentTable, HEARTBEAT, HostBridge, RelaySetup};
 use clap::Args;
 use scenario::Scenario;
-use scenario::hosts::{Endpoint, check_host_name};
+use scenario::hosts::{Endpoint, TlsSpec, check_host_name};
 use wire::{Namespace, signals};
 
 use crate::run::BadInput;
@@ -29,7 +33,9 @@ use crate::supervise::command_line::{CommandLines, agent_env};
 
 #[derive(Debug, Args)]
 pub struct JoinArgs {
-    /// The run's host, as its `supervisor run --listen` says: `tcp/ADDR:PORT`.
+    /// The run's host, as its `supervisor run --listen` says: `tcp/ADDR:PORT`, or
+    /// `tls/ADDR:PORT` with `--tls-ca`, `--tls-cert`, `--tls-key` (this host's certificate,
+    /// whose name must be `--host`).
     #[arg(long, value_name = "tcp/ADDR:PORT")]
     pub connect: String,
     /// This host's name, as the run's `--remote NAME:AGENTS` (or `[[hosts]]`) says.
@@ -38,6 +44,8 @@ pub struct JoinArgs {
     /// Namespace of this host's agents (`[a-z0-9]`, at most 40); default: a fresh one.
     #[arg(long, value_name = "NS")]
     pub namespace: Option<Namespace>,
+    #[command(flatten)]
+    pub tls: TlsSpec,
 }
 
 /// How often the loop looks at its children and orders.
@@ -67,10 +75,29 @@ struct Join {
 }
 
 pub fn join(args: &JoinArgs) -> Result<()> {
-    args.connect
+    let endpoint = args
+        .connect
         .parse::<Endpoint>()
         .map_err(|e| BadInput(format!("--connect: {e}").into()))?;
     check_host_name(&args.host).map_err(|e| BadInput(format!("--host: {e}").into()))?;
+    let tls = args
+        .tls
+        .files_for(&endpoint, "--connect")
+        .map_err(|e| BadInput(e.into()))?
+        .map(|files| crate::run::tls_files(&files));
+    if let Some(files) = &tls {
+        let identity = bridge::tls::check(files, bridge::config::Side::Connect)
+            .map_err(|e| BadInput(e.into()))?;
+        if identity.link_name() != Some(args.host.as_str()) {
+            eprintln!(
+                "warning: the certificate {} names host `{}`, not `{}`: the run's host knows a \
+                 host by its certificate's common name, and gives this one nothing",
+                files.cert.display(),
+                identity.link_name().unwrap_or("(none)"),
+                args.host
+            );
+        }
+    }
     signals::install_stop_handler()?;
     wire::init_logging();
     // The run's size is not known yet: the limit is raised, and the run's side warns.
@@ -80,7 +107,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     // Before the bridge's sockets and the run's ports exist (see `run_children`).
     let children = Children::default();
     let instance = crate::faults::token();
-    let bridge = HostBridge::connect(&args.connect, &args.host, instance)?;
+    let bridge = HostBridge::connect(&args.connect, tls.as_ref(), &args.host, instance)?;
     eprintln!(
         "note: host {} waits for the run at {} (instance {instance:016x})",
         args.host, args.connect

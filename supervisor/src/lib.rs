@@ -10,6 +10,7 @@
 //! its [`Cli`], which the bench embeds.
 
 mod analyze;
+mod certs;
 mod faults;
 mod join;
 pub mod plot;
@@ -52,6 +53,10 @@ enum Command {
     /// law too, `--agent I` replays one agent. Exit 0: match; 1: mismatch; 2: not a recording
     /// or incomplete.
     Replay(replay::ReplayArgs),
+    /// Write a CA and a certificate and key per host (`--hosts plant,far,near`) into DIR, for
+    /// `--listen tls/ADDR:PORT` and `join --connect tls/ADDR:PORT` with `--tls-ca`,
+    /// `--tls-cert`, `--tls-key`: every host then proves its name to the others.
+    Certs(certs::CertsArgs),
     /// Be a second host of a run: connect to it, run the agents it gives this host (in a
     /// namespace of this host's) and relay their ticks over Zenoh, until the run ends.
     Join(join::JoinArgs),
@@ -79,6 +84,7 @@ pub fn main(cli: Cli) -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Analyze(args) => analyze::run(&args),
+        Command::Certs(args) => certs::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Replay(args) => return replay::main(&args),
         Command::Join(args) => {

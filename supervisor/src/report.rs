@@ -180,6 +180,18 @@ pub struct HostReport {
     pub refused: HostRefused,
 }
 
+/// A `join` refused over TLS: the host it asked to be is not the one its certificate names.
+/// It got nothing (no setup, no agents, not the standby role).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RefusedHost {
+    /// The host name it asked for (`join --host`).
+    pub host: String,
+    /// The name on its certificate (the common name its TLS link proved); `null` when its
+    /// link was gone before it was read.
+    pub certificate: Option<String>,
+    pub reason: String,
+}
+
 /// One process lost, and what the supervisor did about it.
 #[derive(Debug, Clone, Serialize)]
 pub struct FaultEvent {
@@ -311,6 +323,9 @@ pub struct Report {
     pub hosts: Vec<HostReport>,
     /// Hosts that connected with names the run does not know (they got nothing).
     pub unknown_hosts: Vec<String>,
+    /// Over TLS: `join`s whose certificate names another host than the one they asked for
+    /// (they got nothing).
+    pub refused_hosts: Vec<RefusedHost>,
     pub faults: FaultReport,
 }
 

@@ -190,8 +190,52 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
     Ok(Recording::new(log, mcap, args.log_every))
 }
 
+/// The bridge's TLS files of a scenario's `[tls]`.
+pub fn tls_files(files: &scenario::hosts::TlsFiles) -> bridge::tls::TlsFiles {
+    bridge::tls::TlsFiles {
+        ca: files.ca.clone(),
+        cert: files.cert.clone(),
+        key: files.key.clone(),
+    }
+}
+
+/// The hosts' link, checked before anything starts: over TLS the certificates (a bad file is
+/// named, exit 2); in plain TCP on an address other than loopback, a warning of what that
+/// exposes and how to close it.
+fn check_link(setup: &Setup) -> Result<()> {
+    let plan = &setup.hosts;
+    let Some(listen) = plan.listen else {
+        return Ok(());
+    };
+    if let Some(files) = &plan.tls {
+        bridge::tls::check(&tls_files(files), bridge::config::Side::Listen)
+            .map_err(|e| BadInput(format!("tls: {e}").into()))?;
+    } else if !listen.is_loopback() {
+        let host = plan.hosts.first().map_or("far", |h| h.name.as_str());
+        let names: Vec<&str> = std::iter::once("plant")
+            .chain(plan.hosts.iter().map(|h| h.name.as_str()))
+            .collect();
+        eprintln!(
+            "warning: listening on {listen} without TLS: anyone who can reach it can join as \
+             one of this run's hosts (`supervisor join --connect {listen} --host {host}`), be \
+             given its agents or wait as the standby that takes over when the host goes, and \
+             read the incarnation tokens that guard the agents' command boards; the ticks \
+             cross in clear text. To have every host prove its name: `supervisor certs --out \
+             certs --hosts {}`, then `--listen tls/{} --tls-ca certs/ca.pem --tls-cert \
+             certs/plant.pem --tls-key certs/plant.key` here and `--connect tls/{} --tls-ca \
+             certs/ca.pem --tls-cert certs/{host}.pem --tls-key certs/{host}.key` on each \
+             join (with its own host's files)",
+            names.join(","),
+            listen.addr,
+            listen.addr
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: &RunArgs) -> Result<()> {
     let setup = args.scenario.setup()?;
+    check_link(&setup)?;
     crate::run_children::raise_open_files(setup.formation.n(), setup.scenario.run.spares);
     // A realtime run that the machine does not permit is refused before any process starts.
     let sched = setup.scenario.run.sched;

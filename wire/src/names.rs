@@ -26,6 +26,7 @@
 //! | [`HostKey::Commands`] | one message per tick: its agents' commands | `join` -> plant's host |
 //! | [`HostKey::Control`] | the run's setup, agent starts and kills, the end | plant's host -> `join` |
 //! | [`HostKey::Events`] | agents started and exited, heartbeats | `join` -> plant's host |
+//! | [`claim_key`] | liveliness token: the host a `join` asks to be, by its session | `join` -> plant's host |
 //!
 //! Every name here is relative to the run's namespace: iceoryx2 and the doorbells put the
 //! namespace's prefix in front of it (see [`crate::namespace`]).
@@ -167,6 +168,22 @@ pub fn parse_host_key(key: &str) -> Option<(&str, &str)> {
     key.strip_prefix(HOSTS)?.strip_prefix('/')?.split_once('/')
 }
 
+/// The root of the claims: `formation/claims/<session>/<host>`, the host name a `join` asks
+/// for, under its Zenoh session's id. Over TLS the plant's host compares it with the name on
+/// the certificate of that session's link, and lists a `join` whose certificate names another
+/// host as refused (access control keeps every host's traffic under its own name).
+pub const CLAIMS: &str = "formation/claims";
+
+/// The claim of `join` session `session` (a Zenoh id) to be host `host`.
+pub fn claim_key(session: &str, host: &str) -> String {
+    format!("{CLAIMS}/{session}/{host}")
+}
+
+/// The session and the host of a claim's key expression.
+pub fn parse_claim_key(key: &str) -> Option<(&str, &str)> {
+    key.strip_prefix(CLAIMS)?.strip_prefix('/')?.split_once('/')
+}
+
 /// The liveliness token of a run's plant's host while it serves remote hosts: a `join` ends
 /// when it goes.
 pub const RUN_ALIVE: &str = "formation/run/alive";
@@ -248,6 +265,12 @@ mod tests {
             Some(("far", "agents/4/2"))
         );
         assert_eq!(parse_host_key("formation/other/far/x"), None);
+        assert_eq!(claim_key("a1b2", "far"), "formation/claims/a1b2/far");
+        assert_eq!(
+            parse_claim_key("formation/claims/a1b2/far"),
+            Some(("a1b2", "far"))
+        );
+        assert_eq!(parse_claim_key("formation/hosts/far/alive"), None);
     }
 
     #[test]

@@ -81,7 +81,8 @@ impl Transport for Zenoh {
         let port = free_port().map_err(|e| RunError::io(NAME, "find a free port", e))?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let prefix = run_prefix();
-        let session = bridge::config::open(Side::Listen, &endpoint).map_err(failed)?;
+        let session =
+            bridge::config::open(Side::Listen, &endpoint, Default::default()).map_err(failed)?;
         let commands = session
             .declare_subscriber(command_key(&prefix, "*"))
             .wait()
@@ -239,7 +240,7 @@ pub fn agent(a: &AgentArgs) -> anyhow::Result<()> {
     let (formation, _) = protocol::workload(n)?;
     let law = formation.agent_law(id);
     let neighbors = law.neighbors().to_vec();
-    let session = bridge::config::open(Side::Connect, a.connect)?;
+    let session = bridge::config::open(Side::Connect, a.connect, Default::default())?;
     let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let states = session
         .declare_subscriber(state_key(a.prefix))

@@ -51,6 +51,7 @@ pub struct Facts<'a> {
     pub spares_used: u64,
     pub hosts: Vec<HostReport>,
     pub unknown_hosts: Vec<String>,
+    pub refused_hosts: Vec<crate::report::RefusedHost>,
 }
 
 impl Facts<'_> {
@@ -167,6 +168,7 @@ impl Facts<'_> {
             agents,
             hosts: self.hosts.clone(),
             unknown_hosts: self.unknown_hosts.clone(),
+            refused_hosts: self.refused_hosts.clone(),
             faults: FaultReport {
                 killed: self.faults.killed,
                 restarted: self.faults.restarted,
@@ -293,6 +295,7 @@ mod tests {
             spares_used: 1,
             hosts: Vec::new(),
             unknown_hosts: Vec::new(),
+            refused_hosts: Vec::new(),
         };
         let r = facts.report().unwrap();
         let hosts: Vec<&str> = r.agents.iter().map(|a| a.host.as_str()).collect();

@@ -38,7 +38,7 @@ use wire::{AgentTelemetry, Limits, TelemetryHeader};
 
 use super::events::Fault;
 use super::{Supervisor, now_ns};
-use crate::report::{HostReport, HostRtt};
+use crate::report::{HostReport, HostRtt, RefusedHost};
 use crate::run_children::Role;
 
 /// How long a host fault may hold the plant before the run goes on without its effect.
@@ -101,6 +101,8 @@ pub(super) struct Remote {
     pub hosts: Vec<HostSlot>,
     /// Hosts that connected with a name the run does not know.
     pub unknown: Vec<String>,
+    /// Over TLS: `join`s whose certificate names another host than the one they asked for.
+    pub refused: Vec<RefusedHost>,
     faults: Vec<HostFault>,
     /// The hosts that had not joined by the startup timeout were dealt with.
     missing_checked: bool,
@@ -152,10 +154,12 @@ impl Supervisor<'_> {
                 to: p.to,
             })
             .collect();
+        let tls = plan.tls.as_ref().map(crate::run::tls_files);
         let bridge = PlantBridge::start(
             self.namespace,
             Limits::for_n(self.n),
             &listen.to_string(),
+            tls.as_ref(),
             hosts,
             partitions,
         )?;
@@ -191,10 +195,7 @@ impl Supervisor<'_> {
             "note: waiting for {} on {listen}",
             plan.hosts
                 .iter()
-                .map(|h| format!(
-                    "host {} (supervisor join --connect {listen} --host {})",
-                    h.name, h.name
-                ))
+                .map(|h| format!("host {} ({})", h.name, join_command(plan, &h.name)))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -220,6 +221,7 @@ impl Supervisor<'_> {
                 })
                 .collect(),
             unknown: Vec::new(),
+            refused: Vec::new(),
             faults,
             missing_checked: false,
         });
@@ -351,6 +353,7 @@ impl Supervisor<'_> {
                         r.unknown.push(name);
                     }
                 }
+                HostEvent::Claimed { asked, certificate } => self.host_claimed(asked, certificate),
                 HostEvent::Appeared { host, instance } => self.host_appeared(host, instance)?,
                 HostEvent::Vanished { host, instance } => self.host_vanished(host, instance)?,
                 HostEvent::Event { host, event } => self.host_event(host, event)?,
@@ -392,12 +395,6 @@ impl Supervisor<'_> {
         if missing.is_empty() {
             return Ok(());
         }
-        let listen = self
-            .setup
-            .hosts
-            .listen
-            .map(|l| l.to_string())
-            .unwrap_or_default();
         let names: Vec<String> = missing.iter().map(|&h| r.hosts[h].name.clone()).collect();
         if !self.setup.scenario.run.allow_missing_hosts {
             let (it, its) = match names.len() {
@@ -415,7 +412,7 @@ impl Supervisor<'_> {
                 timeout.as_millis(),
                 names
                     .iter()
-                    .map(|n| format!("`supervisor join --connect {listen} --host {n}`"))
+                    .map(|n| format!("`{}`", join_command(&self.setup.hosts, n)))
                     .collect::<Vec<_>>()
                     .join(" and "),
             );
@@ -426,7 +423,7 @@ impl Supervisor<'_> {
             let agents = host.agents.clone();
             eprintln!(
                 "warning: host {} did not join within {} ms; its agents ({}) are held until it \
-                 does (supervisor join --connect {listen} --host {})",
+                 does ({})",
                 host.name,
                 timeout.as_millis(),
                 agents
@@ -434,7 +431,7 @@ impl Supervisor<'_> {
                     .map(|i| (i + 1).to_string())
                     .collect::<Vec<_>>()
                     .join(", "),
-                host.name
+                join_command(&self.setup.hosts, &host.name)
             );
             let name = host.name.clone();
             self.recording.note(self.watch.tick, now_ns(), || {
@@ -449,6 +446,39 @@ impl Supervisor<'_> {
         }
         self.roster_dirty = true;
         Ok(())
+    }
+
+    /// Over TLS, a `join` asked to be host `asked` on a link whose certificate names
+    /// `certificate`. Access control already gave that link nothing but its certificate's
+    /// host; a claim of another name is listed as refused, a name the run does not know as
+    /// unknown.
+    fn host_claimed(&mut self, asked: String, certificate: Option<String>) {
+        let r = self.remote.as_mut().expect("remote hosts");
+        if certificate.as_deref() == Some(asked.as_str()) {
+            if !r.hosts.iter().any(|h| h.name == asked) && !r.unknown.contains(&asked) {
+                eprintln!("warning: an unknown host `{asked}` connected; it gets nothing");
+                r.unknown.push(asked);
+            }
+            return;
+        }
+        let reason = match &certificate {
+            Some(name) => format!(
+                "its certificate names host `{name}`, not `{asked}`: a host is the name on its certificate"
+            ),
+            None => "its link closed before its certificate's name was read".to_string(),
+        };
+        let refused = RefusedHost {
+            host: asked,
+            certificate,
+            reason,
+        };
+        if !r.refused.contains(&refused) {
+            eprintln!(
+                "warning: refused a join as host {}: {}; it gets nothing",
+                refused.host, refused.reason
+            );
+            r.refused.push(refused);
+        }
     }
 
     fn host_appeared(&mut self, h: usize, instance: u64) -> Result<()> {
@@ -837,6 +867,27 @@ impl Supervisor<'_> {
             })
             .collect()
     }
+}
+
+/// The command that joins host `host` to the run of `plan`: over TLS with the CA and the
+/// host's files, named as `supervisor certs` names them beside the plant's own.
+fn join_command(plan: &scenario::hosts::HostPlan, host: &str) -> String {
+    let listen = plan.listen.map(|l| l.to_string()).unwrap_or_default();
+    let mut command = format!("supervisor join --connect {listen} --host {host}");
+    if let Some(files) = &plan.tls {
+        let dir = files
+            .cert
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        command.push_str(&format!(
+            " --tls-ca {} --tls-cert {} --tls-key {}",
+            files.ca.display(),
+            dir.join(format!("{host}.pem")).display(),
+            dir.join(format!("{host}.key")).display()
+        ));
+    }
+    command
 }
 
 /// `host far`, `hosts far and near`, `hosts far, near and mid`.

@@ -684,6 +684,11 @@ impl Supervisor<'_> {
                 .as_ref()
                 .map(|r| r.unknown.clone())
                 .unwrap_or_default(),
+            refused_hosts: self
+                .remote
+                .as_ref()
+                .map(|r| r.refused.clone())
+                .unwrap_or_default(),
             faults: &self.faults,
             plant_restarts: self.plant.restarts.done(),
             first_spawn_ns: self.first_spawn_ns,

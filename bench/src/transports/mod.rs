@@ -12,7 +12,7 @@ pub mod zenoh;
 use crate::protocol::Transport;
 
 /// Every transport, in report order. `floor` stands for its [`floor::VARIANTS`].
-pub const NAMES: [&str; 18] = [
+pub const NAMES: [&str; 19] = [
     "iceoryx2",
     "iceoryx2-before",
     "iceoryx2-fifo",
@@ -21,6 +21,7 @@ pub const NAMES: [&str; 18] = [
     "udp",
     "zenoh",
     "remote",
+    "remote-tls",
     "threads",
     "floor",
     "floor-poll",
@@ -64,7 +65,8 @@ pub fn by_name(name: &str) -> Option<Box<dyn Transport>> {
         "python" => Box::new(python::Python),
         "udp" => Box::new(udp::Udp),
         "zenoh" => Box::new(zenoh::Zenoh),
-        "remote" => Box::new(remote::Remote),
+        "remote" => Box::new(remote::Remote { tls: false }),
+        "remote-tls" => Box::new(remote::Remote { tls: true }),
         "threads" => Box::new(threads::Threads),
         "floor-poll" => Box::new(Floor {
             poll: Some(PollRule::Fixed),

@@ -11,6 +11,10 @@
 //!
 //! Lockstep only. CPU is not measured (the agents are the join's children, out of the
 //! bench's sight).
+//!
+//! `remote-tls`: the same over mutual TLS (`--listen tls/...`, `join --connect tls/...`, with
+//! a CA and the two hosts' certificates that `supervisor certs` writes for the run): what a
+//! secured swarm pays per tick for encryption and the access control on the plant's side.
 
 use std::fs::File;
 use std::time::Duration;
@@ -22,21 +26,33 @@ use crate::children::Children;
 use crate::protocol::{Mode, RoundTrip, Run, RunError, Spec, Transport};
 use crate::runtime::Process;
 
-const NAME: &str = "remote";
 /// The second host's name.
 const HOST: &str = "h2";
 
-/// The `remote` transport.
+/// The `remote` transport, or `remote-tls` (`tls`).
 #[derive(Debug, Clone, Copy)]
-pub struct Remote;
+pub struct Remote {
+    pub tls: bool,
+}
 
-fn fail(e: impl Into<anyhow::Error>) -> RunError {
-    RunError::failed(NAME, e)
+impl Remote {
+    fn name(&self) -> &'static str {
+        if self.tls { "remote-tls" } else { "remote" }
+    }
+}
+
+/// A folder of the bench's, removed with what is in it on drop.
+struct TempDir(std::path::PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        std::fs::remove_dir_all(&self.0).ok();
+    }
 }
 
 impl Transport for Remote {
     fn name(&self) -> &'static str {
-        NAME
+        Remote::name(self)
     }
 
     fn carries_law(&self) -> bool {
@@ -65,28 +81,64 @@ impl Transport for Remote {
     fn run(&self, spec: &Spec) -> Result<Run, RunError> {
         if let Some(reason) = self.unavailable(spec) {
             return Err(RunError::Unavailable {
-                transport: NAME,
+                transport: self.name(),
                 reason,
             });
         }
-        run(spec)
+        run(spec, self.tls)
     }
 }
 
-fn run(spec: &Spec) -> Result<Run, RunError> {
-    let local = iceoryx2::namespace().map_err(fail)?;
-    let far = iceoryx2::namespace().map_err(fail)?;
-    let toml = toml::to_string(&iceoryx2::scenario(&Iceoryx2::default(), spec)).map_err(fail)?;
+/// `--tls-ca`, `--tls-cert`, `--tls-key` of host `host` with the files in `dir`.
+fn tls_flags(dir: &std::path::Path, host: &str) -> Vec<String> {
+    let file = |name: String| dir.join(name).display().to_string();
+    vec![
+        "--tls-ca".into(),
+        file("ca.pem".into()),
+        "--tls-cert".into(),
+        file(format!("{host}.pem")),
+        "--tls-key".into(),
+        file(format!("{host}.key")),
+    ]
+}
+
+fn run(spec: &Spec, tls: bool) -> Result<Run, RunError> {
+    let name = Remote { tls }.name();
+    let fail = |e: anyhow::Error| RunError::failed(name, e);
+    let local = iceoryx2::namespace().map_err(|e| fail(e.into()))?;
+    let far = iceoryx2::namespace().map_err(|e| fail(e.into()))?;
+    let toml = toml::to_string(&iceoryx2::scenario(&Iceoryx2::default(), spec))
+        .map_err(|e| fail(e.into()))?;
     let scenario_file = TempFile::new("scenario.toml");
     std::fs::write(&scenario_file.0, toml)
-        .map_err(|e| RunError::io(NAME, "write the scenario", e))?;
+        .map_err(|e| RunError::io(name, "write the scenario", e))?;
     let log = TempFile::new("cycle.log");
     let report = TempFile::new("report.json");
-    let stdout = File::create(&report.0).map_err(|e| RunError::io(NAME, "create the report", e))?;
-    let port = super::zenoh::free_port().map_err(|e| RunError::io(NAME, "find a free port", e))?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let stdout = File::create(&report.0).map_err(|e| RunError::io(name, "create the report", e))?;
+    let port = super::zenoh::free_port().map_err(|e| RunError::io(name, "find a free port", e))?;
+    let endpoint = format!("{}/127.0.0.1:{port}", if tls { "tls" } else { "tcp" });
 
     let (exe, lead) = spec.runtime.command(Process::Supervisor);
+    // The run's CA and certificates, made for it by the runtime itself.
+    let certs = TempDir(TempFile::new("certs").0.clone());
+    let (plant_tls, join_tls) = if tls {
+        let made = std::process::Command::new(&exe)
+            .args(&lead)
+            .args(["certs", "--out"])
+            .arg(&certs.0)
+            .args(["--hosts", &format!("plant,{HOST}")])
+            .output()
+            .map_err(|e| RunError::io(name, "run supervisor certs", e))?;
+        if !made.status.success() {
+            return Err(fail(anyhow::anyhow!(
+                "supervisor certs failed: {}",
+                String::from_utf8_lossy(&made.stderr).trim()
+            )));
+        }
+        (tls_flags(&certs.0, "plant"), tls_flags(&certs.0, HOST))
+    } else {
+        (Vec::new(), Vec::new())
+    };
     let mut run_args = lead.clone();
     run_args.extend([
         "run".to_string(),
@@ -104,6 +156,7 @@ fn run(spec: &Spec) -> Result<Run, RunError> {
         "--listen".into(),
         endpoint.clone(),
     ]);
+    run_args.extend(plant_tls);
     if let Some(p) = spec.runtime_poll_us {
         run_args.extend(["--poll-us".to_string(), p.to_string()]);
     }
@@ -117,6 +170,7 @@ fn run(spec: &Spec) -> Result<Run, RunError> {
         "--namespace".into(),
         far.name().to_string(),
     ]);
+    join_args.extend(join_tls);
     let mut kids = Children::with_death_signal(Signal::Term);
     // Pinned, the runtime places its processes itself, as by default.
     kids.set_env(
@@ -126,8 +180,8 @@ fn run(spec: &Spec) -> Result<Run, RunError> {
     let outcome = kids
         .spawn_to(&exe, run_args, stdout)
         .and_then(|_| kids.spawn(&exe, join_args))
-        .map_err(fail)
-        .and_then(|_| iceoryx2::watch(NAME, spec, &mut kids, &log.0));
+        .map_err(|e| fail(e.into()))
+        .and_then(|_| iceoryx2::watch(name, spec, &mut kids, &log.0));
     if outcome.is_err() {
         kids.terminate();
     }
@@ -140,10 +194,10 @@ fn run(spec: &Spec) -> Result<Run, RunError> {
     if !status.success() {
         return Err(fail(anyhow::anyhow!("supervisor run failed: {status}")));
     }
-    reaped.map_err(fail)?;
+    reaped.map_err(|e| fail(e.into()))?;
 
     let text =
-        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(NAME, "read the cycle log", e))?;
+        std::fs::read_to_string(&log.0).map_err(|e| RunError::io(name, "read the cycle log", e))?;
     let (cycle, degraded, lines) = iceoryx2::parse_log(&text, spec.warmup);
     if lines != spec.total_ticks() {
         return Err(fail(anyhow::anyhow!(
@@ -153,15 +207,15 @@ fn run(spec: &Spec) -> Result<Run, RunError> {
     }
     if let Some(tick) = degraded.first() {
         return Err(RunError::TickTimeout {
-            transport: NAME,
+            transport: name,
             tick: *tick,
             got: 0,
             n: spec.n,
             timeout: spec.tick_timeout,
         });
     }
-    let out = std::fs::read(&report.0).map_err(|e| RunError::io(NAME, "read the report", e))?;
-    let v: serde_json::Value = serde_json::from_slice(&out).map_err(fail)?;
+    let out = std::fs::read(&report.0).map_err(|e| RunError::io(name, "read the report", e))?;
+    let v: serde_json::Value = serde_json::from_slice(&out).map_err(|e| fail(e.into()))?;
     let rtt = bridge_rtt(&v).ok_or_else(|| {
         fail(anyhow::anyhow!(
             "the report has no round trip of host {HOST}"

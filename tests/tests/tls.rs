@@ -206,7 +206,7 @@ struct Certs {
 impl Certs {
     fn new() -> Self {
         let dir = TempDir::new("tls");
-        certs(&dir.path().join("ok"), "plant,far,near");
+        certs(&dir.path().join("ok"), "plant,far,near,stranger");
         certs(&dir.path().join("other"), "far");
         Self { dir }
     }
@@ -262,8 +262,8 @@ impl Certs {
 }
 
 /// Only the `join` whose certificate names `near` is listed (the other CA's and the plain TCP
-/// one never got past the handshake).
-fn assert_near_refused(r: &Value) {
+/// one never got past the handshake); `unknown` are the hosts of the CA the run does not know.
+fn assert_near_refused(r: &Value, unknown: &[&str]) {
     let refused = r["refused_hosts"].as_array().expect("refused_hosts");
     assert_eq!(refused.len(), 1, "{refused:?}");
     assert_eq!(refused[0]["host"], "far");
@@ -275,7 +275,7 @@ fn assert_near_refused(r: &Value) {
             .contains("names host `near`"),
         "{refused:?}"
     );
-    assert_eq!(r["unknown_hosts"], serde_json::json!([]));
+    assert_eq!(r["unknown_hosts"], serde_json::json!(unknown));
 }
 
 #[test]
@@ -289,6 +289,13 @@ fn a_run_over_tls_across_network_namespaces_is_forward_euler_bit_for_bit_imposto
     // The impostors connect first: a run that let any of them in would adopt it, or keep it
     // as the standby.
     let mut joins = certs.impostors(&endpoint);
+    // A host of the CA that the run does not know, as itself: unknown, not refused.
+    joins.push(JoinSpec {
+        host: "stranger",
+        endpoint: endpoint.clone(),
+        tls: tls_flags(&certs.ok(), &certs.ok(), "stranger"),
+        serves: false,
+    });
     joins.push(certs.far(&endpoint));
     let run = tls_run(
         Some(&net),
@@ -317,7 +324,7 @@ fn a_run_over_tls_across_network_namespaces_is_forward_euler_bit_for_bit_imposto
         far["commands_carried"].as_u64().unwrap() >= 3 * 3000,
         "{far}"
     );
-    assert_near_refused(r);
+    assert_near_refused(r, &["stranger"]);
     assert!(
         !run.stderr.contains("a second join of host far"),
         "an impostor waited as the standby: {}",
@@ -359,7 +366,7 @@ fn joins_that_cannot_prove_they_are_far_get_nothing_not_even_a_standby() {
         assert_eq!(held_ticks(r, id), 1000, "agent {id}");
     }
     assert_euler_with_held(&run);
-    assert_near_refused(r);
+    assert_near_refused(r, &[]);
     assert!(
         run.stderr.contains("host far did not join"),
         "{}",

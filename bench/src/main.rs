@@ -106,7 +106,8 @@ struct Common {
     /// runtime with --sched fifo --sched-agents), iceoryx2-fifo-plant (the runtime with --sched
     /// fifo: its plant alone under SCHED_FIFO), udp, zenoh (agent processes talking Zenoh
     /// directly, one key per agent), remote (the runtime with every agent on a second host
-    /// through the Zenoh bridge, on loopback; lockstep only), threads, floor (its variants floor-poll,
+    /// through the Zenoh bridge, on loopback; lockstep only), remote-tls (the same over mutual
+    /// TLS, with certificates `supervisor certs` makes for it), threads, floor (its variants floor-poll,
     /// floor-poll-per-agent, floor-poll-runtime, floor-packed and floor-keep-core, the best of
     /// which is reported as the floor), floor-block, timer and timer-fifo (realtime only: the runtime's tick schedule
     /// alone) [default: iceoryx2,udp,threads,floor,floor-block; realtime adds timer].

@@ -63,12 +63,9 @@ pub enum HostEvent {
     /// An event of host `host`.
     Event { host: usize, event: Event },
     /// Over TLS: a `join` asked to be host `asked`, and the certificate of its link names
-    /// `certificate` (its common name; `None` when the link was gone before it was read).
-    /// Access control gives a link only its certificate's host, whatever it asks.
-    Claimed {
-        asked: String,
-        certificate: Option<String>,
-    },
+    /// `certificate` (its common name, as the TLS handshake proved it). Access control gives a
+    /// link only its certificate's host, whatever it asks.
+    Claimed { asked: String, certificate: String },
 }
 
 /// The bridge's state that its threads, its callbacks and the supervisor share.
@@ -302,10 +299,15 @@ impl PlantBridge {
                 .map(|l| (l.zid().to_string(), l.auth_identifier().map(str::to_string)))
                 .collect();
             for (session, asked) in claims {
-                let certificate = links
+                // A claim no link of this session proves is nobody's to list: its `join` is
+                // gone already, or it names a session that is not its own.
+                let Some(certificate) = links
                     .iter()
                     .find(|(zid, _)| *zid == session)
-                    .and_then(|(_, name)| name.clone());
+                    .and_then(|(_, name)| name.clone())
+                else {
+                    continue;
+                };
                 events.push(HostEvent::Claimed { asked, certificate });
             }
         }

@@ -186,9 +186,8 @@ pub struct HostReport {
 pub struct RefusedHost {
     /// The host name it asked for (`join --host`).
     pub host: String,
-    /// The name on its certificate (the common name its TLS link proved); `null` when its
-    /// link was gone before it was read.
-    pub certificate: Option<String>,
+    /// The name on its certificate (the common name its TLS link proved).
+    pub certificate: String,
     pub reason: String,
 }
 

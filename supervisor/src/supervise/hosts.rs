@@ -452,25 +452,21 @@ impl Supervisor<'_> {
     /// `certificate`. Access control already gave that link nothing but its certificate's
     /// host; a claim of another name is listed as refused, a name the run does not know as
     /// unknown.
-    fn host_claimed(&mut self, asked: String, certificate: Option<String>) {
+    fn host_claimed(&mut self, asked: String, certificate: String) {
         let r = self.remote.as_mut().expect("remote hosts");
-        if certificate.as_deref() == Some(asked.as_str()) {
+        if certificate == asked {
             if !r.hosts.iter().any(|h| h.name == asked) && !r.unknown.contains(&asked) {
                 eprintln!("warning: an unknown host `{asked}` connected; it gets nothing");
                 r.unknown.push(asked);
             }
             return;
         }
-        let reason = match &certificate {
-            Some(name) => format!(
-                "its certificate names host `{name}`, not `{asked}`: a host is the name on its certificate"
-            ),
-            None => "its link closed before its certificate's name was read".to_string(),
-        };
         let refused = RefusedHost {
+            reason: format!(
+                "its certificate names host `{certificate}`, not `{asked}`: a host is the name on its certificate"
+            ),
             host: asked,
             certificate,
-            reason,
         };
         if !r.refused.contains(&refused) {
             eprintln!(

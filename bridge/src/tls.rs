@@ -88,7 +88,7 @@ pub enum TlsError {
         reason: String,
     },
     #[error(
-        "the certificate {} is not one the CA {} signed for a TLS {role}: {reason}",
+        "the certificate {} does not verify against the CA {} as a TLS {role}: {reason}",
         cert.display(),
         ca.display()
     )]

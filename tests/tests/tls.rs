@@ -73,14 +73,20 @@ struct JoinSpec {
     serves: bool,
 }
 
-fn join(spec: &JoinSpec, ns: &Namespace, netns: Option<&str>) -> Child {
+/// Starts the `join` of `spec`; one that does not serve the run writes its stderr to `log`.
+fn join(spec: &JoinSpec, ns: &Namespace, netns: Option<&str>, log: &Path) -> Child {
     let mut cmd = Command::new(bin_dir().join("supervisor"));
     cmd.args(["join", "--connect", &spec.endpoint, "--host", spec.host])
         .args(["--namespace", ns.name()])
         .args(&spec.tls);
+    let stderr = if spec.serves {
+        Stdio::inherit()
+    } else {
+        Stdio::from(std::fs::File::create(log).expect("the join's log is created"))
+    };
     within(netns, cmd)
         .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
+        .stderr(stderr)
         .spawn()
         .expect("supervisor join starts")
 }
@@ -109,9 +115,11 @@ fn tls_run(
     let _clean = CleanOnDrop(ns.clone());
     let far: Vec<Namespace> = joins.iter().map(|_| Namespace::unique()).collect();
     let _clean_far: Vec<CleanOnDrop> = far.iter().cloned().map(CleanOnDrop).collect();
+    let logs = TempDir::new("tls-joins");
+    let log_of = |k: usize| logs.path().join(format!("join{k}.log"));
     let mut children = Reaper::default();
-    for (spec, ns) in joins.iter().zip(&far) {
-        children.0.push(join(spec, ns, join_net));
+    for (k, (spec, ns)) in joins.iter().zip(&far).enumerate() {
+        children.0.push(join(spec, ns, join_net, &log_of(k)));
     }
     let steps = steps.to_string();
     let mut args: Vec<String> = [
@@ -134,7 +142,12 @@ fn tls_run(
     let stderr = finished.stderr();
     let kills = extra.iter().filter(|a| **a == "--kill-host").count();
     let mut killed = 0;
-    for ((spec, child), ns) in joins.iter().zip(children.0.iter_mut()).zip(&far) {
+    for (k, ((spec, child), ns)) in joins
+        .iter()
+        .zip(children.0.iter_mut())
+        .zip(&far)
+        .enumerate()
+    {
         if !spec.serves {
             // It waited for the run all along (a bad flag would have ended it at once).
             assert!(
@@ -146,6 +159,15 @@ fn tls_run(
             child.kill().ok();
             child.wait().expect("a join is reaped");
             ns.cleanup().ok();
+            // Nothing of the run reached it: no setup, so no agents, not even as a standby.
+            let log = std::fs::read_to_string(log_of(k)).unwrap_or_default();
+            assert!(log.contains("waits for the run"), "{log}");
+            assert!(
+                !log.contains("joined the run"),
+                "the join of {} with {:?} was given the run: {log}",
+                spec.host,
+                spec.tls
+            );
             continue;
         }
         let status = child.wait().expect("a join is reaped");

@@ -454,26 +454,24 @@ impl Supervisor<'_> {
     /// unknown.
     fn host_claimed(&mut self, asked: String, certificate: String) {
         let r = self.remote.as_mut().expect("remote hosts");
-        if certificate == asked {
-            if !r.hosts.iter().any(|h| h.name == asked) && !r.unknown.contains(&asked) {
-                eprintln!("warning: an unknown host `{asked}` connected; it gets nothing");
-                r.unknown.push(asked);
+        let known = r.hosts.iter().any(|h| h.name == asked);
+        match judge_claim(known, asked, certificate) {
+            Claim::Host => {}
+            Claim::Unknown(name) => {
+                if !r.unknown.contains(&name) {
+                    eprintln!("warning: an unknown host `{name}` connected; it gets nothing");
+                    r.unknown.push(name);
+                }
             }
-            return;
-        }
-        let refused = RefusedHost {
-            reason: format!(
-                "its certificate names host `{certificate}`, not `{asked}`: a host is the name on its certificate"
-            ),
-            host: asked,
-            certificate,
-        };
-        if !r.refused.contains(&refused) {
-            eprintln!(
-                "warning: refused a join as host {}: {}; it gets nothing",
-                refused.host, refused.reason
-            );
-            r.refused.push(refused);
+            Claim::Refused(refused) => {
+                if !r.refused.contains(&refused) {
+                    eprintln!(
+                        "warning: refused a join as host {}: {}; it gets nothing",
+                        refused.host, refused.reason
+                    );
+                    r.refused.push(refused);
+                }
+            }
         }
     }
 
@@ -886,11 +884,90 @@ fn join_command(plan: &scenario::hosts::HostPlan, host: &str) -> String {
     command
 }
 
+/// What a claim over TLS (host `asked`, on a link whose certificate names `certificate`) is.
+#[derive(Debug, PartialEq, Eq)]
+enum Claim {
+    /// A host of the run, as its certificate says.
+    Host,
+    /// A host of the CA, as its certificate says, that the run does not know.
+    Unknown(String),
+    /// Another host than its certificate's.
+    Refused(RefusedHost),
+}
+
+/// Judges a claim; `known`: `asked` is a host of the run.
+fn judge_claim(known: bool, asked: String, certificate: String) -> Claim {
+    if certificate != asked {
+        return Claim::Refused(RefusedHost {
+            reason: format!(
+                "its certificate names host `{certificate}`, not `{asked}`: a host is the name on its certificate"
+            ),
+            host: asked,
+            certificate,
+        });
+    }
+    if known {
+        Claim::Host
+    } else {
+        Claim::Unknown(asked)
+    }
+}
+
 /// `host far`, `hosts far and near`, `hosts far, near and mid`.
 fn hosts_phrase(names: &[String]) -> String {
     match names {
         [one] => format!("host {one}"),
         [rest @ .., last] => format!("hosts {} and {last}", rest.join(", ")),
         [] => "no host".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_claim_is_the_certificate_s_host_or_refused() {
+        let s = String::from;
+        assert_eq!(judge_claim(true, s("far"), s("far")), Claim::Host);
+        assert_eq!(
+            judge_claim(false, s("stranger"), s("stranger")),
+            Claim::Unknown(s("stranger"))
+        );
+        // Whether or not the certificate's host is one of the run's, asking for another name
+        // is refused, with both names.
+        for known in [true, false] {
+            let Claim::Refused(r) = judge_claim(known, s("far"), s("near")) else {
+                panic!("a certificate of near asking for far is refused");
+            };
+            assert_eq!((r.host.as_str(), r.certificate.as_str()), ("far", "near"));
+            assert!(r.reason.contains("`near`, not `far`"), "{}", r.reason);
+        }
+    }
+
+    #[test]
+    fn the_join_command_of_a_tls_run_names_the_host_s_files_beside_the_plant_s() {
+        let plan = scenario::hosts::HostPlan {
+            listen: Some("tls/10.0.0.1:7447".parse().unwrap()),
+            tls: Some(scenario::hosts::TlsFiles {
+                ca: "certs/ca.pem".into(),
+                cert: "certs/plant.pem".into(),
+                key: "certs/plant.key".into(),
+            }),
+            ..Default::default()
+        };
+        assert_eq!(
+            join_command(&plan, "far"),
+            "supervisor join --connect tls/10.0.0.1:7447 --host far --tls-ca certs/ca.pem \
+             --tls-cert certs/far.pem --tls-key certs/far.key"
+        );
+        let plain = scenario::hosts::HostPlan {
+            listen: Some("tcp/127.0.0.1:7447".parse().unwrap()),
+            ..Default::default()
+        };
+        assert_eq!(
+            join_command(&plain, "far"),
+            "supervisor join --connect tcp/127.0.0.1:7447 --host far"
+        );
     }
 }

@@ -13,6 +13,7 @@
 //! ([`report`]), and [`main`] with its [`Cli`], which the bench embeds.
 
 mod analyze;
+mod certs;
 mod faults;
 mod join;
 pub mod report;
@@ -50,6 +51,10 @@ enum Command {
     /// law too, `--agent I` replays one agent. Exit 0: match; 1: mismatch; 2: not a recording
     /// or incomplete.
     Replay(recording::replay::ReplayArgs),
+    /// Write a CA and a certificate and key per host (`--hosts plant,far,near`) into DIR, for
+    /// `--listen tls/ADDR:PORT` and `join --connect tls/ADDR:PORT` with `--tls-ca`,
+    /// `--tls-cert`, `--tls-key`: every host then proves its name to the others.
+    Certs(certs::CertsArgs),
     /// Be a second host of a run: connect to it, run the agents it gives this host (in a
     /// namespace of this host's) and relay their ticks over Zenoh, until the run ends.
     Join(join::JoinArgs),
@@ -91,6 +96,10 @@ pub fn main(cli: Cli) -> ExitCode {
         Command::Analyze(args) => analyze::run(&args),
         Command::Plot(args) => recording::plot::run(&args).map_err(Into::into),
         Command::Replay(args) => return recording::replay::main(&args, &controller_programs),
+    /// Write a CA and a certificate and key per host (`--hosts plant,far,near`) into DIR, for
+    /// `--listen tls/ADDR:PORT` and `join --connect tls/ADDR:PORT` with `--tls-ca`,
+    /// `--tls-cert`, `--tls-key`: every host then proves its name to the others.
+    Certs(certs::CertsArgs),
         Command::Join(args) => {
             name_process("join");
             join::join(&args)

@@ -38,7 +38,7 @@ use wire::{AgentTelemetry, Limits, TelemetryHeader};
 
 use super::events::Fault;
 use super::{Supervisor, now_ns};
-use crate::report::{HostReport, HostRtt};
+use crate::report::{HostReport, HostRtt, RefusedHost};
 use crate::run_children::Role;
 
 /// How long a host fault may hold the plant before the run goes on without its effect.
@@ -101,6 +101,8 @@ pub(super) struct Remote {
     pub hosts: Vec<HostSlot>,
     /// Hosts that connected with a name the run does not know.
     pub unknown: Vec<String>,
+    /// Over TLS: `join`s whose certificate names another host than the one they asked for.
+    pub refused: Vec<RefusedHost>,
     faults: Vec<HostFault>,
     /// The hosts that had not joined by the startup timeout were dealt with.
     missing_checked: bool,
@@ -152,10 +154,12 @@ impl Supervisor<'_> {
                 to: p.to,
             })
             .collect();
+        let tls = plan.tls.as_ref().map(crate::run::tls_files);
         let bridge = PlantBridge::start(
             self.namespace,
             Limits::for_n(self.n),
             &listen.to_string(),
+            tls.as_ref(),
             hosts,
             partitions,
         )?;
@@ -191,10 +195,7 @@ impl Supervisor<'_> {
             "note: waiting for {} on {listen}",
             plan.hosts
                 .iter()
-                .map(|h| format!(
-                    "host {} (supervisor join --connect {listen} --host {})",
-                    h.name, h.name
-                ))
+                .map(|h| format!("host {} ({})", h.name, join_command(plan, &h.name)))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -220,6 +221,7 @@ impl Supervisor<'_> {
                 })
                 .collect(),
             unknown: Vec::new(),
+            refused: Vec::new(),
             faults,
             missing_checked: false,
         });
@@ -351,6 +353,7 @@ impl Supervisor<'_> {
                         r.unknown.push(name);
                     }
                 }
+                HostEvent::Claimed { asked, certificate } => self.host_claimed(asked, certificate),
                 HostEvent::Appeared { host, instance } => self.host_appeared(host, instance)?,
                 HostEvent::Vanished { host, instance } => self.host_vanished(host, instance)?,
                 HostEvent::Event { host, event } => self.host_event(host, event)?,
@@ -392,12 +395,6 @@ impl Supervisor<'_> {
         if missing.is_empty() {
             return Ok(());
         }
-        let listen = self
-            .setup
-            .hosts
-            .listen
-            .map(|l| l.to_string())
-            .unwrap_or_default();
         let names: Vec<String> = missing.iter().map(|&h| r.hosts[h].name.clone()).collect();
         if !self.setup.scenario.run.allow_missing_hosts {
             let (it, its) = match names.len() {
@@ -415,7 +412,7 @@ impl Supervisor<'_> {
                 timeout.as_millis(),
                 names
                     .iter()
-                    .map(|n| format!("`supervisor join --connect {listen} --host {n}`"))
+                    .map(|n| format!("`{}`", join_command(&self.setup.hosts, n)))
                     .collect::<Vec<_>>()
                     .join(" and "),
             );
@@ -426,7 +423,7 @@ impl Supervisor<'_> {
             let agents = host.agents.clone();
             eprintln!(
                 "warning: host {} did not join within {} ms; its agents ({}) are held until it \
-                 does (supervisor join --connect {listen} --host {})",
+                 does ({})",
                 host.name,
                 timeout.as_millis(),
                 agents
@@ -434,7 +431,7 @@ impl Supervisor<'_> {
                     .map(|i| (i + 1).to_string())
                     .collect::<Vec<_>>()
                     .join(", "),
-                host.name
+                join_command(&self.setup.hosts, &host.name)
             );
             let name = host.name.clone();
             self.recording.note(self.watch.tick, now_ns(), || {
@@ -449,6 +446,33 @@ impl Supervisor<'_> {
         }
         self.roster_dirty = true;
         Ok(())
+    }
+
+    /// Over TLS, a `join` asked to be host `asked` on a link whose certificate names
+    /// `certificate`. Access control already gave that link nothing but its certificate's
+    /// host; a claim of another name is listed as refused, a name the run does not know as
+    /// unknown.
+    fn host_claimed(&mut self, asked: String, certificate: String) {
+        let r = self.remote.as_mut().expect("remote hosts");
+        let known = r.hosts.iter().any(|h| h.name == asked);
+        match judge_claim(known, asked, certificate) {
+            Claim::Host => {}
+            Claim::Unknown(name) => {
+                if !r.unknown.contains(&name) {
+                    eprintln!("warning: an unknown host `{name}` connected; it gets nothing");
+                    r.unknown.push(name);
+                }
+            }
+            Claim::Refused(refused) => {
+                if !r.refused.contains(&refused) {
+                    eprintln!(
+                        "warning: refused a join as host {}: {}; it gets nothing",
+                        refused.host, refused.reason
+                    );
+                    r.refused.push(refused);
+                }
+            }
+        }
     }
 
     fn host_appeared(&mut self, h: usize, instance: u64) -> Result<()> {
@@ -839,11 +863,111 @@ impl Supervisor<'_> {
     }
 }
 
+/// The command that joins host `host` to the run of `plan`: over TLS with the CA and the
+/// host's files, named as `supervisor certs` names them beside the plant's own.
+fn join_command(plan: &scenario::hosts::HostPlan, host: &str) -> String {
+    let listen = plan.listen.map(|l| l.to_string()).unwrap_or_default();
+    let mut command = format!("supervisor join --connect {listen} --host {host}");
+    if let Some(files) = &plan.tls {
+        let dir = files
+            .cert
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        command.push_str(&format!(
+            " --tls-ca {} --tls-cert {} --tls-key {}",
+            files.ca.display(),
+            dir.join(format!("{host}.pem")).display(),
+            dir.join(format!("{host}.key")).display()
+        ));
+    }
+    command
+}
+
+/// What a claim over TLS (host `asked`, on a link whose certificate names `certificate`) is.
+#[derive(Debug, PartialEq, Eq)]
+enum Claim {
+    /// A host of the run, as its certificate says.
+    Host,
+    /// A host of the CA, as its certificate says, that the run does not know.
+    Unknown(String),
+    /// Another host than its certificate's.
+    Refused(RefusedHost),
+}
+
+/// Judges a claim; `known`: `asked` is a host of the run.
+fn judge_claim(known: bool, asked: String, certificate: String) -> Claim {
+    if certificate != asked {
+        return Claim::Refused(RefusedHost {
+            reason: format!(
+                "its certificate names host `{certificate}`, not `{asked}`: a host is the name on its certificate"
+            ),
+            host: asked,
+            certificate,
+        });
+    }
+    if known {
+        Claim::Host
+    } else {
+        Claim::Unknown(asked)
+    }
+}
+
 /// `host far`, `hosts far and near`, `hosts far, near and mid`.
 fn hosts_phrase(names: &[String]) -> String {
     match names {
         [one] => format!("host {one}"),
         [rest @ .., last] => format!("hosts {} and {last}", rest.join(", ")),
         [] => "no host".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_claim_is_the_certificate_s_host_or_refused() {
+        let s = String::from;
+        assert_eq!(judge_claim(true, s("far"), s("far")), Claim::Host);
+        assert_eq!(
+            judge_claim(false, s("stranger"), s("stranger")),
+            Claim::Unknown(s("stranger"))
+        );
+        // Whether or not the certificate's host is one of the run's, asking for another name
+        // is refused, with both names.
+        for known in [true, false] {
+            let Claim::Refused(r) = judge_claim(known, s("far"), s("near")) else {
+                panic!("a certificate of near asking for far is refused");
+            };
+            assert_eq!((r.host.as_str(), r.certificate.as_str()), ("far", "near"));
+            assert!(r.reason.contains("`near`, not `far`"), "{}", r.reason);
+        }
+    }
+
+    #[test]
+    fn the_join_command_of_a_tls_run_names_the_host_s_files_beside_the_plant_s() {
+        let plan = scenario::hosts::HostPlan {
+            listen: Some("tls/10.0.0.1:7447".parse().unwrap()),
+            tls: Some(scenario::hosts::TlsFiles {
+                ca: "certs/ca.pem".into(),
+                cert: "certs/plant.pem".into(),
+                key: "certs/plant.key".into(),
+            }),
+            ..Default::default()
+        };
+        assert_eq!(
+            join_command(&plan, "far"),
+            "supervisor join --connect tls/10.0.0.1:7447 --host far --tls-ca certs/ca.pem \
+             --tls-cert certs/far.pem --tls-key certs/far.key"
+        );
+        let plain = scenario::hosts::HostPlan {
+            listen: Some("tcp/127.0.0.1:7447".parse().unwrap()),
+            ..Default::default()
+        };
+        assert_eq!(
+            join_command(&plain, "far"),
+            "supervisor join --connect tcp/127.0.0.1:7447 --host far"
+        );
     }
 }

@@ -96,10 +96,7 @@ pub fn main(cli: Cli) -> ExitCode {
         Command::Analyze(args) => analyze::run(&args),
         Command::Plot(args) => recording::plot::run(&args).map_err(Into::into),
         Command::Replay(args) => return recording::replay::main(&args, &controller_programs),
-    /// Write a CA and a certificate and key per host (`--hosts plant,far,near`) into DIR, for
-    /// `--listen tls/ADDR:PORT` and `join --connect tls/ADDR:PORT` with `--tls-ca`,
-    /// `--tls-cert`, `--tls-key`: every host then proves its name to the others.
-    Certs(certs::CertsArgs),
+        Command::Certs(args) => certs::run(&args),
         Command::Join(args) => {
             name_process("join");
             join::join(&args)

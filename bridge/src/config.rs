@@ -9,20 +9,12 @@ use std::time::Duration;
 use zenoh::{Config, Wait as _};
 
 use crate::BridgeError;
+pub use crate::Side;
 use crate::tls::{self, TlsFiles};
 
 /// The link lease: a host whose link is cut is lost after about this long (Zenoh's default is
 /// 10 s).
 pub const LEASE: Duration = Duration::from_millis(1000);
-
-/// Which side of the link a session is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Side {
-    /// The plant's host: listens.
-    Listen,
-    /// A remote host: connects.
-    Connect,
-}
 
 /// How a session's link is secured: the side's TLS files, and on the plant's host the names
 /// of the run's hosts, each of which a link may only be by its certificate.

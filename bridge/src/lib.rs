@@ -32,6 +32,16 @@ pub use host_side::{AgentTable, HEARTBEAT, HostBridge, RUN_GONE_GRACE, RelaySetu
 pub use plant_side::{HostEvent, PlantBridge, RemoteHost, RemotePartition};
 pub use stats::{HostStats, Refusal, RttSummary};
 
+/// Which side of the link a session is (the session's config and the TLS checks both ask;
+/// also `config::Side`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// The plant's host: listens.
+    Listen,
+    /// A remote host: connects.
+    Connect,
+}
+
 /// A bridge could not be set up or used.
 #[derive(Debug, Error)]
 pub enum BridgeError {

@@ -24,7 +24,7 @@ use rustls::pki_types::{CertificateDer, PrivateKeyDer, UnixTime};
 use thiserror::Error;
 use wire::names;
 
-use crate::config::Side;
+use crate::Side;
 
 /// The PEM files of one side of the link.
 #[derive(Debug, Clone, PartialEq, Eq)]

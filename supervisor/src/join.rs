@@ -84,7 +84,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
         .tls
         .files_for(&endpoint, "--connect")
         .map_err(|e| BadInput(e.into()))?
-        .map(|files| crate::run::tls_files(&files));
+        .map(|files| crate::supervise::tls_files(&files));
     if let Some(files) = &tls {
         let identity = bridge::tls::check(files, bridge::config::Side::Connect)
             .map_err(|e| BadInput(e.into()))?;

@@ -20,7 +20,9 @@ use wire::{Namespace, signals};
 
 use crate::faults::{ChaosSettings, Faults};
 use crate::run_children::{Binaries, Program};
-use crate::supervise::{ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise};
+use crate::supervise::{
+    ChildOptions, Recording, RestartRules, RunConfig, Timeouts, supervise, tls_files,
+};
 use recording::is_mcap;
 use recording::record::{Encode, LiveServer, RecorderThread, start_live};
 use recording::run_log::Recorder;
@@ -191,15 +193,6 @@ fn recording(args: &RunArgs, setup: &Setup, log: Option<&Path>) -> Result<Record
         ),
     };
     Ok(Recording::new(log, mcap, live, args.log_every))
-}
-
-/// The bridge's TLS files of a scenario's `[tls]`.
-pub fn tls_files(files: &scenario::hosts::TlsFiles) -> bridge::tls::TlsFiles {
-    bridge::tls::TlsFiles {
-        ca: files.ca.clone(),
-        cert: files.cert.clone(),
-        key: files.key.clone(),
-    }
 }
 
 /// The hosts' link, checked before anything starts: over TLS the certificates (a bad file is

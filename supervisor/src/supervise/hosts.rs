@@ -154,7 +154,7 @@ impl Supervisor<'_> {
                 to: p.to,
             })
             .collect();
-        let tls = plan.tls.as_ref().map(crate::run::tls_files);
+        let tls = plan.tls.as_ref().map(tls_files);
         let bridge = PlantBridge::start(
             self.namespace,
             Limits::for_n(self.n),
@@ -919,6 +919,15 @@ fn hosts_phrase(names: &[String]) -> String {
         [one] => format!("host {one}"),
         [rest @ .., last] => format!("hosts {} and {last}", rest.join(", ")),
         [] => "no host".into(),
+    }
+}
+
+/// The bridge's TLS files of a scenario's `[tls]`.
+pub fn tls_files(files: &scenario::hosts::TlsFiles) -> bridge::tls::TlsFiles {
+    bridge::tls::TlsFiles {
+        ca: files.ca.clone(),
+        cert: files.cert.clone(),
+        key: files.key.clone(),
     }
 }
 

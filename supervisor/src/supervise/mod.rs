@@ -55,6 +55,7 @@ use wire::services::{STATE, TELEMETRY};
 use wire::{AgentTelemetry, Namespace, ReceiveError, clock, signals};
 
 pub use config::{ChildOptions, RunConfig};
+pub use hosts::tls_files;
 pub use liveness::Timeouts;
 pub use recording::Recording;
 pub use restart::Rules as RestartRules;

@@ -255,7 +255,7 @@ fn keys_in_refusal(table: &str, parsed: Result<(), serde_json::Error>) -> Vec<St
 /// Every key of a scenario: `a` for a top-level key, `a.b` for key `b` of table `[a]` (or of
 /// each `[[a]]`).
 fn scenario_keys() -> BTreeSet<String> {
-    let nested: [(&str, Vec<String>); 6] = [
+    let nested: [(&str, Vec<String>); 7] = [
         ("", keys_of!("the formation", formation::FormationSpec)),
         ("", keys_of!("the run", scenario::RunSpec)),
         ("reference.", keys_of!("[reference]", formation::Reference)),
@@ -264,6 +264,7 @@ fn scenario_keys() -> BTreeSet<String> {
             keys_of!("[[reference.segments]]", formation::reference::Segment),
         ),
         ("hosts.", keys_of!("[[hosts]]", scenario::hosts::HostSpec)),
+        ("tls.", keys_of!("[tls]", scenario::hosts::TlsSpec)),
         (
             "controller.",
             keys_of!("[controller]", scenario::ControllerSpec),
@@ -292,10 +293,20 @@ fn scenario_flags(keys: &BTreeSet<String>) -> BTreeMap<String, String> {
     let mut flags = BTreeMap::new();
     for arg in cmd.get_arguments() {
         let id = arg.get_id().as_str();
-        let key = [id.to_string(), format!("controller.{id}")]
-            .into_iter()
-            .find(|k| keys.contains(k))
-            .unwrap_or_else(|| panic!("the flag of `{id}` is no scenario key"));
+        // A table's field is `TABLE.FIELD`; its flag's id is the field's name, or
+        // `TABLE_FIELD` where the bare name would be ambiguous (`tls_ca` for `tls.ca`).
+        let tabled = id
+            .split_once('_')
+            .map(|(table, field)| format!("{table}.{field}"));
+        let key = [
+            Some(id.to_string()),
+            Some(format!("controller.{id}")),
+            tabled,
+        ]
+        .into_iter()
+        .flatten()
+        .find(|k| keys.contains(k))
+        .unwrap_or_else(|| panic!("the flag of `{id}` is no scenario key"));
         let long = arg
             .get_long()
             .unwrap_or_else(|| panic!("`{id}` has a flag without a long name"));

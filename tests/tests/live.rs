@@ -135,22 +135,11 @@ fn a_realtime_run_is_watched_live_with_the_recording_s_channels_and_bytes() {
     let file = dir.path().join("run.mcap");
     let port = free_port();
     let ns = Namespace::unique();
+    let live = format!("127.0.0.1:{port}");
+    let recorded_live = ["--record", file.to_str().unwrap(), "--live", &live];
     let run = Running::start(
         &ns,
-        &[
-            "--n",
-            "6",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "300",
-            "--record",
-            file.to_str().unwrap(),
-            "--live",
-            &format!("127.0.0.1:{port}"),
-        ],
+        &[&e2e::realtime("6", "100", "300")[..], &recorded_live].concat(),
     );
     let client = Client::start(port, &dir.path().join("client.json"), None);
     let done = run.wait();
@@ -292,26 +281,17 @@ fn the_live_view_goes_on_through_an_agent_killed_and_a_plant_restarted() {
     let port = free_port();
     let ns = Namespace::unique();
     let client = Client::start(port, &dir.path().join("client.json"), None);
+    let live = format!("127.0.0.1:{port}");
+    let faults = ["--kill", "2@100", "--kill-plant", "200"];
+    let recorded_live = ["--record", file.to_str().unwrap(), "--live", &live];
     let run = Running::start(
         &ns,
         &[
-            "--n",
-            "6",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--steps",
-            "400",
-            "--kill",
-            "2@100",
-            "--kill-plant",
-            "200",
-            "--record",
-            file.to_str().unwrap(),
-            "--live",
-            &format!("127.0.0.1:{port}"),
-        ],
+            &e2e::realtime("6", "100", "400")[..],
+            &faults,
+            &recorded_live,
+        ]
+        .concat(),
     );
     let done = run.wait();
     let received = client.received();

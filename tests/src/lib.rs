@@ -49,6 +49,14 @@ pub fn install_lock() -> Result<std::fs::File, String> {
 /// to come): only a hang reaches it, however slow or loaded the machine.
 pub const HANG_GUARD: Duration = Duration::from_secs(120);
 
+/// A loopback port nothing listens on right now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free loopback port")
+        .port()
+}
+
 /// The flags of a realtime run of `n` agents at `rate_hz` for `steps` ticks (a test adds its
 /// own after them).
 pub const fn realtime<'a>(n: &'a str, rate_hz: &'a str, steps: &'a str) -> [&'a str; 8] {

@@ -14,6 +14,16 @@ const PREFIX: &str = "fmh";
 /// Pairs made by this process so far.
 static MADE: AtomicU32 = AtomicU32::new(0);
 
+/// Prints that a test needing root skipped, and says whether it must.
+pub fn skipped_without_root(test: &str) -> bool {
+    if is_root() {
+        return false;
+    }
+    println!("skipped: {test} needs root (network namespaces)");
+    eprintln!("skipped: {test} needs root (network namespaces)");
+    true
+}
+
 /// True when this process runs as root (network namespaces need it).
 pub fn is_root() -> bool {
     std::fs::read_to_string("/proc/self/status")

@@ -3,20 +3,14 @@
 //! (a free port) or across two network namespaces joined by a veth pair (as root; with 5 %
 //! loss by nftables, too). Every run ends at forward Euler with its held ticks, bit for bit.
 
-use std::net::TcpListener;
 use std::os::unix::process::ExitStatusExt as _;
 use std::process::{Child, Command, Stdio};
 
-use e2e::netns::{NetPair, is_root};
+use e2e::free_port;
+use e2e::netns::{NetPair, skipped_without_root};
 use e2e::{CleanOnDrop, Namespace, Reaper, bin_dir, euler_with_held, held, leftovers, points};
 use e2e::{parse_report, run_command, setup_of_flags};
 use serde_json::Value;
-
-/// A loopback port nobody listens on right now.
-fn free_port() -> u16 {
-    let listener = TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
-    listener.local_addr().expect("its address").port()
-}
 
 /// `cmd`, inside network namespace `netns` if one is given.
 fn within(netns: Option<&str>, cmd: Command) -> Command {
@@ -335,16 +329,6 @@ fn bad_hosts_are_refused_before_anything_starts() {
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(2));
-}
-
-/// Prints that a test needing root skipped, and says whether it must.
-fn skipped_without_root(test: &str) -> bool {
-    if is_root() {
-        return false;
-    }
-    println!("skipped: {test} needs root (network namespaces)");
-    eprintln!("skipped: {test} needs root (network namespaces)");
-    true
 }
 
 #[test]

@@ -7,15 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 use e2e::recording::python;
-use e2e::{Namespace, Running, TempDir, leftovers, points, supervisor};
-
-/// A loopback port nothing listens on now.
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
+use e2e::{Namespace, Running, TempDir, free_port, leftovers, points, supervisor};
 
 /// The client, started: it connects (retrying until the server listens), subscribes to every
 /// channel and writes what it received to `out` once the server closes.

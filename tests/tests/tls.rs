@@ -5,29 +5,13 @@
 //! one that names another host, plain TCP) get nothing, and the run's result is the same with
 //! them as without.
 
-use std::net::TcpListener;
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 
-use e2e::netns::{NetPair, is_root};
+use e2e::free_port;
+use e2e::netns::{NetPair, skipped_without_root};
 use e2e::{CleanOnDrop, Namespace, Reaper, TempDir, bin_dir, leftovers, parse_report};
 use serde_json::Value;
-
-/// A loopback port nobody listens on right now.
-fn free_port() -> u16 {
-    let listener = TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
-    listener.local_addr().expect("its address").port()
-}
-
-/// Prints that a test needing root skipped, and says whether it must.
-fn skipped_without_root(test: &str) -> bool {
-    if is_root() {
-        return false;
-    }
-    println!("skipped: {test} needs root (network namespaces)");
-    eprintln!("skipped: {test} needs root (network namespaces)");
-    true
-}
 
 /// `supervisor certs --out DIR --hosts HOSTS`.
 fn certs(dir: &Path, hosts: &str) {
